@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# Create .venv and install swarmplan with the pinned dependencies (torch 2.13.0 CPU).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+. .venv/bin/activate
+python -m pip install -q --upgrade pip
+python -m pip install -q -c constraints.txt -e ".[dev]"

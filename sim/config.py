@@ -1,0 +1,331 @@
+"""The typed scenario: every value the system model needs, loadable from YAML or JSON.
+
+The defaults are the paper's scenario (440 m x 440 m, 5 x 5 = 25 cells, three strategic cells,
+urban channel, Table I). Where the paper leaves a value out, the default is chosen here and
+documented (``docs/model.md`` lists each choice):
+
+========================  ==============  ===================================================
+value                     default         why
+========================  ==============  ===================================================
+carrier frequency f_c     2 GHz           a common sub-6 GHz IoT/UAV band (Mozaffari 2017)
+noise -170 dBm            per Hz          -170 dBm/Hz x 1 MHz = -110 dBm total; taken as a
+                                          *total* -170 dBm it would be 60 dB below thermal
+minimum SNR Gamma         10 dB           gives the minimum rate B log2(1 + Gamma)
+altitude                  100 m           below the 120 m ceiling of most aviation rules
+T_max                     200 s           about 21 cell moves at 10 m/s: binding, not tight
+time slots M              24              one time frame T = M slots
+device transmit power     0.1 W           20 dBm, a LoRa/NB-IoT class device
+devices                   4 per cell      placed uniformly in each cell from ``seed``
+battery                   360 kJ          100 Wh, a 20-minute quadrotor at 300 W
+========================  ==============  ===================================================
+
+Every invalid value raises :class:`sim.errors.ScenarioError`, whose lines name the field and
+the allowed range.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from sim.errors import ScenarioError
+
+__all__ = [
+    "AreaConfig",
+    "GridConfig",
+    "StrategicCell",
+    "DeviceConfig",
+    "UavConfig",
+    "ChannelConfig",
+    "MissionConfig",
+    "RewardWeights",
+    "SwarmEvent",
+    "SwarmDynamics",
+    "LearningConfig",
+    "Scenario",
+    "load_scenario",
+    "parse_scenario",
+    "scenario_problems",
+    "ENVIRONMENT_PRESETS",
+]
+
+#: Al-Hourani / Mozaffari environment constants: (a, b, eta_LoS dB, eta_NLoS dB).
+ENVIRONMENT_PRESETS: dict[str, tuple[float, float, float, float]] = {
+    "suburban": (4.88, 0.43, 0.1, 21.0),
+    "urban": (11.95, 0.14, 3.0, 23.0),
+    "dense-urban": (12.08, 0.11, 1.6, 23.0),
+    "high-rise": (27.23, 0.08, 2.3, 34.0),
+}
+
+Cell = tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class AreaConfig(_Strict):
+    width_m: float = Field(440.0, gt=0, le=100_000, description="east-west size of the area (m)")
+    height_m: float = Field(440.0, gt=0, le=100_000, description="north-south size of the area (m)")
+
+
+class GridConfig(_Strict):
+    rows: int = Field(5, ge=1, le=64, description="cells north-south (row 0 is the north edge)")
+    cols: int = Field(5, ge=1, le=64, description="cells east-west (col 0 is the west edge)")
+
+
+class StrategicCell(_Strict):
+    cell: Cell = Field(description="[row, col] of the strategic cell")
+    demand: int = Field(ge=1, le=1000, description="visits needed per time frame T (phi)")
+
+
+class DeviceConfig(_Strict):
+    per_cell: int = Field(4, ge=0, le=1000, description="IoT devices placed uniformly in each cell")
+    positions_m: list[tuple[float, float]] | None = Field(
+        None, description="explicit device [x_m, y_m] positions (replace per_cell)"
+    )
+    tx_power_w: float = Field(0.1, gt=0, le=10, description="device transmit power P_i (W)")
+    packet_bits: float = Field(1e6, gt=0, le=1e12, description="data per device per visit K_i (bit), Table I")
+
+
+class UavConfig(_Strict):
+    count: int = Field(4, ge=1, le=64, description="UAVs active at the start (U)")
+    max_count: int = Field(8, ge=1, le=64, description="largest swarm the scenario allows (agent slots)")
+    start_cells: list[Cell] | None = Field(
+        None, description="launch cells by UAV index; default: along the south row, west to east"
+    )
+    altitude_m: float = Field(100.0, gt=0, le=10_000, description="flight altitude h (m)")
+    speed_m_s: float = Field(10.0, gt=0, le=100, description="average flight speed V (m/s), Table I")
+    p_oper_w: float = Field(300.0, ge=0, le=100_000, description="operating power P_oper (W), Table I")
+    p_comm_w: float = Field(5.0, ge=0, le=10_000, description="communication power P_comm (W), Table I")
+    max_tx_power_w: float = Field(0.2, gt=0, le=100, description="UAV maximum transmit power P_max (W), Table I")
+    battery_j: float = Field(360_000.0, gt=0, le=1e9, description="usable battery energy per UAV (J)")
+    low_battery_fraction: float = Field(
+        0.2, ge=0, lt=1, description="a UAV leaves to recharge when its battery falls below this share"
+    )
+    hover_s: float = Field(
+        0.0, ge=0, le=3600, description="airborne time a hover slot adds to D_com (paper: 0, travel only)"
+    )
+
+
+class ChannelConfig(_Strict):
+    environment: Literal["suburban", "urban", "dense-urban", "high-rise"] = Field(
+        "urban", description="preset for a, b, eta_LoS, eta_NLoS"
+    )
+    a: float | None = Field(None, gt=0, le=100, description="override of the LoS constant a (omega_1)")
+    b: float | None = Field(None, gt=0, le=10, description="override of the LoS constant b (omega_2)")
+    eta_los_db: float | None = Field(None, ge=0, le=100, description="override of psi_LoS (dB)")
+    eta_nlos_db: float | None = Field(None, ge=0, le=100, description="override of psi_NLoS (dB)")
+    carrier_hz: float = Field(2e9, ge=1e6, le=1e12, description="carrier frequency f_c (Hz)")
+    bandwidth_hz: float = Field(1e6, gt=0, le=1e10, description="bandwidth B (Hz), Table I")
+    noise_dbm: float = Field(-170.0, ge=-250, le=0, description="noise sigma^2 (dBm, or dBm/Hz), Table I")
+    noise_per_hz: bool = Field(True, description="noise_dbm is a density (dBm/Hz) times B; false: total")
+    min_snr_db: float = Field(10.0, ge=-30, le=60, description="minimum SNR Gamma (dB)")
+    min_rate_bps: float | None = Field(
+        None, ge=0, le=1e12, description="minimum rate rho(lb); default B log2(1 + Gamma)"
+    )
+
+    def constants(self) -> tuple[float, float, float, float]:
+        """(a, b, eta_LoS dB, eta_NLoS dB) after applying overrides to the preset."""
+        a, b, el, en = ENVIRONMENT_PRESETS[self.environment]
+        return (
+            self.a if self.a is not None else a,
+            self.b if self.b is not None else b,
+            self.eta_los_db if self.eta_los_db is not None else el,
+            self.eta_nlos_db if self.eta_nlos_db is not None else en,
+        )
+
+
+class MissionConfig(_Strict):
+    slots: int = Field(24, ge=1, le=10_000, description="time slots M in one time frame T")
+    t_max_s: float = Field(200.0, gt=0, le=1e6, description="completion-time budget T_max per UAV (s)")
+
+
+class RewardWeights(_Strict):
+    valid: float = Field(1.0, ge=0, le=1000, description="Algorithm 1 line 11: +1 for a legal move")
+    penalty: float = Field(1.0, ge=0, le=1000, description="off-grid, collision or constraint violation")
+    energy: float = Field(0.1, ge=0, le=1000, description="per energy of one cell move (normalised)")
+    strategic: float = Field(5.0, ge=0, le=1000, description="times R_Omega (eq. 17) on a strategic visit")
+    coverage: float = Field(0.2, ge=0, le=1000, description="first visit of a non-strategic cell")
+    unmet_demand: float = Field(1.0, ge=0, le=1000, description="end of frame, per unmet strategic visit")
+
+
+class SwarmEvent(_Strict):
+    slot: int = Field(ge=0, le=10_000, description="time slot at which the event happens")
+    join: int = Field(0, ge=0, le=64, description="UAVs joining the swarm")
+    leave: int = Field(0, ge=0, le=64, description="UAVs leaving the swarm (highest index first)")
+
+
+class SwarmDynamics(_Strict):
+    schedule: list[SwarmEvent] = Field(default_factory=list, description="planned joins and leaves")
+    join_prob: float = Field(0.0, ge=0, le=1, description="chance per slot that one UAV joins")
+    leave_prob: float = Field(0.0, ge=0, le=1, description="chance per slot that one UAV leaves (failure)")
+    min_uavs: int = Field(1, ge=0, le=64, description="random leaves never go below this")
+
+
+class LearningConfig(_Strict):
+    gamma: float = Field(0.85, gt=0, le=1, description="discount factor, Table I")
+    learning_rate: float = Field(1e-4, gt=0, le=1, description="learning rate alpha, Table I")
+
+
+class Scenario(_Strict):
+    """A whole scenario; ``Scenario()`` is the paper's."""
+
+    name: str = Field("paper", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    seed: int = Field(0, ge=0, description="seed of the device placement")
+    area: AreaConfig = AreaConfig()
+    grid: GridConfig = GridConfig()
+    strategic: list[StrategicCell] = Field(
+        default_factory=lambda: [
+            StrategicCell(cell=(1, 3), demand=3),
+            StrategicCell(cell=(2, 0), demand=2),
+            StrategicCell(cell=(4, 3), demand=2),
+        ]
+    )
+    devices: DeviceConfig = DeviceConfig()
+    uav: UavConfig = UavConfig()
+    channel: ChannelConfig = ChannelConfig()
+    mission: MissionConfig = MissionConfig()
+    reward: RewardWeights = RewardWeights()
+    swarm: SwarmDynamics = SwarmDynamics()
+    learning: LearningConfig = LearningConfig()
+
+    @model_validator(mode="after")
+    def _cross_field(self) -> Scenario:
+        problems = _cross_problems(self)
+        if problems:
+            raise ValueError(" | ".join(problems))
+        return self
+
+    # -- derived values -------------------------------------------------------------------
+    @property
+    def n_cells(self) -> int:
+        return self.grid.rows * self.grid.cols
+
+    @property
+    def cell_size_m(self) -> tuple[float, float]:
+        """(height_m, width_m) of one cell."""
+        return self.area.height_m / self.grid.rows, self.area.width_m / self.grid.cols
+
+    def start_cells(self) -> list[tuple[int, int]]:
+        """Launch cell of every UAV slot (``max_count`` of them)."""
+        if self.uav.start_cells is not None:
+            given = [tuple(c) for c in self.uav.start_cells]
+        else:
+            given = []
+        cells = list(given)
+        r, c = self.grid.rows - 1, 0
+        while len(cells) < self.uav.max_count:
+            if (r, c) not in cells:
+                cells.append((r, c))
+            c += 1
+            if c == self.grid.cols:
+                c, r = 0, r - 1
+        return cells[: self.uav.max_count]
+
+    def with_uavs(self, count: int) -> Scenario:
+        """A copy with ``count`` UAVs at the start (``max_count`` grown if needed)."""
+        data = self.model_dump()
+        data["uav"]["count"] = count
+        data["uav"]["max_count"] = max(count, self.uav.max_count)
+        return parse_scenario(data)
+
+
+def _cross_problems(s: Scenario) -> list[str]:
+    rows, cols = s.grid.rows, s.grid.cols
+    out: list[str] = []
+    seen: set[tuple[int, int]] = set()
+    for k, sc in enumerate(s.strategic):
+        r, c = sc.cell
+        if not (0 <= r < rows and 0 <= c < cols):
+            out.append(
+                f"strategic.{k}.cell: [{r}, {c}] is outside the grid; rows must be 0..{rows - 1}, cols 0..{cols - 1}"
+            )
+        if (r, c) in seen:
+            out.append(f"strategic.{k}.cell: [{r}, {c}] is listed twice; give each strategic cell once")
+        seen.add((r, c))
+    if s.uav.count > s.uav.max_count:
+        out.append(f"uav.count: {s.uav.count} exceeds uav.max_count {s.uav.max_count}; raise uav.max_count")
+    if s.uav.max_count > rows * cols:
+        out.append(f"uav.max_count: {s.uav.max_count} UAVs cannot fit on {rows * cols} cells; allowed 1..{rows * cols}")
+    if s.uav.start_cells is not None:
+        starts = [tuple(c) for c in s.uav.start_cells]
+        for k, (r, c) in enumerate(starts):
+            if not (0 <= r < rows and 0 <= c < cols):
+                out.append(f"uav.start_cells.{k}: [{r}, {c}] is outside the grid; rows 0..{rows - 1}, cols 0..{cols - 1}")
+        if len(set(starts)) != len(starts):
+            out.append("uav.start_cells: two UAVs share a start cell; give each UAV its own cell")
+        if len(starts) > s.uav.max_count:
+            out.append(f"uav.start_cells: {len(starts)} cells for at most uav.max_count={s.uav.max_count} UAVs")
+    if s.devices.positions_m is not None:
+        for k, (x, y) in enumerate(s.devices.positions_m):
+            if not (0 <= x <= s.area.width_m and 0 <= y <= s.area.height_m):
+                out.append(
+                    f"devices.positions_m.{k}: [{x}, {y}] is outside the area; x 0..{s.area.width_m}, y 0..{s.area.height_m}"
+                )
+    for k, ev in enumerate(s.swarm.schedule):
+        if ev.slot >= s.mission.slots:
+            out.append(f"swarm.schedule.{k}.slot: {ev.slot} is past the frame; allowed 0..{s.mission.slots - 1}")
+        if ev.join == 0 and ev.leave == 0:
+            out.append(f"swarm.schedule.{k}: an event needs join or leave > 0")
+    return out
+
+
+def _format_validation(err: ValidationError) -> list[str]:
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"])
+        msg = e["msg"]
+        if msg.startswith("Value error, "):
+            # cross-field problems already carry their field names
+            lines.extend(part.strip() for part in msg[len("Value error, ") :].split(" | "))
+            continue
+        got = e.get("input")
+        shown = "" if isinstance(got, dict | list) else f" (got {got!r})"
+        lines.append(f"{loc or 'scenario'}: {msg}{shown}")
+    return lines
+
+
+def parse_scenario(data: dict[str, Any] | None, source: str | None = None) -> Scenario:
+    """Validate a mapping into a :class:`Scenario`; raises :class:`ScenarioError`."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ScenarioError([f"scenario: the top level must be a mapping, got {type(data).__name__}"], source)
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(_format_validation(err), source) from None
+
+
+def _read(path: Path) -> Any:
+    if not path.exists():
+        raise ScenarioError([f"scenario: file {path} does not exist; give the path of a .yaml or .json file"])
+    text = path.read_text(encoding="utf-8")
+    try:
+        if path.suffix.lower() == ".json":
+            return json.loads(text)
+        return yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as err:
+        raise ScenarioError([f"scenario: {path} is not valid {path.suffix.lstrip('.') or 'YAML'}: {err}"]) from None
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """Load a scenario from YAML or JSON; ``None`` gives the paper's default scenario."""
+    if path is None:
+        return Scenario()
+    p = Path(path)
+    return parse_scenario(_read(p), source=str(p))
+
+
+def scenario_problems(path: str | Path) -> list[str]:
+    """Every problem in a scenario file (empty when it is valid)."""
+    try:
+        load_scenario(path)
+    except ScenarioError as err:
+        return err.problems
+    return []

@@ -1,0 +1,103 @@
+"""Grid geometry shared by the model, the environments, the emulator and the bridge.
+
+Local frame: x east, y north, metres, origin at the south-west corner of the area. Row 0 is
+the *north* edge, col 0 the west edge, so a plan printed as a matrix reads like a map.
+Cells are numbered row-major: ``index = row * cols + col``.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim.config import Scenario
+
+__all__ = [
+    "Action",
+    "N_ACTIONS",
+    "cell_index",
+    "cell_rowcol",
+    "cell_centers_m",
+    "move_table",
+    "action_distance_m",
+    "device_positions_m",
+    "device_cells",
+    "manhattan",
+]
+
+
+class Action(IntEnum):
+    """A UAV's move in one time slot."""
+
+    HOVER = 0
+    NORTH = 1
+    SOUTH = 2
+    EAST = 3
+    WEST = 4
+
+
+N_ACTIONS = len(Action)
+#: (d_row, d_col) of each action
+ACTION_DELTAS = np.array([[0, 0], [-1, 0], [1, 0], [0, 1], [0, -1]], dtype=np.int64)
+
+
+def cell_index(row: int | NDArray, col: int | NDArray, cols: int) -> int | NDArray:
+    return row * cols + col
+
+
+def cell_rowcol(index: int | NDArray, cols: int) -> tuple:
+    return index // cols, index % cols
+
+
+def cell_centers_m(scenario: Scenario) -> NDArray[np.float64]:
+    """Centre of every cell, shape ``(n_cells, 2)`` as ``[x_m, y_m]``."""
+    rows, cols = scenario.grid.rows, scenario.grid.cols
+    ch, cw = scenario.cell_size_m
+    r, c = np.divmod(np.arange(rows * cols), cols)
+    return np.stack([(c + 0.5) * cw, (rows - r - 0.5) * ch], axis=1)
+
+
+def move_table(rows: int, cols: int) -> NDArray[np.int64]:
+    """Target cell of each (cell, action), shape ``(n_cells, 5)``; -1 where the move leaves the grid."""
+    r, c = np.divmod(np.arange(rows * cols), cols)
+    nr = r[:, None] + ACTION_DELTAS[None, :, 0]
+    nc = c[:, None] + ACTION_DELTAS[None, :, 1]
+    inside = (nr >= 0) & (nr < rows) & (nc >= 0) & (nc < cols)
+    return np.where(inside, nr * cols + nc, -1)
+
+
+def action_distance_m(scenario: Scenario) -> NDArray[np.float64]:
+    """Distance flown by each action, shape ``(5,)``: 0 for hover, a cell's height or width."""
+    ch, cw = scenario.cell_size_m
+    return np.array([0.0, ch, ch, cw, cw])
+
+
+def device_positions_m(scenario: Scenario) -> NDArray[np.float64]:
+    """IoT device positions ``(n_devices, 2)``: the explicit list, or ``devices.per_cell`` placed
+    uniformly at random inside each cell from ``scenario.seed`` (row-major cell order)."""
+    if scenario.devices.positions_m is not None:
+        return np.asarray(scenario.devices.positions_m, dtype=float).reshape(-1, 2)
+    k = scenario.devices.per_cell
+    rng = np.random.default_rng(scenario.seed)
+    ch, cw = scenario.cell_size_m
+    centers = cell_centers_m(scenario)
+    offsets = rng.uniform(-0.5, 0.5, size=(len(centers), k, 2)) * np.array([cw, ch])
+    return (centers[:, None, :] + offsets).reshape(-1, 2)
+
+
+def device_cells(scenario: Scenario, positions_m: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Cell index of each device, shape ``(n_devices,)`` (edges belong to the lower cell)."""
+    rows, cols = scenario.grid.rows, scenario.grid.cols
+    ch, cw = scenario.cell_size_m
+    col = np.clip((positions_m[:, 0] // cw).astype(np.int64), 0, cols - 1)
+    row = np.clip(rows - 1 - (positions_m[:, 1] // ch).astype(np.int64), 0, rows - 1)
+    return row * cols + col
+
+
+def manhattan(a: NDArray, b: NDArray, cols: int) -> NDArray[np.int64]:
+    """Grid moves between cell indices ``a`` and ``b`` (broadcasting)."""
+    ar, ac = np.divmod(np.asarray(a), cols)
+    br, bc = np.divmod(np.asarray(b), cols)
+    return np.abs(ar - br) + np.abs(ac - bc)
