@@ -178,6 +178,43 @@ class SwarmBatch:
         self.done[ids] = False
         self._apply_events(ids, np.zeros(len(ids), dtype=np.int64))
 
+    def set_state(
+        self,
+        b: int,
+        *,
+        cells: dict[int, int],
+        slot: int = 0,
+        remaining: NDArray[np.int64] | None = None,
+        covered: NDArray[np.bool_] | None = None,
+        time_used_s: dict[int, float] | None = None,
+        battery_fraction: dict[int, float] | None = None,
+    ) -> None:
+        """Put env ``b`` in a mid-frame state (the service replans from telemetry).
+
+        :param cells: UAV slot -> flat cell index of each *active* UAV.
+        :param remaining: unmet demand per cell ``(n_cells,)`` (default: the full demand).
+        :param covered: cells already visited ``(n_cells,)``.
+        """
+        sc = self.model.scenario
+        if len(set(cells.values())) != len(cells):
+            raise ValueError("two UAVs in one cell")
+        self.reset(env_ids=np.array([b]), n_active=0)
+        for u, c in cells.items():
+            if not (0 <= u < self.U and 0 <= c < self.n_cells):
+                raise ValueError(f"UAV {u} at cell {c}: slot must be 0..{self.U - 1}, cell 0..{self.n_cells - 1}")
+            self.active[b, u] = True
+            self.ever_active[b, u] = True
+            self.pos[b, u] = c
+            self.occupancy[b, c] += 1
+            self.battery_j[b, u] = (battery_fraction or {}).get(u, 1.0) * sc.uav.battery_j
+            self.time_used_s[b, u] = (time_used_s or {}).get(u, 0.0)
+        self.slot[b] = slot
+        if remaining is not None:
+            self.remaining[b] = np.minimum(np.asarray(remaining, dtype=np.int64), self.demand[b])
+            self.remaining_total[b] = self.remaining[b].sum()
+        if covered is not None:
+            self.covered[b] = np.asarray(covered, dtype=bool)
+
     # ------------------------------------------------------------------ dynamics
     def move_uav(self, u: int, action: NDArray[np.int64]) -> NDArray[np.float64]:
         """Apply UAV ``u``'s action in every env; returns its reward ``(B,)``.
