@@ -299,7 +299,40 @@ def parse_scenario(data: dict[str, Any] | None, source: str | None = None) -> Sc
     try:
         return Scenario.model_validate(data)
     except ValidationError as err:
-        raise ScenarioError(_format_validation(err), source) from None
+        problems = _format_validation(err)
+        problems += [p for p in _problems_beyond(data, err) if p not in problems]
+        raise ScenarioError(problems, source) from None
+
+
+def _problems_beyond(data: dict[str, Any], err: ValidationError) -> list[str]:
+    """Cross-field problems hidden behind field errors: drop each bad field (its default then
+    applies) and validate again, so that one run reports every problem of a file."""
+    import copy
+
+    trimmed = copy.deepcopy(data)
+    for _ in range(5):
+        for e in err.errors():
+            node: Any = trimmed
+            loc = e["loc"]
+            for key in loc[:-1]:
+                try:
+                    node = node[key]
+                except (KeyError, IndexError, TypeError):
+                    node = None
+                    break
+            if isinstance(node, dict) and loc and loc[-1] in node:
+                del node[loc[-1]]
+            elif isinstance(node, list) and loc and isinstance(loc[-1], int) and loc[-1] < len(node):
+                node[loc[-1]] = None
+        try:
+            Scenario.model_validate(trimmed)
+            return []
+        except ValidationError as again:
+            if not any(e["msg"].startswith("Value error, ") for e in again.errors()):
+                err = again
+                continue
+            return [p for p in _format_validation(again)]
+    return []
 
 
 def _read(path: Path) -> Any:

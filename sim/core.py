@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from sim._kernels import action_mask_kernel, move_uav_kernel, observe_kernel
 from sim.model import SystemModel
 
 __all__ = ["SwarmBatch", "N_OBS_CHANNELS", "OBS_CHANNELS", "SlotResult"]
@@ -95,6 +96,8 @@ class SwarmBatch:
         if len(self._starts) < self.U:
             raise ValueError(f"n_slots {self.U} exceeds the scenario's {len(self._starts)} start cells")
         self._ar = np.arange(self.B)
+        w = sc.reward
+        self._weights = np.array([w.valid, w.penalty, w.energy, w.strategic, w.coverage], dtype=float)
         self._schedule = {}
         for ev in sc.swarm.schedule:
             j, lv = self._schedule.get(ev.slot, (0, 0))
@@ -217,59 +220,22 @@ class SwarmBatch:
 
     # ------------------------------------------------------------------ dynamics
     def move_uav(self, u: int, action: NDArray[np.int64]) -> NDArray[np.float64]:
-        """Apply UAV ``u``'s action in every env; returns its reward ``(B,)``.
+        """Apply UAV ``u``'s action ``(B,)`` in every env; returns its reward ``(B,)``.
 
         Envs where UAV u is inactive or the frame is done are left unchanged (reward 0).
+        The arithmetic is :func:`sim._kernels.move_uav_kernel`.
         """
-        a = np.asarray(action, dtype=np.int64)
-        ar = self._ar
-        act = self.active[:, u] & ~self.done
-        p = self.pos[:, u]
-        pc = np.maximum(p, 0)
-        tgt = self.model.move_target[pc, a]
-        tc = np.maximum(tgt, 0)
-        want = act & (a != 0)
-        offgrid = want & (tgt < 0)
-        moving = want & ~offgrid
-        collision = moving & (self.occupancy[ar, tc] > 0)
-        step_s = self._move_s[tc, a]
-        new_t = self.time_used_s[:, u] + step_s
-        violation = moving & ~collision & ~(self._cell_ok[tc] & (new_t <= self.t_max_s + 1e-9))
-        ok = moving & ~collision & ~violation
-        blocked = offgrid | collision | violation
-        stay = act & ~ok
-        # energy and time of the slot
-        e = np.where(ok, self._move_e[tc, a], np.where(stay, self._hover_e, 0.0))
-        dt = np.where(ok, step_s, np.where(stay, self._hover_s, 0.0))
-        cell_spent = np.where(ok, tc, pc)
-        strat_cell = self.strategic[ar, cell_spent]
-        self.time_used_s[:, u] += dt
-        self.data_s[:, u] += np.where(ok, self.model.cell_data_s[tc], 0.0)
-        self.energy_j[:, u] += e
-        self.energy_strategic_j[:, u] += np.where(strat_cell, e, 0.0)
-        self.energy_non_strategic_j[:, u] += np.where(strat_cell, 0.0, e)
-        self.battery_j[:, u] -= e
-        self.blocked_count[:, u] += blocked
-        # position, visits, coverage, demand
-        okb = ok.astype(np.int64)
-        self.occupancy[ar, pc] -= okb
-        self.occupancy[ar, tc] += okb
-        self.pos[:, u] = np.where(ok, tgt, p)
-        self.visits[ar, tc] += okb
-        new_cov = ok & ~self.covered[ar, tc]
-        self.covered[ar, tc] |= ok
-        served = ok & (self.remaining[ar, tc] > 0)
-        self.remaining[ar, tc] -= served
-        self.remaining_total -= served
-        r_omega = 1.0 / (1.0 + self.remaining_total)
-        w = self.w
-        return (
-            w.valid * (act & ~blocked)
-            - w.penalty * blocked
-            - w.energy * e / self.model.energy_ref_j
-            + w.strategic * r_omega * served
-            + w.coverage * (new_cov & ~strat_cell)
-        )
+        a = np.ascontiguousarray(action, dtype=np.int64).reshape(self.B)
+        out = np.empty(self.B)
+        move_uav_kernel(
+            u, a, self.active, self.done, self.pos, self.model.move_target, self.occupancy,
+            self._move_s, self._move_e, self._cell_ok, self.model.cell_data_s, self.t_max_s,
+            self.time_used_s, self.data_s, self.energy_j, self.energy_strategic_j,
+            self.energy_non_strategic_j, self.battery_j, self.blocked_count, self.visits,
+            self.covered, self.remaining, self.remaining_total, self.strategic, self._weights,
+            self.model.energy_ref_j, out,
+        )  # fmt: skip
+        return out
 
     def end_slot(self) -> SlotResult:
         """Close the slot in every env that is not done (see the module docstring, step 4)."""
@@ -319,9 +285,12 @@ class SwarmBatch:
         self.active[b, u] = False
 
     def _join_one(self, b: int) -> int:
-        """Activate the lowest inactive slot of env b at its launch cell (or the first free launch
-        cell); returns the slot or -1 when no slot or launch cell is free."""
-        free = np.flatnonzero(~self.active[b])
+        """Activate the lowest slot of env b not yet used in this frame at its launch cell (or the
+        first free launch cell); returns the slot or -1 when no slot or launch cell is free.
+
+        A UAV that left and comes back within the frame takes a fresh slot (a new agent), so
+        that agents never revive (PettingZoo's rule) and per-slot accounts stay per flight."""
+        free = np.flatnonzero(~self.active[b] & ~self.ever_active[b])
         if len(free) == 0:
             return -1
         u = int(free[0])
@@ -375,43 +344,32 @@ class SwarmBatch:
         return joined, left
 
     # ------------------------------------------------------------------ observations
-    def observe(self, out: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
+    def observe(self, out: NDArray[np.float32] | None = None, only_uav: int = -1) -> NDArray[np.float32]:
         """Per-UAV observation ``(B, U, 7, rows, cols)`` in [0, 1], channels :data:`OBS_CHANNELS`.
 
-        Inactive slots get all zeros. The shape does not depend on the swarm size.
+        Inactive slots get all zeros; the shape does not depend on the swarm size. With
+        ``only_uav`` set, only that UAV's planes of ``out`` are (re)written.
         """
         B, U, C = self.B, self.U, self.n_cells
         if out is None:
             out = np.empty((B, U, N_OBS_CHANNELS, C), dtype=np.float32)
-        else:
-            out = out.reshape(B, U, N_OBS_CHANNELS, C)
-        own = np.zeros((B, U, C), dtype=np.float32)
-        b, u = np.nonzero(self.active)
-        own[b, u, self.pos[b, u]] = 1.0
-        out[:, :, 0] = own
-        out[:, :, 1] = np.minimum(self.occupancy, 1)[:, None, :] - own
-        maxd = max(int(self.demand.max()), 1)
-        out[:, :, 2] = (self.remaining / maxd)[:, None, :]
-        out[:, :, 3] = self.strategic[:, None, :]
-        out[:, :, 4] = self.covered[:, None, :]
-        tl = np.clip(np.minimum(1.0 - self.time_used_s / self.t_max_s, (1.0 - self.slot / self.M)[:, None]), 0.0, 1.0)
-        out[:, :, 5] = tl[:, :, None]
-        el = np.clip(self.battery_j / self.model.scenario.uav.battery_j, 0.0, 1.0)
-        out[:, :, 6] = el[:, :, None]
-        out *= self.active[:, :, None, None]
-        return out.reshape(B, U, N_OBS_CHANNELS, self.model.rows, self.model.cols)
+        flat = out.reshape(B, U, N_OBS_CHANNELS, C)
+        observe_kernel(
+            flat, self.active, self.pos, self.occupancy, self.remaining, self.demand,
+            self.strategic, self.covered, self.time_used_s, self.t_max_s, self.slot, float(self.M),
+            self.battery_j, self.model.scenario.uav.battery_j, only_uav,
+        )  # fmt: skip
+        return flat.reshape(B, U, N_OBS_CHANNELS, self.model.rows, self.model.cols)
 
     def action_mask(self) -> NDArray[np.bool_]:
         """Moves that would be legal for each UAV now ``(B, U, 5)`` (ignores UAVs that move
         earlier in the same slot). Hover is always legal for an active UAV."""
-        pc = np.maximum(self.pos, 0)
-        tgt = self.model.move_target[pc]  # (B, U, 5)
-        tc = np.maximum(tgt, 0)
-        occ = np.take_along_axis(self.occupancy[:, None, :].repeat(self.U, 1), tc, axis=2) > 0
-        t_ok = self.time_used_s[:, :, None] + self._move_s[tc, np.arange(5)] <= self.t_max_s + 1e-9
-        ok = (tgt >= 0) & ~occ & self._cell_ok[tc] & t_ok
-        ok[:, :, 0] = True
-        return ok & self.active[:, :, None]
+        out = np.empty((self.B, self.U, 5), dtype=bool)
+        action_mask_kernel(
+            out, self.active, self.pos, self.model.move_target, self.occupancy, self._move_s,
+            self._cell_ok, self.time_used_s, self.t_max_s,
+        )  # fmt: skip
+        return out
 
     # ------------------------------------------------------------------ metrics
     def metrics(self) -> dict[str, NDArray[np.float64]]:

@@ -137,8 +137,9 @@ class StrategicCoverageEnv(gym.Env):
         return int(act[0]) + start if len(act) else -1
 
     def _observation(self) -> NDArray[np.float32]:
-        self.core.observe(self._obs)
-        return self._obs[0, max(self._uav, 0)].copy()
+        u = max(self._uav, 0)
+        self.core.observe(self._obs, only_uav=u)
+        return self._obs[0, u].copy()
 
     def _info(self) -> dict[str, Any]:
         c = self.core
@@ -146,7 +147,7 @@ class StrategicCoverageEnv(gym.Env):
             "uav": self._uav,
             "slot": int(c.slot[0]),
             "n_active": int(c.active[0].sum()),
-            "action_mask": c.action_mask()[0, max(self._uav, 0)].astype(np.int8),
+            "action_mask": c.action_mask()[0, max(self._uav, 0)],
         }
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -211,11 +212,11 @@ class SwarmParallelEnv(ParallelEnv):
         self._obs_space = spaces.Box(0.0, 1.0, (N_OBS_CHANNELS, self.model.rows, self.model.cols), dtype=np.float32)
         self._act_space = spaces.Discrete(N_ACTIONS)
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - spaces are per env and immutable
+    @functools.cache  # noqa: B019 - spaces are per env and immutable
     def observation_space(self, agent: str) -> spaces.Box:
         return self._obs_space
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Discrete:
         return self._act_space
 

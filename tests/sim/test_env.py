@@ -1,0 +1,215 @@
+"""The MDP: move rules, visits, joins/leaves, determinism, the libraries' checkers, batched == single."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import parallel_api_test
+
+import sim
+from sim.config import Scenario, parse_scenario
+from sim.core import SwarmBatch
+from sim.env import StrategicCoverageEnv, parallel_env
+from sim.grid import Action
+from sim.model import SystemModel
+
+RANDOM_SWARM = {"swarm": {"join_prob": 0.2, "leave_prob": 0.15, "min_uavs": 1}}
+
+
+def core_for(data=None, n=1, slots=None):
+    sc = parse_scenario(data or {})
+    return SwarmBatch(SystemModel.from_scenario(sc), n, n_slots=slots)
+
+
+def test_registered_and_checkers_pass():
+    assert sim.ENV_ID in gym.registry
+    env = gym.make(sim.ENV_ID)
+    check_env(env.unwrapped, skip_render_check=True)
+    parallel_api_test(parallel_env(), num_cycles=100)
+    parallel_api_test(parallel_env(scenario=RANDOM_SWARM), num_cycles=100)
+
+
+def test_offgrid_and_collision_are_blocked_and_penalised():
+    # UAVs 0 and 1 start at (4,0) and (4,1): south is off the grid; UAV 1 west hits UAV 0
+    c = core_for({"uav": {"count": 2}})
+    c.reset([0])
+    start = c.pos.copy()
+    r0 = c.move_uav(0, np.array([Action.SOUTH]))
+    r1 = c.move_uav(1, np.array([Action.WEST]))
+    assert (c.pos == start).all()
+    assert r0[0] < 0 and r1[0] < 0
+    assert c.blocked_count[0, :2].tolist() == [1, 1]
+    # a legal move into a new non-strategic cell: +1 (Algorithm 1), energy share, coverage
+    r = c.move_uav(0, np.array([Action.NORTH]))
+    w = c.model.scenario.reward
+    e = c.energy_j[0, 0]
+    assert r[0] == pytest.approx(w.valid - w.energy * e / c.model.energy_ref_j + w.coverage)
+
+
+def test_hover_and_start_cell_are_not_visits():
+    c = core_for({"uav": {"count": 1}})
+    c.reset([0])
+    c.step(np.zeros((1, c.U), dtype=np.int64))
+    assert c.visits.sum() == 0 and c.energy_j.sum() == 0.0  # paper: hover_s = 0
+    c.move_uav(0, np.array([Action.NORTH]))
+    c.move_uav(0, np.array([Action.SOUTH]))  # back to the start cell: that is a visit
+    start = c.model.start_cells[0]
+    assert c.visits[0, start] == 1 and c.visits.sum() == 2
+
+
+def test_strategic_visit_serves_demand_with_reward_omega():
+    c = core_for({"uav": {"count": 1, "start_cells": [[2, 1]]}})
+    c.reset([0])
+    total = c.remaining_total[0]
+    r = c.move_uav(0, np.array([Action.WEST]))  # into (2, 0), demand 2
+    assert c.remaining_total[0] == total - 1
+    w = c.model.scenario.reward
+    e = c.energy_j[0, 0]
+    assert r[0] == pytest.approx(w.valid - w.energy * e / c.model.energy_ref_j + w.strategic / (1 + total - 1))
+    assert c.energy_strategic_j[0, 0] == pytest.approx(e) and c.energy_non_strategic_j[0, 0] == 0
+
+
+def test_time_budget_blocks_moves():
+    c = core_for({"uav": {"count": 1}, "mission": {"t_max_s": 12.0}})
+    c.reset([0])
+    assert c.move_uav(0, np.array([Action.NORTH]))[0] > 0  # 8.8 s + D_data fits
+    before = c.pos.copy()
+    assert c.move_uav(0, np.array([Action.NORTH]))[0] < 0  # a second one would exceed 12 s
+    assert (c.pos == before).all()
+    _, res = c.step(np.zeros((1, c.U), dtype=np.int64))
+    assert res.terminated[0]  # no UAV can move any more
+
+
+def test_rate_constraint_blocks_cells():
+    # a 1 GHz-wide minimum rate no device can reach
+    c = core_for({"channel": {"min_rate_bps": 1e9}, "uav": {"count": 1}})
+    assert not c.model.cell_rate_ok.any()
+    c.reset([0])
+    assert c.move_uav(0, np.array([Action.NORTH]))[0] < 0 and c.visits.sum() == 0
+
+
+def test_schedule_4_5_3():
+    c = core_for({"swarm": {"schedule": [{"slot": 2, "join": 1}, {"slot": 4, "leave": 2}]}})
+    c.reset([0])
+    counts = [int(c.active[0].sum())]
+    for _ in range(5):
+        _, res = c.step(np.zeros((1, c.U), dtype=np.int64))
+        counts.append(int(c.active[0].sum()))
+    assert counts == [4, 4, 5, 5, 3, 3]
+
+
+def test_low_battery_leaves_to_recharge():
+    c = core_for({"uav": {"count": 2, "battery_j": 4_000.0, "low_battery_fraction": 0.5}})
+    c.reset([0])
+    _, res = c.step(np.array([[Action.NORTH, Action.NORTH] + [0] * (c.U - 2)]))
+    assert res.left[0, :2].all() and not c.active[0].any()
+    assert (c.pos[0, :2] == -1).all() and c.occupancy.sum() == 0
+
+
+def _check_invariants(c, prev_energy):
+    for b in range(c.B):
+        p = c.pos[b][c.active[b]]
+        assert len(set(p.tolist())) == len(p), "two UAVs in one cell"
+        assert ((p >= 0) & (p < c.n_cells)).all()
+        assert (c.pos[b][~c.active[b]] == -1).all()
+        occ = np.bincount(p, minlength=c.n_cells)
+        assert (occ == c.occupancy[b]).all(), "occupancy out of sync: a UAV lost or duplicated"
+    assert (c.energy_j >= prev_energy - 1e-9).all(), "energy decreased"
+
+
+def test_join_leave_invariants_random():
+    c = core_for(RANDOM_SWARM, n=16)
+    c.reset(list(range(16)))
+    rng = np.random.default_rng(1)
+    seen_join = seen_leave = False
+    for _ in range(c.M):
+        prev = c.energy_j.copy()
+        _, res = c.step(rng.integers(0, 5, (c.B, c.U)))
+        seen_join |= res.joined.any()
+        seen_leave |= res.left.any()
+        _check_invariants(c, prev)
+        assert (c.active.sum(axis=1)[~c.done] >= 1).all()
+    assert seen_join and seen_leave
+
+
+def _run_parallel(seed, actions):
+    env = parallel_env(scenario=RANDOM_SWARM, n_uav=5)
+    env.reset(seed=seed)
+    trace = []
+    for t in range(len(actions)):
+        if not env.agents:
+            break
+        obs, rew, term, trunc, _ = env.step({a: int(actions[t, int(a[4:])]) for a in env.agents})
+        trace.append((sorted(rew.items()), {k: v.tobytes() for k, v in obs.items()}))
+    return trace, env.metrics()
+
+
+def test_determinism_same_seed_same_everything():
+    acts = np.random.default_rng(3).integers(0, 5, (30, 8))
+    a, b = _run_parallel(7, acts), _run_parallel(7, acts)
+    assert a == b
+    c = _run_parallel(8, acts)
+    assert c != a  # the seed drives the random joins/leaves
+
+
+def test_batched_equals_single():
+    B = 6
+    seeds = [11 + b for b in range(B)]
+    sc = parse_scenario(RANDOM_SWARM).with_uavs(5)
+    batch = SwarmBatch(SystemModel.from_scenario(sc), B)
+    batch.reset(seeds)
+    singles = [parallel_env(scenario=sc) for _ in range(B)]
+    for env, s in zip(singles, seeds, strict=True):
+        env.reset(seed=s)
+    rng = np.random.default_rng(0)
+    for _ in range(sc.mission.slots):
+        acts = rng.integers(0, 5, (B, batch.U))
+        rb, _ = batch.step(acts)
+        ob = batch.observe()
+        for b, env in enumerate(singles):
+            if not env.agents:
+                continue
+            agents = list(env.agents)
+            obs, rew, _, _, _ = env.step({a: int(acts[b, int(a[4:])]) for a in agents})
+            for a in agents:
+                assert rew[a] == pytest.approx(rb[b, int(a[4:])], abs=1e-12)
+            for a, o in obs.items():
+                np.testing.assert_array_equal(o, ob[b, int(a[4:])])
+    for b, env in enumerate(singles):
+        mb = {k: float(v[b]) for k, v in batch.metrics().items()}
+        assert mb == pytest.approx(env.metrics())
+
+
+def test_gym_env_is_the_same_mdp_as_parallel():
+    acts = np.random.default_rng(5).integers(0, 5, (24, 8))
+    penv = parallel_env(n_uav=4)
+    penv.reset(seed=0)
+    p_total = 0.0
+    for t in range(24):
+        if not penv.agents:
+            break
+        _, rew, _, _, _ = penv.step({a: int(acts[t, int(a[4:])]) for a in penv.agents})
+        p_total += sum(rew.values())
+    genv = StrategicCoverageEnv(n_uav=4)
+    genv.reset(seed=0)
+    g_total, done = 0.0, False
+    t = 0
+    while not done:
+        u = genv.acting_uav
+        _, r, te, tr, info = genv.step(int(acts[t, u]))
+        g_total += r
+        done = te or tr
+        if u == 3 or done:
+            t += 1
+    assert g_total == pytest.approx(p_total)
+    assert genv.metrics() == pytest.approx(penv.metrics())
+
+
+def test_observation_shape_fixed_whatever_the_swarm():
+    shapes = set()
+    for n in (1, 3, 7):
+        env = StrategicCoverageEnv(scenario=Scenario().with_uavs(n))
+        obs, _ = env.reset(seed=0)
+        shapes.add(obs.shape)
+        assert env.observation_space.contains(obs)
+    assert shapes == {(7, 5, 5)}
