@@ -41,7 +41,7 @@ def completion_time_s(d_data_s: ArrayLike, d_com_s: ArrayLike) -> Float:
 
 
 def within_time_budget(d_tot_s: ArrayLike, t_max_s: float) -> NDArray[np.bool_]:
-    """Constraint (12 in the text's numbering of 'max_time'): D_tot <= T_max."""
+    """Eq. (11), second part (the LaTeX source's "max_time", 12): D_tot <= T_max."""
     return np.asarray(d_tot_s, dtype=float) <= t_max_s
 
 
