@@ -1,0 +1,104 @@
+"""Settings of the control-center service, read from the environment and ``.env``.
+
+Every variable has the prefix ``SWARMPLAN_`` (``SWARMPLAN_DATABASE_URL``, ``SWARMPLAN_API_KEYS``,
+...); ``.env.example`` at the repository root lists them all with their defaults. Values are
+typed and validated when the service starts: a bad one stops it with a message that names the
+variable and the fix.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+__all__ = ["Firmware", "Settings", "get_settings"]
+
+
+class Firmware(StrEnum):
+    """Mission conventions of the autopilots on the link."""
+
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+
+class Settings(BaseSettings):
+    """The service's configuration (one field per ``SWARMPLAN_*`` variable)."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="SWARMPLAN_", env_file=".env", env_file_encoding="utf-8", extra="ignore"
+    )
+
+    host: str = Field("127.0.0.1", description="address the HTTP server binds")
+    port: int = Field(8000, ge=0, le=65535, description="HTTP port (0: any free port)")
+    mavlink_url: str = Field(
+        "udpin://0.0.0.0:14550",
+        description="where the ground station listens for vehicles (udpin://, udpout://, tcpout://, serial://)",
+    )
+    database_url: str = Field(
+        "sqlite:///swarmplan.db",
+        description="SQLAlchemy URL: sqlite:///PATH (default ./swarmplan.db) or postgresql+psycopg://USER:PW@HOST/DB",
+    )
+    api_keys: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="comma-separated keys accepted as 'Authorization: Bearer KEY' on mutating routes; "
+        "empty: one random key is made at start and logged",
+    )
+    planner: str = Field("meta", description="default planner of new missions (swarmplan plan --algo names)")
+    fallback_planner: str = Field(
+        "greedy", description="planner used when the default one cannot be loaded (missing checkpoint)"
+    )
+    policy_checkpoint: Path | None = Field(None, description="checkpoint of the learned planner (default: the shipped one)")
+    emulate: int = Field(0, ge=0, le=255, description="start the built-in emulator with this many vehicles (0: none)")
+    emulator_speedup: float = Field(1.0, gt=0, le=1000, description="simulated seconds per wall second of the emulator")
+    emulator_telemetry_hz: float = Field(10.0, gt=0, le=100, description="position telemetry rate of emulated vehicles")
+    home_lat: float = Field(25.3753, ge=-90, le=90, description="latitude of the area origin (south-west corner) and of the emulator's home")
+    home_lon: float = Field(51.4890, ge=-180, le=180, description="longitude of the area origin and of the emulator's home")
+    firmware: Firmware = Field(Firmware.PX4, description="mission conventions: px4 (items from seq 0) or ardupilot (seq 0 is home)")
+    signing_key_file: Path | None = Field(
+        None, description="file holding the MAVLink 2 signing key (32 bytes raw or 64 hex chars); unset: unsigned"
+    )
+    heartbeat_timeout_s: float = Field(3.0, gt=0, le=60, description="a vehicle is lost after this long without a heartbeat")
+    reconcile_timeout_s: float = Field(5.0, gt=0, le=120, description="how long a restart waits for vehicles to reappear")
+    mission_timeout_s: float = Field(600.0, gt=0, le=86_400, description="wall-time bound of one mission before it fails")
+    telemetry_ws_hz: float = Field(5.0, gt=0, le=50, description="rate of telemetry frames on the /ws WebSocket")
+
+    @field_validator("api_keys", mode="before")
+    @classmethod
+    def _split_keys(cls, v: object) -> object:
+        if isinstance(v, str):
+            return [k.strip() for k in v.split(",") if k.strip()]
+        return v
+
+    @field_validator("api_keys")
+    @classmethod
+    def _check_keys(cls, v: list[str]) -> list[str]:
+        for k in v:
+            if len(k) < 8:
+                raise ValueError("SWARMPLAN_API_KEYS: every key needs at least 8 characters")
+        return v
+
+    def signing_key(self) -> bytes | None:
+        """The 32-byte signing key from :attr:`signing_key_file` (never logged)."""
+        if self.signing_key_file is None:
+            return None
+        path = Path(self.signing_key_file)
+        if not path.exists():
+            raise ValueError(f"SWARMPLAN_SIGNING_KEY_FILE: {path} does not exist; give a file with a 32-byte key")
+        raw = path.read_bytes().strip()
+        try:
+            key = bytes.fromhex(raw.decode("ascii")) if len(raw) == 64 else raw
+        except (UnicodeDecodeError, ValueError):
+            key = raw
+        if len(key) != 32:
+            raise ValueError(
+                f"SWARMPLAN_SIGNING_KEY_FILE: {path} holds {len(key)} bytes; a MAVLink 2 key has 32 (or 64 hex chars)"
+            )
+        return key
+
+
+def get_settings() -> Settings:
+    return Settings()

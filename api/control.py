@@ -1,0 +1,885 @@
+"""The closed loop: plan, upload, fly, watch telemetry, replan on joins and leaves.
+
+:class:`ControlCenter` owns the running missions. Each active mission is a :class:`MissionRun`
+that turns telemetry into the model's state the way :class:`sim.core.SwarmBatch` would:
+
+* a **visit** is counted when a UAV's track passes within ``VISIT_RADIUS_SHARE`` of a cell's
+  smaller side of the cell's centre (the segment between two telemetry samples is checked, so
+  fast simulated flights do not skip cells) and that cell differs from the UAV's last one;
+* a visit to a strategic cell with unmet demand serves one unit;
+* the energy of a visit is eq. (12) for the move (:meth:`SystemModel.move_energy_j`), booked to
+  the strategic or non-strategic account of the entered cell (eq. 13);
+* the frame's slot is the base slot of the current plan plus the furthest plan index reached.
+
+A vehicle joining (new heartbeat), leaving (heartbeat lost, low battery, an RTL or landing we
+did not ask for) or finishing is an event; joins and leaves replan from the observed state and
+upload the new missions to every vehicle in the air at once. Every decision is written to the
+mission's event log with its reason, and progress is written to the database on every visit,
+so a restarted service resumes from where it stopped (:meth:`ControlCenter.resume`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from sqlalchemy.engine import Engine
+from sqlmodel import Session
+
+from api import crud
+from api.config import Settings
+from api.fleet import Fleet, FleetEvent, FleetEventKind, VehicleView
+from api.models import Mission, MissionState, utcnow
+from api.problems import Problem
+from api.schemas import MissionCreate
+from mavlink_bridge.geodesy import GeoOrigin, wgs84_to_local
+from sim.config import Scenario, parse_scenario
+from sim.model import SystemModel
+
+__all__ = ["ControlCenter", "MissionRun", "Hub", "scenario_from_request", "VISIT_RADIUS_SHARE"]
+
+log = logging.getLogger(__name__)
+
+#: a cell counts as visited when the track passes this share of its smaller side from its centre
+VISIT_RADIUS_SHARE = 0.3
+_TICK_S = 0.1
+_UPLOAD_TIMEOUT_S = 8.0
+_COMMAND_TIMEOUT_S = 8.0
+
+
+# ---------------------------------------------------------------------------------- helpers
+def scenario_from_request(body: MissionCreate, *, n_uav: int, settings: Settings) -> tuple[Scenario, float, float]:
+    """The sim scenario of a request, with its origin (lat, lon) of the south-west corner."""
+    if body.area is None:
+        lat, lon, w, h = settings.home_lat, settings.home_lon, 440.0, 440.0
+    else:
+        lat, lon, w, h = body.area.resolved()
+    rows, cols = body.grid.rows, body.grid.cols
+    max_count = min(rows * cols, max(8, n_uav + 4))
+    sc = parse_scenario(
+        {
+            "area": {"width_m": w, "height_m": h},
+            "grid": {"rows": rows, "cols": cols},
+            "strategic": [{"cell": list(s.cell), "demand": s.demand} for s in body.strategic],
+            "uav": {"count": min(n_uav, max_count), "max_count": max_count},
+            "mission": {"t_max_s": body.t_max_s, "slots": body.slots},
+        }
+    )
+    return sc, lat, lon
+
+
+class Hub:
+    """Fan-out of telemetry and events to WebSocket clients; a slow client loses its oldest
+    messages (counted in :attr:`dropped`), never slows the loop."""
+
+    def __init__(self, maxsize: int = 256) -> None:
+        self._subs: set[asyncio.Queue[dict[str, Any]]] = set()
+        self._maxsize = maxsize
+        self.dropped = 0
+
+    def subscribe(self) -> asyncio.Queue[dict[str, Any]]:
+        q: asyncio.Queue[dict[str, Any]] = asyncio.Queue(self._maxsize)
+        self._subs.add(q)
+        return q
+
+    def unsubscribe(self, q: asyncio.Queue[dict[str, Any]]) -> None:
+        self._subs.discard(q)
+
+    def publish(self, msg: dict[str, Any]) -> None:
+        for q in list(self._subs):
+            if q.full():
+                with contextlib.suppress(asyncio.QueueEmpty):
+                    q.get_nowait()
+                    self.dropped += 1
+            q.put_nowait(msg)
+
+
+@dataclass
+class UavTrack:
+    sysid: int
+    slot: int
+    state: str = "waiting"  # waiting | flying | finished | left
+    cell: int = -1  # flat index of the last cell (visited, or planned from)
+    track: list[int] = field(default_factory=list)
+    plan_cells: list[int] = field(default_factory=list)
+    plan_index: int = 0
+    time_used_s: float = 0.0
+    energy_j: float = 0.0
+    energy_strategic_j: float = 0.0
+    energy_non_strategic_j: float = 0.0
+    last_xy: tuple[float, float] | None = None
+    airborne_seen: bool = False
+
+
+class MissionRun:
+    """The live state of one mission (see the module docstring)."""
+
+    def __init__(self, *, mission_id: str, scenario: Scenario, origin: GeoOrigin, planner_name: str,
+                 adopt_joiners: bool = True) -> None:
+        self.mission_id = mission_id
+        self.scenario = scenario
+        self.model = SystemModel.from_scenario(scenario)
+        self.origin = origin
+        self.planner_name = planner_name
+        self.adopt_joiners = adopt_joiners
+        n = self.model.n_cells
+        self.visits = np.zeros(n, dtype=np.int64)
+        self.covered = np.zeros(n, dtype=bool)
+        self.remaining = self.model.demand.copy()
+        self.uavs: dict[int, UavTrack] = {}
+        self.plan_version = 0
+        self.base_slot = 0
+        self.lock = asyncio.Lock()
+        self.started_wall = time.monotonic()
+        r, c = np.divmod(np.arange(n), self.model.cols)
+        ch, cw = scenario.cell_size_m
+        self.centres = np.stack([(c + 0.5) * cw, (self.model.rows - r - 0.5) * ch], axis=1)
+        self.radius_m = VISIT_RADIUS_SHARE * min(ch, cw)
+        self.cell_size = (ch, cw)
+
+    # -- geometry
+    def rc(self, flat: int) -> tuple[int, int]:
+        return int(flat // self.model.cols), int(flat % self.model.cols)
+
+    def flat(self, r: int, c: int) -> int:
+        return r * self.model.cols + c
+
+    def local(self, lat: float, lon: float) -> tuple[float, float]:
+        x, y = wgs84_to_local(lat, lon, origin=self.origin)
+        return float(x), float(y)
+
+    def cell_at(self, x: float, y: float) -> int:
+        ch, cw = self.cell_size
+        col = int(np.clip(np.floor(x / cw), 0, self.model.cols - 1))
+        row = int(np.clip(self.model.rows - 1 - np.floor(y / ch), 0, self.model.rows - 1))
+        return self.flat(row, col)
+
+    # -- roster
+    def free_slot(self) -> int:
+        used = {t.slot for t in self.uavs.values() if t.state in ("waiting", "flying")}
+        for s in range(self.scenario.uav.max_count):
+            if s not in used:
+                return s
+        raise Problem(409, f"the swarm is full: the scenario allows {self.scenario.uav.max_count} UAVs", slug="swarm-full")
+
+    def active(self) -> list[UavTrack]:
+        return [t for t in self.uavs.values() if t.state in ("waiting", "flying")]
+
+    @property
+    def slot(self) -> int:
+        idx = [t.plan_index for t in self.uavs.values() if t.plan_cells]
+        return int(min(self.scenario.mission.slots - 1, self.base_slot + (max(idx) if idx else 0)))
+
+    # -- telemetry -> state
+    def observe(self, t: UavTrack, v: VehicleView) -> list[int]:
+        """Feed one telemetry sample; returns the flat cells visited since the last one."""
+        if v.lat_deg is None or v.lon_deg is None:
+            return []
+        x, y = self.local(v.lat_deg, v.lon_deg)
+        alt = v.relative_alt_m or 0.0
+        high = alt >= 0.5 * self.scenario.uav.altitude_m
+        prev = t.last_xy
+        t.last_xy = (x, y)
+        if t.state != "flying" or not high:
+            return []
+        t.airborne_seen = True
+        if prev is None:
+            prev = (x, y)
+        p0 = np.asarray(prev)
+        d = np.asarray((x, y)) - p0
+        rel = self.centres - p0
+        seg2 = float(d @ d)
+        s = np.clip(rel @ d / seg2, 0.0, 1.0) if seg2 > 1e-12 else np.zeros(len(rel))
+        closest = p0 + s[:, None] * d
+        dist = np.linalg.norm(self.centres - closest, axis=1)
+        hits = np.flatnonzero(dist <= self.radius_m)
+        out = []
+        for c in hits[np.argsort(s[hits], kind="stable")]:
+            c = int(c)
+            if c != t.cell:
+                self.visit(t, c)
+                out.append(c)
+        return out
+
+    def visit(self, t: UavTrack, c: int) -> None:
+        m = self.model
+        if t.cell >= 0:
+            (r0, c0), (r1, c1) = self.rc(t.cell), self.rc(c)
+            dr, dc = r1 - r0, c1 - c0
+            steps = max(1, abs(dr) + abs(dc))
+            if abs(dr) >= abs(dc):
+                a = 2 if dr > 0 else 1
+            else:
+                a = 3 if dc > 0 else 4
+        else:
+            steps, a = 1, 1
+        e = float(m.move_energy_j(np.array(a), np.array(c))) + (steps - 1) * self.scenario.uav.p_oper_w * float(
+            m.action_travel_s[a]
+        )
+        t.energy_j += e
+        if m.strategic[c]:
+            t.energy_strategic_j += e
+        else:
+            t.energy_non_strategic_j += e
+        t.time_used_s += steps * float(m.action_travel_s[a]) + float(m.cell_data_s[c])
+        self.visits[c] += 1
+        self.covered[c] = True
+        if self.remaining[c] > 0:
+            self.remaining[c] -= 1
+        t.track.append(c)
+        t.cell = c
+        for j in range(t.plan_index + 1, len(t.plan_cells)):
+            if t.plan_cells[j] == c:
+                t.plan_index = j
+                break
+
+    # -- metrics
+    def metrics(self) -> dict[str, float]:
+        m = self.model
+        strat = m.strategic
+        if strat.any():
+            sat = float(np.mean(np.minimum(1.0, self.visits[strat] / m.demand[strat])))
+        else:
+            sat = 1.0
+        ts = list(self.uavs.values())
+        return {
+            "demand_satisfaction": sat,
+            "coverage": float(self.covered.mean()),
+            "energy_j": float(sum(t.energy_j for t in ts)),
+            "energy_strategic_j": float(sum(t.energy_strategic_j for t in ts)),
+            "energy_non_strategic_j": float(sum(t.energy_non_strategic_j for t in ts)),
+            "unmet_demand": float(self.remaining.sum()),
+        }
+
+    # -- planning
+    def swarm_state(self, views: dict[int, VehicleView]) -> tuple[Any, dict[int, int]]:
+        """The planner's :class:`~planner.base.SwarmState` for the active UAVs, and the
+        sysid -> slot roster it is keyed by."""
+        from planner.base import SwarmState
+
+        taken: set[int] = set()
+        cells: dict[int, tuple[int, int]] = {}
+        roster: dict[int, int] = {}
+        for t in sorted(self.active(), key=lambda t: t.slot):
+            v = views.get(t.sysid)
+            c = t.cell
+            if v is not None and v.lat_deg is not None and v.lon_deg is not None and (t.cell < 0 or t.state == "flying"):
+                x, y = self.local(v.lat_deg, v.lon_deg)
+                c = self.cell_at(x, y)
+            if c < 0:
+                c = int(self.model.start_cells[t.slot % len(self.model.start_cells)])
+            c = self._free_near(c, taken)
+            taken.add(c)
+            t.cell = c
+            cells[t.slot] = self.rc(c)
+            roster[t.sysid] = t.slot
+        remaining = {self.rc(int(k)): int(self.remaining[k]) for k in np.flatnonzero(self.model.strategic)}
+        visited = frozenset(self.rc(int(k)) for k in np.flatnonzero(self.covered))
+        time_used = {t.slot: t.time_used_s for t in self.active()}
+        battery = {}
+        for t in self.active():
+            v = views.get(t.sysid)
+            if v is not None and v.battery_fraction is not None:
+                battery[t.slot] = float(max(0.0, min(1.0, v.battery_fraction)))
+        state = SwarmState(cells=cells, slot=self.slot if self.plan_version else 0, remaining_demand=remaining,
+                           visited=visited, time_used_s=time_used, battery_fraction=battery)
+        return state, roster
+
+    def _free_near(self, c: int, taken: set[int]) -> int:
+        if c not in taken:
+            return c
+        seen, frontier = {c}, [c]
+        while frontier:
+            nxt = []
+            for f in frontier:
+                for t in self.model.move_target[f, 1:]:
+                    t = int(t)
+                    if t >= 0 and t not in seen:
+                        if t not in taken:
+                            return t
+                        seen.add(t)
+                        nxt.append(t)
+            frontier = nxt
+        raise Problem(409, "no free cell for every UAV", slug="swarm-full")
+
+    def apply_plan(self, plan_json: dict[str, Any], roster: dict[int, int], base_slot: int) -> None:
+        by_slot = {u["id"]: u["cells"] for u in plan_json["uavs"]}
+        for sysid, slot in roster.items():
+            t = self.uavs[sysid]
+            t.plan_cells = [self.flat(r, c) for r, c in by_slot.get(slot, [])]
+            t.plan_index = 0
+        self.base_slot = base_slot
+        self.plan_version += 1
+
+    # -- persistence
+    def to_progress(self) -> dict[str, Any]:
+        out = {
+            "plan_version": self.plan_version,
+            "base_slot": self.base_slot,
+            "slot": self.slot,
+            "adopt_joiners": self.adopt_joiners,
+            "visits": self.visits.tolist(),
+            "covered": self.covered.astype(int).tolist(),
+            "remaining": self.remaining.tolist(),
+            "uavs": {
+                str(t.sysid): {
+                    "slot": t.slot, "state": t.state, "cell": list(self.rc(t.cell)) if t.cell >= 0 else None,
+                    "track": [list(self.rc(c)) for c in t.track], "plan_cells": [list(self.rc(c)) for c in t.plan_cells],
+                    "plan_index": t.plan_index, "time_used_s": t.time_used_s, "energy_j": t.energy_j,
+                    "energy_strategic_j": t.energy_strategic_j, "energy_non_strategic_j": t.energy_non_strategic_j,
+                    "airborne_seen": t.airborne_seen,
+                }
+                for t in self.uavs.values()
+            },
+        }
+        out.update(self.metrics())
+        return out
+
+    def load_progress(self, p: dict[str, Any]) -> None:
+        self.plan_version = int(p.get("plan_version", 0))
+        self.base_slot = int(p.get("base_slot", 0))
+        self.adopt_joiners = bool(p.get("adopt_joiners", True))
+        if p.get("visits"):
+            self.visits = np.asarray(p["visits"], dtype=np.int64)
+            self.covered = np.asarray(p["covered"], dtype=bool)
+            self.remaining = np.asarray(p["remaining"], dtype=np.int64)
+        for s, u in (p.get("uavs") or {}).items():
+            t = UavTrack(sysid=int(s), slot=int(u["slot"]), state=u["state"])
+            t.cell = self.flat(*u["cell"]) if u.get("cell") else -1
+            t.track = [self.flat(r, c) for r, c in u.get("track", [])]
+            t.plan_cells = [self.flat(r, c) for r, c in u.get("plan_cells", [])]
+            t.plan_index = int(u.get("plan_index", 0))
+            t.time_used_s = float(u.get("time_used_s", 0.0))
+            t.energy_j = float(u.get("energy_j", 0.0))
+            t.energy_strategic_j = float(u.get("energy_strategic_j", 0.0))
+            t.energy_non_strategic_j = float(u.get("energy_non_strategic_j", 0.0))
+            t.airborne_seen = bool(u.get("airborne_seen", False))
+            self.uavs[t.sysid] = t
+
+
+# ---------------------------------------------------------------------------------- the center
+class ControlCenter:
+    """Runs missions on a :class:`~api.fleet.Fleet` (see the module docstring).
+
+    :param settings: the service settings.
+    :param engine: the database engine.
+    :param fleet: the vehicles.
+    """
+
+    def __init__(self, *, settings: Settings, engine: Engine, fleet: Fleet) -> None:
+        self.settings = settings
+        self.engine = engine
+        self.fleet = fleet
+        self.hub = Hub()
+        self.runs: dict[str, MissionRun] = {}
+        self.default_planner = settings.planner
+        self.planner_note = ""
+        self._planners: dict[tuple[str, str], Any] = {}
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self._loops: list[asyncio.Task[Any]] = []
+        self._started = False
+        self.counters = {"replans": 0, "uploads": 0, "events": 0}
+        self.last_replan_latency_s: float | None = None
+        self.emulator: Any = None  # set by the lifespan when the built-in emulator runs
+
+    # -- lifecycle
+    def load_planner(self) -> str:
+        """Load the default planner for the paper's scenario (checkpoints are read here); fall
+        back to ``settings.fallback_planner`` with a logged reason when it cannot be loaded."""
+        from planner.base import planner_names
+
+        names = planner_names()
+        for name in (self.settings.planner, self.settings.fallback_planner):
+            if name not in names:
+                self.planner_note = f"planner {name!r} is not available (known: {', '.join(names)})"
+                log.warning(self.planner_note)
+                continue
+            try:
+                self._planner(name, Scenario())
+            except Exception as err:  # a missing or broken checkpoint must not stop the service
+                self.planner_note = f"planner {name!r} failed to load: {err}"
+                log.warning(self.planner_note)
+                continue
+            self.default_planner = name
+            return name
+        raise Problem(500, self.planner_note)
+
+    def _planner(self, name: str, scenario: Scenario) -> Any:
+        from planner.base import get_planner
+
+        key = (name, scenario.model_dump_json())
+        p = self._planners.get(key)
+        if p is None:
+            kwargs: dict[str, Any] = {}
+            if self.settings.policy_checkpoint is not None and name == self.settings.planner:
+                kwargs["checkpoint"] = self.settings.policy_checkpoint
+            try:
+                p = get_planner(name, scenario, **kwargs)
+            except TypeError:
+                p = get_planner(name, scenario)
+            if len(self._planners) > 32:
+                self._planners.clear()
+            self._planners[key] = p
+        return p
+
+    async def start(self) -> None:
+        await self.fleet.start()
+        self._loops = [
+            asyncio.create_task(self._event_loop(), name="control-events"),
+            asyncio.create_task(self._tick_loop(), name="control-tick"),
+            asyncio.create_task(self._telemetry_loop(), name="control-ws"),
+        ]
+        self._started = True
+        self._spawn(self.resume(), name="control-resume")
+
+    async def close(self) -> None:
+        tasks = list(self._loops) + list(self._tasks)
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        self._tasks.clear()
+        self._loops.clear()
+        for run in list(self.runs.values()):
+            self._save(run)
+        await self.fleet.close()
+
+    def _spawn(self, coro: Any, *, name: str) -> asyncio.Task[Any]:
+        task = asyncio.create_task(coro, name=name)
+        self._tasks.add(task)
+
+        def _done(t: asyncio.Task[Any]) -> None:
+            self._tasks.discard(t)
+            if not t.cancelled() and t.exception() is not None:
+                log.error("task %s failed: %r", name, t.exception(), exc_info=t.exception())
+
+        task.add_done_callback(_done)
+        return task
+
+    # -- events and persistence
+    def event(self, kind: str, reason: str = "", *, mission_id: str | None = None, sysid: int | None = None,
+              **data: Any) -> None:
+        with Session(self.engine) as s:
+            ev = crud.add_event(session=s, kind=kind, reason=reason, mission_id=mission_id, sysid=sysid, data=data)
+        self.counters["events"] += 1
+        log.info("event %s mission=%s sysid=%s: %s", kind, mission_id, sysid, reason)
+        self.hub.publish({"type": "event", "event": crud.event_public(ev).model_dump(mode="json")})
+
+    def _save(self, run: MissionRun, **fields: Any) -> Mission | None:
+        with Session(self.engine) as s:
+            return crud.update_mission(session=s, mission_id=run.mission_id, progress=run.to_progress(), **fields)
+
+    def _bump(self, run: MissionRun, *, replans: int = 0, uploads: int = 0) -> None:
+        with Session(self.engine) as s:
+            m = crud.get_mission(session=s, mission_id=run.mission_id)
+            if m is not None:
+                crud.update_mission(session=s, mission_id=run.mission_id, replans=m.replans + replans,
+                                    uploads=m.uploads + uploads, progress=run.to_progress())
+        self.counters["replans"] += replans
+        self.counters["uploads"] += uploads
+
+    def active_run(self) -> MissionRun | None:
+        return next(iter(self.runs.values()), None)
+
+    # -- creating and starting missions
+    async def create_mission(self, body: MissionCreate, *, idempotency_key: str | None) -> tuple[Mission, bool]:
+        """Plan and store a mission (and start it when ``body.start``); returns (mission,
+        created). A repeated ``Idempotency-Key`` with the same body returns the stored mission."""
+        raw = body.model_dump(mode="json")
+        h = crud.request_hash(raw)
+        if idempotency_key:
+            with Session(self.engine) as s:
+                rec = crud.find_idempotent(session=s, key=idempotency_key)
+                if rec is not None:
+                    if rec.request_hash != h:
+                        raise Problem(422, "this Idempotency-Key was used with a different body; use a new key",
+                                      slug="idempotency-key-reused")
+                    m = crud.get_mission(session=s, mission_id=rec.mission_id)
+                    if m is not None:
+                        return m, False
+        views = self.fleet.vehicles()
+        on_link = sorted(s for s, v in views.items() if v.healthy)
+        if body.vehicles is not None:
+            sysids = list(body.vehicles)
+            missing = [s for s in sysids if s not in on_link]
+            if body.start and missing:
+                raise Problem(409, f"vehicles {missing} are not on the link (on the link: {on_link or 'none'})",
+                              slug="vehicles-unavailable")
+        elif body.start:
+            sysids = on_link[: body.n_vehicles] if body.n_vehicles else on_link
+            if not sysids:
+                raise Problem(409, "no vehicle is on the link; start the emulator (swarmplan serve --emulate N) "
+                              "or connect autopilots", slug="vehicles-unavailable")
+            if body.n_vehicles and len(sysids) < body.n_vehicles:
+                raise Problem(409, f"n_vehicles is {body.n_vehicles} but only {len(sysids)} are on the link",
+                              slug="vehicles-unavailable")
+        else:
+            sysids = on_link[: body.n_vehicles] if body.n_vehicles else on_link
+            if not sysids:
+                sysids = list(range(1, (body.n_vehicles or 4) + 1))
+        if body.start and self.runs:
+            busy = next(iter(self.runs))
+            raise Problem(409, f"mission {busy} is still flying; abort it or wait for it to end", slug="busy")
+        planner_name = body.planner or self.default_planner
+        scenario, lat, lon = scenario_from_request(body, n_uav=len(sysids), settings=self.settings)
+        origin = GeoOrigin(lat, lon)
+        mission = Mission(name=body.name, planner=planner_name, request={**raw, "_hash": h},
+                          scenario=scenario.model_dump(mode="json"), origin_lat=lat, origin_lon=lon)
+        run = MissionRun(mission_id=mission.id, scenario=scenario, origin=origin, planner_name=planner_name,
+                         adopt_joiners=body.vehicles is None)
+        for k, sysid in enumerate(sysids):
+            run.uavs[sysid] = UavTrack(sysid=sysid, slot=k)
+        state, roster = run.swarm_state(views)
+        planner = self._planner(planner_name, scenario)
+        plan = await asyncio.to_thread(planner.plan, state)
+        plan_json = plan.to_json()
+        run.apply_plan(plan_json, roster, 0)
+        mission.progress = run.to_progress()
+        with Session(self.engine) as s:
+            mission = crud.save_new_mission(session=s, mission=mission, plan=plan_json, roster=roster,
+                                            idempotency_key=idempotency_key,
+                                            reason=f"initial plan by {planner_name} for {len(roster)} UAVs")
+        self.hub.publish({"type": "mission", "id": mission.id, "state": mission.state})
+        if body.start:
+            await self.start_mission(mission.id, run=run)
+            with Session(self.engine) as s:
+                mission = crud.get_mission(session=s, mission_id=mission.id) or mission
+        return mission, True
+
+    async def start_mission(self, mission_id: str, *, run: MissionRun | None = None) -> None:
+        """Upload and fly a planned mission (in the background; the state says how it goes)."""
+        if self.runs and mission_id not in self.runs:
+            raise Problem(409, f"mission {next(iter(self.runs))} is still flying", slug="busy")
+        with Session(self.engine) as s:
+            m = crud.get_mission(session=s, mission_id=mission_id)
+            if m is None:
+                raise Problem(404, f"no mission {mission_id}", slug="not-found")
+            if m.state != MissionState.PLANNED:
+                raise Problem(409, f"mission {mission_id} is {m.state}; only a planned mission can start", slug="bad-state")
+            if run is None:
+                run = self._run_from_row(m)
+            crud.update_mission(session=s, mission_id=mission_id, state=MissionState.UPLOADING.value,
+                                reason="uploading the missions", started_at=utcnow())
+        self.runs[mission_id] = run
+        run.started_wall = time.monotonic()
+        self.event("uploading", f"uploading {len(run.active())} missions", mission_id=mission_id)
+        self._spawn(self._launch(run), name=f"launch-{mission_id}")
+
+    def _run_from_row(self, m: Mission) -> MissionRun:
+        run = MissionRun(mission_id=m.id, scenario=parse_scenario(m.scenario), origin=GeoOrigin(m.origin_lat, m.origin_lon),
+                         planner_name=m.planner)
+        run.load_progress(m.progress)
+        return run
+
+    async def _launch(self, run: MissionRun) -> None:
+        t0 = time.monotonic()
+        async with run.lock:
+            with Session(self.engine) as s:
+                rec = crud.latest_plan(session=s, mission_id=run.mission_id)
+            assert rec is not None
+            ok = await self._upload_and_fly(run, rec.plan, [t.sysid for t in run.active()], reason="initial plan")
+        if not ok:
+            self._finish(run, MissionState.FAILED, "no vehicle accepted its mission")
+            return
+        self._save(run, state=MissionState.FLYING.value, reason="flying")
+        self.event("flying", f"{len(run.active())} vehicles flying", mission_id=run.mission_id,
+                   latency_s=round(time.monotonic() - t0, 3))
+
+    async def _upload_and_fly(self, run: MissionRun, plan_json: dict[str, Any], sysids: list[int], *, reason: str) -> bool:
+        """Upload to every listed vehicle at once, then start each; vehicles that fail are
+        dropped from the roster (an event each). Returns whether at least one flies."""
+        views = self.fleet.vehicles()
+
+        async def one(sysid: int) -> None:
+            t = run.uavs[sysid]
+            v = views.get(sysid)
+            airborne = bool(v is not None and v.in_air and t.state == "flying")
+            n = await asyncio.wait_for(
+                self.fleet.upload(sysid, plan_json=plan_json, uav_id=t.slot, origin=(run.origin.lat_deg, run.origin.lon_deg),
+                                  scenario=run.scenario, airborne=airborne),
+                _UPLOAD_TIMEOUT_S,
+            )
+            await asyncio.wait_for(self.fleet.fly(sysid, airborne=airborne), _COMMAND_TIMEOUT_S)
+            t.state = "flying"
+            return n
+
+        results = await asyncio.gather(*(one(s) for s in sysids), return_exceptions=True)
+        uploaded = 0
+        for sysid, res in zip(sysids, results, strict=True):
+            if isinstance(res, BaseException):
+                if isinstance(res, asyncio.CancelledError):
+                    raise res
+                run.uavs[sysid].state = "left"
+                self.event("upload_failed", f"vehicle {sysid}: {res or type(res).__name__}; dropped from the swarm",
+                           mission_id=run.mission_id, sysid=sysid)
+            else:
+                uploaded += 1
+        self._bump(run, uploads=uploaded)
+        return uploaded > 0
+
+    # -- replanning
+    async def replan(self, run: MissionRun, reason: str, *, t_event: float | None = None) -> None:
+        t0 = t_event or time.monotonic()
+        async with run.lock:
+            if run.mission_id not in self.runs:
+                return
+            active = run.active()
+            if not active:
+                return
+            views = self.fleet.vehicles()
+            state, roster = run.swarm_state(views)
+            planner = self._planner(run.planner_name, run.scenario)
+            plan = await asyncio.to_thread(planner.plan, state)
+            plan_json = plan.to_json()
+            base = state.slot
+            run.apply_plan(plan_json, roster, base)
+            with Session(self.engine) as s:
+                crud.add_plan(session=s, mission_id=run.mission_id, version=run.plan_version, reason=reason,
+                              plan=plan_json, roster=roster, base_slot=base)
+            self._bump(run, replans=1)
+            self.event("replanned", reason, mission_id=run.mission_id, version=run.plan_version, n_uav=len(roster),
+                       slot=base, decision_ms=round(plan.decision_ms, 3), predicted=plan_json.get("predicted", {}))
+            ok = await self._upload_and_fly(run, plan_json, list(roster), reason=reason)
+            latency = time.monotonic() - t0
+            self.last_replan_latency_s = latency
+            self.event("uploaded" if ok else "upload_failed", f"new missions for plan v{run.plan_version}",
+                       mission_id=run.mission_id, vehicles=sorted(roster), latency_s=round(latency, 3))
+        self._check_done(run)
+
+    # -- abort
+    async def abort(self, mission_id: str, *, reason: str = "aborted by the operator") -> Mission:
+        with Session(self.engine) as s:
+            m = crud.get_mission(session=s, mission_id=mission_id)
+        if m is None:
+            raise Problem(404, f"no mission {mission_id}", slug="not-found")
+        if m.state in (MissionState.COMPLETED, MissionState.ABORTED, MissionState.FAILED):
+            raise Problem(409, f"mission {mission_id} is already {m.state}", slug="bad-state")
+        run = self.runs.get(mission_id)
+        if run is None:
+            run = self._run_from_row(m)
+        sysids = [t.sysid for t in run.uavs.values() if t.state in ("flying", "waiting")]
+        results = await asyncio.gather(
+            *(asyncio.wait_for(self.fleet.return_to_launch(s), _COMMAND_TIMEOUT_S) for s in sysids),
+            return_exceptions=True,
+        )
+        rtl = [s for s, r in zip(sysids, results, strict=True) if not isinstance(r, BaseException)]
+        for t in run.uavs.values():
+            if t.state in ("flying", "waiting"):
+                t.state = "finished"
+        self._finish(run, MissionState.ABORTED, reason, rtl=rtl)
+        with Session(self.engine) as s:
+            return crud.get_mission(session=s, mission_id=mission_id) or m
+
+    def _finish(self, run: MissionRun, state: MissionState, reason: str, **data: Any) -> None:
+        self.runs.pop(run.mission_id, None)
+        self._save(run, state=state.value, reason=reason, finished_at=utcnow())
+        met = run.metrics()
+        self.event(state.value, reason, mission_id=run.mission_id, **data,
+                   **{k: round(v, 4) for k, v in met.items()})
+        self.hub.publish({"type": "mission", "id": run.mission_id, "state": state.value})
+
+    def _check_done(self, run: MissionRun) -> None:
+        if run.mission_id not in self.runs or run.lock.locked():
+            return
+        states = [t.state for t in run.uavs.values()]
+        if any(s in ("flying", "waiting") for s in states):
+            return
+        if "finished" in states:
+            self._finish(run, MissionState.COMPLETED, "every vehicle finished its mission")
+        else:
+            self._finish(run, MissionState.FAILED, "every vehicle left the swarm before finishing")
+
+    # -- the loops
+    async def _event_loop(self) -> None:
+        while True:
+            ev = await self.fleet.next_event()
+            try:
+                await self._on_fleet_event(ev)
+            except Problem as err:
+                log.warning("fleet event %s: %s", ev, err.detail)
+            except Exception:
+                log.exception("fleet event %s failed", ev)
+
+    async def _on_fleet_event(self, ev: FleetEvent) -> None:
+        t_event = time.monotonic()
+        run = self.active_run()
+        mid = run.mission_id if run else None
+        if run is None:
+            self.event(ev.kind.value, ev.reason, sysid=ev.sysid, **ev.data)
+            return
+        t = run.uavs.get(ev.sysid)
+        if ev.kind in (FleetEventKind.JOINED, FleetEventKind.REJOINED):
+            if t is not None and t.state in ("flying", "waiting"):
+                self.event(ev.kind.value, f"vehicle {ev.sysid} is back on the link; it keeps its mission",
+                           mission_id=mid, sysid=ev.sysid)
+                return
+            if not run.adopt_joiners and t is None:
+                self.event(ev.kind.value, f"vehicle {ev.sysid} joined the link; not part of this mission",
+                           mission_id=mid, sysid=ev.sysid)
+                return
+            slot = run.free_slot()
+            if t is None:
+                run.uavs[ev.sysid] = UavTrack(sysid=ev.sysid, slot=slot)
+            else:
+                t.state, t.slot, t.cell, t.last_xy = "waiting", slot, -1, None
+            self.event(ev.kind.value, f"vehicle {ev.sysid} joined the swarm (slot {slot}): replan to share the work",
+                       mission_id=mid, sysid=ev.sysid, slot=slot)
+            await self.replan(run, f"vehicle {ev.sysid} joined", t_event=t_event)
+        elif ev.kind is FleetEventKind.LEFT:
+            if t is None or t.state not in ("flying", "waiting"):
+                self.event("left", ev.reason, mission_id=mid, sysid=ev.sysid)
+                return
+            t.state = "left"
+            self._save(run)
+            self.event("left", f"vehicle {ev.sysid} left the swarm: {ev.reason or 'lost'}; replan its targets",
+                       mission_id=mid, sysid=ev.sysid)
+            if run.active():
+                await self.replan(run, f"vehicle {ev.sysid} left ({ev.reason or 'lost'})", t_event=t_event)
+            self._check_done(run)
+        elif ev.kind is FleetEventKind.FINISHED:
+            if t is None or t.state != "flying":
+                return
+            t.state = "finished"
+            self._save(run)
+            self.event("finished", f"vehicle {ev.sysid} finished its mission", mission_id=mid, sysid=ev.sysid,
+                       visits=len(t.track))
+            self._check_done(run)
+
+    async def _tick_loop(self) -> None:
+        while True:
+            await asyncio.sleep(_TICK_S)
+            try:
+                self._tick()
+            except Exception:
+                log.exception("control tick failed")
+
+    def _tick(self) -> None:
+        if not self.runs:
+            return
+        views = self.fleet.vehicles()
+        for run in list(self.runs.values()):
+            changed = False
+            for t in run.uavs.values():
+                v = views.get(t.sysid)
+                if v is None:
+                    continue
+                if run.observe(t, v):
+                    changed = True
+                if (t.state == "flying" and t.airborne_seen and not run.lock.locked() and not v.in_air
+                        and not v.armed and t.plan_index >= len(t.plan_cells) - 1):
+                    t.state = "finished"
+                    changed = True
+                    self.event("finished", f"vehicle {t.sysid} landed at the end of its mission",
+                               mission_id=run.mission_id, sysid=t.sysid, visits=len(t.track))
+            if changed:
+                self._save(run)
+                self.hub.publish({"type": "progress", "mission_id": run.mission_id, **run.metrics(),
+                                  "visits": run.visits.tolist(), "remaining": run.remaining.tolist()})
+                self._check_done(run)
+            if run.mission_id in self.runs and time.monotonic() - run.started_wall > self.settings.mission_timeout_s:
+                self._finish(run, MissionState.FAILED, f"mission ran past {self.settings.mission_timeout_s} s")
+
+    async def _telemetry_loop(self) -> None:
+        period = 1.0 / self.settings.telemetry_ws_hz
+        while True:
+            await asyncio.sleep(period)
+            if not self.hub._subs:
+                continue
+            try:
+                self.hub.publish({"type": "telemetry", "vehicles": [self.vehicle_public(v) for v in self.fleet.vehicles().values()]})
+            except Exception:
+                log.exception("telemetry frame failed")
+
+    def vehicle_public(self, v: VehicleView) -> dict[str, Any]:
+        run = self.active_run()
+        cell = None
+        mission_id = None
+        if run is not None:
+            if v.sysid in run.uavs and run.uavs[v.sysid].state in ("flying", "waiting"):
+                mission_id = run.mission_id
+            if v.lat_deg is not None and v.lon_deg is not None:
+                x, y = run.local(v.lat_deg, v.lon_deg)
+                if 0 <= x <= run.scenario.area.width_m and 0 <= y <= run.scenario.area.height_m:
+                    cell = list(run.rc(run.cell_at(x, y)))
+        return {
+            "sysid": v.sysid, "lat": v.lat_deg, "lon": v.lon_deg, "relative_alt_m": v.relative_alt_m, "cell": cell,
+            "battery_fraction": v.battery_fraction, "mode": v.mode, "armed": v.armed, "link_healthy": v.healthy,
+            "last_heartbeat_s": v.last_heartbeat_s, "mission_id": mission_id,
+        }
+
+    # -- restart
+    async def resume(self) -> None:
+        """Reconcile missions that were uploading or flying when the service stopped: wait for
+        their vehicles (bounded), download each vehicle's mission, compare it with the stored
+        plan, and carry on; vehicles that do not come back are treated as left."""
+        with Session(self.engine) as s:
+            rows = crud.active_missions(session=s)
+        for m in rows:
+            run = self._run_from_row(m)
+            if self.runs:
+                self._finish(run, MissionState.FAILED, "another mission resumed first")
+                continue
+            self.runs[m.id] = run
+            run.started_wall = time.monotonic()
+            self.event("resumed", f"service restarted while the mission was {m.state}; reconciling with the vehicles",
+                       mission_id=m.id)
+            try:
+                await self._reconcile(run, m.state)
+            except Exception as err:
+                log.exception("reconcile of %s failed", m.id)
+                self._finish(run, MissionState.FAILED, f"reconcile failed: {err}")
+
+    async def _reconcile(self, run: MissionRun, was: str) -> None:
+        want = [t.sysid for t in run.active()]
+        deadline = time.monotonic() + self.settings.reconcile_timeout_s
+        while time.monotonic() < deadline:
+            views = self.fleet.vehicles()
+            if all(s in views and views[s].healthy for s in want):
+                break
+            await asyncio.sleep(0.1)
+        views = self.fleet.vehicles()
+        need_replan = was != MissionState.FLYING.value
+        for sysid in want:
+            t = run.uavs[sysid]
+            if sysid not in views or not views[sysid].healthy:
+                t.state = "left"
+                self.event("left", f"vehicle {sysid} did not come back within {self.settings.reconcile_timeout_s} s",
+                           mission_id=run.mission_id, sysid=sysid)
+                continue
+            try:
+                items = await asyncio.wait_for(self.fleet.download(sysid), _UPLOAD_TIMEOUT_S)
+            except Exception as err:
+                self.event("reconciled", f"vehicle {sysid}: download failed ({err}); will re-upload",
+                           mission_id=run.mission_id, sysid=sysid)
+                need_replan = True
+                continue
+            cells = []
+            for lat, lon, _alt in items:
+                x, y = run.local(lat, lon)
+                if 0 <= x <= run.scenario.area.width_m and 0 <= y <= run.scenario.area.height_m:
+                    cells.append(run.cell_at(x, y))
+            planned = [c for k, c in enumerate(t.plan_cells) if k == 0 or c != t.plan_cells[k - 1]]
+            match = bool(cells) and set(cells) <= set(planned) | {t.cell}
+            v = views[sysid]
+            self.event("reconciled", f"vehicle {sysid}: {len(items)} items on board, "
+                       f"{'matches' if match else 'differs from'} plan v{run.plan_version}; "
+                       f"{'in the air' if v.in_air else 'on the ground'}",
+                       mission_id=run.mission_id, sysid=sysid, items=len(items), matches=match, in_air=v.in_air)
+            if v.in_air:
+                t.state = "flying"
+                t.airborne_seen = True
+            elif t.airborne_seen and not v.armed:
+                t.state = "finished"
+            if not match or not v.in_air and t.state == "flying":
+                need_replan = True
+        if not run.active():
+            self._check_done(run)
+            return
+        self._save(run, state=MissionState.FLYING.value, reason="flying (resumed after a restart)")
+        if need_replan:
+            await self.replan(run, "resumed after a restart: vehicles' missions differ from the plan")
+        self._check_done(run)

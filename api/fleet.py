@@ -1,0 +1,115 @@
+"""What the control center needs from the vehicles, as one small interface.
+
+:class:`Fleet` is all the closed loop sees of MAVLink: a snapshot of every vehicle, a stream of
+join/leave/finish events, and the mission calls. :class:`api.link.BridgeFleet` implements it
+over :mod:`mavlink_bridge`; tests of the REST layer use :class:`NullFleet` (no vehicles).
+Keeping the seam here means the bridge's API is touched in one file only.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Protocol
+
+from sim.config import Scenario
+
+__all__ = ["FleetEventKind", "FleetEvent", "VehicleView", "Fleet", "NullFleet"]
+
+
+class FleetEventKind(StrEnum):
+    JOINED = "joined"
+    LEFT = "left"
+    REJOINED = "rejoined"
+    FINISHED = "mission_finished"
+
+
+@dataclass(frozen=True)
+class FleetEvent:
+    kind: FleetEventKind
+    sysid: int
+    reason: str = ""
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class VehicleView:
+    """One vehicle as the ground station last saw it."""
+
+    sysid: int
+    lat_deg: float | None
+    lon_deg: float | None
+    relative_alt_m: float | None
+    battery_fraction: float | None
+    mode: str
+    armed: bool
+    in_air: bool
+    last_heartbeat_s: float | None  #: seconds since the last heartbeat
+    healthy: bool
+    mission_current: int | None = None
+    mission_finished: bool = False
+
+
+class Fleet(Protocol):
+    """The vehicles on the link (see the module docstring)."""
+
+    description: str
+
+    async def start(self) -> None: ...
+
+    async def close(self) -> None: ...
+
+    def vehicles(self) -> dict[int, VehicleView]: ...
+
+    async def next_event(self) -> FleetEvent: ...
+
+    async def upload(
+        self, sysid: int, *, plan_json: dict[str, Any], uav_id: int, origin: tuple[float, float], scenario: Scenario,
+        airborne: bool,
+    ) -> int:
+        """Build and upload the UAV's mission; returns the number of items."""
+        ...
+
+    async def fly(self, sysid: int, *, airborne: bool) -> None:
+        """Start the uploaded mission (arm and take off first when on the ground)."""
+        ...
+
+    async def return_to_launch(self, sysid: int) -> None: ...
+
+    async def download(self, sysid: int) -> list[tuple[float, float, float]]:
+        """The vehicle's mission as (lat_deg, lon_deg, alt_m) of its positioned items."""
+        ...
+
+
+class NullFleet:
+    """A link with no vehicles: every call about a vehicle fails (REST-only tests, planning)."""
+
+    description = "none"
+
+    def __init__(self) -> None:
+        self._events: asyncio.Queue[FleetEvent] = asyncio.Queue()
+
+    async def start(self) -> None:
+        return None
+
+    async def close(self) -> None:
+        return None
+
+    def vehicles(self) -> dict[int, VehicleView]:
+        return {}
+
+    async def next_event(self) -> FleetEvent:
+        return await self._events.get()
+
+    async def upload(self, sysid: int, **kwargs: Any) -> int:
+        raise LookupError(f"vehicle {sysid} is not on the link")
+
+    async def fly(self, sysid: int, *, airborne: bool) -> None:
+        raise LookupError(f"vehicle {sysid} is not on the link")
+
+    async def return_to_launch(self, sysid: int) -> None:
+        raise LookupError(f"vehicle {sysid} is not on the link")
+
+    async def download(self, sysid: int) -> list[tuple[float, float, float]]:
+        raise LookupError(f"vehicle {sysid} is not on the link")

@@ -1,0 +1,41 @@
+"""``GET /health``: is the service up, which planner and link it uses."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from sqlalchemy import text
+
+from api.deps import ControlDep, SessionDep
+from api.schemas import HealthPublic
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/health", response_model=HealthPublic)
+def health(session: SessionDep, control: ControlDep) -> HealthPublic:
+    from importlib.metadata import PackageNotFoundError, version
+
+    from planner.base import planner_names
+
+    try:
+        session.exec(text("SELECT 1"))  # type: ignore[call-overload]
+        db_ok = True
+    except Exception:  # the answer is the health report, not a 500
+        db_ok = False
+    try:
+        ver = version("swarmplan")
+    except PackageNotFoundError:
+        ver = "0+unknown"
+    run = control.active_run()
+    emu = control.emulator
+    return HealthPublic(
+        status="ok" if db_ok else "degraded",
+        version=ver,
+        database=db_ok,
+        planner=control.default_planner,
+        planners=planner_names(),
+        link=control.fleet.description,
+        vehicles=sum(1 for v in control.fleet.vehicles().values() if v.healthy),
+        emulator=len(getattr(emu, "ports", []) or []) if emu is not None else 0,
+        active_mission=run.mission_id if run else None,
+    )

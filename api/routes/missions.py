@@ -1,0 +1,122 @@
+"""``/missions``: create (plan and fly), list, read, start, abort, and export the plan."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Header, Query, Response, status
+from fastapi.responses import JSONResponse, PlainTextResponse
+
+from api import crud
+from api.deps import ApiKeyDep, ControlDep, SessionDep, SettingsDep
+from api.problems import PROBLEM_RESPONSES, Problem
+from api.schemas import MissionCreate, MissionPublic, MissionsPublic
+
+router = APIRouter(prefix="/missions", tags=["missions"], responses=PROBLEM_RESPONSES)
+
+
+class PlanFormat(StrEnum):
+    JSON = "json"  #: the planner's plan (every UAV's cells) with its version and roster
+    PLAN = "plan"  #: QGroundControl .plan of one UAV
+    WAYPOINTS = "waypoints"  #: Mission Planner .waypoints of one UAV
+
+
+@router.post("", response_model=MissionPublic, status_code=status.HTTP_201_CREATED)
+async def create_mission(
+    body: MissionCreate,
+    control: ControlDep,
+    response: Response,
+    _key: ApiKeyDep,
+    idempotency_key: Annotated[str | None, Header(max_length=200, description="makes retries safe")] = None,
+) -> MissionPublic:
+    """Plan a mission and, unless ``start`` is false, upload it and fly it."""
+    mission, created = await control.create_mission(body, idempotency_key=idempotency_key)
+    response.headers["Location"] = f"/missions/{mission.id}"
+    if not created:
+        response.status_code = status.HTTP_200_OK
+        response.headers["Idempotent-Replayed"] = "true"
+    return crud.mission_public(mission)
+
+
+@router.get("", response_model=MissionsPublic)
+def list_missions(
+    session: SessionDep,
+    state: Annotated[str | None, Query(description="only missions in this state")] = None,
+    offset: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+) -> MissionsPublic:
+    rows = crud.list_missions(session=session, offset=offset, limit=limit, state=state)
+    return MissionsPublic(data=[crud.mission_public(m) for m in rows], count=crud.count_missions(session=session, state=state))
+
+
+def _get(session: Any, mission_id: str) -> Any:
+    m = crud.get_mission(session=session, mission_id=mission_id)
+    if m is None:
+        raise Problem(404, f"no mission {mission_id}", slug="not-found")
+    return m
+
+
+@router.get("/{mission_id}", response_model=MissionPublic)
+def read_mission(session: SessionDep, mission_id: str) -> MissionPublic:
+    """State, per-UAV progress, visits, demand satisfaction, coverage, energy and the event log."""
+    m = _get(session, mission_id)
+    return crud.mission_public(m, events=crud.list_events(session=session, mission_id=mission_id))
+
+
+@router.post("/{mission_id}/start", response_model=MissionPublic)
+async def start_mission(session: SessionDep, control: ControlDep, mission_id: str, _key: ApiKeyDep) -> MissionPublic:
+    """Upload and fly a mission created with ``start: false``."""
+    await control.start_mission(mission_id)
+    session.expire_all()
+    return crud.mission_public(_get(session, mission_id))
+
+
+@router.post("/{mission_id}/abort", response_model=MissionPublic)
+async def abort_mission(control: ControlDep, mission_id: str, _key: ApiKeyDep) -> MissionPublic:
+    """Every vehicle of the mission returns to launch."""
+    m = await control.abort(mission_id)
+    return crud.mission_public(m)
+
+
+@router.get(
+    "/{mission_id}/plan",
+    responses={200: {"content": {"application/json": {}, "text/plain": {}}, "description": "the plan"}},
+)
+def mission_plan(
+    session: SessionDep,
+    settings: SettingsDep,
+    mission_id: str,
+    format: Annotated[PlanFormat, Query(description="json, plan (QGroundControl) or waypoints (Mission Planner)")] = PlanFormat.JSON,
+    uav: Annotated[int | None, Query(ge=1, le=255, description="sysid for plan/waypoints (default: the first)")] = None,
+    version: Annotated[int | None, Query(ge=1, description="plan version (default: the latest)")] = None,
+) -> Response:
+    """The current plan: the planner's JSON, or one UAV's mission as a file QGroundControl or
+    Mission Planner opens."""
+    from api.link import export_mission
+    from sim.config import parse_scenario
+
+    m = _get(session, mission_id)
+    rec = crud.latest_plan(session=session, mission_id=mission_id)
+    if version is not None:
+        from sqlmodel import select
+
+        from api.models import PlanRecord
+
+        rec = session.exec(select(PlanRecord).where(PlanRecord.mission_id == mission_id, PlanRecord.version == version)).first()
+    if rec is None:
+        raise Problem(404, f"mission {mission_id} has no plan version {version}", slug="not-found")
+    roster = {int(k): v for k, v in rec.roster.items()}
+    if format is PlanFormat.JSON:
+        return JSONResponse({"mission_id": mission_id, "version": rec.version, "reason": rec.reason,
+                             "base_slot": rec.base_slot, "roster": {str(k): v for k, v in roster.items()},
+                             "plan": rec.plan})
+    sysid = uav if uav is not None else min(roster)
+    if sysid not in roster:
+        raise Problem(422, f"uav: vehicle {sysid} is not in plan v{rec.version} (vehicles: {sorted(roster)})",
+                      slug="validation-error", errors=[{"field": "uav", "message": "not in the plan"}])
+    text = export_mission(plan_json=rec.plan, uav_id=roster[sysid], origin=(m.origin_lat, m.origin_lon),
+                          scenario=parse_scenario(m.scenario), firmware=settings.firmware.value, fmt=format.value)
+    fname = f"mission-{mission_id}-uav-{sysid}.{format.value}"
+    media = "application/json" if format is PlanFormat.PLAN else "text/plain"
+    return PlainTextResponse(text, media_type=media, headers={"Content-Disposition": f'attachment; filename="{fname}"'})

@@ -1,0 +1,269 @@
+"""Request and response bodies, one family per resource (``MissionCreate``, ``MissionPublic``,
+``MissionsPublic``, ``VehiclePublic`` ...). Validation lives here so that a bad body is a 422
+that names its field, before anything is stored."""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+
+__all__ = [
+    "LatLon",
+    "GeoJSONPolygon",
+    "AreaIn",
+    "GridIn",
+    "StrategicIn",
+    "MissionCreate",
+    "EventPublic",
+    "UavProgress",
+    "MissionPublic",
+    "MissionsPublic",
+    "VehiclePublic",
+    "VehiclesPublic",
+    "HealthPublic",
+    "METERS_PER_DEG_LAT",
+]
+
+#: mean length of one degree of latitude (m); the bounding box of a polygon is converted with it
+METERS_PER_DEG_LAT = 111_320.0
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class LatLon(_In):
+    lat: float = Field(ge=-90, le=90, description="latitude (degrees, WGS84)")
+    lon: float = Field(ge=-180, le=180, description="longitude (degrees, WGS84)")
+
+
+class GeoJSONPolygon(_In):
+    """A GeoJSON ``Polygon``: positions are ``[lon, lat]``; the outer ring is closed."""
+
+    type: Literal["Polygon"]
+    coordinates: list[list[tuple[float, float]]] = Field(min_length=1)
+
+    @field_validator("coordinates")
+    @classmethod
+    def _ring(cls, v: list[list[tuple[float, float]]]) -> list[list[tuple[float, float]]]:
+        ring = v[0]
+        if len(ring) < 4:
+            raise ValueError("the outer ring needs at least 4 positions (a closed triangle)")
+        if ring[0] != ring[-1]:
+            raise ValueError("the outer ring must be closed: its first and last positions must be equal")
+        for k, (lon, lat) in enumerate(ring):
+            if not (-180 <= lon <= 180 and -90 <= lat <= 90):
+                raise ValueError(f"position {k} [{lon}, {lat}] is not [lon, lat] with lon in -180..180 and lat in -90..90")
+        area = 0.0
+        for (x0, y0), (x1, y1) in zip(ring, ring[1:], strict=False):
+            area += x0 * y1 - x1 * y0
+        if abs(area) < 1e-14:
+            raise ValueError("the polygon encloses no area; give at least three distinct positions")
+        return v
+
+    def bbox(self) -> tuple[float, float, float, float]:
+        """(min_lon, min_lat, max_lon, max_lat) of the outer ring."""
+        lons = [p[0] for p in self.coordinates[0]]
+        lats = [p[1] for p in self.coordinates[0]]
+        return min(lons), min(lats), max(lons), max(lats)
+
+
+class AreaIn(_In):
+    """The area to cover: an origin (its south-west corner) and a size, or a GeoJSON polygon,
+    whose bounding box becomes the gridded area."""
+
+    origin: LatLon | None = Field(None, description="south-west corner of the area")
+    width_m: float | None = Field(None, gt=0, le=100_000, description="east-west size (m)")
+    height_m: float | None = Field(None, gt=0, le=100_000, description="north-south size (m)")
+    polygon: GeoJSONPolygon | None = Field(None, description="GeoJSON Polygon ([lon, lat] positions)")
+
+    @model_validator(mode="after")
+    def _one_form(self) -> AreaIn:
+        if self.polygon is not None:
+            if self.origin is not None:
+                raise ValueError("give either origin with width_m/height_m or polygon, not both")
+            return self
+        if self.origin is None:
+            raise ValueError("the area is empty: give origin with width_m and height_m, or a polygon")
+        return self
+
+    def resolved(self) -> tuple[float, float, float, float]:
+        """(origin_lat, origin_lon, width_m, height_m)."""
+        if self.polygon is not None:
+            lon0, lat0, lon1, lat1 = self.polygon.bbox()
+            mid = math.radians((lat0 + lat1) / 2)
+            width = (lon1 - lon0) * METERS_PER_DEG_LAT * math.cos(mid)
+            height = (lat1 - lat0) * METERS_PER_DEG_LAT
+            return lat0, lon0, width, height
+        assert self.origin is not None
+        return self.origin.lat, self.origin.lon, self.width_m or 440.0, self.height_m or 440.0
+
+
+class GridIn(_In):
+    rows: int = Field(5, ge=1, le=64, description="cells north-south (row 0 is the north edge)")
+    cols: int = Field(5, ge=1, le=64, description="cells east-west (col 0 is the west edge)")
+
+
+class StrategicIn(_In):
+    cell: tuple[int, int] = Field(description="[row, col] of the strategic cell")
+    demand: int = Field(ge=1, le=1000, description="visits needed in the time frame")
+
+
+def _paper_strategic() -> list[StrategicIn]:
+    return [
+        StrategicIn(cell=(1, 3), demand=3),
+        StrategicIn(cell=(2, 0), demand=2),
+        StrategicIn(cell=(4, 3), demand=2),
+    ]
+
+
+class MissionCreate(_In):
+    """A data-collection mission; the defaults are the paper's (5 x 5 cells over 440 m x 440 m,
+    three strategic cells, T_max = 200 s)."""
+
+    name: str = Field("", max_length=120)
+    area: AreaIn | None = Field(None, description="default: 440 m x 440 m at the service's home position")
+    grid: GridIn = GridIn()
+    strategic: list[StrategicIn] = Field(default_factory=_paper_strategic, max_length=256)
+    vehicles: list[int] | None = Field(
+        None, min_length=1, max_length=64, description="MAVLink sysids to fly (default: every vehicle on the link)"
+    )
+    n_vehicles: int | None = Field(None, ge=1, le=64, description="fly the first N vehicles on the link")
+    planner: str | None = Field(None, description="planner name (default: the service's; see GET /health)")
+    t_max_s: float = Field(200.0, gt=0, le=1e6, description="completion-time budget T_max per UAV (s)")
+    slots: int = Field(24, ge=1, le=10_000, description="time slots M of the frame")
+    start: bool = Field(True, description="upload and fly at once (false: only plan)")
+
+    @field_validator("vehicles")
+    @classmethod
+    def _sysids(cls, v: list[int] | None) -> list[int] | None:
+        if v is None:
+            return v
+        for s in v:
+            if not 1 <= s <= 255:
+                raise ValueError(f"sysid {s} is outside 1..255")
+        if len(set(v)) != len(v):
+            raise ValueError("a sysid is listed twice")
+        return v
+
+    @field_validator("strategic")
+    @classmethod
+    def _inside(cls, v: list[StrategicIn], info: ValidationInfo) -> list[StrategicIn]:
+        grid = info.data.get("grid")
+        if grid is None:
+            return v
+        seen: set[tuple[int, int]] = set()
+        for k, s in enumerate(v):
+            r, c = s.cell
+            if not (0 <= r < grid.rows and 0 <= c < grid.cols):
+                raise ValueError(
+                    f"strategic[{k}].cell [{r}, {c}] is outside the {grid.rows}x{grid.cols} grid; "
+                    f"rows 0..{grid.rows - 1}, cols 0..{grid.cols - 1}"
+                )
+            if (r, c) in seen:
+                raise ValueError(f"strategic[{k}].cell [{r}, {c}] is listed twice")
+            seen.add((r, c))
+        return v
+
+    @field_validator("planner")
+    @classmethod
+    def _known(cls, v: str | None) -> str | None:
+        if v is None:
+            return v
+        from planner.base import planner_names
+
+        names = planner_names()
+        if v not in names:
+            raise ValueError(f"unknown planner {v!r}; choose one of {', '.join(names)}")
+        return v
+
+
+class EventPublic(BaseModel):
+    id: int
+    mission_id: str | None
+    at: datetime
+    kind: str
+    sysid: int | None
+    reason: str
+    data: dict[str, Any]
+
+
+class UavProgress(BaseModel):
+    sysid: int
+    slot: int = Field(description="the planner's agent slot")
+    state: str = Field(description="flying, finished, left, waiting")
+    cell: tuple[int, int] | None
+    plan_index: int = Field(description="last planned cell reached (index into the current plan)")
+    plan_len: int
+    visits: int
+    energy_j: float
+    track: list[tuple[int, int]] = Field(description="cells visited, in order")
+
+
+class MissionPublic(BaseModel):
+    id: str
+    name: str
+    state: str
+    reason: str
+    planner: str
+    created_at: datetime
+    updated_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    origin: LatLon
+    width_m: float
+    height_m: float
+    grid: tuple[int, int]
+    strategic: list[dict[str, Any]]
+    t_max_s: float
+    plan_version: int
+    uavs: list[UavProgress]
+    visits: list[list[int]] = Field(description="visits per cell (rows x cols), the heatmap")
+    remaining_demand: list[dict[str, Any]]
+    demand_satisfaction: float
+    coverage: float
+    energy_j: float
+    energy_strategic_j: float
+    energy_non_strategic_j: float
+    replans: int
+    uploads: int
+    events: list[EventPublic] = Field(default_factory=list)
+
+
+class MissionsPublic(BaseModel):
+    data: list[MissionPublic]
+    count: int
+
+
+class VehiclePublic(BaseModel):
+    sysid: int
+    lat: float | None
+    lon: float | None
+    relative_alt_m: float | None
+    cell: tuple[int, int] | None
+    battery_fraction: float | None
+    mode: str
+    armed: bool
+    link_healthy: bool
+    last_heartbeat_s: float | None = Field(description="seconds since the last heartbeat")
+    mission_id: str | None
+
+
+class VehiclesPublic(BaseModel):
+    data: list[VehiclePublic]
+    count: int
+
+
+class HealthPublic(BaseModel):
+    status: Literal["ok", "degraded"]
+    version: str
+    database: bool
+    planner: str
+    planners: list[str]
+    link: str
+    vehicles: int
+    emulator: int
+    active_mission: str | None
