@@ -1,0 +1,492 @@
+"""Plans -> MAVLink mission items, in the conventions of PX4 and ArduPilot, and their validation.
+
+A plan (the JSON of ``swarmplan plan --json``) gives every UAV a cell sequence whose first entry
+is its start cell and each later entry one time slot. :func:`build_mission` turns one UAV's
+sequence into the items a flight controller flies:
+
+=====  ===========================  =====================================================
+seq    item                         values
+=====  ===========================  =====================================================
+(0)    home (ArduPilot only)        NAV_WAYPOINT, frame GLOBAL (0), start cell, AMSL alt
+0      NAV_TAKEOFF (22)             start cell centre, p7 = ``uav.altitude_m`` (relative)
+1..    NAV_WAYPOINT (16)            each newly entered cell's centre; p1 hold = D_data of the
+                                    cell (eq. 8, :attr:`sim.model.SystemModel.cell_data_s`)
+                                    plus ``uav.hover_s`` per hover slot that follows; p2
+                                    acceptance radius; p4 yaw NaN (PX4) / 0 (ArduPilot)
+last   NAV_RETURN_TO_LAUNCH (20)    frame MISSION (2), no params; or NAV_LAND (21) at the
+                                    last cell (``end=MissionEnd.LAND``)
+=====  ===========================  =====================================================
+
+Positions use ``MAV_FRAME_GLOBAL_RELATIVE_ALT_INT`` (6): ``x``/``y`` are int32 degrees * 1e7 as
+``MISSION_ITEM_INT`` carries them, so an uploaded mission downloads bit-equal. Float params are
+rounded to float32 here, for the same reason. Where this departs from the model: the model
+collects data on every *move* into a cell and none on a hover (eq. 12); the mission merges a
+run of hovers into the hold of the cell hovered over. ArduPilot stores the hold time as whole
+seconds, so for ArduPilot it is rounded *up* (a shorter hold would cut the data collection).
+
+:func:`validate_mission` checks everything before anything is sent: seq from 0 without gaps,
+exactly one current item, known frames that fit the command, coordinates in range, finite
+altitudes, DO_JUMP targets inside the mission, and the firmware's convention for seq 0.
+
+The QGroundControl ``.plan`` and Mission Planner ``.waypoints`` readers and writers live in
+:mod:`mavlink_bridge.formats` and are re-exported here.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from enum import IntEnum, StrEnum
+from typing import Any
+
+import numpy as np
+
+from mavlink_bridge.errors import MissionValidationError, PlanJsonError
+from mavlink_bridge.geodesy import GeoOrigin, cell_center_wgs84, deg_to_e7, wgs84_to_cell
+from sim.config import Scenario
+
+__all__ = [
+    "MavCmd",
+    "MavFrame",
+    "MissionType",
+    "Firmware",
+    "MissionEnd",
+    "MissionItem",
+    "build_mission",
+    "build_missions",
+    "plan_uav_cells",
+    "validate_mission",
+    "mission_problems",
+    "missions_equal",
+    "waypoint_cells",
+    "first_flight_seq",
+    "sysid_for_uav",
+    "uav_for_sysid",
+]
+
+
+class MavCmd(IntEnum):
+    """The ``MAV_CMD`` values the bridge builds or sends (others pass through as ints)."""
+
+    NAV_WAYPOINT = 16
+    NAV_LOITER_UNLIM = 17
+    NAV_LOITER_TURNS = 18
+    NAV_LOITER_TIME = 19
+    NAV_RETURN_TO_LAUNCH = 20
+    NAV_LAND = 21
+    NAV_TAKEOFF = 22
+    NAV_DELAY = 93
+    CONDITION_DELAY = 112
+    DO_SET_MODE = 176
+    DO_JUMP = 177
+    DO_CHANGE_SPEED = 178
+    DO_SET_HOME = 179
+    MISSION_START = 300
+    COMPONENT_ARM_DISARM = 400
+    SET_MESSAGE_INTERVAL = 511
+    REQUEST_MESSAGE = 512
+
+
+class MavFrame(IntEnum):
+    """``MAV_FRAME`` values that mission items use."""
+
+    GLOBAL = 0
+    MISSION = 2
+    GLOBAL_RELATIVE_ALT = 3
+    GLOBAL_INT = 5
+    GLOBAL_RELATIVE_ALT_INT = 6
+    GLOBAL_TERRAIN_ALT = 10
+    GLOBAL_TERRAIN_ALT_INT = 11
+
+
+GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
+#: commands whose p5..p7 are a position
+POSITION_COMMANDS = frozenset({16, 17, 18, 19, 21, 22, 82, 84, 85})
+
+
+class MissionType(IntEnum):
+    """``MAV_MISSION_TYPE``."""
+
+    MISSION = 0
+    FENCE = 1
+    RALLY = 2
+
+
+class Firmware(StrEnum):
+    """Flight stack, which decides what seq 0 means (see the module docstring)."""
+
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+    @property
+    def autopilot_id(self) -> int:
+        """``MAV_AUTOPILOT`` of the firmware (QGC ``firmwareType``)."""
+        return 12 if self is Firmware.PX4 else 3
+
+    @classmethod
+    def from_autopilot(cls, autopilot: int) -> Firmware | None:
+        return {12: cls.PX4, 3: cls.ARDUPILOT}.get(int(autopilot))
+
+    @classmethod
+    def parse(cls, value: str | Firmware) -> Firmware:
+        if isinstance(value, Firmware):
+            return value
+        try:
+            return cls(str(value).lower())
+        except ValueError:
+            raise PlanJsonError(f"firmware {value!r} is unknown; use px4 or ardupilot") from None
+
+
+class MissionEnd(StrEnum):
+    """What a mission does after its last waypoint."""
+
+    RTL = "rtl"
+    LAND = "land"
+
+
+def _f32(v: float) -> float:
+    """Round to float32 as the wire carries params (NaN stays NaN)."""
+    return float(np.float32(v))
+
+
+@dataclass(frozen=True, slots=True)
+class MissionItem:
+    """One ``MISSION_ITEM_INT``: ``x``/``y`` are degrees * 1e7 in global frames (else raw
+    params 5/6), ``z`` metres (relative to home in frame 6). Float params are float32 values."""
+
+    seq: int
+    command: int
+    frame: int
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: int = 0
+    y: int = 0
+    z: float = 0.0
+    current: int = 0
+    autocontinue: int = 1
+    mission_type: int = 0
+
+    @property
+    def lat_deg(self) -> float:
+        return self.x / 1e7
+
+    @property
+    def lon_deg(self) -> float:
+        return self.y / 1e7
+
+    @property
+    def has_position(self) -> bool:
+        return self.frame in GLOBAL_FRAMES and self.command in POSITION_COMMANDS
+
+    @property
+    def params(self) -> tuple[float, float, float, float]:
+        return (self.param1, self.param2, self.param3, self.param4)
+
+    def same_as(self, other: MissionItem, *, ignore_current: bool = True, nan_as_zero: bool = False) -> bool:
+        """Equal field by field, NaN equal to NaN (and to 0.0 with ``nan_as_zero``, as ArduPilot
+        downloads it); float fields compared at float32 precision."""
+
+        def feq(a: float, b: float) -> bool:
+            a32, b32 = _f32(a), _f32(b)
+            if nan_as_zero:
+                a32 = 0.0 if math.isnan(a32) else a32
+                b32 = 0.0 if math.isnan(b32) else b32
+            return (math.isnan(a32) and math.isnan(b32)) or a32 == b32
+
+        return (
+            self.seq == other.seq
+            and self.command == other.command
+            and self.frame == other.frame
+            and all(feq(a, b) for a, b in zip(self.params, other.params, strict=True))
+            and self.x == other.x
+            and self.y == other.y
+            and feq(self.z, other.z)
+            and (ignore_current or self.current == other.current)
+            and self.autocontinue == other.autocontinue
+            and self.mission_type == other.mission_type
+        )
+
+
+def missions_equal(a: Sequence[MissionItem], b: Sequence[MissionItem], *, ignore_current: bool = True,
+                   nan_as_zero: bool = False) -> bool:
+    """Whether two missions are the same item for item (see :meth:`MissionItem.same_as`)."""
+    return len(a) == len(b) and all(
+        x.same_as(y, ignore_current=ignore_current, nan_as_zero=nan_as_zero) for x, y in zip(a, b, strict=True)
+    )
+
+
+def sysid_for_uav(uav_id: int) -> int:
+    """Default sysid of plan UAV ``uav_id``: vehicles count from 1, plan ids from 0."""
+    return int(uav_id) + 1
+
+
+def uav_for_sysid(sysid: int) -> int:
+    return int(sysid) - 1
+
+
+def first_flight_seq(firmware: Firmware | str) -> int:
+    """Seq of the first item flown: 0 on PX4, 1 on ArduPilot (seq 0 is home)."""
+    return 1 if Firmware.parse(firmware) is Firmware.ARDUPILOT else 0
+
+
+# ---- plans -----------------------------------------------------------------------------------
+
+
+def _plan_dict(plan: Mapping[str, Any] | Any) -> Mapping[str, Any]:
+    if hasattr(plan, "to_json") and not isinstance(plan, Mapping):
+        plan = plan.to_json()
+    if not isinstance(plan, Mapping):
+        raise PlanJsonError(f"plan: expected the JSON object of `swarmplan plan --json`, got {type(plan).__name__}")
+    return plan
+
+
+def plan_uav_cells(plan: Mapping[str, Any] | Any, *, scenario: Scenario) -> dict[int, list[tuple[int, int]]]:
+    """UAV id -> cell sequence of a plan, checked against the scenario's grid."""
+    p = _plan_dict(plan)
+    rows, cols = scenario.grid.rows, scenario.grid.cols
+    grid = p.get("grid")
+    if grid is not None:
+        if not (isinstance(grid, Sequence) and len(grid) == 2):
+            raise PlanJsonError(f"plan.grid: {grid!r} is not [rows, cols]")
+        if (int(grid[0]), int(grid[1])) != (rows, cols):
+            raise PlanJsonError(
+                f"plan.grid: the plan is for a {grid[0]}x{grid[1]} grid but the scenario has {rows}x{cols};"
+                " pass the scenario the plan was made with (--scenario FILE)"
+            )
+    uavs = p.get("uavs")
+    if not isinstance(uavs, Sequence) or isinstance(uavs, str) or not uavs:
+        raise PlanJsonError("plan.uavs: missing or empty; give the output of `swarmplan plan --json`")
+    out: dict[int, list[tuple[int, int]]] = {}
+    for k, u in enumerate(uavs):
+        if not isinstance(u, Mapping) or "id" not in u or "cells" not in u:
+            raise PlanJsonError(f"plan.uavs.{k}: needs 'id' and 'cells'")
+        try:
+            uid = int(u["id"])
+            cells = [(int(c[0]), int(c[1])) for c in u["cells"]]
+        except (TypeError, ValueError, IndexError, KeyError):
+            raise PlanJsonError(f"plan.uavs.{k}.cells: each cell must be [row, col] integers") from None
+        if not cells:
+            raise PlanJsonError(f"plan.uavs.{k}.cells: empty; cells[0] must be the start cell")
+        for j, (r, c) in enumerate(cells):
+            if not (0 <= r < rows and 0 <= c < cols):
+                raise PlanJsonError(
+                    f"plan.uavs.{k}.cells.{j}: [{r}, {c}] is outside the {rows}x{cols} grid;"
+                    " pass the scenario the plan was made with (--scenario FILE)"
+                )
+        if uid in out:
+            raise PlanJsonError(f"plan.uavs.{k}.id: UAV {uid} is listed twice")
+        out[uid] = cells
+    return out
+
+
+def _cell_latlon_e7(cells: Sequence[tuple[int, int]], *, origin: GeoOrigin, scenario: Scenario) -> np.ndarray:
+    arr = np.asarray(cells, dtype=float).reshape(-1, 2)
+    lat, lon = cell_center_wgs84(arr[:, 0], arr[:, 1], origin=origin, scenario=scenario)
+    return np.stack([deg_to_e7(lat), deg_to_e7(lon)], axis=1)
+
+
+def build_mission(
+    plan: Mapping[str, Any] | Any,
+    uav_id: int,
+    *,
+    origin: GeoOrigin,
+    scenario: Scenario,
+    firmware: Firmware | str = Firmware.PX4,
+    end: MissionEnd | str = MissionEnd.RTL,
+    acceptance_radius_m: float | None = None,
+    altitude_m: float | None = None,
+    cell_data_s: Sequence[float] | np.ndarray | None = None,
+) -> list[MissionItem]:
+    """The mission of UAV ``uav_id`` of ``plan`` (see the module docstring for its items).
+
+    :param plan: the JSON dict of ``swarmplan plan --json`` (or an object with ``to_json()``).
+    :param origin: WGS84 of the area's SW corner (:class:`~mavlink_bridge.geodesy.GeoOrigin`).
+    :param scenario: the scenario the plan was made for (grid, area, altitude, hover time).
+    :param firmware: ``px4`` (items from seq 0) or ``ardupilot`` (seq 0 is home).
+    :param end: ``rtl`` or ``land`` after the last waypoint.
+    :param acceptance_radius_m: waypoint p2; default a tenth of the smaller cell side, at most 5 m.
+    :param altitude_m: flight altitude relative to home; default ``scenario.uav.altitude_m``.
+    :param cell_data_s: D_data per cell index, shape ``(n_cells,)``; default from
+        :class:`sim.model.SystemModel` (pass it when building many missions).
+    :returns: validated items, seq 0..n-1, seq 0 current.
+    """
+    fw = Firmware.parse(firmware)
+    end = MissionEnd(end)
+    tracks = plan_uav_cells(plan, scenario=scenario)
+    if int(uav_id) not in tracks:
+        raise PlanJsonError(f"uav {uav_id}: not in the plan; its UAVs are {sorted(tracks)}")
+    cells = tracks[int(uav_id)]
+    if cell_data_s is None:
+        from sim.model import SystemModel
+
+        cell_data_s = SystemModel.from_scenario(scenario).cell_data_s
+    d_data = np.asarray(cell_data_s, dtype=float)
+    if d_data.shape != (scenario.n_cells,):
+        raise PlanJsonError(f"cell_data_s: shape {d_data.shape}, expected ({scenario.n_cells},)")
+    ch, cw = scenario.cell_size_m
+    accept = min(5.0, 0.1 * min(ch, cw)) if acceptance_radius_m is None else float(acceptance_radius_m)
+    alt = scenario.uav.altitude_m if altitude_m is None else float(altitude_m)
+    hover_s = scenario.uav.hover_s
+    cols = scenario.grid.cols
+    yaw = math.nan if fw is Firmware.PX4 else 0.0
+
+    # runs of equal cells: (cell, hold_s); the start run collects no data (the model counts
+    # D_data on a move into a cell), later runs collect D_data once plus hover_s per hover
+    runs: list[list[Any]] = [[cells[0], (0.0)]]
+    for k in range(1, len(cells)):
+        if cells[k] == cells[k - 1]:
+            runs[-1][1] += hover_s
+        else:
+            r, c = cells[k]
+            runs.append([cells[k], float(d_data[r * cols + c])])
+    pos = _cell_latlon_e7([run[0] for run in runs], origin=origin, scenario=scenario)
+
+    items: list[MissionItem] = []
+
+    def add(**kw: Any) -> None:
+        items.append(MissionItem(seq=len(items), current=1 if not items else 0, **kw))
+
+    if fw is Firmware.ARDUPILOT:
+        add(command=MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL, x=int(pos[0, 0]), y=int(pos[0, 1]),
+            z=_f32(origin.alt_amsl_m))
+    add(command=MavCmd.NAV_TAKEOFF, frame=MavFrame.GLOBAL_RELATIVE_ALT_INT, param4=yaw,
+        x=int(pos[0, 0]), y=int(pos[0, 1]), z=_f32(alt))
+    for k, (_, hold) in enumerate(runs):
+        if k == 0 and hold <= 0.0:
+            continue  # nothing to do over the start cell: the takeoff is there
+        if fw is Firmware.ARDUPILOT:
+            hold = float(math.ceil(hold - 1e-9))
+        add(command=MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL_RELATIVE_ALT_INT, param1=_f32(hold),
+            param2=_f32(accept), param3=0.0, param4=yaw, x=int(pos[k, 0]), y=int(pos[k, 1]), z=_f32(alt))
+    if end is MissionEnd.RTL:
+        add(command=MavCmd.NAV_RETURN_TO_LAUNCH, frame=MavFrame.MISSION)
+    else:
+        add(command=MavCmd.NAV_LAND, frame=MavFrame.GLOBAL_RELATIVE_ALT_INT, param4=yaw,
+            x=int(pos[-1, 0]), y=int(pos[-1, 1]), z=0.0)
+    items = [replace(it, command=int(it.command), frame=int(it.frame)) for it in items]
+    validate_mission(items, firmware=fw)
+    return items
+
+
+def build_missions(
+    plan: Mapping[str, Any] | Any,
+    *,
+    origin: GeoOrigin,
+    scenario: Scenario,
+    firmware: Firmware | str = Firmware.PX4,
+    end: MissionEnd | str = MissionEnd.RTL,
+    acceptance_radius_m: float | None = None,
+) -> dict[int, list[MissionItem]]:
+    """:func:`build_mission` for every UAV of the plan: UAV id -> items."""
+    from sim.model import SystemModel
+
+    d_data = SystemModel.from_scenario(scenario).cell_data_s
+    return {
+        uid: build_mission(plan, uid, origin=origin, scenario=scenario, firmware=firmware, end=end,
+                           acceptance_radius_m=acceptance_radius_m, cell_data_s=d_data)
+        for uid in plan_uav_cells(plan, scenario=scenario)
+    }
+
+
+# ---- validation ------------------------------------------------------------------------------
+
+
+def mission_problems(items: Sequence[MissionItem], *, firmware: Firmware | str | None = None,
+                     require_current: bool = True) -> list[str]:
+    """Every problem of a mission, one line each naming the item and field (empty: valid)."""
+    out: list[str] = []
+    n = len(items)
+    if n == 0:
+        return ["mission: no items; a mission needs at least one"]
+    if n > 65535:
+        out.append(f"mission: {n} items; MISSION_COUNT allows at most 65535")
+    currents = [it.seq for it in items if it.current == 1]
+    if require_current and len(currents) != 1:
+        out.append(f"mission: {len(currents)} items marked current ({currents}); exactly one must be")
+    elif len(currents) > 1:
+        out.append(f"mission: {len(currents)} items marked current ({currents}); at most one may be")
+    mtypes = {it.mission_type for it in items}
+    if len(mtypes) > 1:
+        out.append(f"mission: mixed mission_type {sorted(mtypes)}; upload one type at a time")
+    for k, it in enumerate(items):
+        w = f"item {k}"
+        if it.seq != k:
+            out.append(f"{w}: seq {it.seq}, expected {k} (seq must count from 0 without gaps)")
+        if it.mission_type not in (0, 1, 2):
+            out.append(f"{w}: mission_type {it.mission_type} is not 0 (mission), 1 (fence) or 2 (rally)")
+        if it.current not in (0, 1):
+            out.append(f"{w}: current {it.current} must be 0 or 1")
+        if it.autocontinue not in (0, 1):
+            out.append(f"{w}: autocontinue {it.autocontinue} must be 0 or 1")
+        if not 0 <= it.command <= 65535:
+            out.append(f"{w}: command {it.command} is not a uint16 MAV_CMD")
+        if it.frame not in MavFrame.__members__.values() and it.frame not in {1, 4, 7, 8, 9}:
+            out.append(f"{w}: frame {it.frame} is not a MAV_FRAME")
+        if it.command in POSITION_COMMANDS and it.frame not in GLOBAL_FRAMES:
+            out.append(f"{w}: command {it.command} carries a position but frame {it.frame} is not global; use frame 6")
+        if it.frame in GLOBAL_FRAMES and it.command in POSITION_COMMANDS:
+            if not -900_000_000 <= it.x <= 900_000_000:
+                out.append(f"{w}: latitude {it.x / 1e7} is outside -90..90")
+            if not -1_800_000_000 <= it.y <= 1_800_000_000:
+                out.append(f"{w}: longitude {it.y / 1e7} is outside -180..180")
+        if not math.isfinite(it.z):
+            out.append(f"{w}: altitude z is {it.z}; give a finite value in metres")
+        elif it.command in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_TAKEOFF) and it.frame in (3, 6) and not 0 < it.z <= 10_000:
+            out.append(f"{w}: relative altitude {it.z} m must be in (0, 10000]")
+        if it.command == MavCmd.NAV_WAYPOINT and it.frame not in (0, 5):
+            if not (math.isnan(it.param1) or it.param1 >= 0):
+                out.append(f"{w}: hold time param1 {it.param1} s is negative")
+            if not (math.isnan(it.param2) or it.param2 >= 0):
+                out.append(f"{w}: acceptance radius param2 {it.param2} m is negative")
+        if it.command == MavCmd.DO_JUMP and not 0 <= it.param1 < n:
+            out.append(f"{w}: DO_JUMP target {it.param1} is outside 0..{n - 1}")
+    if firmware is not None and not out:
+        fw = Firmware.parse(firmware)
+        first = items[0]
+        if fw is Firmware.ARDUPILOT:
+            if first.command != MavCmd.NAV_WAYPOINT or first.frame not in (0, 5):
+                out.append("item 0: ArduPilot reads seq 0 as home; it must be NAV_WAYPOINT (16) in frame 0")
+        elif first.command == MavCmd.NAV_WAYPOINT and first.frame in (0, 5) and n > 1 and \
+                items[1].command == MavCmd.NAV_TAKEOFF:
+            out.append("item 0: looks like an ArduPilot home item, but PX4 flies seq 0; drop it or use firmware ardupilot")
+    return out
+
+
+def validate_mission(items: Sequence[MissionItem], *, firmware: Firmware | str | None = None,
+                     require_current: bool = True, sysid: int | None = None) -> None:
+    """Raise :class:`MissionValidationError` listing every problem (see :func:`mission_problems`)."""
+    problems = mission_problems(items, firmware=firmware, require_current=require_current)
+    if problems:
+        raise MissionValidationError(problems, sysid=sysid)
+
+
+def waypoint_cells(items: Sequence[MissionItem], *, origin: GeoOrigin, scenario: Scenario) -> dict[int, tuple[int, int]]:
+    """seq -> (row, col) of every NAV_WAYPOINT inside the area (ArduPilot's home excluded):
+    reaching such an item means its cell's data was collected."""
+    seqs, lats, lons = [], [], []
+    for it in items:
+        if it.command == MavCmd.NAV_WAYPOINT and it.frame in (3, 6, 10, 11):
+            seqs.append(it.seq)
+            lats.append(it.x / 1e7)
+            lons.append(it.y / 1e7)
+    if not seqs:
+        return {}
+    r, c = wgs84_to_cell(np.array(lats), np.array(lons), origin=origin, scenario=scenario)
+    return {s: (int(a), int(b)) for s, a, b in zip(seqs, r, c, strict=True) if a >= 0}
+
+
+_FORMAT_NAMES = ("to_qgc_plan", "from_qgc_plan", "to_waypoints", "from_waypoints", "write_mission_file",
+                 "read_mission_file", "MissionFile", "convert_convention")
+
+
+def __getattr__(name: str) -> Any:
+    """The file formats of :mod:`mavlink_bridge.formats`, reachable from here too (lazily:
+    formats imports this module)."""
+    if name in _FORMAT_NAMES:
+        from mavlink_bridge import formats
+
+        return getattr(formats, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,341 @@
+"""Connection URLs and the byte transports under a ground station (asyncio, stdlib only).
+
+=================================  ==========================================================
+URL                                meaning
+=================================  ==========================================================
+``udpin://0.0.0.0:14550``          listen on a UDP port; vehicles send to it; every vehicle
+``udpin:0.0.0.0:14550``            is answered at the address it sends from (one per sysid)
+``udp://:14550``                   MAVSDK's deprecated spelling of ``udpin``
+``udpout://HOST:PORT``             send to HOST:PORT from an ephemeral port
+``udpout:HOST:PORT``
+``tcpout://HOST:PORT``             connect to a TCP server (ArduPilot SITL: 5760 + 10 i)
+``tcp://HOST:PORT``, ``tcp:H:P``
+``tcpin://HOST:PORT``              accept TCP clients (each one a peer)
+``serial:///dev/ttyUSB0:57600``    a serial port, raw 8N1 at the baud rate (termios)
+``serial:/dev/ttyUSB0:57600``
+``/dev/ttyUSB0:57600``             pymavlink's bare device (``,`` also separates the baud)
+=================================  ==========================================================
+
+pymavlink's own ``mavutil`` connections are blocking and its ``udpin`` writes every packet to
+every peer it has heard; these transports are non-blocking and let the ground station answer
+each vehicle at its own address.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any
+
+from mavlink_bridge.errors import ConnectionUrlError, LinkClosedError
+
+__all__ = ["LinkKind", "Endpoint", "parse_url", "Transport", "open_transport"]
+
+log = logging.getLogger(__name__)
+
+
+class LinkKind(StrEnum):
+    UDP_IN = "udpin"
+    UDP_OUT = "udpout"
+    TCP_OUT = "tcpout"
+    TCP_IN = "tcpin"
+    SERIAL = "serial"
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed connection URL."""
+
+    kind: LinkKind
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 0
+
+    @property
+    def url(self) -> str:
+        if self.kind is LinkKind.SERIAL:
+            return f"serial://{self.device}:{self.baud}"
+        return f"{self.kind.value}://{self.host}:{self.port}"
+
+
+_SCHEMES = {
+    "udpin": LinkKind.UDP_IN,
+    "udp": LinkKind.UDP_IN,
+    "udpout": LinkKind.UDP_OUT,
+    "tcpout": LinkKind.TCP_OUT,
+    "tcp": LinkKind.TCP_OUT,
+    "tcpin": LinkKind.TCP_IN,
+    "serial": LinkKind.SERIAL,
+}
+_FIX = ("give e.g. udpin://0.0.0.0:14550, udpout://HOST:PORT, tcpout://HOST:PORT or "
+        "serial:///dev/ttyUSB0:57600")
+
+
+def parse_url(url: str) -> Endpoint:
+    """Parse a MAVSDK- or pymavlink-style connection URL (see the module docstring)."""
+    text = url.strip()
+    if text.startswith("/dev/") or text.startswith("COM"):
+        text = "serial:" + text
+    m = re.fullmatch(r"([a-z]+):(//)?(.*)", text)
+    if m is None or m.group(1) not in _SCHEMES:
+        raise ConnectionUrlError(f"--connect: {url!r} has no known scheme; {_FIX}")
+    kind = _SCHEMES[m.group(1)]
+    rest = m.group(3)
+    if kind is LinkKind.SERIAL:
+        dev, sep, baud = rest.replace(",", ":").rpartition(":")
+        if not sep:
+            dev, baud = rest, "57600"
+        if not dev or not baud.isdigit() or int(baud) <= 0:
+            raise ConnectionUrlError(f"--connect: {url!r}: serial needs DEVICE:BAUD; {_FIX}")
+        return Endpoint(kind=kind, device=dev, baud=int(baud))
+    host, sep, port = rest.rpartition(":")
+    if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ConnectionUrlError(f"--connect: {url!r}: needs HOST:PORT with a port 0..65535; {_FIX}")
+    host = host.strip("[]")
+    if kind in (LinkKind.UDP_IN, LinkKind.TCP_IN):
+        host = host or "0.0.0.0"
+    elif not host:
+        raise ConnectionUrlError(f"--connect: {url!r}: {kind.value} needs the remote host; {_FIX}")
+    if kind in (LinkKind.UDP_OUT, LinkKind.TCP_OUT) and int(port) == 0:
+        raise ConnectionUrlError(f"--connect: {url!r}: {kind.value} needs the remote port (not 0); {_FIX}")
+    return Endpoint(kind=kind, host=host, port=int(port))
+
+
+OnData = Callable[[bytes, Any], None]
+
+
+class Transport:
+    """Bytes in and out. ``peer`` keys are opaque: a UDP address, a TCP client, or ``"link"``."""
+
+    endpoint: Endpoint
+
+    async def open(self, on_data: OnData) -> None:
+        raise NotImplementedError
+
+    def send_to(self, data: bytes, peer: Any) -> None:
+        """Send to one peer (a connected transport ignores ``peer``)."""
+        raise NotImplementedError
+
+    def broadcast(self, data: bytes) -> None:
+        """Send to every peer known (a connected transport: its one peer)."""
+        raise NotImplementedError
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return None
+
+    async def close(self) -> None:
+        raise NotImplementedError
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    def __init__(self, owner: UdpTransport) -> None:
+        self.owner = owner
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.owner._on_datagram(data, addr)
+
+    def error_received(self, exc: Exception) -> None:  # ICMP port unreachable and the like
+        log.debug("udp error: %s", exc)
+
+
+class UdpTransport(Transport):
+    """``udpin`` (bind, answer peers where they send from) or ``udpout`` (fixed remote)."""
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        self.endpoint = endpoint
+        self._t: asyncio.DatagramTransport | None = None
+        self._peers: dict[Any, None] = {}
+        self._on_data: OnData | None = None
+        self._remote = (endpoint.host, endpoint.port) if endpoint.kind is LinkKind.UDP_OUT else None
+
+    async def open(self, on_data: OnData) -> None:
+        self._on_data = on_data
+        loop = asyncio.get_running_loop()
+        local = (self.endpoint.host, self.endpoint.port) if self._remote is None else ("0.0.0.0", 0)
+        try:
+            self._t, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self), local_addr=local)
+        except OSError as err:
+            raise ConnectionUrlError(f"--connect: cannot bind UDP {local[0]}:{local[1]}: {err.strerror};"
+                                     " choose a free port or another address") from None
+        if self._remote is not None:
+            self._peers[self._remote] = None
+
+    def _on_datagram(self, data: bytes, addr: Any) -> None:
+        if self._remote is None and addr not in self._peers:
+            self._peers[addr] = None
+        self._on_data(data, addr if self._remote is None else self._remote)  # type: ignore[misc]
+
+    def send_to(self, data: bytes, peer: Any) -> None:
+        if self._t is None:
+            raise LinkClosedError("the link is closed")
+        self._t.sendto(data, self._remote or peer)
+
+    def broadcast(self, data: bytes) -> None:
+        if self._t is None:
+            raise LinkClosedError("the link is closed")
+        for p in self._peers:
+            self._t.sendto(data, p)
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return self._t.get_extra_info("sockname")[:2] if self._t is not None else None
+
+    async def close(self) -> None:
+        if self._t is not None:
+            self._t.close()
+            self._t = None
+
+
+class TcpTransport(Transport):
+    """``tcpout`` (one connection) or ``tcpin`` (a server; each client a peer)."""
+
+    def __init__(self, endpoint: Endpoint, *, connect_timeout_s: float = 5.0) -> None:
+        self.endpoint = endpoint
+        self._writers: dict[Any, asyncio.StreamWriter] = {}
+        self._tasks: set[asyncio.Task] = set()
+        self._server: asyncio.base_events.Server | None = None
+        self._connect_timeout_s = connect_timeout_s
+        self._on_data: OnData | None = None
+
+    async def open(self, on_data: OnData) -> None:
+        self._on_data = on_data
+        ep = self.endpoint
+        try:
+            if ep.kind is LinkKind.TCP_OUT:
+                reader, writer = await asyncio.wait_for(asyncio.open_connection(ep.host, ep.port),
+                                                        self._connect_timeout_s)
+                self._add(reader, writer, "link")
+            else:
+                self._server = await asyncio.start_server(self._client, ep.host, ep.port)
+        except (OSError, TimeoutError) as err:
+            raise ConnectionUrlError(f"--connect: cannot open TCP {ep.host}:{ep.port}: "
+                                     f"{getattr(err, 'strerror', None) or err or 'timed out'}; is the vehicle or SITL running?") from None
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._add(reader, writer, writer.get_extra_info("peername"))
+
+    def _add(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, peer: Any) -> None:
+        self._writers[peer] = writer
+        task = asyncio.get_running_loop().create_task(self._read(reader, peer))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _read(self, reader: asyncio.StreamReader, peer: Any) -> None:
+        try:
+            while True:
+                data = await reader.read(65536)
+                if not data:
+                    break
+                self._on_data(data, peer)  # type: ignore[misc]
+        except (ConnectionError, OSError) as err:
+            log.info("tcp peer %s: %s", peer, err)
+        finally:
+            w = self._writers.pop(peer, None)
+            if w is not None:
+                w.close()
+
+    def send_to(self, data: bytes, peer: Any) -> None:
+        w = self._writers.get(peer) or self._writers.get("link")
+        if w is None:
+            raise LinkClosedError(f"tcp peer {peer} is not connected")
+        w.write(data)
+
+    def broadcast(self, data: bytes) -> None:
+        for w in list(self._writers.values()):
+            w.write(data)
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        if self._server is not None and self._server.sockets:
+            return self._server.sockets[0].getsockname()[:2]
+        return None
+
+    async def close(self) -> None:
+        for t in list(self._tasks):
+            t.cancel()
+        for t in list(self._tasks):
+            try:
+                await t
+            except asyncio.CancelledError:
+                pass
+        for w in list(self._writers.values()):
+            w.close()
+        self._writers.clear()
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+            self._server = None
+
+
+class SerialTransport(Transport):
+    """A serial port (or a pty) in raw 8N1 mode, read through the event loop's reader."""
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        self.endpoint = endpoint
+        self._fd: int | None = None
+
+    async def open(self, on_data: OnData) -> None:
+        import termios
+        import tty
+
+        try:
+            fd = os.open(self.endpoint.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as err:
+            raise ConnectionUrlError(f"--connect: cannot open {self.endpoint.device}: {err.strerror};"
+                                     " check the device path and permissions (group dialout)") from None
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            speed = getattr(termios, f"B{self.endpoint.baud}", None)
+            if speed is None:
+                raise ConnectionUrlError(f"--connect: baud {self.endpoint.baud} is not supported; use e.g. 57600 or 115200")
+            attrs[4] = attrs[5] = speed
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except termios.error as err:
+            log.debug("%s: not a tty (%s); using it as a plain stream", self.endpoint.device, err)
+        self._fd = fd
+
+        def readable() -> None:
+            try:
+                data = os.read(fd, 65536)
+            except BlockingIOError:
+                return
+            except OSError as err:
+                log.warning("serial read failed: %s", err)
+                return
+            if data:
+                on_data(data, "link")
+
+        asyncio.get_running_loop().add_reader(fd, readable)
+
+    def send_to(self, data: bytes, peer: Any) -> None:
+        if self._fd is None:
+            raise LinkClosedError("the serial link is closed")
+        try:
+            os.write(self._fd, data)
+        except BlockingIOError:
+            log.warning("serial port busy: dropped %d bytes", len(data))
+
+    def broadcast(self, data: bytes) -> None:
+        self.send_to(data, "link")
+
+    async def close(self) -> None:
+        if self._fd is not None:
+            asyncio.get_running_loop().remove_reader(self._fd)
+            os.close(self._fd)
+            self._fd = None
+
+
+def open_transport(endpoint: Endpoint) -> Transport:
+    if endpoint.kind in (LinkKind.UDP_IN, LinkKind.UDP_OUT):
+        return UdpTransport(endpoint)
+    if endpoint.kind in (LinkKind.TCP_IN, LinkKind.TCP_OUT):
+        return TcpTransport(endpoint)
+    return SerialTransport(endpoint)
