@@ -174,7 +174,9 @@ class Fault:
             if not 0.0 <= v <= 100.0:
                 raise EmulatorError(f"Fault.{name}: {v} is outside 0..100 (a percentage)")
         if self.link_cut_s < 0:
-            raise EmulatorError(f"Fault.link_cut_s: {self.link_cut_s} is negative; give seconds >= 0")
+            raise EmulatorError(
+                f"Fault.link_cut_s: {self.link_cut_s} is negative; give seconds >= 0"
+            )
         if self.battery_fraction is not None and not 0.0 <= self.battery_fraction <= 1.0:
             raise EmulatorError(f"Fault.battery_fraction: {self.battery_fraction} is outside 0..1")
         if self.duration_s is not None and self.duration_s <= 0:
@@ -182,8 +184,13 @@ class Fault:
 
     # -- convenience constructors ---------------------------------------------------------
     @classmethod
-    def packet_loss(cls, pct: float, *, direction: LinkDirection = LinkDirection.BOTH,
-                    duration_s: float | None = None) -> Fault:
+    def packet_loss(
+        cls,
+        pct: float,
+        *,
+        direction: LinkDirection = LinkDirection.BOTH,
+        duration_s: float | None = None,
+    ) -> Fault:
         return cls(packet_loss_pct=pct, direction=direction, duration_s=duration_s)
 
     @classmethod

@@ -1,0 +1,120 @@
+"""Pure, vectorised vehicle physics: geodesy, one kinematic step for all vehicles, battery drain.
+
+Local frame as in :mod:`sim.grid`: x east, y north, z up (metres), origin at the swarm origin
+(``home_lat_lon``, the south-west corner of the scenario area).
+
+Departures from a real multicopter, on purpose:
+
+* point-mass kinematics, no acceleration limits: a vehicle moves toward its target at a constant
+  horizontal speed (the paper's V) and a separate vertical speed, and stops exactly on the target;
+* flat-earth (equirectangular) geodesy around the origin: below 0.1 m error over a few km,
+  which is far below GPS noise and keeps the maths invertible and cheap.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim.energy import uav_energy_j
+
+__all__ = [
+    "EARTH_RADIUS_M",
+    "local_to_geodetic",
+    "geodetic_to_local",
+    "step_toward",
+    "battery_drain_j",
+]
+
+#: WGS-84 equatorial radius (m)
+EARTH_RADIUS_M = 6_378_137.0
+
+
+def local_to_geodetic(
+    east_m: NDArray[np.float64] | float,
+    north_m: NDArray[np.float64] | float,
+    *,
+    origin_lat_deg: float,
+    origin_lon_deg: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(lat_deg, lon_deg) of local points, any broadcastable shapes (equirectangular)."""
+    lat = origin_lat_deg + np.degrees(np.asarray(north_m, dtype=float) / EARTH_RADIUS_M)
+    coslat = math.cos(math.radians(origin_lat_deg))
+    lon = origin_lon_deg + np.degrees(np.asarray(east_m, dtype=float) / (EARTH_RADIUS_M * coslat))
+    return lat, lon
+
+
+def geodetic_to_local(
+    lat_deg: NDArray[np.float64] | float,
+    lon_deg: NDArray[np.float64] | float,
+    *,
+    origin_lat_deg: float,
+    origin_lon_deg: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(east_m, north_m) of geodetic points; the inverse of :func:`local_to_geodetic`."""
+    north = np.radians(np.asarray(lat_deg, dtype=float) - origin_lat_deg) * EARTH_RADIUS_M
+    coslat = math.cos(math.radians(origin_lat_deg))
+    east = np.radians(np.asarray(lon_deg, dtype=float) - origin_lon_deg) * EARTH_RADIUS_M * coslat
+    return east, north
+
+
+def step_toward(
+    pos_m: NDArray[np.float64],
+    target_m: NDArray[np.float64],
+    *,
+    h_speed_m_s: NDArray[np.float64],
+    v_speed_m_s: NDArray[np.float64],
+    dt_s: float,
+    active: NDArray[np.bool_],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Move every active vehicle toward its target for ``dt_s`` seconds.
+
+    :param pos_m: positions ``(n, 3)`` [east, north, up].
+    :param target_m: targets ``(n, 3)``.
+    :param h_speed_m_s: horizontal speed of each vehicle ``(n,)``.
+    :param v_speed_m_s: vertical speed of each vehicle ``(n,)``.
+    :param active: ``(n,)`` mask; inactive vehicles do not move.
+    :returns: (new positions ``(n, 3)``, horizontal distance left ``(n,)``, vertical distance
+        left ``(n,)``, signed: target minus position).
+    """
+    delta = target_m - pos_m
+    dist_h = np.hypot(delta[:, 0], delta[:, 1])
+    step_h = np.minimum(h_speed_m_s * dt_s, dist_h)
+    scale = np.divide(step_h, dist_h, out=np.zeros_like(dist_h), where=dist_h > 1e-9)
+    dz = delta[:, 2]
+    step_z = np.clip(dz, -v_speed_m_s * dt_s, v_speed_m_s * dt_s)
+    moved = np.empty_like(pos_m)
+    moved[:, 0] = pos_m[:, 0] + delta[:, 0] * scale
+    moved[:, 1] = pos_m[:, 1] + delta[:, 1] * scale
+    moved[:, 2] = pos_m[:, 2] + step_z
+    new_pos = np.where(active[:, None], moved, pos_m)
+    left = target_m - new_pos
+    return new_pos, np.hypot(left[:, 0], left[:, 1]), left[:, 2]
+
+
+def battery_drain_j(
+    *,
+    p_oper_w: float,
+    p_comm_w: float,
+    dt_s: float,
+    airborne: NDArray[np.bool_],
+    collecting: NDArray[np.bool_],
+) -> NDArray[np.float64]:
+    """Energy each vehicle spends in one step, ``(n,)``: the paper's eq. (12) over ``dt_s``.
+
+    Eq. (12) is eps_u = P_oper D_tot + P_comm D_data; over one step D_tot grows by ``dt_s``
+    while airborne and D_data by ``dt_s`` while collecting (holding at a waypoint), so the drain
+    is ``P_oper dt`` airborne plus ``P_comm dt`` collecting. A vehicle on the ground spends nothing
+    (the paper does not model idle power).
+    """
+    return np.asarray(
+        uav_energy_j(
+            p_oper_w=p_oper_w,
+            p_comm_w=p_comm_w,
+            d_tot_s=airborne * dt_s,
+            d_data_s=(collecting & airborne) * dt_s,
+        ),
+        dtype=float,
+    )

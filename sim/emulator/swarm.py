@@ -1,0 +1,586 @@
+"""The emulator's edge: sockets, the event loop, the tick, and the thread-safe public API.
+
+One non-blocking UDP socket per vehicle, read with ``loop.add_reader`` (no transports, so a
+vehicle can join synchronously from any API call). A periodic tick steps all vehicles in one
+numpy call, runs their discrete logic, their wall-clock timers and their telemetry.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import dataclasses
+import logging
+import math
+import socket
+import threading
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+
+from sim.config import Scenario, load_scenario
+from sim.emulator.kinematics import battery_drain_j, step_toward
+from sim.emulator.types import (
+    EmulatorError,
+    EmulatorNotRunningError,
+    Fault,
+    MissionEndAction,
+    UnknownVehicleError,
+    VehiclePhase,
+    VehicleSnapshot,
+)
+from sim.emulator.vehicle import (
+    DEFAULT_STREAM_RATES_HZ,
+    STREAM_NAMES,
+    Fleet,
+    Vehicle,
+    VehicleConfig,
+)
+from sim.grid import cell_centers_m
+
+__all__ = ["EmulatorSwarm", "EmulatorTimeoutError"]
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+#: longest simulated step; a tick at high speedup is cut into steps no longer than this
+MAX_STEP_S = 0.5
+_API_TIMEOUT_S = 5.0
+_START_TIMEOUT_S = 10.0
+_RECV_BATCH = 64
+_SPARE_SPACING_M = 5.0
+
+
+class EmulatorTimeoutError(EmulatorError, TimeoutError):
+    """A wait on the emulator ran past its timeout."""
+
+
+class EmulatorSwarm:
+    """N emulated PX4-like quadrotors in one process; see the package docstring for the API.
+
+    :param n_vehicles: vehicles at start, sysids 1..N.
+    :param base_port: vehicle sysid listens on ``base_port + sysid - 1``; 0 picks free ports
+        (read :attr:`ports`).
+    :param gcs_host: ground-station host every vehicle sends to.
+    :param gcs_port: ground-station UDP port; ``None``: only answer peers that wrote first.
+    :param bind_host: address the vehicle sockets bind to.
+    :param home_lat_lon: origin of the local frame = south-west corner of the scenario area.
+        Vehicle i starts at the centre of the scenario's start cell i (further vehicles in a row
+        10 m south of the area).
+    :param speedup: simulated seconds per wall second (flight, hold, energy, recharge).
+    :param scenario: a :class:`sim.config.Scenario`, a YAML/JSON path, or ``None`` (the paper's).
+    :param signing_key: 32-byte MAVLink 2 signing key, or ``None`` for no signing.
+    :param telemetry_hz: GLOBAL_POSITION_INT rate (wall Hz).
+    :param gcs_timeout_s: GCS heartbeat loss (wall s) before RTL; ``None`` disables.
+    :param recharge_s: simulated seconds a low-battery vehicle is away; ``None``: gone for good.
+    :param seed: seed of the one random generator (link faults, telemetry phase).
+    :param control_port: serve the HTTP control interface on 127.0.0.1:PORT (0: any free port,
+        read :attr:`control_port`); ``None``: no control port.
+    :param stream_rates_hz: telemetry rates by message name (``{"BATTERY_STATUS": 2.0}``).
+    :param mission_end_action: what a vehicle does after its last mission item.
+    :param vehicle_options: any other :class:`VehicleConfig` field by name.
+    """
+
+    def __init__(
+        self,
+        n_vehicles: int = 1,
+        *,
+        base_port: int = 14540,
+        gcs_host: str = "127.0.0.1",
+        gcs_port: int | None = 14550,
+        bind_host: str = "127.0.0.1",
+        home_lat_lon: tuple[float, float] = (25.3, 51.5),
+        speedup: float = 1.0,
+        scenario: Scenario | str | Path | None = None,
+        signing_key: bytes | None = None,
+        telemetry_hz: float = 10.0,
+        gcs_timeout_s: float | None = 10.0,
+        recharge_s: float | None = 60.0,
+        seed: int = 0,
+        control_port: int | None = None,
+        stream_rates_hz: Mapping[str, float] | None = None,
+        mission_end_action: MissionEndAction = MissionEndAction.RTL,
+        vehicle_options: Mapping[str, Any] | None = None,
+    ) -> None:
+        problems = []
+        if not 0 <= n_vehicles <= 255:
+            problems.append(f"n_vehicles: {n_vehicles} is outside 0..255 (MAVLink sysids)")
+        if base_port != 0 and not 1 <= base_port <= 65535 - max(n_vehicles, 1):
+            problems.append(
+                f"base_port: {base_port} leaves no room for {n_vehicles} ports; use 1024..{65535 - n_vehicles} or 0"
+            )
+        if gcs_port is not None and not 1 <= gcs_port <= 65535:
+            problems.append(f"gcs_port: {gcs_port} is not a UDP port (1..65535)")
+        if not (math.isfinite(speedup) and 0 < speedup <= 10_000):
+            problems.append(f"speedup: {speedup} must be in (0, 10000]")
+        if not 0 < telemetry_hz <= 100:
+            problems.append(f"telemetry_hz: {telemetry_hz} must be in (0, 100]")
+        lat, lon = home_lat_lon
+        if not (-89 <= lat <= 89 and -180 <= lon <= 180):
+            problems.append(
+                f"home_lat_lon: ({lat}, {lon}) is not a position; lat -89..89, lon -180..180"
+            )
+        if signing_key is not None and len(signing_key) != 32:
+            problems.append(f"signing_key: {len(signing_key)} bytes; a MAVLink 2 key is 32 bytes")
+        if gcs_timeout_s is not None and gcs_timeout_s <= 0:
+            problems.append(f"gcs_timeout_s: {gcs_timeout_s} must be > 0 or None")
+        if recharge_s is not None and recharge_s < 0:
+            problems.append(f"recharge_s: {recharge_s} must be >= 0 or None")
+        rates = dict(DEFAULT_STREAM_RATES_HZ)
+        rates[STREAM_NAMES["GLOBAL_POSITION_INT"]] = telemetry_hz
+        for name, hz in (stream_rates_hz or {}).items():
+            if name.upper() not in STREAM_NAMES:
+                problems.append(
+                    f"stream_rates_hz: unknown message {name!r}; known: {', '.join(STREAM_NAMES)}"
+                )
+            elif not 0 <= hz <= 100:
+                problems.append(f"stream_rates_hz.{name}: {hz} must be in 0..100 Hz")
+            else:
+                rates[STREAM_NAMES[name.upper()]] = float(hz)
+        if problems:
+            raise EmulatorError("; ".join(problems))
+
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        uav = self.scenario.uav
+        cfg = VehicleConfig(
+            speed_m_s=uav.speed_m_s,
+            p_oper_w=uav.p_oper_w,
+            p_comm_w=uav.p_comm_w,
+            battery_j=uav.battery_j,
+            low_battery_fraction=uav.low_battery_fraction,
+            gcs_timeout_s=gcs_timeout_s,
+            recharge_s=recharge_s,
+            mission_end_action=mission_end_action,
+            stream_rates_hz=rates,
+        )
+        if vehicle_options:
+            names = {f.name for f in dataclasses.fields(VehicleConfig)}
+            bad = sorted(set(vehicle_options) - names)
+            if bad:
+                raise EmulatorError(f"vehicle_options: unknown {bad}; known: {sorted(names)}")
+            cfg = dataclasses.replace(cfg, **dict(vehicle_options))
+        self.config = cfg
+        self.n_initial = n_vehicles
+        self.base_port = base_port
+        self.gcs_host = gcs_host
+        self.gcs_port = gcs_port
+        self.bind_host = bind_host
+        self.origin_lat_lon = (float(lat), float(lon))
+        self.speedup = float(speedup)
+        self.signing_key = signing_key
+        self.telemetry_hz = float(telemetry_hz)
+        self.tick_s = 1.0 / min(100.0, max(20.0, 2.0 * max(rates.values())))
+        self._control_port_req = control_port
+        self.control_port: int | None = None
+        self._rng = np.random.default_rng(seed)
+        self._starts_m = cell_centers_m(self.scenario)[
+            [r * self.scenario.grid.cols + c for r, c in self.scenario.start_cells()]
+        ]
+
+        self.fleet = Fleet()
+        self._vehicles: dict[int, Vehicle] = {}
+        self._socks: dict[int, socket.socket] = {}
+        self._gcs_addr: tuple[str, int] | None = None
+        self.sim_time_s = 0.0
+        self._last_tick_wall = 0.0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._loop_thread_id: int | None = None
+        self._tick_task: asyncio.Task | None = None
+        self._control_server: asyncio.AbstractServer | None = None
+        self._thread: threading.Thread | None = None
+        self._stop_evt: asyncio.Event | None = None
+        self._ready = threading.Event()
+        self._start_error: BaseException | None = None
+        self._running = False
+        #: ticks run and their total processing time (s): the benchmark reads these
+        self.ticks = 0
+        self.tick_busy_s = 0.0
+
+    # == lifecycle: thread form ============================================================
+    def start(self) -> EmulatorSwarm:
+        """Run the swarm on its own thread and event loop; returns once every socket is bound."""
+        if self._running or self._thread is not None:
+            raise EmulatorError("start(): already started; call stop() first")
+        self._ready.clear()
+        self._start_error = None
+        self._thread = threading.Thread(
+            target=self._thread_main, name="swarmplan-emulator", daemon=True
+        )
+        self._thread.start()
+        if not self._ready.wait(_START_TIMEOUT_S):
+            raise EmulatorTimeoutError(f"start(): not ready after {_START_TIMEOUT_S} s")
+        if self._start_error is not None:
+            self._thread.join(_START_TIMEOUT_S)
+            self._thread = None
+            raise self._start_error
+        return self
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop the thread form: cancel the tick, close every socket, join the thread."""
+        thread, loop, evt = self._thread, self._loop, self._stop_evt
+        if thread is None:
+            return
+        if loop is not None and evt is not None and not loop.is_closed():
+            try:
+                loop.call_soon_threadsafe(evt.set)
+            except RuntimeError:  # the loop closed in between
+                pass
+        thread.join(timeout_s)
+        if thread.is_alive():
+            raise EmulatorTimeoutError(
+                f"stop(): the emulator thread did not end within {timeout_s} s"
+            )
+        self._thread = None
+
+    def __enter__(self) -> EmulatorSwarm:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _thread_main(self) -> None:
+        loop = asyncio.new_event_loop()
+        try:
+            loop.run_until_complete(self._serve())
+        finally:
+            loop.run_until_complete(loop.shutdown_asyncgens())
+            loop.close()
+
+    async def _serve(self) -> None:
+        self._stop_evt = asyncio.Event()
+        try:
+            await self.astart()
+        except (OSError, EmulatorError) as err:
+            self._start_error = err
+            self._ready.set()
+            return
+        self._ready.set()
+        try:
+            await self._stop_evt.wait()
+        finally:
+            await self.astop()
+
+    # == lifecycle: on the caller's loop ===================================================
+    async def astart(self) -> EmulatorSwarm:
+        """Run on the running event loop (the caller's); pair with :meth:`astop`."""
+        if self._running:
+            raise EmulatorError("astart(): already running")
+        loop = asyncio.get_running_loop()
+        self._loop = loop
+        self._loop_thread_id = threading.get_ident()
+        self._gcs_addr = None
+        if self.gcs_port is not None:
+            try:
+                infos = socket.getaddrinfo(
+                    self.gcs_host, self.gcs_port, socket.AF_INET, socket.SOCK_DGRAM
+                )
+            except socket.gaierror as err:
+                raise EmulatorError(f"gcs_host: cannot resolve {self.gcs_host!r}: {err}") from None
+            self._gcs_addr = (infos[0][4][0], self.gcs_port)
+        self._last_tick_wall = loop.time()
+        self._running = True
+        try:
+            for _ in range(self.n_initial - len(self._vehicles)):
+                self._add_vehicle_now()
+            if self._control_port_req is not None:
+                from sim.emulator.control import serve_control
+
+                self._control_server = await serve_control(
+                    self, host="127.0.0.1", port=self._control_port_req
+                )
+                self.control_port = self._control_server.sockets[0].getsockname()[1]
+        except (OSError, EmulatorError):
+            await self.astop()
+            raise
+        self._tick_task = loop.create_task(self._tick_loop(), name="emulator-tick")
+        log.info(
+            "emulator: %d vehicles on ports %s, GCS %s",
+            len(self._vehicles),
+            self.ports,
+            self._gcs_addr,
+        )
+        return self
+
+    async def astop(self) -> None:
+        """Cancel the tick, stop the control port, close every socket."""
+        self._running = False
+        task, self._tick_task = self._tick_task, None
+        if task is not None:
+            task.cancel()
+            try:
+                await task
+            except asyncio.CancelledError:
+                pass
+        server, self._control_server = self._control_server, None
+        if server is not None:
+            server.close()
+            await server.wait_closed()
+        for sysid in list(self._socks):
+            self._close_socket(sysid)
+
+    async def __aenter__(self) -> EmulatorSwarm:
+        return await self.astart()
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.astop()
+
+    # == public run-time API (any thread) ==================================================
+    @property
+    def running(self) -> bool:
+        return self._running
+
+    @property
+    def ports(self) -> dict[int, int]:
+        """UDP port of every vehicle still on its socket (killed ones are gone), by sysid."""
+        return {sysid: v.port for sysid, v in self._vehicles.items() if sysid in self._socks}
+
+    @property
+    def sysids(self) -> list[int]:
+        """Every sysid ever in the swarm (killed, recharging or left included)."""
+        return sorted(self._vehicles)
+
+    def add_vehicle(self) -> int:
+        """A vehicle joins at run time (next free sysid, its own port); returns its sysid."""
+        return self._call(self._add_vehicle_now)
+
+    def kill(self, sysid: int) -> None:
+        """The vehicle vanishes: socket closed, no more packets, never comes back."""
+        self._call(self._kill_now, sysid)
+
+    def inject(self, sysid: int | None, fault: Fault) -> None:
+        """Apply a :class:`Fault` to one vehicle, or to every vehicle with ``sysid=None``."""
+        self._call(self._inject_now, sysid, fault)
+
+    def vehicle_state(self, sysid: int) -> VehicleSnapshot:
+        """A consistent snapshot of one vehicle."""
+        if not self._running:
+            return self._snapshot_now(sysid)
+        return self._call(self._snapshot_now, sysid)
+
+    def states(self) -> dict[int, VehicleSnapshot]:
+        """Snapshots of every vehicle, by sysid."""
+        if not self._running:
+            return self._all_now()
+        return self._call(self._all_now)
+
+    def wait_until(
+        self,
+        sysid: int,
+        predicate: Callable[[VehicleSnapshot], bool],
+        *,
+        timeout_s: float,
+        poll_s: float = 0.02,
+    ) -> VehicleSnapshot:
+        """Poll one vehicle until ``predicate(snapshot)`` holds; raises EmulatorTimeoutError."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            snap = self.vehicle_state(sysid)
+            if predicate(snap):
+                return snap
+            if time.monotonic() >= deadline:
+                raise EmulatorTimeoutError(
+                    f"wait_until: condition not met within {timeout_s} s (last: {snap})"
+                )
+            time.sleep(poll_s)
+
+    # == loop-thread internals =============================================================
+    def _call(self, fn: Callable[..., T], *args: Any) -> T:
+        loop = self._loop
+        if not self._running or loop is None:
+            raise EmulatorNotRunningError("the swarm is not running; call start() first")
+        if threading.get_ident() == self._loop_thread_id:
+            return fn(*args)
+        fut: concurrent.futures.Future = concurrent.futures.Future()
+
+        def run() -> None:
+            try:
+                fut.set_result(fn(*args))
+            except Exception as err:  # handed to the calling thread, which re-raises it
+                fut.set_exception(err)
+
+        loop.call_soon_threadsafe(run)
+        try:
+            return fut.result(timeout=_API_TIMEOUT_S)
+        except concurrent.futures.TimeoutError:
+            raise EmulatorTimeoutError(
+                f"{fn.__name__}: no answer from the emulator loop in {_API_TIMEOUT_S} s"
+            ) from None
+
+    def _vehicle(self, sysid: int) -> Vehicle:
+        try:
+            return self._vehicles[sysid]
+        except KeyError:
+            raise UnknownVehicleError(
+                f"no vehicle {sysid}; known sysids {self.sysids}", sysid=sysid
+            ) from None
+
+    def _home_m(self, index: int) -> tuple[float, float]:
+        if index < len(self._starts_m):
+            x, y = self._starts_m[index]
+            return float(x), float(y)
+        k = index - len(self._starts_m)
+        return (k + 0.5) * _SPARE_SPACING_M, -10.0
+
+    def _add_vehicle_now(self) -> int:
+        sysid = max(self._vehicles, default=0) + 1
+        if sysid > 255:
+            raise EmulatorError("add_vehicle: all 255 MAVLink sysids are taken")
+        port = 0 if self.base_port == 0 else self.base_port + sysid - 1
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.setblocking(False)
+            sock.bind((self.bind_host, port))
+        except OSError as err:
+            sock.close()
+            raise EmulatorError(
+                f"cannot bind UDP {self.bind_host}:{port}: {err.strerror}; pick another --base-port or 0",
+                sysid=sysid,
+            ) from None
+        port = sock.getsockname()[1]
+        slot = self.fleet.add_slot()
+
+        def sendto(data: bytes, addr: tuple[str, int], _sock: socket.socket = sock) -> None:
+            try:
+                _sock.sendto(data, addr)
+            except (BlockingIOError, ConnectionRefusedError):
+                pass  # a full buffer or an ICMP refusal: UDP may lose packets
+            except OSError as err:
+                log.debug("vehicle %d: sendto %s failed: %s", sysid, addr, err)
+
+        wall = self._loop.time() if self._loop is not None else 0.0
+        v = Vehicle(
+            sysid=sysid,
+            slot=slot,
+            port=port,
+            fleet=self.fleet,
+            config=self.config,
+            home_m=self._home_m(slot),
+            origin=self.origin_lat_lon,
+            rng=self._rng,
+            signing_key=self.signing_key,
+            gcs_addr=self._gcs_addr,
+            sendto=sendto,
+            wall_s=wall,
+            sim_s=self.sim_time_s,
+        )
+        v._sim_s = self.sim_time_s
+        self._vehicles[sysid] = v
+        self._socks[sysid] = sock
+        assert self._loop is not None
+        self._loop.add_reader(sock.fileno(), self._readable, sysid)
+        log.info("vehicle %d joined on UDP %d", sysid, port)
+        return sysid
+
+    def _readable(self, sysid: int) -> None:
+        sock = self._socks.get(sysid)
+        v = self._vehicles.get(sysid)
+        if sock is None or v is None:
+            return
+        now = self._loop.time() if self._loop is not None else 0.0
+        for _ in range(_RECV_BATCH):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as err:  # e.g. ICMP errors surfacing on a UDP socket
+                log.debug("vehicle %d: recv error %s", sysid, err)
+                return
+            v.datagram(data, addr, now)
+
+    def _close_socket(self, sysid: int) -> None:
+        sock = self._socks.pop(sysid, None)
+        if sock is None:
+            return
+        if self._loop is not None and not self._loop.is_closed():
+            self._loop.remove_reader(sock.fileno())
+        sock.close()
+
+    def _kill_now(self, sysid: int) -> None:
+        v = self._vehicle(sysid)
+        v.phase = VehiclePhase.KILLED
+        f, s = self.fleet, v.slot
+        f.moving[s] = f.airborne[s] = f.collecting[s] = False
+        self._close_socket(sysid)
+        log.info("vehicle %d killed", sysid)
+
+    def _inject_now(self, sysid: int | None, fault: Fault) -> None:
+        targets = list(self._vehicles.values()) if sysid is None else [self._vehicle(sysid)]
+        now = self._loop.time() if self._loop is not None else 0.0
+        for v in targets:
+            v.link.apply(fault, now)
+            if fault.battery_fraction is not None:
+                self.fleet.used_j[v.slot] = self.config.battery_j * (1.0 - fault.battery_fraction)
+            log.info("vehicle %d: fault %s", v.sysid, fault)
+
+    def _snapshot_now(self, sysid: int) -> VehicleSnapshot:
+        return self._vehicle(sysid).snapshot(self.sim_time_s)
+
+    def _all_now(self) -> dict[int, VehicleSnapshot]:
+        return {sysid: v.snapshot(self.sim_time_s) for sysid, v in self._vehicles.items()}
+
+    # == the tick ==========================================================================
+    async def _tick_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            next_t += self.tick_s
+            t0 = time.perf_counter()
+            try:
+                self.tick(loop.time())
+            except Exception:  # one bad tick must not end the swarm; it is logged in full
+                log.exception("emulator tick failed")
+            self.ticks += 1
+            self.tick_busy_s += time.perf_counter() - t0
+            delay = next_t - loop.time()
+            if delay < -self.tick_s:
+                next_t = loop.time()  # far behind (a stall): skip instead of bursting
+                delay = 0.0
+            await asyncio.sleep(max(0.0, delay))
+
+    def tick(self, wall_s: float) -> None:
+        """Advance simulated time by the wall time since the last tick, then run timers and
+        telemetry. Called by the tick task; tests may call it directly on a stopped swarm."""
+        dt_wall = max(0.0, wall_s - self._last_tick_wall)
+        self._last_tick_wall = wall_s
+        sim_dt = dt_wall * self.speedup
+        live = [
+            v
+            for v in self._vehicles.values()
+            if v.phase in (VehiclePhase.ACTIVE, VehiclePhase.RECHARGING)
+        ]
+        f, cfg = self.fleet, self.config
+        if sim_dt > 0 and live:
+            n_steps = max(1, math.ceil(sim_dt / MAX_STEP_S))
+            step = sim_dt / n_steps
+            for _ in range(n_steps):
+                pos, dist_h, dz = step_toward(
+                    f.pos_m,
+                    f.target_m,
+                    h_speed_m_s=f.h_speed_m_s,
+                    v_speed_m_s=f.v_speed_m_s,
+                    dt_s=step,
+                    active=f.moving,
+                )
+                f.pos_m[:] = pos
+                f.used_j += battery_drain_j(
+                    p_oper_w=cfg.p_oper_w,
+                    p_comm_w=cfg.p_comm_w,
+                    dt_s=step,
+                    airborne=f.airborne,
+                    collecting=f.collecting,
+                )
+                np.minimum(f.used_j, cfg.battery_j, out=f.used_j)
+                self.sim_time_s += step
+                dh, dzl = dist_h.tolist(), dz.tolist()
+                for v in live:
+                    v.update(dist_h_m=dh[v.slot], dz_m=dzl[v.slot], sim_s=self.sim_time_s)
+        else:
+            for v in live:
+                v._sim_s = self.sim_time_s
+        for v in live:
+            v.link.flush(wall_s, v._receive, v._sendto)
+            v.timers(wall_s)
+            v.telemetry(wall_s)

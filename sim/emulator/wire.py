@@ -1,0 +1,186 @@
+"""MAVLink framing and signature checks on whole UDP datagrams.
+
+pymavlink's own parser folds every signing failure into one "Invalid signature" error and
+counts bad CRCs only in a total, so the emulator frames datagrams itself: it splits a datagram
+into frames, counts garbage bytes, truncated frames, bad CRCs and unknown ids, and classifies a
+signing failure as *unsigned*, *forged* (signature does not match the key) or *replayed*
+(timestamp not newer than the stream's last, or a new stream more than a minute behind). The
+checks follow ``MAVLink.check_signature`` in pymavlink, with one change: a stream's timestamp
+is only advanced by a packet whose signature is good, so a forged packet cannot poison it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim.emulator.types import LinkCounters, SigningKeyError
+
+__all__ = [
+    "FrameVerdict",
+    "SigningState",
+    "parse_datagram",
+    "signing_timestamp_now",
+    "load_signing_key",
+]
+
+_V2 = 0xFD
+_V1 = 0xFE
+_SIGNED = 0x01
+_SIG_LEN = 13
+_SIGNING_EPOCH_S = 1_420_070_400  # 2015-01-01T00:00:00Z
+_ONE_MINUTE_10US = 6_000_000
+_TS = struct.Struct("<IH")
+
+
+def signing_timestamp_now() -> int:
+    """MAVLink 2 signing timestamp for now: 10 us units since 2015-01-01."""
+    return int((max(time.time(), _SIGNING_EPOCH_S) - _SIGNING_EPOCH_S) * 100_000)
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """Read a 32-byte signing key from a file.
+
+    The file holds either 64 hex digits, 32 raw bytes, or a passphrase whose SHA-256 is the key
+    (MAVProxy's ``signing setup PASSPHRASE`` convention). The key is never logged.
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as err:
+        raise SigningKeyError(
+            f"--signing-key: cannot read {p}: {err.strerror}; give a key file"
+        ) from None
+    text = raw.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(raw) == 32:
+        return raw
+    if not text:
+        raise SigningKeyError(f"--signing-key: {p} is empty; write 64 hex digits or a passphrase")
+    return hashlib.sha256(text).digest()
+
+
+class FrameVerdict(Enum):
+    OK = "ok"
+    UNSIGNED = "unsigned"
+    FORGED = "forged"
+    REPLAYED = "replayed"
+
+
+@dataclass
+class SigningState:
+    """Incoming-signature checker of one vehicle (one link)."""
+
+    key: bytes
+    #: the newest timestamp seen or sent, 10 us units
+    timestamp: int = field(default_factory=signing_timestamp_now)
+    streams: dict[tuple[int, int, int], int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if len(self.key) != 32:
+            raise SigningKeyError(
+                f"signing_key: {len(self.key)} bytes; a MAVLink 2 key is 32 bytes"
+            )
+
+    def check(
+        self, frame: bytes | bytearray, *, signed: bool, sysid: int, compid: int
+    ) -> FrameVerdict:
+        if not signed:
+            return FrameVerdict.UNSIGNED
+        link_id = frame[-13]
+        tlow, thigh = _TS.unpack_from(frame, len(frame) - 12)
+        stamp = tlow + (thigh << 32)
+        digest = hashlib.sha256(self.key + bytes(frame[:-6])).digest()[:6]
+        if digest != bytes(frame[-6:]):
+            return FrameVerdict.FORGED
+        key = (link_id, sysid, compid)
+        last = self.streams.get(key)
+        if last is not None:
+            if stamp <= last:
+                return FrameVerdict.REPLAYED
+        elif stamp + _ONE_MINUTE_10US < self.timestamp:
+            return FrameVerdict.REPLAYED
+        self.streams[key] = stamp
+        self.timestamp = max(self.timestamp, stamp)
+        return FrameVerdict.OK
+
+
+def parse_datagram(
+    data: bytes,
+    *,
+    decoder: mavlink.MAVLink,
+    counters: LinkCounters,
+    signing: SigningState | None,
+) -> list[mavlink.MAVLink_message]:
+    """Every good message in one datagram, in order; everything else counted and skipped.
+
+    Bytes before a start marker count as garbage; a frame whose declared length runs past the
+    end of the datagram counts as truncated; a frame with a bad CRC counts as such. After a
+    truncated or bad frame the scan resumes one byte after its marker, so a marker byte inside
+    garbage cannot swallow a real frame behind it. With ``signing``, unsigned, forged and
+    replayed frames are dropped and counted.
+    """
+    out: list[mavlink.MAVLink_message] = []
+    i = 0
+    n = len(data)
+    while i < n:
+        b = data[i]
+        if b == _V2:
+            if i + 10 > n:
+                counters.truncated_frames += 1
+                break
+            plen = data[i + 1]
+            signed = bool(data[i + 2] & _SIGNED)
+            total = 10 + plen + 2 + (_SIG_LEN if signed else 0)
+        elif b == _V1:
+            if i + 6 > n:
+                counters.truncated_frames += 1
+                break
+            signed = False
+            total = 6 + data[i + 1] + 2
+        else:
+            counters.garbage_bytes += 1
+            i += 1
+            continue
+        if i + total > n:
+            counters.truncated_frames += 1
+            i += 1
+            continue
+        frame = bytearray(data[i : i + total])
+        try:
+            msg = decoder.decode(frame)
+        except mavlink.MAVError as err:
+            if "CRC" in str(err):
+                counters.bad_crc += 1
+            else:
+                counters.truncated_frames += 1
+            i += 1
+            continue
+        i += total
+        if isinstance(msg, mavlink.MAVLink_unknown):
+            counters.unknown_msgid += 1
+            continue
+        if signing is not None:
+            verdict = signing.check(
+                frame, signed=signed, sysid=msg.get_srcSystem(), compid=msg.get_srcComponent()
+            )
+            if verdict is not FrameVerdict.OK:
+                if verdict is FrameVerdict.UNSIGNED:
+                    counters.unsigned += 1
+                elif verdict is FrameVerdict.FORGED:
+                    counters.forged += 1
+                else:
+                    counters.replayed += 1
+                continue
+        out.append(msg)
+    return out
