@@ -110,7 +110,9 @@ class Planner(ABC):
         """Roll the policy out from ``state`` to the end of the frame."""
         state = state or SwarmState.initial(self.scenario)
         core = state_to_core(self.model, state)
+        t0 = time.perf_counter()
         self.begin_frame(core)
+        self.solve_ms = 1000.0 * (time.perf_counter() - t0)
         cols = self.model.cols
         ids = sorted(state.cells)
         tracks: dict[int, list[list[int]]] = {u: [list(state.cells[u])] for u in ids}

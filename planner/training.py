@@ -1,0 +1,78 @@
+"""One entry point for every learner, and the recipe of the shipped policies.
+
+``swarmplan train-shipped`` runs :data:`SHIPPED` (fixed seeds and budgets) and copies each
+run's ``policy.pt`` to ``planner/policies/{algo}.pt``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from planner.configs import MetaConfig, SB3Config, config_from_args
+from sim.config import Scenario
+
+__all__ = ["train_any", "train_shipped", "SHIPPED"]
+
+log = logging.getLogger(__name__)
+
+#: algo -> config of the shipped policy (paper scenario); wall time on 2 cores in docs/results.md
+SHIPPED: dict[str, MetaConfig | SB3Config] = {
+    "meta": MetaConfig(seed=0, episodes=400, tasks_per_batch=16, envs_per_task=4, adapt_steps=1),
+    "shared": MetaConfig(seed=0, episodes=800, tasks_per_batch=16, envs_per_task=4),
+    "ppo": SB3Config(seed=0, episodes=1500),
+    "a2c": SB3Config(seed=0, episodes=1500),
+    "dqn": SB3Config(seed=0, episodes=1500),
+}
+
+
+def train_any(
+    algo: str,
+    scenario: Scenario,
+    *,
+    episodes: int | None = None,
+    seed: int | None = None,
+    out: str | Path,
+    resume: bool = False,
+    progress: bool = False,
+    args: argparse.Namespace | None = None,
+    cfg: MetaConfig | SB3Config | None = None,
+) -> dict[str, Any]:
+    """Train ``algo`` and return ``{"run", "path", "history", "samples", "wall_s"}``."""
+    if algo in ("meta", "shared"):
+        from planner.meta import train_batched
+
+        if cfg is None:
+            cfg = config_from_args(MetaConfig, args or argparse.Namespace(), episodes=episodes, seed=seed)
+        r = train_batched(scenario, cfg, algo=algo, out=out, resume=resume, progress=progress)
+        return {"run": r.run, "path": r.path, "history": r.history, "samples": r.samples, "wall_s": r.wall_s}
+    from planner.sb3 import train_sb3
+
+    if cfg is None:
+        cfg = config_from_args(SB3Config, args or argparse.Namespace(), episodes=episodes, seed=seed)
+    r = train_sb3(scenario, cfg, algo=algo, out=out, resume=resume, progress=progress)
+    r.pop("model", None)
+    return r
+
+
+def train_shipped(*, out: str | Path | None = None, only: list[str] | None = None, progress: bool = False) -> dict[str, Path]:
+    """Train the shipped policies; returns algo -> written file."""
+    from planner.learned import shipped_policy_path
+
+    dest = Path(out) if out is not None else shipped_policy_path("meta").parent
+    dest.mkdir(parents=True, exist_ok=True)
+    written: dict[str, Path] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for algo, cfg in SHIPPED.items():
+            if only and algo not in only:
+                continue
+            r = train_any(algo, Scenario(), out=tmp, cfg=cfg, progress=progress)
+            target = dest / f"{algo}.pt"
+            shutil.copyfile(Path(r["path"]) / "policy.pt", target)
+            log.info("%s: %d samples in %.1f s", algo, r["samples"], r["wall_s"])
+            written[algo] = target
+    return written
