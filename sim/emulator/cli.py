@@ -1,0 +1,134 @@
+"""``swarmplan emulate``: run N emulated vehicles until Ctrl-C.
+
+Module imports stay light; the emulator itself is imported inside the handler.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["register"]
+
+
+def _home(text: str) -> tuple[float, float]:
+    try:
+        lat_s, lon_s = text.split(",")
+        return float(lat_s), float(lon_s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--home: {text!r} is not LAT,LON (e.g. 25.3,51.5)"
+        ) from None
+
+
+def _emulate(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from sim.emulator import EmulatorSwarm, MissionEndAction, load_signing_key
+
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    swarm = EmulatorSwarm(
+        args.vehicles,
+        base_port=args.base_port,
+        gcs_host=args.gcs_host,
+        gcs_port=None if args.gcs_port == 0 else args.gcs_port,
+        bind_host=args.bind_host,
+        home_lat_lon=args.home,
+        speedup=args.speedup,
+        scenario=args.scenario,
+        signing_key=key,
+        telemetry_hz=args.telemetry_hz,
+        gcs_timeout_s=None if args.gcs_timeout_s <= 0 else args.gcs_timeout_s,
+        recharge_s=None if args.recharge_s < 0 else args.recharge_s,
+        seed=args.seed,
+        control_port=args.control_port,
+        mission_end_action=MissionEndAction(args.mission_end),
+    )
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    swarm.start()
+    try:
+        ports = swarm.ports
+        lo, hi = min(ports.values(), default=0), max(ports.values(), default=0)
+        print(
+            f"swarmplan emulate: {len(ports)} vehicles (sysid 1..{len(ports)}) on UDP {args.bind_host}:{lo}-{hi}, "
+            f"sending to {args.gcs_host}:{args.gcs_port}, speedup {args.speedup:g}"
+            + (", signed" if key else "")
+            + (f", control http://127.0.0.1:{swarm.control_port}" if swarm.control_port else ""),
+            file=sys.stderr,
+            flush=True,
+        )
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        swarm.stop()
+        signal.signal(signal.SIGTERM, previous)
+        print("swarmplan emulate: stopped", file=sys.stderr)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "emulate",
+        help="run N emulated PX4-like MAVLink vehicles (UDP, PX4 SITL ports) until Ctrl-C",
+        description="Kinematic MAVLink 2 UAV swarm: vehicle i (sysid i) listens on BASE_PORT+i-1 "
+        "and sends to the ground station at GCS_HOST:GCS_PORT.",
+    )
+    p.add_argument("--vehicles", type=int, required=True, help="number of vehicles (sysids 1..N)")
+    p.add_argument(
+        "--base-port",
+        type=int,
+        default=14540,
+        help="UDP port of sysid 1 (default 14540; 0: free ports)",
+    )
+    p.add_argument(
+        "--gcs-port",
+        type=int,
+        default=14550,
+        help="ground-station UDP port (default 14550; 0: none)",
+    )
+    p.add_argument(
+        "--gcs-host", default="127.0.0.1", help="ground-station host (default 127.0.0.1)"
+    )
+    p.add_argument(
+        "--bind-host", default="127.0.0.1", help="address the vehicles bind to (0.0.0.0: all)"
+    )
+    p.add_argument(
+        "--home", type=_home, default=(25.3, 51.5), help="LAT,LON of the area's south-west corner"
+    )
+    p.add_argument(
+        "--speedup", type=float, default=1.0, help="simulated seconds per wall second (default 1)"
+    )
+    p.add_argument(
+        "--signing-key",
+        default=None,
+        help="file with a MAVLink 2 key (64 hex digits or a passphrase)",
+    )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help="scenario YAML/JSON (speed, power, battery); default the paper's",
+    )
+    p.add_argument(
+        "--telemetry-hz", type=float, default=10.0, help="GLOBAL_POSITION_INT rate (default 10)"
+    )
+    p.add_argument(
+        "--gcs-timeout-s", type=float, default=10.0, help="GCS heartbeat loss before RTL (0: off)"
+    )
+    p.add_argument(
+        "--recharge-s", type=float, default=60.0, help="simulated recharge time (<0: never rejoin)"
+    )
+    p.add_argument(
+        "--mission-end", choices=["rtl", "land", "hold"], default="rtl", help="after the last item"
+    )
+    p.add_argument(
+        "--control-port",
+        type=int,
+        default=None,
+        help="HTTP control port on 127.0.0.1 (kill/spawn/fault)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the fault random generator")
+    p.set_defaults(func=_emulate)
