@@ -81,14 +81,21 @@ class GeoOrigin:
             values = []
         if len(values) not in (2, 3):
             raise ConfigError(f"--origin: {text!r} is not LAT,LON[,ALT_M]; write e.g. --origin 47.3977,8.5456")
-        return cls(*values)
+        try:
+            return cls(*values)
+        except ConfigError as err:
+            raise ConfigError(f"--origin: {err}") from None
 
     @classmethod
     def from_center(cls, lat_deg: float, lon_deg: float, *, scenario: Scenario, alt_amsl_m: float = 0.0) -> GeoOrigin:
         """The SW-corner origin of an area whose centre is at ``(lat_deg, lon_deg)``."""
-        centre = cls(lat_deg, lon_deg, alt_amsl_m)
-        lat, lon = local_to_wgs84(-scenario.area.width_m / 2.0, -scenario.area.height_m / 2.0, origin=centre)
-        return cls(float(lat), float(lon), alt_amsl_m)
+        half_w, half_h = scenario.area.width_m / 2.0, scenario.area.height_m / 2.0
+        lat, lon = local_to_wgs84(-half_w, -half_h, origin=cls(lat_deg, lon_deg, alt_amsl_m))
+        o = cls(float(lat), float(lon), alt_amsl_m)
+        for _ in range(3):  # the plane's scale is the origin's: correct the centre's residual
+            clat, clon = local_to_wgs84(half_w, half_h, origin=o)
+            o = cls(o.lat_deg + lat_deg - float(clat), o.lon_deg + lon_deg - float(clon), alt_amsl_m)
+        return o
 
 
 def radii_of_curvature_m(lat_deg: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -428,17 +428,17 @@ class GroundStation:
         v.base_mode = m.base_mode
         v.armed = bool(m.base_mode & BaseModeFlag.SAFETY_ARMED)
         v.system_status = m.system_status
+        if v.lost:
+            v.lost = False
+            if v.left_reason is LeaveReason.HEARTBEAT_LOST:
+                v.left_reason = None
+                self._hub.publish(SwarmEvent(EventKind.REJOINED, v.sysid, now, LeaveReason.HEARTBEAT_LOST))
         if m.custom_mode != v.custom_mode or v.mode is FlightMode.UNKNOWN:
             v.custom_mode = m.custom_mode
             new = decode_mode(v.firmware, m.base_mode, m.custom_mode)
             old, v.mode = v.mode, new
             if new is not old:
                 self._on_mode_change(v, old, new, now)
-        if v.lost:
-            v.lost = False
-            if v.left_reason is LeaveReason.HEARTBEAT_LOST:
-                v.left_reason = None
-                self._hub.publish(SwarmEvent(EventKind.REJOINED, v.sysid, now, LeaveReason.HEARTBEAT_LOST))
         self._check_rejoin(v, now)
         if (not v.armed and v.mission and not v.mission_finished and v.mission_current == len(v.mission) - 1
                 and v.mission[-1].command in (MavCmd.NAV_RETURN_TO_LAUNCH, MavCmd.NAV_LAND)
