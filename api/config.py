@@ -55,6 +55,9 @@ class Settings(BaseSettings):
     emulate: int = Field(0, ge=0, le=255, description="start the built-in emulator with this many vehicles (0: none)")
     emulator_speedup: float = Field(1.0, gt=0, le=1000, description="simulated seconds per wall second of the emulator")
     emulator_telemetry_hz: float = Field(10.0, gt=0, le=100, description="position telemetry rate of emulated vehicles")
+    emulator_recharge_s: float | None = Field(
+        60.0, ge=0, description="simulated seconds a low-battery emulated vehicle recharges before rejoining (unset: never)"
+    )
     home_lat: float = Field(25.3753, ge=-90, le=90, description="latitude of the area origin (south-west corner) and of the emulator's home")
     home_lon: float = Field(51.4890, ge=-180, le=180, description="longitude of the area origin and of the emulator's home")
     firmware: Firmware = Field(Firmware.PX4, description="mission conventions: px4 (items from seq 0) or ardupilot (seq 0 is home)")

@@ -134,6 +134,7 @@ class MissionRun:
         self.uavs: dict[int, UavTrack] = {}
         self.plan_version = 0
         self.base_slot = 0
+        self.finish_replans = 0
         self.lock = asyncio.Lock()
         self.started_wall = time.monotonic()
         r, c = np.divmod(np.arange(n), self.model.cols)
@@ -631,6 +632,12 @@ class ControlCenter:
             if not active:
                 return
             views = self.fleet.vehicles()
+            retasked = []
+            for t in run.uavs.values():  # vehicles done with their part but still up may be re-tasked
+                v = views.get(t.sysid)
+                if t.state == "finished" and v is not None and v.in_air and v.healthy:
+                    t.state = "flying"
+                    retasked.append(t)
             state, roster = run.swarm_state(views)
             planner = self._planner(run.planner_name, run.scenario)
             plan = await asyncio.to_thread(planner.plan, state)
@@ -641,13 +648,24 @@ class ControlCenter:
                 crud.add_plan(session=s, mission_id=run.mission_id, version=run.plan_version, reason=reason,
                               plan=plan_json, roster=roster, base_slot=base)
             self._bump(run, replans=1)
+            idle = {s for s in roster if len(set(run.uavs[s].plan_cells)) <= 1}  # the plan has no move for it
+            for t in retasked:
+                if t.sysid in idle:  # it is on its way home already: leave it be
+                    t.state = "finished"
+            send = [s for s in roster if run.uavs[s].state != "finished"]
             self.event("replanned", reason, mission_id=run.mission_id, version=run.plan_version, n_uav=len(roster),
-                       slot=base, decision_ms=round(plan.decision_ms, 3), predicted=plan_json.get("predicted", {}))
-            ok = await self._upload_and_fly(run, plan_json, list(roster), reason=reason)
+                       slot=base, decision_ms=round(plan.decision_ms, 3), predicted=plan_json.get("predicted", {}),
+                       upload_to=send)
+            if not send:
+                return
+            ok = await self._upload_and_fly(run, plan_json, send, reason=reason)
+            for s in send:  # an empty mission (return home) is done once it is uploaded
+                if s in idle and run.uavs[s].state == "flying":
+                    run.uavs[s].state = "finished"
             latency = time.monotonic() - t0
             self.last_replan_latency_s = latency
             self.event("uploaded" if ok else "upload_failed", f"new missions for plan v{run.plan_version}",
-                       mission_id=run.mission_id, vehicles=sorted(roster), latency_s=round(latency, 3))
+                       mission_id=run.mission_id, vehicles=sorted(send), latency_s=round(latency, 3))
         self._check_done(run)
 
     # -- abort
@@ -747,6 +765,18 @@ class ControlCenter:
             self._save(run)
             self.event("finished", f"vehicle {ev.sysid} finished its mission", mission_id=mid, sysid=ev.sysid,
                        visits=len(t.track))
+            unmet = int(run.remaining.sum())
+            uncovered = int((~run.covered).sum())
+            flying = [u.sysid for u in run.uavs.values() if u.state == "flying"]
+            if (unmet or uncovered) and flying and run.finish_replans < 2 * len(run.uavs):
+                run.finish_replans += 1
+                await self.replan(run, f"vehicle {ev.sysid} finished with {unmet} demand unmet and {uncovered} "
+                                  "cells unvisited: share what is left", t_event=t_event)
+            else:
+                why = "nothing left to serve" if not (unmet or uncovered) else (
+                    "no other vehicle is flying" if not flying else "finish replans exhausted for this mission")
+                self.event("no_replan", f"vehicle {ev.sysid} finished; no replan: {why}", mission_id=mid,
+                           sysid=ev.sysid)
             self._check_done(run)
 
     async def _tick_loop(self) -> None:

@@ -3,13 +3,17 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
+from pathlib import Path
 from typing import Any
 
+from api.config import Settings
+from api.fleet import FleetEvent, FleetEventKind, VehicleView
 from sim.config import Scenario
 
-__all__ = ["export_mission", "mission_items"]
+__all__ = ["export_mission", "mission_items", "BridgeFleet", "start_emulator"]
 
 log = logging.getLogger(__name__)
 
@@ -41,3 +45,134 @@ def export_mission(*, plan_json: dict[str, Any], uav_id: int, origin: tuple[floa
     if fmt == "plan":
         return json.dumps(to_qgc_plan(items, firmware=firmware, cruise_speed_m_s=scenario.uav.speed_m_s), indent=2)
     return to_waypoints(items, firmware=firmware)
+
+
+class BridgeFleet:
+    """:class:`~api.fleet.Fleet` over :class:`mavlink_bridge.link.GroundStation`.
+
+    The ground station maps nothing to cells here (the control center does, per mission, since
+    each mission has its own area); it supplies heartbeats, telemetry, transfers, commands and
+    the joined/left/rejoined/finished events, which are translated into :class:`FleetEvent` s.
+    """
+
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.description = settings.mavlink_url
+        self.gs: Any = None
+        self._events: asyncio.Queue[FleetEvent] = asyncio.Queue(maxsize=10_000)
+        self._unsubscribe: Any = None
+
+    @property
+    def port(self) -> int:
+        addr = self.gs.local_address if self.gs is not None else None
+        if not addr:
+            raise RuntimeError("the ground station is not listening")
+        return int(addr[1])
+
+    async def start(self) -> None:
+        from mavlink_bridge.link import GroundStation
+        from mavlink_bridge.signing import SigningConfig
+
+        key = self.settings.signing_key()
+        signing = None
+        if key is not None:
+            ts = Path(str(self.settings.signing_key_file) + ".timestamp")
+            signing = SigningConfig(key=key, timestamp_path=ts)
+        self.gs = GroundStation(self.settings.mavlink_url, heartbeat_timeout_s=self.settings.heartbeat_timeout_s,
+                                signing=signing)
+        await self.gs.start()
+        self._unsubscribe = self.gs.on_event(self._on_event)
+        addr = self.gs.local_address
+        if addr:
+            self.description = f"{self.settings.mavlink_url.split('://')[0]}://{addr[0]}:{addr[1]}"
+        log.info("ground station listening on %s (signing %s)", self.description, "on" if signing else "off")
+
+    async def close(self) -> None:
+        if self._unsubscribe is not None:
+            self._unsubscribe()
+        if self.gs is not None:
+            await self.gs.close()
+
+    def _on_event(self, ev: Any) -> None:
+        from mavlink_bridge.events import EventKind
+
+        kind = {
+            EventKind.JOINED: FleetEventKind.JOINED,
+            EventKind.LEFT: FleetEventKind.LEFT,
+            EventKind.REJOINED: FleetEventKind.REJOINED,
+            EventKind.MISSION_FINISHED: FleetEventKind.FINISHED,
+        }[ev.kind]
+        reason = ev.reason.value if ev.reason is not None else ""
+        try:
+            self._events.put_nowait(FleetEvent(kind=kind, sysid=int(ev.sysid), reason=reason, data=dict(ev.detail)))
+        except asyncio.QueueFull:
+            log.error("fleet event queue full; dropped %s", ev)
+
+    async def next_event(self) -> FleetEvent:
+        return await self._events.get()
+
+    def vehicles(self) -> dict[int, VehicleView]:
+        if self.gs is None:
+            return {}
+        out = {}
+        for sysid in self.gs.vehicles():
+            st = self.gs.vehicle_state(sysid)
+            alt = st.relative_altitude_m
+            out[sysid] = VehicleView(
+                sysid=sysid, lat_deg=st.lat_deg, lon_deg=st.lon_deg, relative_alt_m=alt,
+                battery_fraction=st.battery_fraction, mode=st.mode.value, armed=st.armed,
+                in_air=bool(st.armed and alt is not None and alt > 1.0), last_heartbeat_s=st.link.heartbeat_age_s,
+                healthy=bool(st.in_swarm), mission_current=st.mission_current_seq, mission_finished=st.mission_finished,
+            )
+        return out
+
+    def _firmware(self, sysid: int) -> str:
+        st = self.gs.vehicle_state(sysid)
+        return st.firmware.value if st.firmware is not None else self.settings.firmware.value
+
+    async def upload(self, sysid: int, *, plan_json: dict[str, Any], uav_id: int, origin: tuple[float, float],
+                     scenario: Scenario, airborne: bool) -> int:
+        items = mission_items(plan_json=plan_json, uav_id=uav_id, origin=origin, scenario=scenario,
+                              firmware=self._firmware(sysid), airborne=airborne)
+        await self.gs.upload_mission(sysid, items)
+        return len(items)
+
+    async def fly(self, sysid: int, *, airborne: bool) -> None:
+        if airborne:
+            await self.gs.start_mission(sysid)
+        else:
+            await self.gs.fly_mission(sysid)
+
+    async def return_to_launch(self, sysid: int) -> None:
+        await self.gs.return_to_launch(sysid)
+
+    async def download(self, sysid: int) -> list[tuple[float, float, float]]:
+        items = await self.gs.download_mission(sysid)
+        return [(it.lat_deg, it.lon_deg, float(it.z)) for it in items if it.has_position and int(it.frame) != 0]
+
+
+async def start_emulator(settings: Settings, *, gcs_port: int) -> Any:
+    """The built-in emulator with ``settings.emulate`` vehicles, sending to our ground station
+    on loopback (it runs in its own thread; ``stop()`` ends it)."""
+    try:
+        from sim.emulator import EmulatorSwarm
+    except ImportError:  # the package's __init__ has not landed yet
+        from sim.emulator.swarm import EmulatorSwarm
+
+    key = settings.signing_key()
+    emu = EmulatorSwarm(
+        settings.emulate,
+        base_port=0,
+        gcs_host="127.0.0.1",
+        gcs_port=gcs_port,
+        home_lat_lon=(settings.home_lat, settings.home_lon),
+        speedup=settings.emulator_speedup,
+        scenario=Scenario(),
+        signing_key=key,
+        telemetry_hz=settings.emulator_telemetry_hz,
+        recharge_s=settings.emulator_recharge_s,
+    )
+    await asyncio.to_thread(emu.start)
+    log.info("built-in emulator: %d vehicles, speedup %g, ports %s", settings.emulate, settings.emulator_speedup,
+             list(getattr(emu, "ports", [])))
+    return emu

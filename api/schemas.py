@@ -267,3 +267,4 @@ class HealthPublic(BaseModel):
     vehicles: int
     emulator: int
     active_mission: str | None
+    home: LatLon = Field(description="the default area origin (south-west corner)")

@@ -6,7 +6,7 @@ from fastapi import APIRouter
 from sqlalchemy import text
 
 from api.deps import ControlDep, SessionDep
-from api.schemas import HealthPublic
+from api.schemas import HealthPublic, LatLon
 
 router = APIRouter(tags=["health"])
 
@@ -38,4 +38,5 @@ def health(session: SessionDep, control: ControlDep) -> HealthPublic:
         vehicles=sum(1 for v in control.fleet.vehicles().values() if v.healthy),
         emulator=len(getattr(emu, "ports", []) or []) if emu is not None else 0,
         active_mission=run.mission_id if run else None,
+        home=LatLon(lat=control.settings.home_lat, lon=control.settings.home_lon),
     )
