@@ -22,7 +22,15 @@ from sim.core import SwarmBatch
 from sim.errors import SwarmplanError
 from sim.model import SystemModel
 
-__all__ = ["SwarmState", "Plan", "Planner", "register_planner", "get_planner", "planner_names", "UnknownPlannerError"]
+__all__ = [
+    "SwarmState",
+    "Plan",
+    "Planner",
+    "register_planner",
+    "get_planner",
+    "planner_names",
+    "UnknownPlannerError",
+]
 
 
 class UnknownPlannerError(SwarmplanError, KeyError):
@@ -161,7 +169,9 @@ def state_to_core(model: SystemModel, state: SwarmState) -> SwarmBatch:
     return core
 
 
-def plan_from_core(*, algo: str, core: SwarmBatch, tracks: dict[int, list[list[int]]], decision_ms: float) -> Plan:
+def plan_from_core(
+    *, algo: str, core: SwarmBatch, tracks: dict[int, list[list[int]]], decision_ms: float
+) -> Plan:
     model = core.model
     m = {k: float(v[0]) for k, v in core.metrics().items()}
     return Plan(

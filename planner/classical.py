@@ -21,7 +21,9 @@ def _dist(model, a: int, b: int) -> int:
     return abs(a // c - b // c) + abs(a % c - b % c)
 
 
-def _step_towards(core: SwarmBatch, b: int, u: int, target: int, occ: set[int], mask: NDArray[np.bool_]) -> int:
+def _step_towards(
+    core: SwarmBatch, b: int, u: int, target: int, occ: set[int], mask: NDArray[np.bool_]
+) -> int:
     """The legal action of UAV u in env b that brings it closest to ``target`` (0: hover).
 
     A target equal to the UAV's own cell needs a visit, so the UAV steps out (it re-enters next
@@ -126,7 +128,11 @@ class LawnmowerPlanner(Planner):
                     i += 1
                     self._next[(b, u)] = i
                 target = route[i % len(route)]
-                a = _step_towards(core, b, u, target, occ, mask[b, u]) if len(route) > 1 or target != p else 0
+                a = (
+                    _step_towards(core, b, u, target, occ, mask[b, u])
+                    if len(route) > 1 or target != p
+                    else 0
+                )
                 out[b, u] = a
                 occ.add(int(m.move_target[p, a]) if a else p)
         return out

@@ -30,14 +30,18 @@ def _train(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         args=args,
     )
-    print(f"{res['run']}: {res['samples']} samples in {res['wall_s']:.1f} s -> {Path(res['path']) / 'policy.pt'}")
+    print(
+        f"{res['run']}: {res['samples']} samples in {res['wall_s']:.1f} s -> {Path(res['path']) / 'policy.pt'}"
+    )
     return 0
 
 
 def _train_shipped(args: argparse.Namespace) -> int:
     from planner.training import train_shipped
 
-    for algo, path in train_shipped(out=args.out, only=args.only, progress=not args.no_progress).items():
+    for algo, path in train_shipped(
+        out=args.out, only=args.only, progress=not args.no_progress
+    ).items():
         print(f"{algo}: {path} ({path.stat().st_size // 1024} KiB)")
     return 0
 
@@ -62,7 +66,9 @@ def _plan(args: argparse.Namespace) -> int:
         print(dumps(plan.to_json()))
     else:
         p = plan.predicted
-        print(f"{plan.algo}: {plan.n_uav} UAVs on {plan.grid[0]}x{plan.grid[1]}, decision {plan.decision_ms:.2f} ms")
+        print(
+            f"{plan.algo}: {plan.n_uav} UAVs on {plan.grid[0]}x{plan.grid[1]}, decision {plan.decision_ms:.2f} ms"
+        )
         for k, v in p.items():
             print(f"  {k:24s} {v:.4g}")
         for u in plan.uavs:
@@ -73,8 +79,12 @@ def _plan(args: argparse.Namespace) -> int:
 def _experiment(args: argparse.Namespace) -> int:
     from planner.experiment import run_paper
 
-    res = run_paper(seeds=args.seeds, scale=args.scale, out=Path(args.out), progress=not args.no_progress)
-    print(f"wrote {Path(args.out) / 'results.json'} and {len(res['figures'])} figures in {res['wall_s']:.1f} s")
+    res = run_paper(
+        seeds=args.seeds, scale=args.scale, out=Path(args.out), progress=not args.no_progress
+    )
+    print(
+        f"wrote {Path(args.out) / 'results.json'} and {len(res['figures'])} figures in {res['wall_s']:.1f} s"
+    )
     return 0
 
 
@@ -92,7 +102,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     tr.add_argument("--seed", type=int, default=0, help="seed of every generator")
     tr.add_argument("--out", default="runs", help="parent folder of the run directory")
-    tr.add_argument("--resume", action="store_true", help="continue the latest run with this scenario, algo and seed")
+    tr.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the latest run with this scenario, algo and seed",
+    )
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     # the learners' Config fields, each with its docstring as help (unset = the default)
     from planner.configs import MetaConfig, SB3Config
@@ -103,24 +117,41 @@ def register(sub: argparse._SubParsersAction) -> None:
     tr.set_defaults(func=_train)
 
     ts = sub.add_parser("train-shipped", help="retrain the policies shipped in planner/policies/")
-    ts.add_argument("--out", default=None, help="folder to write them to (default: planner/policies/)")
+    ts.add_argument(
+        "--out", default=None, help="folder to write them to (default: planner/policies/)"
+    )
     ts.add_argument("--only", nargs="*", choices=LEARNERS, default=None, help="only these learners")
     ts.add_argument("--no-progress", action="store_true")
     ts.set_defaults(func=_train_shipped)
 
     pl = sub.add_parser("plan", help="plan one time frame with a planner")
-    pl.add_argument("--algo", required=True, help="planner name (meta, shared, ppo, a2c, dqn, greedy, lawnmower, exact)")
-    pl.add_argument("--uavs", type=int, default=None, help="number of UAVs (default: the scenario's)")
+    pl.add_argument(
+        "--algo",
+        required=True,
+        help="planner name (meta, shared, ppo, a2c, dqn, greedy, lawnmower, exact)",
+    )
+    pl.add_argument(
+        "--uavs", type=int, default=None, help="number of UAVs (default: the scenario's)"
+    )
     pl.add_argument("--scenario", default=None, help="scenario YAML/JSON (default: the paper's)")
-    pl.add_argument("--policy", default=None, help="policy.pt of a training run (default: the shipped one)")
+    pl.add_argument(
+        "--policy", default=None, help="policy.pt of a training run (default: the shipped one)"
+    )
     pl.add_argument("--json", action="store_true", help="print the plan as JSON")
     pl.set_defaults(func=_plan)
 
     ex = sub.add_parser("experiment", help="reproduce the paper's experiments")
     esub = ex.add_subparsers(dest="experiment", metavar="NAME", required=True)
-    pa = esub.add_parser("paper", help="figures 1-6, optimality gap, meta-RL adaptation (results.json + PNGs)")
+    pa = esub.add_parser(
+        "paper", help="figures 1-6, optimality gap, meta-RL adaptation (results.json + PNGs)"
+    )
     pa.add_argument("--seeds", type=int, default=3, help="seeds per learner")
-    pa.add_argument("--scale", choices=("smoke", "full"), default="smoke", help="smoke: < 3 min (CI); full: docs/results.md")
+    pa.add_argument(
+        "--scale",
+        choices=("smoke", "full"),
+        default="smoke",
+        help="smoke: < 3 min (CI); full: docs/results.md",
+    )
     pa.add_argument("--out", required=True, help="output folder")
     pa.add_argument("--no-progress", action="store_true")
     pa.set_defaults(func=_experiment)
@@ -137,6 +168,9 @@ def _add_missing(parser: argparse.ArgumentParser, cls: type, have: set[str]) -> 
         if f.name in have or f.name in ("seed", "episodes"):
             continue
         group.add_argument(
-            "--" + f.name.replace("_", "-"), dest=f.name, type=type(f.default), default=None,
+            "--" + f.name.replace("_", "-"),
+            dest=f.name,
+            type=type(f.default),
+            default=None,
             help=f"{docs.get(f.name, '')} (default: {f.default})",
         )

@@ -54,6 +54,8 @@ class MetaConfig:
     """outer iterations between checkpoints"""
     gamma: float = 0.99
     """discount factor (Table I's 0.85 weights the end-of-frame unmet penalty, 24 slots away, by 0.02: the learners then learn to hover)"""
+    gae_lambda: float = 1.0
+    """lambda of the critic's lambda-return targets (1: Monte-Carlo)"""
     threads: int = 1
     """torch CPU threads"""
 
@@ -111,7 +113,9 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str,
         default = f.default
         help_ = f"{docs.get(f.name, '')} (default: {default})"
         if isinstance(default, bool):
-            group.add_argument(flag, dest=f.name, default=None, action=argparse.BooleanOptionalAction, help=help_)
+            group.add_argument(
+                flag, dest=f.name, default=None, action=argparse.BooleanOptionalAction, help=help_
+            )
         else:
             typ = type(default) if default is not None else str
             group.add_argument(flag, dest=f.name, type=typ, default=None, help=help_)
@@ -119,6 +123,10 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str,
 
 def config_from_args(cls: type, args: argparse.Namespace, **overrides: Any) -> Any:
     """The dataclass with every flag the user gave, then ``overrides``."""
-    kw = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if getattr(args, f.name, None) is not None}
+    kw = {
+        f.name: getattr(args, f.name)
+        for f in dataclasses.fields(cls)
+        if getattr(args, f.name, None) is not None
+    }
     kw.update({k: v for k, v in overrides.items() if v is not None})
     return cls(**kw)

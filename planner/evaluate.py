@@ -13,7 +13,9 @@ from sim.model import SystemModel
 __all__ = ["evaluate_planner"]
 
 
-def evaluate_planner(planner: Planner, scenario: Scenario, n_uav: int, *, n_envs: int = 1) -> dict[str, float]:
+def evaluate_planner(
+    planner: Planner, scenario: Scenario, n_uav: int, *, n_envs: int = 1
+) -> dict[str, float]:
     """One frame of ``n_envs`` envs of ``scenario`` with ``n_uav`` UAVs flown by ``planner``;
     the mean of :meth:`SwarmBatch.metrics` plus ``return`` (the objective J)."""
     model = planner.model if planner.scenario == scenario else SystemModel.from_scenario(scenario)

@@ -63,12 +63,16 @@ def _keys(core: SwarmBatch) -> list[bytes]:
     return [r.tobytes() for r in rows]
 
 
-def solve_dp(core: SwarmBatch, b: int = 0, *, max_states: int = 200_000) -> tuple[list[NDArray[np.int64]], float] | None:
+def solve_dp(
+    core: SwarmBatch, b: int = 0, *, max_states: int = 200_000
+) -> tuple[list[NDArray[np.int64]], float] | None:
     """Optimal joint moves from env ``b``'s state to the end of its frame, and their return;
     ``None`` when a level would hold more than ``max_states`` states."""
     level = clone_envs(core, np.array([b]))
     value = np.zeros(1)
-    history: list[tuple[NDArray[np.int64], NDArray[np.int64]]] = []  # per level: parent, joint action
+    history: list[
+        tuple[NDArray[np.int64], NDArray[np.int64]]
+    ] = []  # per level: parent, joint action
     U = core.U
     while not level.done.all():
         act_u = [u for u in range(U) if level.active[:, u].any()]
@@ -126,7 +130,9 @@ def _shortest_moves(model, a: int, b: int) -> list[int]:
     return moves
 
 
-def solve_routing(core: SwarmBatch, b: int = 0, *, time_limit_s: float = 2.0) -> dict[int, list[int]]:
+def solve_routing(
+    core: SwarmBatch, b: int = 0, *, time_limit_s: float = 2.0
+) -> dict[int, list[int]]:
     """OR-Tools routes: UAV -> list of target cells in visiting order (see the module docstring)."""
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
@@ -136,7 +142,9 @@ def solve_routing(core: SwarmBatch, b: int = 0, *, time_limit_s: float = 2.0) ->
     if not uavs:
         return {}
     scale = 1000
-    e_mean = float(np.mean(m.move_energy_j(np.ones(m.n_cells, dtype=np.int64), np.arange(m.n_cells))))
+    e_mean = float(
+        np.mean(m.move_energy_j(np.ones(m.n_cells, dtype=np.int64), np.arange(m.n_cells)))
+    )
     move_cost = w.energy * e_mean / m.energy_ref_j
     nodes: list[int] = []  # cell of each visit node
     prize: list[float] = []
@@ -174,11 +182,15 @@ def solve_routing(core: SwarmBatch, b: int = 0, *, time_limit_s: float = 2.0) ->
         lambda fi, ti: int(scale * move_cost * D[manager.IndexToNode(fi)][manager.IndexToNode(ti)])
     )
     routing.SetArcCostEvaluatorOfAllVehicles(cost_cb)
-    moves_cb = routing.RegisterTransitCallback(lambda fi, ti: D[manager.IndexToNode(fi)][manager.IndexToNode(ti)])
+    moves_cb = routing.RegisterTransitCallback(
+        lambda fi, ti: D[manager.IndexToNode(fi)][manager.IndexToNode(ti)]
+    )
     slots_left = int(core.M - core.slot[b])
     routing.AddDimension(moves_cb, 0, slots_left, True, "moves")
     time_cb = routing.RegisterTransitCallback(
-        lambda fi, ti: int(10 * (travel_s + data_s) * D[manager.IndexToNode(fi)][manager.IndexToNode(ti)])
+        lambda fi, ti: int(
+            10 * (travel_s + data_s) * D[manager.IndexToNode(fi)][manager.IndexToNode(ti)]
+        )
     )
     caps = [max(int(10 * (core.t_max_s - core.time_used_s[b, u])), 0) for u in uavs]
     routing.AddDimensionWithVehicleCapacity(time_cb, 0, caps, True, "time")
@@ -186,7 +198,9 @@ def solve_routing(core: SwarmBatch, b: int = 0, *, time_limit_s: float = 2.0) ->
         routing.AddDisjunction([manager.NodeToIndex(n_v + k)], int(scale * prize[k]))
     params = pywrapcp.DefaultRoutingSearchParameters()
     params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+    params.local_search_metaheuristic = (
+        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+    )
     params.time_limit.FromMilliseconds(int(1000 * time_limit_s))
     sol = routing.SolveWithParameters(params)
     routes: dict[int, list[int]] = {u: [] for u in uavs}
@@ -209,7 +223,9 @@ class ExactPlanner(Planner):
     :param time_limit_s: OR-Tools search time.
     """
 
-    def __init__(self, scenario, max_states: int = 200_000, time_limit_s: float = 2.0, **kwargs: Any) -> None:
+    def __init__(
+        self, scenario, max_states: int = 200_000, time_limit_s: float = 2.0, **kwargs: Any
+    ) -> None:
         super().__init__(scenario)
         self.max_states = max_states
         self.time_limit_s = time_limit_s
@@ -229,7 +245,12 @@ class ExactPlanner(Planner):
                 self.last_method = "dp"
             else:
                 self._seq.append(None)
-                self._routes.append({u: list(r) for u, r in solve_routing(core, b, time_limit_s=self.time_limit_s).items()})
+                self._routes.append(
+                    {
+                        u: list(r)
+                        for u, r in solve_routing(core, b, time_limit_s=self.time_limit_s).items()
+                    }
+                )
                 self.last_method = "ortools"
                 proven = False
         self.optimal_proven = proven

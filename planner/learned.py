@@ -57,13 +57,17 @@ def _check_grid(algo: str, blob: dict[str, Any], rows: int, cols: int) -> None:
 
 
 class _TorchPlanner(Planner):
-    def _scores(self, core: SwarmBatch, obs: torch.Tensor) -> torch.Tensor:  # (B, U, F) -> (B, U, 5)
+    def _scores(
+        self, core: SwarmBatch, obs: torch.Tensor
+    ) -> torch.Tensor:  # (B, U, F) -> (B, U, 5)
         raise NotImplementedError
 
     def actions(self, core: SwarmBatch) -> NDArray[np.int64]:
         from planner.nets import choose_in_order
 
-        obs = torch.from_numpy(core.observe().reshape(core.B, core.U, N_OBS_CHANNELS * core.n_cells))
+        obs = torch.from_numpy(
+            core.observe().reshape(core.B, core.U, N_OBS_CHANNELS * core.n_cells)
+        )
         with torch.no_grad():
             scores = self._scores(core, obs)
         a, _ = choose_in_order(core, scores, greedy=True)
@@ -116,7 +120,9 @@ class MetaPlanner(SharedPlanner):
         super().__init__(scenario, policy_path)
         from planner.meta import MetaConfig
 
-        known = {k: v for k, v in self.blob["config"].items() if k in MetaConfig.__dataclass_fields__}
+        known = {
+            k: v for k, v in self.blob["config"].items() if k in MetaConfig.__dataclass_fields__
+        }
         self.cfg = MetaConfig(**known)
         self.adapt_steps = self.cfg.adapt_steps if adapt_steps is None else int(adapt_steps)
         self.adapt_envs = adapt_envs
@@ -139,7 +145,10 @@ class MetaPlanner(SharedPlanner):
                 core = SwarmBatch(self.model, self.adapt_envs, n_slots=max(n_slots, 1))
 
                 def reset() -> None:
-                    core.reset(n_active=int(n_active), demand=np.broadcast_to(demand, (self.adapt_envs, len(demand))))
+                    core.reset(
+                        n_active=int(n_active),
+                        demand=np.broadcast_to(demand, (self.adapt_envs, len(demand))),
+                    )
 
                 gen = torch.Generator().manual_seed(self.seed)
                 fast, _ = adapt(

@@ -35,13 +35,21 @@ import numpy as np
 import torch
 
 from planner.configs import MetaConfig
-from planner.nets import ActorCritic, Rollout, ac_loss, rollout
+from planner.nets import ActorCritic, Rollout, ac_loss, rollout, value_loss
 from planner.runs import RunDir
 from sim.config import Scenario
 from sim.core import SwarmBatch
 from sim.model import SystemModel
 
-__all__ = ["MetaConfig", "TrainResult", "train_batched", "sample_tasks", "adapt", "load_policy", "save_policy"]
+__all__ = [
+    "MetaConfig",
+    "TrainResult",
+    "train_batched",
+    "sample_tasks",
+    "adapt",
+    "load_policy",
+    "save_policy",
+]
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +63,9 @@ class TrainResult:
     wall_s: float
 
 
-def sample_tasks(rng: np.random.Generator, model: SystemModel, n: int, cfg: MetaConfig) -> tuple[np.ndarray, np.ndarray]:
+def sample_tasks(
+    rng: np.random.Generator, model: SystemModel, n: int, cfg: MetaConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """``n`` tasks: swarm sizes ``(n,)`` and per-cell demands ``(n, n_cells)``."""
     n_active = rng.integers(cfg.min_uavs, cfg.max_uavs + 1, size=n)
     demand = np.zeros((n, model.n_cells), dtype=np.int64)
@@ -72,7 +82,15 @@ def sample_tasks(rng: np.random.Generator, model: SystemModel, n: int, cfg: Meta
 def _loss_fn(net: ActorCritic, cfg: MetaConfig) -> Callable[..., torch.Tensor]:
     def loss(params, obs, mask, actions, returns, alive):
         return ac_loss(
-            net, params, obs, mask, actions, returns, alive, value_coef=cfg.value_coef, entropy_coef=cfg.entropy_coef
+            net,
+            params,
+            obs,
+            mask,
+            actions,
+            returns,
+            alive,
+            value_coef=cfg.value_coef,
+            entropy_coef=cfg.entropy_coef,
         )
 
     return loss
@@ -84,9 +102,9 @@ def _data(r: Rollout) -> tuple[torch.Tensor, ...]:
 
 def _inner_step(net, cfg, params, batched: bool, data, *, create_graph: bool):
     """One vmapped inner update of every task's fast weights."""
-    g = torch.func.vmap(torch.func.grad(_loss_fn(net, cfg)), in_dims=(0 if batched else None, 0, 0, 0, 0, 0))(
-        params, *data
-    )
+    g = torch.func.vmap(
+        torch.func.grad(_loss_fn(net, cfg)), in_dims=(0 if batched else None, 0, 0, 0, 0, 0)
+    )(params, *data)
     if not create_graph:
         g = {k: v.detach() for k, v in g.items()}
     return {k: params[k] - cfg.inner_lr * g[k] for k in params}
@@ -111,7 +129,16 @@ def adapt(
     rolls = []
     for _ in range(steps):
         reset()
-        r = rollout(core, net, fast, n_tasks=n_tasks, gamma=gamma, batched=batched, generator=generator)
+        r = rollout(
+            core,
+            net,
+            fast,
+            n_tasks=n_tasks,
+            gamma=gamma,
+            batched=batched,
+            generator=generator,
+            gae_lambda=cfg.gae_lambda,
+        )
         rolls.append(r)
         with torch.no_grad():
             fast = _inner_step(net, cfg, fast, batched, _data(r), create_graph=False)
@@ -121,7 +148,15 @@ def adapt(
     return fast, rolls
 
 
-def save_policy(path: Path, net: ActorCritic, params: dict[str, torch.Tensor], *, algo: str, cfg: MetaConfig, scenario: Scenario) -> None:
+def save_policy(
+    path: Path,
+    net: ActorCritic,
+    params: dict[str, torch.Tensor],
+    *,
+    algo: str,
+    cfg: MetaConfig,
+    scenario: Scenario,
+) -> None:
     torch.save(
         {
             "algo": algo,
@@ -215,26 +250,62 @@ def train_batched(
 
         if algo == "shared":
             reset()
-            r = rollout(core, net, params, n_tasks=n_tasks, gamma=gamma, batched=False, generator=gen)
+            r = rollout(
+                core,
+                net,
+                params,
+                n_tasks=n_tasks,
+                gamma=gamma,
+                batched=False,
+                generator=gen,
+                gae_lambda=cfg.gae_lambda,
+            )
             loss = torch.func.vmap(loss_fn, in_dims=(None, 0, 0, 0, 0, 0))(params, *_data(r)).mean()
             opt.zero_grad()
             loss.backward()
             opt.step()
             samples += r.n_samples
-            row = {"charts/episode_return": float(r.episode_return.mean()), "losses/loss": float(loss.detach())}
+            with torch.no_grad():
+                vl = torch.func.vmap(lambda o, g, al: value_loss(net, params, o, g, al))(
+                    r.obs, r.returns, r.alive
+                ).mean()
+            row = {
+                "charts/episode_return": float(r.episode_return.mean()),
+                "losses/loss": float(loss.detach()),
+                "losses/value_loss": float(vl),
+            }
             sat = r.metrics["demand_satisfaction"].mean()
         else:
             fast, supports = adapt(
-                net, params, core, n_tasks=n_tasks, steps=cfg.adapt_steps, cfg=cfg, gamma=gamma, generator=gen, reset=reset
+                net,
+                params,
+                core,
+                n_tasks=n_tasks,
+                steps=cfg.adapt_steps,
+                cfg=cfg,
+                gamma=gamma,
+                generator=gen,
+                reset=reset,
             )
             reset()
-            query = rollout(core, net, fast, n_tasks=n_tasks, gamma=gamma, batched=True, generator=gen)
+            query = rollout(
+                core,
+                net,
+                fast,
+                n_tasks=n_tasks,
+                gamma=gamma,
+                batched=True,
+                generator=gen,
+                gae_lambda=cfg.gae_lambda,
+            )
             samples += query.n_samples + sum(s.n_samples for s in supports)
 
             def meta_loss(theta, supports=supports, query=query):
                 p, batched = theta, False
                 for s in supports:
-                    p = _inner_step(net, cfg, p, batched, _data(s), create_graph=not cfg.first_order)
+                    p = _inner_step(
+                        net, cfg, p, batched, _data(s), create_graph=not cfg.first_order
+                    )
                     batched = True
                 return torch.func.vmap(loss_fn)(p, *_data(query)).mean()
 
@@ -244,9 +315,16 @@ def train_batched(
             for k, v in params.items():
                 v.grad = grads[k]
             opt.step()
+            with torch.no_grad():
+                vl = torch.func.vmap(lambda p, o, g, al: value_loss(net, p, o, g, al))(
+                    fast, query.obs, query.returns, query.alive
+                ).mean()
             row = {
+                "losses/value_loss": float(vl),
                 "charts/episode_return": float(query.episode_return.mean()),
-                "charts/pre_adapt_return": float(supports[0].episode_return.mean()) if supports else float("nan"),
+                "charts/pre_adapt_return": float(supports[0].episode_return.mean())
+                if supports
+                else float("nan"),
                 "losses/loss": float(loss),
             }
             sat = query.metrics["demand_satisfaction"].mean()
@@ -269,4 +347,10 @@ def train_batched(
     if bar is not None:
         bar.close()
     run.close()
-    return TrainResult(run=run.name, path=run.path, history=history, samples=samples, wall_s=wall0 + time.perf_counter() - t0)
+    return TrainResult(
+        run=run.name,
+        path=run.path,
+        history=history,
+        samples=samples,
+        wall_s=wall0 + time.perf_counter() - t0,
+    )

@@ -19,7 +19,7 @@ from planner.objective import completion_bonus
 from sim.core import N_OBS_CHANNELS, SwarmBatch
 from sim.grid import N_ACTIONS
 
-__all__ = ["ActorCritic", "Rollout", "rollout", "ac_loss", "choose_in_order", "NEG"]
+__all__ = ["ActorCritic", "Rollout", "rollout", "ac_loss", "value_loss", "choose_in_order", "NEG"]
 
 NEG = -1e9
 
@@ -60,7 +60,9 @@ class ActorCritic(nn.Module):
         self.register_buffer("ego_idx", table.clamp_min(0), persistent=False)
         self.register_buffer("ego_on", (table >= 0).float(), persistent=False)
         n_in = (N_OBS_CHANNELS + 1) * table.shape[1]
-        self.body = nn.Sequential(nn.Linear(n_in, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh())
+        self.body = nn.Sequential(
+            nn.Linear(n_in, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh()
+        )
         self.pi = nn.Linear(hidden, N_ACTIONS)
         self.v = nn.Linear(hidden, 1)
 
@@ -69,7 +71,9 @@ class ActorCritic(nn.Module):
         own = x[..., 0, :].argmax(-1)  # (...,)
         idx = self.ego_idx[own]  # (..., W)
         on = self.ego_on[own]
-        ego = torch.gather(x, -1, idx.unsqueeze(-2).expand(*idx.shape[:-1], N_OBS_CHANNELS, idx.shape[-1])) * on.unsqueeze(-2)
+        ego = torch.gather(
+            x, -1, idx.unsqueeze(-2).expand(*idx.shape[:-1], N_OBS_CHANNELS, idx.shape[-1])
+        ) * on.unsqueeze(-2)
         feats = torch.cat([ego, on.unsqueeze(-2)], -2).flatten(-2)
         h = self.body(feats)
         return self.pi(h), self.v(h).squeeze(-1)
@@ -154,25 +158,29 @@ def rollout(
     batched: bool,
     generator: torch.Generator,
     greedy: bool = False,
+    gae_lambda: float = 1.0,
 ) -> Rollout:
     """Run one frame in every env of ``core`` (already reset) with the policy ``params``.
 
     Env ``b`` belongs to task ``b // (B // n_tasks)``; with ``batched`` each task has its own
     parameters (leading dim ``n_tasks``). All UAVs decide from the slot's first observation
-    and the core resolves them in index order.
+    and the core resolves them in index order. The critic's targets are lambda-returns
+    (``gae_lambda`` = 1: Monte-Carlo returns of the frame).
     """
     B, U = core.B, core.U
     E = B // n_tasks
     F = N_OBS_CHANNELS * core.n_cells
-    obs_l, mask_l, act_l, rew_l, alive_l = [], [], [], [], []
+    obs_l, mask_l, act_l, rew_l, alive_l, val_l = [], [], [], [], [], []
     ep_ret = np.zeros(B)
     buf = np.empty((B, U, N_OBS_CHANNELS, core.n_cells), dtype=np.float32)
     while not core.done.all():
         alive = core.active & ~core.done[:, None]
         obs = torch.from_numpy(core.observe(buf).reshape(n_tasks, E * U, F).copy())
         ones = torch.ones(n_tasks, E * U, N_ACTIONS, dtype=torch.bool)
-        logits, _ = _forward(model, params, obs, ones, batched)
-        a_np, m_np = choose_in_order(core, logits.reshape(B, U, N_ACTIONS), generator=generator, greedy=greedy)
+        logits, val = _forward(model, params, obs, ones, batched)
+        a_np, m_np = choose_in_order(
+            core, logits.reshape(B, U, N_ACTIONS), generator=generator, greedy=greedy
+        )
         a = torch.from_numpy(a_np).reshape(n_tasks, E * U)
         mask = torch.from_numpy(m_np).reshape(n_tasks, E * U, N_ACTIONS)
         r, res = core.step(a_np)
@@ -183,20 +191,29 @@ def rollout(
         act_l.append(a)
         rew_l.append(r)
         alive_l.append(alive)
+        val_l.append(val.reshape(B, U).numpy().astype(np.float64))
     T = len(rew_l)
     rew = np.stack(rew_l)  # (T, B, U)
+    alive_a = np.stack(alive_l)
+    vals = np.stack(val_l) * alive_a
     ret = np.zeros_like(rew)
     g = np.zeros((B, U))
     for t in range(T - 1, -1, -1):
-        g = rew[t] + gamma * g
+        v_next = vals[t + 1] if t + 1 < T else np.zeros((B, U))
+        g = rew[t] + gamma * (
+            (1.0 - gae_lambda) * v_next + gae_lambda * g * (alive_a[t + 1] if t + 1 < T else 0.0)
+        )
         ret[t] = g
-    alive_a = np.stack(alive_l)
 
     def per_task(x: np.ndarray) -> torch.Tensor:  # (T, B, U, ...) -> (n_tasks, T*E*U, ...)
         x = x.reshape(T, n_tasks, E * U, *x.shape[3:])
-        return torch.from_numpy(np.ascontiguousarray(np.swapaxes(x, 0, 1))).reshape(n_tasks, T * E * U, *x.shape[3:])
+        return torch.from_numpy(np.ascontiguousarray(np.swapaxes(x, 0, 1))).reshape(
+            n_tasks, T * E * U, *x.shape[3:]
+        )
 
-    def stack_t(xs: list[torch.Tensor]) -> torch.Tensor:  # (n_tasks, E*U, ...) x T -> (n_tasks, T*E*U, ...)
+    def stack_t(
+        xs: list[torch.Tensor],
+    ) -> torch.Tensor:  # (n_tasks, E*U, ...) x T -> (n_tasks, T*E*U, ...)
         return torch.stack(xs, 1).reshape(n_tasks, T * E * U, *xs[0].shape[2:])
 
     return Rollout(
@@ -239,3 +256,11 @@ def ac_loss(
     pg = -(lp_a * adv * alive).sum() / n
     vf = ((returns - v) ** 2 * alive).sum() / n
     return pg + value_coef * vf - entropy_coef * (ent * alive).sum() / n
+
+
+def value_loss(
+    model: ActorCritic, params: dict[str, torch.Tensor], obs, returns, alive
+) -> torch.Tensor:
+    """The critic's mean squared error ``(R - V(s))^2`` over the decisions taken (for logs)."""
+    _, v = functional_call(model, params, (obs,))
+    return ((returns - v) ** 2 * alive).sum() / alive.sum().clamp_min(1.0)

@@ -33,7 +33,9 @@ class RunDir:
     :param resume: continue the latest run with the same scenario, algo and seed.
     """
 
-    def __init__(self, out: str | Path, *, scenario: str, algo: str, seed: int, resume: bool = False) -> None:
+    def __init__(
+        self, out: str | Path, *, scenario: str, algo: str, seed: int, resume: bool = False
+    ) -> None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         prev = find_latest_run(out, scenario, algo, seed) if resume else None

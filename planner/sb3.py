@@ -26,7 +26,15 @@ from planner.runs import RunDir
 from sim.config import Scenario
 from sim.env import StrategicCoverageEnv
 
-__all__ = ["SB3Config", "SwarmTaskWrapper", "train_sb3", "make_sb3", "load_sb3_policy", "save_sb3_policy", "SB3_ALGOS"]
+__all__ = [
+    "SB3Config",
+    "SwarmTaskWrapper",
+    "train_sb3",
+    "make_sb3",
+    "load_sb3_policy",
+    "save_sb3_policy",
+    "SB3_ALGOS",
+]
 
 log = logging.getLogger(__name__)
 SB3_ALGOS = ("ppo", "a2c", "dqn")
@@ -59,7 +67,11 @@ class SwarmTaskWrapper(gym.Wrapper):
         self._n = 0
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        n = self.schedule(self.episode) if self.schedule else int(self.rng.integers(self.sizes[0], self.sizes[1] + 1))
+        n = (
+            self.schedule(self.episode)
+            if self.schedule
+            else int(self.rng.integers(self.sizes[0], self.sizes[1] + 1))
+        )
         self._ret = 0.0
         self._n = n
         opts = dict(options or {})
@@ -123,7 +135,14 @@ def make_sb3(algo: str, env: gym.Env, cfg: SB3Config):
     return cls(**kw)
 
 
-def _callback(run: RunDir | None, wrapper: SwarmTaskWrapper, stop_after: int, bar, every: int, save: Callable[[], None]):
+def _callback(
+    run: RunDir | None,
+    wrapper: SwarmTaskWrapper,
+    stop_after: int,
+    bar,
+    every: int,
+    save: Callable[[], None],
+):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class _CB(BaseCallback):
@@ -135,7 +154,12 @@ def _callback(run: RunDir | None, wrapper: SwarmTaskWrapper, stop_after: int, ba
 
         def _grab_losses(self) -> None:
             nv = self.model.logger.name_to_value
-            for k in ("train/loss", "train/value_loss", "train/policy_loss"):
+            for k in (
+                "train/loss",
+                "train/value_loss",
+                "train/policy_loss",
+                "train/explained_variance",
+            ):
                 if k in nv:
                     self.losses["losses/" + k.split("/")[1]] = float(nv[k])
 
@@ -152,7 +176,8 @@ def _callback(run: RunDir | None, wrapper: SwarmTaskWrapper, stop_after: int, ba
                     "charts/demand_satisfaction": ep["demand_satisfaction"],
                     "charts/n_uav": ep["n_uav"],
                     "charts/samples": float(self.num_timesteps),
-                    "charts/samples_per_s": self.num_timesteps / max(time.perf_counter() - self.t0, 1e-9),
+                    "charts/samples_per_s": self.num_timesteps
+                    / max(time.perf_counter() - self.t0, 1e-9),
                     **self.losses,
                 }
                 ep.update(row)
@@ -232,10 +257,17 @@ def train_sb3(
     if algo not in SB3_ALGOS:
         raise ValueError(f"algo must be one of {SB3_ALGOS}")
     torch.set_num_threads(cfg.threads)
-    run = RunDir(out, scenario=scenario.name, algo=algo, seed=cfg.seed, resume=resume) if out is not None else None
+    run = (
+        RunDir(out, scenario=scenario.name, algo=algo, seed=cfg.seed, resume=resume)
+        if out is not None
+        else None
+    )
     rng = np.random.default_rng(cfg.seed)
     wrapper = SwarmTaskWrapper(
-        StrategicCoverageEnv(scenario), rng=rng, sizes=(cfg.min_uavs, cfg.max_uavs), schedule=schedule
+        StrategicCoverageEnv(scenario),
+        rng=rng,
+        sizes=(cfg.min_uavs, cfg.max_uavs),
+        schedule=schedule,
     )
     ck = run.path / "checkpoint.zip" if run is not None else None
     done = 0
@@ -262,7 +294,9 @@ def train_sb3(
     cb = _callback(run, wrapper, cfg.episodes, bar, cfg.checkpoint_every, save)
     t0 = time.perf_counter()
     if done < cfg.episodes:
-        model.learn(total_timesteps=10**9, callback=cb, reset_num_timesteps=not (run and run.resumed))
+        model.learn(
+            total_timesteps=10**9, callback=cb, reset_num_timesteps=not (run and run.resumed)
+        )
     wall = time.perf_counter() - t0
     save()
     if bar is not None:

@@ -23,10 +23,10 @@ log = logging.getLogger(__name__)
 #: algo -> config of the shipped policy (paper scenario); wall time on 2 cores in docs/results.md
 SHIPPED: dict[str, MetaConfig | SB3Config] = {
     "meta": MetaConfig(seed=0, episodes=400, tasks_per_batch=16, envs_per_task=4, adapt_steps=1),
-    "shared": MetaConfig(seed=0, episodes=800, tasks_per_batch=16, envs_per_task=4),
-    "ppo": SB3Config(seed=0, episodes=1500),
-    "a2c": SB3Config(seed=0, episodes=1500),
-    "dqn": SB3Config(seed=0, episodes=1500),
+    "shared": MetaConfig(seed=0, episodes=1000, tasks_per_batch=16, envs_per_task=4),
+    "ppo": SB3Config(seed=0, episodes=1000),
+    "a2c": SB3Config(seed=0, episodes=1000),
+    "dqn": SB3Config(seed=0, episodes=1000),
 }
 
 
@@ -47,19 +47,31 @@ def train_any(
         from planner.meta import train_batched
 
         if cfg is None:
-            cfg = config_from_args(MetaConfig, args or argparse.Namespace(), episodes=episodes, seed=seed)
+            cfg = config_from_args(
+                MetaConfig, args or argparse.Namespace(), episodes=episodes, seed=seed
+            )
         r = train_batched(scenario, cfg, algo=algo, out=out, resume=resume, progress=progress)
-        return {"run": r.run, "path": r.path, "history": r.history, "samples": r.samples, "wall_s": r.wall_s}
+        return {
+            "run": r.run,
+            "path": r.path,
+            "history": r.history,
+            "samples": r.samples,
+            "wall_s": r.wall_s,
+        }
     from planner.sb3 import train_sb3
 
     if cfg is None:
-        cfg = config_from_args(SB3Config, args or argparse.Namespace(), episodes=episodes, seed=seed)
+        cfg = config_from_args(
+            SB3Config, args or argparse.Namespace(), episodes=episodes, seed=seed
+        )
     r = train_sb3(scenario, cfg, algo=algo, out=out, resume=resume, progress=progress)
     r.pop("model", None)
     return r
 
 
-def train_shipped(*, out: str | Path | None = None, only: list[str] | None = None, progress: bool = False) -> dict[str, Path]:
+def train_shipped(
+    *, out: str | Path | None = None, only: list[str] | None = None, progress: bool = False
+) -> dict[str, Path]:
     """Train the shipped policies; returns algo -> written file."""
     from planner.learned import shipped_policy_path
 

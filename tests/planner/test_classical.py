@@ -7,7 +7,16 @@ from .helpers import assert_legal
 
 
 def test_registry_has_every_planner():
-    assert set(planner_names()) >= {"meta", "ppo", "a2c", "dqn", "shared", "greedy", "lawnmower", "exact"}
+    assert set(planner_names()) >= {
+        "meta",
+        "ppo",
+        "a2c",
+        "dqn",
+        "shared",
+        "greedy",
+        "lawnmower",
+        "exact",
+    }
 
 
 @pytest.mark.parametrize("name", ["greedy", "lawnmower"])
@@ -27,7 +36,12 @@ def test_greedy_serves_all_demand():
 
 def test_plan_from_mid_frame_state():
     sc = Scenario()
-    state = SwarmState(cells={0: (0, 0), 2: (3, 3)}, slot=10, remaining_demand={(1, 3): 1}, visited=frozenset({(0, 0)}))
+    state = SwarmState(
+        cells={0: (0, 0), 2: (3, 3)},
+        slot=10,
+        remaining_demand={(1, 3): 1},
+        visited=frozenset({(0, 0)}),
+    )
     plan = get_planner("greedy", sc).plan(state)
     assert [u["id"] for u in plan.uavs] == [0, 2]
     assert plan.uavs[0]["cells"][0] == [0, 0]

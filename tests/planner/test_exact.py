@@ -29,7 +29,9 @@ def brute_force(sc) -> float:
     """Best return J over every joint action sequence, all in one batch."""
     model = SystemModel.from_scenario(sc)
     U, M = sc.uav.count, sc.mission.slots
-    seqs = np.array(list(itertools.product(range(5), repeat=U * M)), dtype=np.int64).reshape(-1, M, U)
+    seqs = np.array(list(itertools.product(range(5), repeat=U * M)), dtype=np.int64).reshape(
+        -1, M, U
+    )
     core = SwarmBatch(model, len(seqs), n_slots=U)
     core.reset(n_active=U)
     ret = np.zeros(len(seqs))
