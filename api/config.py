@@ -58,8 +58,8 @@ class Settings(BaseSettings):
     emulator_recharge_s: float | None = Field(
         60.0, ge=0, description="simulated seconds a low-battery emulated vehicle recharges before rejoining (unset: never)"
     )
-    home_lat: float = Field(25.3753, ge=-90, le=90, description="latitude of the area origin (south-west corner) and of the emulator's home")
-    home_lon: float = Field(51.4890, ge=-180, le=180, description="longitude of the area origin and of the emulator's home")
+    home_lat: float = Field(25.3, ge=-90, le=90, description="latitude of the area origin (south-west corner) and of the emulator's home")
+    home_lon: float = Field(51.5, ge=-180, le=180, description="longitude of the area origin and of the emulator's home")
     firmware: Firmware = Field(Firmware.PX4, description="mission conventions: px4 (items from seq 0) or ardupilot (seq 0 is home)")
     signing_key_file: Path | None = Field(
         None, description="file holding the MAVLink 2 signing key (32 bytes raw or 64 hex chars); unset: unsigned"

@@ -43,3 +43,32 @@ def client(settings) -> Iterator[TestClient]:
     app = create_app(settings, fleet_factory=lambda s: NullFleet())
     with TestClient(app) as c:
         yield c
+
+
+def _wait_for(what, pred, *, timeout_s: float, period_s: float = 0.05):
+    """Poll ``pred`` until it returns something truthy (returned), at most ``timeout_s``."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = pred()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(period_s)
+
+
+@pytest.fixture
+def wait_for():
+    return _wait_for
+
+
+@pytest.fixture
+def auth() -> dict[str, str]:
+    return dict(AUTH)
+
+
+@pytest.fixture
+def settings_factory(tmp_path):
+    return lambda **kw: make_settings(tmp_path, **kw)

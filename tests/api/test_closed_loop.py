@@ -1,0 +1,85 @@
+"""The closed loop through the real app and real loopback MAVLink (the built-in emulator):
+a whole mission end to end, a join and a leave each replanning within 1 s."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+
+from api.main import create_app
+
+
+@pytest.fixture
+def flying_app(settings_factory, wait_for):
+    settings = settings_factory(emulate=3, emulator_speedup=20.0, heartbeat_timeout_s=1.0,
+                             emulator_recharge_s=None, mission_timeout_s=60.0)
+    app = create_app(settings)
+    with TestClient(app) as client:
+        wait_for("3 vehicles", lambda: client.get("/vehicles").json()["count"] >= 3, timeout_s=10)
+        yield app, client
+
+
+def _mission(client, mid):
+    return client.get(f"/missions/{mid}").json()
+
+
+def test_whole_mission_on_the_emulator(flying_app, auth, wait_for):
+    app, client = flying_app
+    vs = client.get("/vehicles").json()["data"]
+    assert [v["sysid"] for v in vs] == [1, 2, 3] and all(v["link_healthy"] for v in vs)
+    r = client.post("/missions", json={"planner": "greedy", "n_vehicles": 3}, headers=auth)
+    assert r.status_code == 201, r.text
+    mid = r.json()["id"]
+    m = wait_for("the mission to end", lambda: (x := _mission(client, mid))["state"] in ("completed", "failed") and x,
+                 timeout_s=40)
+    assert m["state"] == "completed", m["reason"]
+    kinds = [e["kind"] for e in m["events"]]
+    for k in ("planned", "uploading", "flying", "finished", "completed"):
+        assert k in kinds, kinds
+    assert m["uploads"] >= 3
+    assert m["demand_satisfaction"] > 0.5 and m["coverage"] > 0.5
+    assert m["energy_j"] > 0 and m["energy_j"] == pytest.approx(m["energy_strategic_j"] + m["energy_non_strategic_j"])
+    assert sum(map(sum, m["visits"])) == sum(u["visits"] for u in m["uavs"])
+    for s in m["strategic"]:
+        assert s["remaining"] <= s["demand"]
+    assert client.get("/health").json()["active_mission"] is None
+    qgc = client.get(f"/missions/{mid}/plan", params={"format": "plan", "uav": 1})
+    assert qgc.status_code == 200 and '"fileType": "Plan"' in qgc.text
+
+
+def test_join_and_leave_each_replan_within_a_second(flying_app, auth, wait_for):
+    app, client = flying_app
+    emu = app.state.control.emulator
+    mid = client.post("/missions", json={"planner": "greedy"}, headers=auth).json()["id"]
+    wait_for("visits", lambda: sum(u["visits"] for u in _mission(client, mid)["uavs"]) >= 3, timeout_s=20)
+    new = emu.add_vehicle()
+
+    def replanned(text):
+        m = _mission(client, mid)
+        evs = m["events"]
+        for k, e in enumerate(evs):
+            if e["kind"] == "replanned" and text in e["reason"]:
+                up = next((x for x in evs[k + 1:] if x["kind"] in ("uploaded", "upload_failed")), None)
+                return up
+        return None
+
+    up = wait_for("the join replan", lambda: replanned(f"vehicle {new} joined"), timeout_s=10)
+    assert up["kind"] == "uploaded" and up["data"]["latency_s"] < 1.0 and new in up["data"]["vehicles"]
+    m = _mission(client, mid)
+    assert any(u["sysid"] == new for u in m["uavs"])
+    flying = [u["sysid"] for u in m["uavs"] if u["state"] == "flying" and u["sysid"] != new]
+    assert flying, m["uavs"]
+    t_kill = time.monotonic()
+    emu.kill(flying[0])
+    up = wait_for("the leave replan", lambda: replanned(f"vehicle {flying[0]} left"), timeout_s=10)
+    assert up["kind"] == "uploaded" and up["data"]["latency_s"] < 1.0
+    assert flying[0] not in up["data"]["vehicles"]
+    assert time.monotonic() - t_kill < 1.0 + 1.0 + 2.0  # heartbeat timeout + latency + polling slack
+    m = _mission(client, mid)
+    assert next(u for u in m["uavs"] if u["sysid"] == flying[0])["state"] == "left"
+    assert m["replans"] >= 2
+    r = client.post(f"/missions/{mid}/abort", headers=auth)
+    assert r.status_code == 200 and r.json()["state"] == "aborted"
+    assert any(e["kind"] == "aborted" for e in _mission(client, mid)["events"])

@@ -1,0 +1,103 @@
+"""Kill the service (SIGKILL) mid-mission and start it again: the mission, its plans and its
+events come back from the database, the service reconciles with the vehicles (downloads their
+missions) and the mission carries on to its end."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+
+import httpx
+import pytest
+
+try:
+    from sim.emulator import EmulatorSwarm
+except ImportError:  # pragma: no cover - before the package exports it
+    from sim.emulator.swarm import EmulatorSwarm
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _serve(*, http_port: int, mav_port: int, db: str, key: str, log) -> subprocess.Popen:
+    env = {**os.environ, "SWARMPLAN_API_KEYS": key, "SWARMPLAN_PLANNER": "greedy",
+           "SWARMPLAN_HEARTBEAT_TIMEOUT_S": "2", "SWARMPLAN_RECONCILE_TIMEOUT_S": "5"}
+    cmd = [sys.executable, "-m", "api.cli", "serve", "--port", str(http_port),
+           "--mavlink-url", f"udpin://127.0.0.1:{mav_port}", "--database-url", f"sqlite:///{db}"]
+    return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=os.getcwd())
+
+
+@pytest.mark.slow
+def test_kill_and_restart_mid_mission(tmp_path, wait_for):
+    http_port, mav_port = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
+    key = "restart-key-0123456789"
+    auth = {"Authorization": f"Bearer {key}"}
+    db = str(tmp_path / "svc.db")
+    base = f"http://127.0.0.1:{http_port}"
+    emu = EmulatorSwarm(3, base_port=0, gcs_port=mav_port, home_lat_lon=(25.3, 51.5), speedup=10.0, recharge_s=None, gcs_timeout_s=30.0)
+    emu.start()
+    procs = []
+    log = open(tmp_path / "serve.log", "wb")  # noqa: SIM115
+    try:
+        def up():
+            try:
+                return httpx.get(f"{base}/health", timeout=1.0).json()["vehicles"] >= 3
+            except (httpx.HTTPError, ValueError, KeyError):
+                return False
+
+        procs.append(_serve(http_port=http_port, mav_port=mav_port, db=db, key=key, log=log))
+        wait_for("the service with 3 vehicles", up, timeout_s=30, period_s=0.2)
+        r = httpx.post(f"{base}/missions", json={"planner": "greedy"}, headers=auth, timeout=10)
+        assert r.status_code == 201, r.text
+        mid = r.json()["id"]
+
+        def mission():
+            return httpx.get(f"{base}/missions/{mid}", timeout=5).json()
+
+        wait_for("a few visits", lambda: sum(u["visits"] for u in mission()["uavs"]) >= 3, timeout_s=30)
+        before = mission()
+        assert before["state"] == "flying"
+        procs[0].send_signal(signal.SIGKILL)
+        procs[0].wait(timeout=10)
+
+        procs.append(_serve(http_port=http_port, mav_port=mav_port, db=db, key=key, log=log))
+        wait_for("the restarted service", up, timeout_s=30, period_s=0.2)
+        after = mission()
+        assert after["id"] == mid and after["created_at"] == before["created_at"]
+        assert len(after["events"]) >= len(before["events"])
+        assert [e["id"] for e in after["events"][: len(before["events"])]] == [e["id"] for e in before["events"]]
+        assert sum(map(sum, after["visits"])) >= sum(map(sum, before["visits"])) - 1  # at most the last unsaved visit
+        plan = httpx.get(f"{base}/missions/{mid}/plan", timeout=5).json()
+        assert plan["version"] >= before["plan_version"]
+        def reconciled():
+            x = mission()
+            return x if any(e["kind"] == "reconciled" for e in x["events"]) else None
+
+        m = wait_for("reconciliation", reconciled, timeout_s=15)
+        kinds = [e["kind"] for e in m["events"]]
+        assert "resumed" in kinds
+        rec = [e for e in m["events"] if e["kind"] == "reconciled"]
+        assert rec and all(e["data"].get("items", 0) > 0 for e in rec if "items" in e["data"])
+        print("RECONCILED", [e["reason"] for e in rec])
+        end = wait_for("the mission to end", lambda: (x := mission())["state"] in ("completed", "failed") and x,
+                       timeout_s=60, period_s=0.2)
+        assert end["state"] == "completed", end["reason"]
+        assert sum(map(sum, end["visits"])) > sum(map(sum, before["visits"]))
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(timeout=5)
+        emu.stop()
+        log.close()
+        print((tmp_path / "serve.log").read_text()[-3000:])
