@@ -223,6 +223,7 @@ class GroundStation:
             self._mav.signing.timestamp = self._sign_ts
         self._transport: Transport | None = None
         self._parsers: dict[Any, M.MAVLink] = {}
+        self._decoder = M.MAVLink(None)  # decode() only: datagrams are framed by _on_datagram
         self._peer_of: dict[int, Any] = {}
         self._vehicles: dict[int, _Vehicle] = {}
         self._tasks: list[asyncio.Task] = []
@@ -259,7 +260,7 @@ class GroundStation:
         if self._transport is not None:
             return self
         transport = open_transport(self.endpoint)
-        await transport.open(self._on_data)
+        await transport.open(self._on_datagram if transport.datagrams else self._on_data)
         self._transport = transport
         loop = asyncio.get_running_loop()
         self._tasks = [loop.create_task(self._heartbeat_loop(), name="gcs-heartbeat"),
@@ -334,13 +335,58 @@ class GroundStation:
         return p
 
     def _on_data(self, data: bytes, peer: Any) -> None:
-        """Parse bytes from ``peer`` and handle each message (the telemetry hot path)."""
+        """Parse a byte stream (TCP, serial) from ``peer`` and handle each message."""
         self.stats.rx_bytes += len(data)
         parser = self._parsers.get(peer) or self._new_parser(peer)
         msgs = parser.parse_buffer(data)
         if msgs:
             for m in msgs:
                 self._on_message(m, peer)
+
+    def _on_datagram(self, data: bytes, peer: Any) -> None:
+        """Handle one UDP datagram (the telemetry hot path).
+
+        A datagram holds whole frames, so they are cut out here and handed to pymavlink's
+        ``decode`` (CRC, unpacking) directly: pymavlink's byte-by-byte stream parser is not
+        needed, and a truncated frame cannot spill into the next datagram. Garbage, truncated
+        frames and bad CRCs are counted in ``stats.bad_packets`` and skipped.
+        """
+        self.stats.rx_bytes += len(data)
+        decode = self._decoder.decode
+        on_message = self._on_message
+        n = len(data)
+        i = 0
+        while i < n:
+            b = data[i]
+            if b == 0xFD:
+                if i + 10 > n:
+                    self.stats.bad_packets += 1
+                    return
+                total = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+            elif b == 0xFE:
+                if i + 6 > n:
+                    self.stats.bad_packets += 1
+                    return
+                total = 8 + data[i + 1]
+            else:
+                j = i + 1
+                while j < n and data[j] != 0xFD and data[j] != 0xFE:
+                    j += 1
+                self.stats.bad_packets += 1
+                i = j
+                continue
+            if i + total > n:
+                self.stats.bad_packets += 1
+                i += 1
+                continue
+            try:
+                m = decode(bytearray(data) if total == n else bytearray(data[i:i + total]))
+            except M.MAVError:
+                self.stats.bad_packets += 1
+                i += 1
+                continue
+            i += total
+            on_message(m, peer)
 
     def _check_signature(self, m: Any) -> bool:
         buf = m._msgbuf

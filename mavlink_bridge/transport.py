@@ -114,6 +114,8 @@ class Transport:
     """Bytes in and out. ``peer`` keys are opaque: a UDP address, a TCP client, or ``"link"``."""
 
     endpoint: Endpoint
+    #: whether each ``on_data`` call carries whole MAVLink frames (UDP) rather than a stream
+    datagrams: bool = False
 
     async def open(self, on_data: OnData) -> None:
         raise NotImplementedError
@@ -147,6 +149,8 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
 class UdpTransport(Transport):
     """``udpin`` (bind, answer peers where they send from) or ``udpout`` (fixed remote)."""
+
+    datagrams = True
 
     def __init__(self, endpoint: Endpoint) -> None:
         self.endpoint = endpoint
