@@ -48,6 +48,8 @@ T = TypeVar("T")
 
 #: longest simulated step; a tick at high speedup is cut into steps no longer than this
 MAX_STEP_S = 0.5
+#: fastest tick (100 Hz); stream rates above half of it are not met
+MIN_TICK_S = 0.01
 _API_TIMEOUT_S = 5.0
 _START_TIMEOUT_S = 10.0
 _RECV_BATCH = 64
@@ -172,7 +174,7 @@ class EmulatorSwarm:
         self.speedup = float(speedup)
         self.signing_key = signing_key
         self.telemetry_hz = float(telemetry_hz)
-        self.tick_s = 1.0 / min(100.0, max(20.0, 2.0 * max(rates.values())))
+        self.tick_s = max(MIN_TICK_S, 1.0 / max(20.0, 2.0 * max(rates.values())))
         self._control_port_req = control_port
         self.control_port: int | None = None
         self._rng = np.random.default_rng(seed)
@@ -198,6 +200,8 @@ class EmulatorSwarm:
         #: ticks run and their total processing time (s): the benchmark reads these
         self.ticks = 0
         self.tick_busy_s = 0.0
+        #: ticks that raised (logged); tests assert it stays 0
+        self.tick_errors = 0
 
     # == lifecycle: thread form ============================================================
     def start(self) -> EmulatorSwarm:
@@ -465,6 +469,7 @@ class EmulatorSwarm:
             sendto=sendto,
             wall_s=wall,
             sim_s=self.sim_time_s,
+            on_stream_period=self._stream_period,
         )
         v._sim_s = self.sim_time_s
         self._vehicles[sysid] = v
@@ -473,6 +478,10 @@ class EmulatorSwarm:
         self._loop.add_reader(sock.fileno(), self._readable, sysid)
         log.info("vehicle %d joined on UDP %d", sysid, port)
         return sysid
+
+    def _stream_period(self, period_s: float) -> None:
+        """A ground station asked for a faster stream: tick at twice its rate (<= 100 Hz)."""
+        self.tick_s = max(MIN_TICK_S, min(self.tick_s, period_s / 2.0))
 
     def _readable(self, sysid: int) -> None:
         sock = self._socks.get(sysid)
@@ -531,6 +540,7 @@ class EmulatorSwarm:
             try:
                 self.tick(loop.time())
             except Exception:  # one bad tick must not end the swarm; it is logged in full
+                self.tick_errors += 1
                 log.exception("emulator tick failed")
             self.ticks += 1
             self.tick_busy_s += time.perf_counter() - t0

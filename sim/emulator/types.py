@@ -228,6 +228,7 @@ class LinkCounters:
     forged: int = 0  #: dropped: signature does not match the key
     replayed: int = 0  #: dropped: timestamp not newer than the last from that stream, or too old
     not_for_us: int = 0  #: decoded but addressed to another system
+    bad_fields: int = 0  #: decoded but with values that cannot be used (NaN seq, ...)
     fault_dropped_rx: int = 0
     tx_packets: int = 0
     fault_dropped_tx: int = 0

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
@@ -212,6 +213,8 @@ class Vehicle:
     :param origin: (lat, lon) of the swarm frame's origin.
     :param sendto: ``sendto(data, addr)`` of the vehicle's UDP socket.
     :param gcs_addr: where telemetry goes even before any ground station has spoken.
+    :param on_stream_period: told the period of a stream a ground station asked for (the swarm
+        speeds its tick up so that the stream can be met).
     """
 
     def __init__(
@@ -230,8 +233,10 @@ class Vehicle:
         sendto: Callable[[bytes, Addr], None],
         wall_s: float,
         sim_s: float,
+        on_stream_period: Callable[[float], None] | None = None,
     ) -> None:
         self.sysid = sysid
+        self.on_stream_period = on_stream_period
         self.slot = slot
         self.port = port
         self.fleet = fleet
@@ -374,7 +379,13 @@ class Vehicle:
             c.rx_packets += 1
             handler = _HANDLERS.get(msg.get_msgId())
             if handler is not None:
-                handler(self, msg, wall_s)
+                try:
+                    handler(self, msg, wall_s)
+                except (ValueError, TypeError, OverflowError, struct.error) as err:
+                    c.bad_fields += 1  # e.g. a NaN where an integer belongs
+                    log.info(
+                        "vehicle %d: %s with unusable fields: %s", self.sysid, msg.get_type(), err
+                    )
 
     # -- message handlers ------------------------------------------------------------------
     def _on_heartbeat(self, msg: mavlink.MAVLink_message, wall_s: float) -> None:
@@ -449,7 +460,14 @@ class Vehicle:
         self, msg: mavlink.MAVLink_message, command: int, p: tuple, *, frame: int | None
     ) -> None:
         handler = _COMMANDS.get(command)
-        result = M.MAV_RESULT_UNSUPPORTED if handler is None else handler(self, p, frame)
+        if handler is None:
+            result: int | tuple = M.MAV_RESULT_UNSUPPORTED
+        else:
+            try:
+                result = handler(self, p, frame)
+            except (ValueError, OverflowError):  # int(NaN), int(inf): a parameter out of range
+                log.info("vehicle %d: command %d with bad parameters %s", self.sysid, command, p)
+                result = M.MAV_RESULT_DENIED
         followup = None
         if isinstance(result, tuple):
             result, followup = result
@@ -576,6 +594,8 @@ class Vehicle:
             else:
                 period = max(interval_us * 1e-6, 0.005)
             self.streams[msgid] = (period, self._now_wall + period)
+            if self.on_stream_period is not None:
+                self.on_stream_period(period)
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_capabilities(self, p: tuple, frame: int | None) -> tuple:

@@ -36,3 +36,4 @@ def make_swarm(gcs: RawGcs) -> Iterator[Callable[..., EmulatorSwarm]]:
     yield make
     for sw in started:
         sw.stop()
+    assert [sw.tick_errors for sw in started] == [0] * len(started), "a tick raised (see the log)"

@@ -231,7 +231,13 @@ def test_low_battery_rtl_leave_and_rejoin(gcs, make_swarm) -> None:
 
 
 def test_battery_drains_by_eq12_and_low_battery_refuses_arming(gcs, make_swarm) -> None:
-    swarm = make_swarm(1, speedup=20.0, gcs_timeout_s=None)
+    swarm = make_swarm(
+        2,
+        speedup=20.0,
+        gcs_timeout_s=None,
+        recharge_s=2000.0,
+        vehicle_options={"recharge_silent": False},
+    )
     assert gcs.upload(1, waypoints(1, hold_s=20.0)) == M.MAV_MISSION_ACCEPTED
     assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     assert gcs.command(1, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_ACCEPTED
@@ -243,8 +249,17 @@ def test_battery_drains_by_eq12_and_low_battery_refuses_arming(gcs, make_swarm) 
     rate_w = (s1.battery_used_j - s0.battery_used_j) / dt
     assert rate_w == pytest.approx(300.0 + 5.0, rel=0.02)  # P_oper + P_comm while collecting
     swarm.inject(1, Fault.battery_failure(0.1))
-    swarm.wait_until(1, lambda s: s.landed, timeout_s=10)
-    swarm.inject(1, Fault.clear())
+    s2 = swarm.wait_until(1, lambda s: s.phase is VehiclePhase.RECHARGING, timeout_s=10)
+    # recharging on the link (recharge_silent off): heartbeats go on, arming is refused
+    assert gcs.recv("HEARTBEAT", sysid=1, timeout_s=2.0) is not None
+    assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    time.sleep(0.2)
+    assert swarm.vehicle_state(1).battery_fraction > s2.battery_fraction  # charging
+    # a battery failure on the ground: arming refused too
+    swarm.inject(2, Fault.battery_failure(0.05))
+    assert gcs.command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    # a NaN where an integer belongs is DENIED, not a crash
+    assert gcs.command(2, M.MAV_CMD_DO_SET_MODE, math.nan, math.nan) == M.MAV_RESULT_DENIED
 
 
 # -- signing ----------------------------------------------------------------------------------
