@@ -24,7 +24,8 @@ Python API (thread form; every call is thread-safe and bounded in time)::
                                         # phase (VehiclePhase), counters (LinkCounters: bad_crc,
                                         # garbage_bytes, truncated_frames, unsigned, forged,
                                         # replayed, ...)
-        swarm.wait_until(1, lambda s: s.landed, timeout_s=10)
+        swarm.wait_until(1, lambda s: s.landed, timeout_s=10)   # polls; EmulatorTimeoutError
+        swarm.states()                  # {sysid: VehicleSnapshot} of every vehicle ever
 
     swarm = EmulatorSwarm(3).start(); ...; swarm.stop()   # without ``with``
     await swarm.astart(); ...; await swarm.astop()         # on the caller's asyncio loop
@@ -64,7 +65,13 @@ Each vehicle, on the wire:
 * With a signing key: outgoing packets signed; unsigned, forged and replayed packets dropped
   and counted. Garbage bytes, truncated frames and bad CRCs are counted and skipped.
 
-Command line: ``swarmplan emulate --vehicles N ...`` (:mod:`sim.emulator.cli`).
+Deliberate departures from PX4: point-mass kinematics without acceleration limits (stops
+exactly on targets), flat-earth geodesy around the origin, home at 0 m AMSL by default (so PX4's
+AMSL takeoff altitude equals the relative one), a handful of parameters only (MIS_TAKEOFF_ALT,
+NAV_ACC_RAD, MPC_XY_CRUISE, ...), no auto-disarm on the ground, no persisted signing timestamp.
+
+Command line: ``swarmplan emulate --vehicles N ...`` (:mod:`sim.emulator.cli`); a raw test
+ground station: :mod:`sim.emulator.testing`; HTTP control port: :mod:`sim.emulator.control`.
 """
 
 from __future__ import annotations

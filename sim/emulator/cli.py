@@ -51,8 +51,13 @@ def _emulate(args: argparse.Namespace) -> int:
     try:
         ports = swarm.ports
         lo, hi = min(ports.values(), default=0), max(ports.values(), default=0)
+        where = (
+            f"{lo}-{hi}"
+            if args.base_port
+            else ",".join(f"{k}:{v}" for k, v in sorted(ports.items()))
+        )
         print(
-            f"swarmplan emulate: {len(ports)} vehicles (sysid 1..{len(ports)}) on UDP {args.bind_host}:{lo}-{hi}, "
+            f"swarmplan emulate: {len(ports)} vehicles (sysid 1..{len(ports)}) on UDP {args.bind_host}:{where}, "
             f"sending to {args.gcs_host}:{args.gcs_port}, speedup {args.speedup:g}"
             + (", signed" if key else "")
             + (f", control http://127.0.0.1:{swarm.control_port}" if swarm.control_port else ""),

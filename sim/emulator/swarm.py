@@ -197,6 +197,7 @@ class EmulatorSwarm:
         self._ready = threading.Event()
         self._start_error: BaseException | None = None
         self._running = False
+        self._stopped = False
         #: ticks run and their total processing time (s): the benchmark reads these
         self.ticks = 0
         self.tick_busy_s = 0.0
@@ -272,6 +273,8 @@ class EmulatorSwarm:
         """Run on the running event loop (the caller's); pair with :meth:`astop`."""
         if self._running:
             raise EmulatorError("astart(): already running")
+        if self._stopped:
+            raise EmulatorError("a stopped swarm cannot be restarted; make a new EmulatorSwarm")
         loop = asyncio.get_running_loop()
         self._loop = loop
         self._loop_thread_id = threading.get_ident()
@@ -311,6 +314,7 @@ class EmulatorSwarm:
     async def astop(self) -> None:
         """Cancel the tick, stop the control port, close every socket."""
         self._running = False
+        self._stopped = True
         task, self._tick_task = self._tick_task, None
         if task is not None:
             task.cancel()

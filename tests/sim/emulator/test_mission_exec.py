@@ -1,0 +1,155 @@
+"""How a vehicle flies a mission: acceptance radius, hold time, DO_JUMP, DO_CHANGE_SPEED,
+NAV_LAND, set current, clear, fence/rally plans, speed from the scenario."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from sim.config import parse_scenario
+from sim.emulator import FlightMode, MissionEndAction
+from sim.emulator.kinematics import geodetic_to_local
+from sim.emulator.testing import HOME, M, waypoints
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def _wp(
+    lat: float,
+    lon: float,
+    *,
+    alt: float = 20.0,
+    hold: float = 0.0,
+    radius: float = 0.0,
+    command: int = 16,
+) -> dict:
+    return dict(
+        frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        command=command,
+        current=0,
+        autocontinue=1,
+        param1=hold,
+        param2=radius,
+        param3=0.0,
+        param4=math.nan,
+        x=int(round(lat * 1e7)),
+        y=int(round(lon * 1e7)),
+        z=alt,
+    )
+
+
+def _plain(command: int, p1: float = 0.0, p2: float = 0.0) -> dict:
+    return dict(
+        frame=M.MAV_FRAME_MISSION,
+        command=command,
+        current=0,
+        autocontinue=1,
+        param1=p1,
+        param2=p2,
+        param3=0.0,
+        param4=0.0,
+        x=0,
+        y=0,
+        z=0.0,
+    )
+
+
+def _distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    e, n = geodetic_to_local(lat2, lon2, origin_lat_deg=lat1, origin_lon_deg=lon1)
+    return math.hypot(float(e), float(n))
+
+
+def _start(gcs, sysid: int, items: list[dict]) -> None:
+    assert gcs.upload(sysid, items) == M.MAV_MISSION_ACCEPTED
+    assert gcs.command(sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert gcs.command(sysid, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_ACCEPTED
+
+
+def test_acceptance_radius_and_hold_time(gcs, make_swarm) -> None:
+    swarm = make_swarm(1, speedup=8.0, gcs_timeout_s=None)
+    home = swarm.vehicle_state(1)
+    far = (home.home_lat_deg + 0.0009, home.home_lon_deg)  # 100 m north
+    items = [
+        _wp(home.home_lat_deg, home.home_lon_deg, alt=20.0),  # climb over home
+        _wp(*far, alt=20.0, radius=40.0),  # reached 40 m short
+        _wp(home.home_lat_deg, home.home_lon_deg, alt=20.0, hold=12.0),  # then hold 12 s over home
+        _wp(*far, alt=20.0),
+    ]
+    _start(gcs, 1, items)
+    assert (
+        gcs.recv("MISSION_ITEM_REACHED", sysid=1, timeout_s=10, cond=lambda m: m.seq == 1)
+        is not None
+    )
+    s = swarm.vehicle_state(1)
+    assert 25.0 < _distance_m(s.lat_deg, s.lon_deg, *far) < 41.0
+    s2 = swarm.wait_until(1, lambda s: 2 in s.reached_seqs, timeout_s=10)
+    s3 = swarm.wait_until(1, lambda s: s.current_seq == 3, timeout_s=10)
+    assert s3.sim_time_s - s2.sim_time_s >= 12.0 - 0.6  # one simulated step of slack
+
+
+def test_jump_speed_land_item_and_scenario_speed(gcs, make_swarm) -> None:
+    scenario = parse_scenario({"uav": {"speed_m_s": 5.0}})
+    swarm = make_swarm(1, speedup=40.0, gcs_timeout_s=None, scenario=scenario)
+    h = swarm.vehicle_state(1)
+    a = (h.home_lat_deg + 0.0003, h.home_lon_deg)
+    b = (h.home_lat_deg + 0.0003, h.home_lon_deg + 0.0003)
+    items = [
+        _wp(*a),  # 0
+        _wp(*b),  # 1
+        _plain(M.MAV_CMD_DO_JUMP, 0, 1),  # 2: back to 0, once
+        _plain(M.MAV_CMD_DO_CHANGE_SPEED, 1, 12.0),  # 3
+        _wp(*a, command=M.MAV_CMD_NAV_LAND),  # 4: land at a
+    ]
+    _start(gcs, 1, items)
+    s = swarm.wait_until(1, lambda s: s.mission_finished and s.landed, timeout_s=20)
+    assert s.reached_seqs == (0, 1, 2, 0, 1, 2, 3, 4)
+    assert _distance_m(s.lat_deg, s.lon_deg, *a) < 1.0  # landed at the item, not at home
+    assert not s.armed
+    assert swarm.config.speed_m_s == 5.0
+
+
+def test_set_current_clear_and_fence_rally(gcs, make_swarm) -> None:
+    swarm = make_swarm(1, gcs_timeout_s=None, mission_end_action=MissionEndAction.HOLD)
+    items = waypoints(5)
+    assert gcs.upload(1, items) == M.MAV_MISSION_ACCEPTED
+    gcs.send(1, gcs.mav.mission_set_current_encode(1, 1, 3))
+    cur = gcs.recv("MISSION_CURRENT", sysid=1, timeout_s=2, cond=lambda m: m.seq == 3)
+    assert cur is not None and cur.total == 5
+    assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    mission = FlightMode.MISSION.value
+    assert gcs.command(1, M.MAV_CMD_DO_SET_MODE, 1, mission[0], mission[1]) == M.MAV_RESULT_ACCEPTED
+    s = swarm.wait_until(1, lambda s: s.mission_finished, timeout_s=10)
+    assert s.reached_seqs == (3, 4)  # started at the current item
+    assert s.mode is FlightMode.HOLD and not s.landed  # mission_end_action hold
+    # fence and rally plans are stored apart from the mission
+    fence = [
+        dict(
+            frame=M.MAV_FRAME_GLOBAL,
+            command=M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+            current=0,
+            autocontinue=0,
+            param1=500.0,
+            param2=0.0,
+            param3=0.0,
+            param4=0.0,
+            x=int(HOME[0] * 1e7),
+            y=int(HOME[1] * 1e7),
+            z=0.0,
+        )
+    ]
+    assert gcs.upload(1, fence, mission_type=M.MAV_MISSION_TYPE_FENCE) == M.MAV_MISSION_ACCEPTED
+    bad_rally = [dict(fence[0], command=M.MAV_CMD_NAV_WAYPOINT)]
+    assert (
+        gcs.upload(1, bad_rally, mission_type=M.MAV_MISSION_TYPE_RALLY) == M.MAV_MISSION_UNSUPPORTED
+    )
+    assert len(swarm.vehicle_state(1).mission_items) == 5
+    # clear all: mission gone, acknowledged
+    gcs.send(1, gcs.mav.mission_clear_all_encode(1, 1, M.MAV_MISSION_TYPE_ALL))
+    ack = gcs.recv("MISSION_ACK", sysid=1)
+    assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED
+    assert swarm.vehicle_state(1).mission_items == ()
+    assert gcs.download(1) == []
+    time.sleep(0.05)
+    assert gcs.command(1, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_DENIED  # nothing to fly
