@@ -8,7 +8,7 @@ Two methods, chosen per state:
    the active UAVs in one batched :class:`~sim.core.SwarmBatch` step. Blocked moves are dropped
    (a blocked move ends in the same state as a hover with a penalty, so it is never optimal).
    When no level grows past ``max_states`` the plan is optimal and ``optimal_proven`` is true.
-2. Otherwise **OR-Tools routing**: one vehicle per UAV from its cell, one optional node per unit of
+2. Otherwise **OR-Tools routing** (and the greedy plan, whichever has the higher J): one vehicle per UAV from its cell, one optional node per unit of
    unmet strategic demand and per unvisited cell, each with a disjunction penalty equal to what
    skipping it costs in J; arc costs are the J-energy of the shortest grid path; dimensions
    bound the moves (slots left) and the flight time (T_max). Collisions are left to the
@@ -215,6 +215,43 @@ def solve_routing(
     return routes
 
 
+def _simulate(core: SwarmBatch, act_fn) -> tuple[list[NDArray[np.int64]], float]:
+    """Fly the one-env ``core`` to the end of its frame; the joint moves and the return J."""
+    seq: list[NDArray[np.int64]] = []
+    ret = 0.0
+    while not core.done[0]:
+        a = act_fn(core)
+        seq.append(np.asarray(a[0]).copy())
+        r, res = core.step(a)
+        ret += float((r + completion_bonus(core, res)).sum())
+    return seq, ret
+
+
+def _follow_routes(core: SwarmBatch, routes: dict[int, list[int]]) -> NDArray[np.int64]:
+    """Next move of each UAV along its route (``routes`` is consumed); waits when the next
+    cell is taken."""
+    out = np.zeros((core.B, core.U), dtype=np.int64)
+    occ = {int(p) for p in core.pos[0] if p >= 0}
+    mask = core.action_mask()[0]
+    for u, route in routes.items():
+        p = int(core.pos[0, u])
+        occ.discard(p)
+        a = 0
+        while route and not _shortest_moves(core.model, p, route[0]):
+            route.pop(0)
+        if route:
+            moves = _shortest_moves(core.model, p, route[0])
+            a = moves[0]
+            t = int(core.model.move_target[p, a])
+            if not mask[u, a] or t in occ:
+                a = 0
+            elif len(moves) == 1:
+                route.pop(0)
+        out[0, u] = a
+        occ.add(int(core.model.move_target[p, a]) if a else p)
+    return out
+
+
 @register_planner("exact")
 class ExactPlanner(Planner):
     """The optimal plan when the exact search fits ``max_states``, else OR-Tools routing.
@@ -233,26 +270,31 @@ class ExactPlanner(Planner):
         self.optimal_proven = False
 
     def begin_frame(self, core: SwarmBatch) -> None:
-        self._seq: list[list[NDArray[np.int64]] | None] = []
-        self._routes: list[dict[int, list[int]]] = []
+        self._seq: list[list[NDArray[np.int64]]] = []
         self._start_slot = core.slot.copy()
         proven = True
+        self.value = []
         for b in range(core.B):
             sol = solve_dp(core, b, max_states=self.max_states)
             if sol is not None:
                 self._seq.append(sol[0])
-                self._routes.append({})
+                self.value.append(sol[1])
                 self.last_method = "dp"
-            else:
-                self._seq.append(None)
-                self._routes.append(
-                    {
-                        u: list(r)
-                        for u, r in solve_routing(core, b, time_limit_s=self.time_limit_s).items()
-                    }
-                )
-                self.last_method = "ortools"
-                proven = False
+                continue
+            proven = False
+            # no proof: the best of the routing solution and the greedy plan, both simulated
+            routes = solve_routing(core, b, time_limit_s=self.time_limit_s)
+            cands = {
+                "ortools": _simulate(clone_envs(core, np.array([b])), lambda c, r=routes: _follow_routes(c, r)),
+            }
+            from planner.classical import GreedyPlanner
+
+            greedy = GreedyPlanner(self.scenario)
+            cands["greedy"] = _simulate(clone_envs(core, np.array([b])), greedy.actions)
+            method = max(cands, key=lambda k: cands[k][1])
+            self._seq.append(cands[method][0])
+            self.value.append(cands[method][1])
+            self.last_method = "ortools" if method == "ortools" else "ortools+greedy"
         self.optimal_proven = proven
 
     def actions(self, core: SwarmBatch) -> NDArray[np.int64]:
@@ -260,31 +302,9 @@ class ExactPlanner(Planner):
             self.begin_frame(core)
         out = np.zeros((core.B, core.U), dtype=np.int64)
         for b in range(core.B):
-            seq = self._seq[b]
-            if seq is not None:
-                k = int(core.slot[b] - self._start_slot[b])
-                if k < len(seq):
-                    out[b] = seq[k]
-                continue
-            occ = {int(p) for p in core.pos[b] if p >= 0}
-            mask = core.action_mask()[b]
-            for u, route in self._routes[b].items():
-                p = int(core.pos[b, u])
-                occ.discard(p)
-                a = 0
-                if route:
-                    moves = _shortest_moves(core.model, p, route[0])
-                    if moves:
-                        a = moves[0]
-                        t = int(core.model.move_target[p, a])
-                        if not mask[u, a] or t in occ:
-                            a = 0
-                        elif moves == [a]:
-                            route.pop(0)
-                    else:
-                        route.pop(0)
-                out[b, u] = a
-                occ.add(int(core.model.move_target[p, a]) if a else p)
+            k = int(core.slot[b] - self._start_slot[b])
+            if k < len(self._seq[b]):
+                out[b] = self._seq[b][k]
         return out
 
     def plan(self, state: SwarmState | None = None) -> Plan:
