@@ -88,7 +88,7 @@ function draw() {
     el("rect", { x: c * cw + 2, y: r * ch + 2, width: cw - 4, height: ch - 4, class: "strategic", "data-strategic": `${r},${c}` }, grid);
     const left = s.remaining !== undefined ? s.remaining : s.demand;
     const t = el("text", { x: c * cw + cw / 2, y: r * ch + ch / 2 + 4, "text-anchor": "middle", class: "demand" }, grid);
-    t.textContent = `${left}/${s.demand} left`;
+    t.textContent = `${left} of ${s.demand} left`;
   }
   const layer = el("g", { id: "uavs" }, svg);
   for (const [sysid, pts] of state.tracks) {
@@ -110,7 +110,7 @@ function renderMission() {
   const m = state.mission;
   const pill = $("mission-state");
   if (!m) { pill.textContent = "no mission"; pill.dataset.state = "none"; $("abort").disabled = true; return; }
-  pill.textContent = `${m.state}${m.reason ? " — " + m.reason : ""}`;
+  pill.textContent = m.reason && m.reason !== m.state ? `${m.state} — ${m.reason}` : m.state;
   pill.dataset.state = m.state;
   $("abort").disabled = !["planned", "uploading", "flying"].includes(m.state);
   $("m-id").textContent = `${m.id} (${m.planner}, plan v${m.plan_version})`;
