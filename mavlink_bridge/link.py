@@ -633,8 +633,8 @@ class GroundStation:
                     if v.left_reason is None:
                         self._leave(v, LeaveReason.HEARTBEAT_LOST, now,
                                     silent_s=round(now - v.last_heartbeat_s, 3))
-                    else:
-                        v.left_reason = LeaveReason.HEARTBEAT_LOST
+                    # a vehicle that left for another reason (low battery: a silent battery
+                    # swap) keeps it, and rejoins on that reason's terms
 
     # ---- state -------------------------------------------------------------------------------
 

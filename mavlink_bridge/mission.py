@@ -34,6 +34,7 @@ The QGroundControl ``.plan`` and Mission Planner ``.waypoints`` readers and writ
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -45,6 +46,8 @@ import numpy as np
 from mavlink_bridge.errors import MissionValidationError, PlanJsonError
 from mavlink_bridge.geodesy import GeoOrigin, cell_center_wgs84, deg_to_e7, wgs84_to_cell
 from sim.config import Scenario
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "MavCmd",
@@ -324,11 +327,23 @@ def build_mission(
 
         cell_data_s = SystemModel.from_scenario(scenario).cell_data_s
     d_data = np.asarray(cell_data_s, dtype=float)
+    alt = scenario.uav.altitude_m if altitude_m is None else float(altitude_m)
+    if not 0.0 < alt <= 10_000.0:
+        raise PlanJsonError(f"altitude_m: {alt} m must be in (0, 10000]")
+    if altitude_m is not None and abs(alt - scenario.uav.altitude_m) > 1e-9:
+        # the hold times (eq. 8) assume the scenario's altitude; eq. (7) bounds it from above
+        from sim.model import link_budget
+
+        h_max = float(link_budget(horizontal_m=0.0, altitude_m=alt, scenario=scenario)["max_altitude_m"])
+        if alt > h_max:
+            raise PlanJsonError(f"altitude_m: {alt} m is above the model's maximum {h_max:.1f} m (eq. 7);"
+                                " fly lower or change the scenario")
+        log.warning("altitude %.1f m differs from the scenario's %.1f m: hold times assume the scenario's",
+                    alt, scenario.uav.altitude_m)
     if d_data.shape != (scenario.n_cells,):
         raise PlanJsonError(f"cell_data_s: shape {d_data.shape}, expected ({scenario.n_cells},)")
     ch, cw = scenario.cell_size_m
     accept = min(5.0, 0.1 * min(ch, cw)) if acceptance_radius_m is None else float(acceptance_radius_m)
-    alt = scenario.uav.altitude_m if altitude_m is None else float(altitude_m)
     hover_s = scenario.uav.hover_s
     cols = scenario.grid.cols
     yaw = math.nan if fw is Firmware.PX4 else 0.0

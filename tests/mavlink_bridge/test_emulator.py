@@ -183,7 +183,9 @@ def test_fly_two_missions_to_the_end(scenario, origin):
     run(go(), 80)
 
 
-def test_low_battery_failure_makes_the_vehicle_leave(scenario):
+def test_low_battery_failure_makes_the_vehicle_leave_and_rejoin(scenario, origin):
+    items = build_mission(_plan(1), 0, origin=origin, scenario=scenario)
+
     async def go():
         async with GroundStation("udpin://127.0.0.1:0", scenario=scenario) as gs:
             events = []
@@ -191,12 +193,23 @@ def test_low_battery_failure_makes_the_vehicle_leave(scenario):
             async with EmulatorSwarm(1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME,
                                      speedup=50.0) as swarm:
                 await gs.wait_vehicles(1, timeout_s=10)
+                await gs.upload_mission(1, items)
+                await gs.fly_mission(1)
+                await asyncio.to_thread(swarm.wait_until, 1, lambda s: s.relative_alt_m > 20, timeout_s=10)
                 swarm.inject(1, Fault.battery_failure(0.1))
                 t0 = time.monotonic()
                 while not any(e.kind is EventKind.LEFT for e in events):
                     assert time.monotonic() - t0 < 5.0
                     await asyncio.sleep(0.02)
                 assert [e.reason for e in events if e.kind is EventKind.LEFT][0] is LeaveReason.LOW_BATTERY
+                # it lands, recharges (60 s simulated = 1.2 s here) and comes back
+                while not any(e.kind is EventKind.REJOINED for e in events):
+                    assert time.monotonic() - t0 < 15.0, [e.to_json() for e in events]
+                    await asyncio.sleep(0.05)
+                assert gs.vehicle_state(1).in_swarm and gs.vehicle_state(1).battery_fraction > 0.5
+                rejoined = [e for e in events if e.kind is EventKind.REJOINED][0]
+                assert rejoined.reason is LeaveReason.LOW_BATTERY
+                assert [e.kind for e in events].count(EventKind.LEFT) == 1  # its RTL was no new leave
 
     run(go())
 

@@ -326,3 +326,76 @@ def test_serial_link_over_a_pty():
     finally:
         os.close(master)
         os.close(slave)
+
+
+@pytest.mark.parametrize("direction", ["tcpout", "tcpin"])
+def test_tcp_links(direction, scenario, origin):
+    """A vehicle on a TCP stream (ArduPilot SITL style), as client or server."""
+    from pymavlink.dialects.v20 import common as M
+
+    items = build_mission(PLAN, 0, origin=origin, scenario=scenario, firmware="ardupilot")
+
+    async def vehicle(reader, writer):
+        veh = M.MAVLink(None, srcSystem=1, srcComponent=1)
+        parser = M.MAVLink(None)
+        stored: list = []
+        pending: list = []
+
+        def send(msg):
+            writer.write(msg.pack(veh))
+            veh.seq = (veh.seq + 1) % 256
+
+        send(veh.heartbeat_encode(2, 3, 1, 5, 3))
+        while True:
+            data = await reader.read(4096)
+            if not data:
+                return
+            for m in parser.parse_buffer(data) or []:
+                t = m.get_type()
+                if t == "MISSION_COUNT":
+                    pending = [None] * m.count
+                    stored.clear()
+                    send(veh.mission_request_encode(255, 190, 0, 0))  # ArduPilot's legacy request
+                elif t == "MISSION_ITEM_INT" and pending and m.seq == len(stored):
+                    stored.append(m)
+                    if len(stored) < len(pending):
+                        send(veh.mission_request_encode(255, 190, len(stored), 0))
+                    else:
+                        send(veh.mission_ack_encode(255, 190, 0, 0))
+                elif t == "MISSION_REQUEST_LIST":
+                    send(veh.mission_count_encode(255, 190, len(stored), 0))
+                elif t == "MISSION_REQUEST_INT":
+                    it = stored[m.seq]
+                    send(veh.mission_item_int_encode(255, 190, it.seq, it.frame, it.command, it.current,
+                                                     it.autocontinue, it.param1, it.param2, it.param3, it.param4,
+                                                     it.x, it.y, it.z, 0))
+                elif t == "HEARTBEAT":
+                    send(veh.heartbeat_encode(2, 3, 1, 5, 3))
+
+    async def go():
+        if direction == "tcpout":
+            server = await asyncio.start_server(vehicle, "127.0.0.1", 0)
+            url = f"tcpout://127.0.0.1:{server.sockets[0].getsockname()[1]}"
+            gs = GroundStation(url)
+            await gs.start()
+            client = None
+        else:
+            server = None
+            gs = GroundStation("tcpin://127.0.0.1:0")
+            await gs.start()
+            r, w = await asyncio.open_connection("127.0.0.1", gs.local_address[1])
+            client = asyncio.create_task(vehicle(r, w))
+        try:
+            await gs.wait_vehicles(sysids=[1], timeout_s=5)
+            assert gs.vehicle_state(1).firmware.value == "ardupilot"
+            await gs.upload_mission(1, items)
+            assert missions_equal(items, await gs.download_mission(1))
+        finally:
+            await gs.close()
+            if server is not None:
+                server.close()
+            if client is not None:
+                client.cancel()
+                await asyncio.gather(client, return_exceptions=True)
+
+    run(go())

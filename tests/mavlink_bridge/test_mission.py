@@ -177,3 +177,10 @@ def test_same_as_treats_nan_and_float32():
     assert a.same_as(b) and not a.same_as(b, ignore_current=False)
     c = replace(a, param4=0.0)
     assert not a.same_as(c) and a.same_as(c, nan_as_zero=True)
+
+
+def test_altitude_override_and_bounds(scenario, origin):
+    items = build_mission(PLAN, 0, origin=origin, scenario=scenario, altitude_m=50.0)
+    assert {it.z for it in items if it.command in (16, 22)} == {50.0}
+    with pytest.raises(PlanJsonError, match="altitude_m"):
+        build_mission(PLAN, 0, origin=origin, scenario=scenario, altitude_m=-5.0)
