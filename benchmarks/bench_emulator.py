@@ -1,7 +1,10 @@
 """``swarmplan bench emulator``: can one process fly 100 vehicles at 10 Hz telemetry in real time?
 
 Runs the swarm in real time (speedup 1) with a ground-station socket in the same process that
-counts GLOBAL_POSITION_INT per vehicle. After a warm-up it measures, over ``--duration-s``:
+counts GLOBAL_POSITION_INT per vehicle. With ``--fly`` (the default) every vehicle is first
+given an endless loop mission over MAVLink, armed and started, so the numbers include the
+kinematics, the mission logic and the energy model, not just idle telemetry. After a warm-up it
+measures, over ``--duration-s``:
 
 * ``achieved_rate_hz``: GLOBAL_POSITION_INT received per vehicle per wall second (mean);
 * ``cpu_fraction_one_core``: process CPU time / wall time (1.0 = one core busy), emulator and
@@ -19,26 +22,66 @@ __all__ = ["register", "run_benchmark"]
 _GPI_MSGID = 33
 
 
+def _launch(raw_gcs, sysids: list[int]) -> int:
+    """Upload an endless 4-corner loop to every vehicle, arm and start it; returns how many fly."""
+    from sim.emulator.testing import M, waypoints
+
+    loop = waypoints(4, alt_m=30.0, spacing_deg=0.0004)
+    loop.append(
+        dict(
+            frame=M.MAV_FRAME_MISSION,
+            command=M.MAV_CMD_DO_JUMP,
+            current=0,
+            autocontinue=1,
+            param1=0.0,
+            param2=-1.0,
+            param3=0.0,
+            param4=0.0,
+            x=0,
+            y=0,
+            z=0.0,
+        )
+    )
+    flying = 0
+    for sysid in sysids:
+        if raw_gcs.upload(sysid, loop, timeout_s=3.0) != M.MAV_MISSION_ACCEPTED:
+            continue
+        if raw_gcs.command(sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) != M.MAV_RESULT_ACCEPTED:
+            continue
+        if raw_gcs.command(sysid, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_ACCEPTED:
+            flying += 1
+    return flying
+
+
 def run_benchmark(
-    *, vehicles: int, telemetry_hz: float, duration_s: float, warmup_s: float = 1.0
+    *,
+    vehicles: int,
+    telemetry_hz: float,
+    duration_s: float,
+    warmup_s: float = 1.0,
+    fly: bool = True,
 ) -> dict:
     import socket
     import time
 
     from sim.emulator import EmulatorSwarm
+    from sim.emulator.testing import RawGcs
 
-    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    raw = RawGcs()
+    gcs = raw.sock
     gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-    gcs.bind(("127.0.0.1", 0))
-    gcs.settimeout(0.2)
-    port = gcs.getsockname()[1]
     counts: dict[int, int] = {}
     packets = 0
     swarm = EmulatorSwarm(
-        vehicles, base_port=0, gcs_port=port, telemetry_hz=telemetry_hz, gcs_timeout_s=None
+        vehicles, base_port=0, gcs_port=raw.port, telemetry_hz=telemetry_hz, gcs_timeout_s=None
     )
     swarm.start()
+    flying = 0
     try:
+        if fly:
+            raw.discover(list(swarm.ports), timeout_s=5.0)
+            flying = _launch(raw, list(swarm.ports))
+        gcs.settimeout(0.2)
         end_warm = time.monotonic() + warmup_s
         while time.monotonic() < end_warm:
             try:
@@ -65,9 +108,10 @@ def run_benchmark(
         cpu = time.process_time() - cpu0
         busy = swarm.tick_busy_s - busy0
         ticks = swarm.ticks - ticks0
+        airborne = sum(1 for st in swarm.states().values() if not st.landed)
     finally:
         swarm.stop()
-        gcs.close()
+        raw.close()
     return {
         "vehicles": vehicles,
         "telemetry_hz": telemetry_hz,
@@ -77,6 +121,8 @@ def run_benchmark(
         "ticks_per_s": round(ticks / wall, 2),
         "packets_per_s": round(packets / wall, 1),
         "vehicles_heard": len(counts),
+        "vehicles_flying": flying,
+        "vehicles_airborne_at_end": airborne,
         "duration_s": round(wall, 2),
     }
 
@@ -85,7 +131,10 @@ def _bench(args: argparse.Namespace) -> int:
     import json
 
     out = run_benchmark(
-        vehicles=args.vehicles, telemetry_hz=args.telemetry_hz, duration_s=args.duration_s
+        vehicles=args.vehicles,
+        telemetry_hz=args.telemetry_hz,
+        duration_s=args.duration_s,
+        fly=args.fly,
     )
     if args.json:
         print(json.dumps(out))
@@ -106,5 +155,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--telemetry-hz", type=float, default=10.0, help="GLOBAL_POSITION_INT rate (default 10)"
     )
     p.add_argument("--duration-s", type=float, default=5.0, help="measured wall time (default 5 s)")
+    p.add_argument(
+        "--fly",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fly every vehicle on an endless loop mission while measuring (default on)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)

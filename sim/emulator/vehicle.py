@@ -665,7 +665,7 @@ class Vehicle:
                 self.landed_state = LandedState.LANDING
         elif mode is FlightMode.RTL:
             if self.landed_state is LandedState.ON_GROUND:
-                self.disarm()
+                self._touchdown()  # RTL on the ground: already home, disarm (and leave if low)
                 return
             self._rtl_stage = _RtlStage.CLIMB
             f.target_m[s] = (pos[0], pos[1], max(pos[2], self.cfg.rtl_alt_m))
