@@ -1107,10 +1107,12 @@ def _sys_status(v: Vehicle) -> mavlink.MAVLink_message:
     c = v.counters
     bad = c.bad_crc + c.truncated_frames
     drop = int(10_000 * bad / max(1, c.rx_datagrams)) if c.rx_datagrams else 0
+    armable = v.phase is VehiclePhase.ACTIVE and v.battery_fraction > v.cfg.low_battery_fraction
+    prearm = M.MAV_SYS_STATUS_PREARM_CHECK
     return v.enc.sys_status_encode(
-        _SENSORS,
-        _SENSORS,
-        _SENSORS,
+        _SENSORS | prearm,
+        _SENSORS | prearm,
+        _SENSORS | (prearm if armable else 0),
         200,
         int(_battery_voltage_v(v) * 1000),
         int(_battery_current_a(v) * 100),

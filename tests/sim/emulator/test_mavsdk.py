@@ -1,8 +1,9 @@
 """MAVSDK 4 (the ctypes binding, no server) as the ground station of the emulator.
 
 One ``Mavsdk`` ground-station instance on one UDP connection discovers every vehicle; then
-MissionRaw upload and download, the telemetry position and battery streams, and Action arm,
-takeoff and return to launch, each call bounded by ``asyncio.wait_for``.
+MissionRaw upload and download, the telemetry position, battery and health streams, Action arm,
+takeoff, return to launch, hold and land, and a MissionRaw mission flown to the end with its
+progress, each call bounded by ``asyncio.wait_for``.
 """
 
 from __future__ import annotations
@@ -118,8 +119,39 @@ async def _scenario(port: int, swarm: EmulatorSwarm) -> None:
                 break
             await asyncio.sleep(0.1)
         assert swarm.vehicle_state(3).landed
+
+        # another vehicle on the same connection flies a whole MissionRaw mission
+        system = by_id[1]
+        mission, action, telemetry = (
+            MissionRawAsync(system),
+            ActionAsync(system),
+            TelemetryAsync(system),
+        )
+        health = await _first(telemetry.subscribe_health())
+        assert health.is_global_position_ok and health.is_home_position_ok and health.is_armable
+        await asyncio.wait_for(mission.upload_mission(items[:4]), 10)
+        await asyncio.wait_for(action.arm(), 5)
+        await asyncio.wait_for(mission.start_mission(), 5)
+        progress = mission.subscribe_mission_progress()
+        try:
+
+            async def finished() -> None:
+                async for p in progress:
+                    if p.current == p.total == 4:
+                        return
+
+            await asyncio.wait_for(finished(), 15)
+        finally:
+            await progress.aclose()
+        assert await asyncio.wait_for(mission.is_mission_finished(), 5)
+        assert swarm.vehicle_state(1).reached_seqs == (0, 1, 2, 3)
+        await asyncio.wait_for(action.hold(), 5)
+        assert swarm.vehicle_state(1).mode is FlightMode.HOLD
+        await asyncio.wait_for(action.land(), 5)
+        await asyncio.wait_for(mission.clear_mission(), 5)
+        assert swarm.vehicle_state(1).mission_items == ()
         # the others never moved
-        assert not any(swarm.vehicle_state(i).armed for i in (1, 2, 4))
+        assert not any(swarm.vehicle_state(i).armed for i in (2, 4))
 
 
 def test_mavsdk_ground_station_sees_whole_swarm() -> None:
