@@ -29,7 +29,8 @@ Python API (thread form; every call is thread-safe and bounded in time)::
 
     swarm = EmulatorSwarm(3).start(); ...; swarm.stop()   # without ``with``
     await swarm.astart(); ...; await swarm.astop()         # on the caller's asyncio loop
-    async with EmulatorSwarm(3) as swarm: ...
+    async with EmulatorSwarm(3) as swarm:
+        await swarm.await_until(1, lambda s: s.armed, timeout_s=5)
 
 Constructor (keyword-only after ``n_vehicles``): ``base_port`` (0 = free ports),
 ``gcs_host``, ``gcs_port`` (``None``: only answer peers), ``bind_host`` ("127.0.0.1"),

@@ -343,11 +343,18 @@ class EmulatorSwarm:
     @property
     def ports(self) -> dict[int, int]:
         """UDP port of every vehicle still on its socket (killed ones are gone), by sysid."""
+        if self._running:
+            return self._call(self._ports_now)
+        return self._ports_now()
+
+    def _ports_now(self) -> dict[int, int]:
         return {sysid: v.port for sysid, v in self._vehicles.items() if sysid in self._socks}
 
     @property
     def sysids(self) -> list[int]:
         """Every sysid ever in the swarm (killed, recharging or left included)."""
+        if self._running:
+            return self._call(lambda: sorted(self._vehicles))
         return sorted(self._vehicles)
 
     def add_vehicle(self) -> int:
@@ -382,7 +389,12 @@ class EmulatorSwarm:
         timeout_s: float,
         poll_s: float = 0.02,
     ) -> VehicleSnapshot:
-        """Poll one vehicle until ``predicate(snapshot)`` holds; raises EmulatorTimeoutError."""
+        """Poll one vehicle until ``predicate(snapshot)`` holds; raises EmulatorTimeoutError.
+
+        Blocks the calling thread: from code on the swarm's own loop use :meth:`await_until`.
+        """
+        if self._running and threading.get_ident() == self._loop_thread_id:
+            raise EmulatorError("wait_until() would block the emulator's loop; use await_until()")
         deadline = time.monotonic() + timeout_s
         while True:
             snap = self.vehicle_state(sysid)
@@ -393,6 +405,30 @@ class EmulatorSwarm:
                     f"wait_until: condition not met within {timeout_s} s (last: {snap})"
                 )
             time.sleep(poll_s)
+
+    async def await_until(
+        self,
+        sysid: int,
+        predicate: Callable[[VehicleSnapshot], bool],
+        *,
+        timeout_s: float,
+        poll_s: float = 0.02,
+    ) -> VehicleSnapshot:
+        """:meth:`wait_until` for asyncio callers (any loop, the swarm's included)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self._running and threading.get_ident() != self._loop_thread_id:
+                loop = asyncio.get_running_loop()
+                snap = await loop.run_in_executor(None, self.vehicle_state, sysid)
+            else:
+                snap = self.vehicle_state(sysid)
+            if predicate(snap):
+                return snap
+            if time.monotonic() >= deadline:
+                raise EmulatorTimeoutError(
+                    f"await_until: condition not met within {timeout_s} s (last: {snap})"
+                )
+            await asyncio.sleep(poll_s)
 
     # == loop-thread internals =============================================================
     def _call(self, fn: Callable[..., T], *args: Any) -> T:

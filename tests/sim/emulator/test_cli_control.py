@@ -77,8 +77,10 @@ def test_api_errors_and_async_form() -> None:
             assert swarm.add_vehicle() == 3  # from the loop thread itself: runs inline
             with pytest.raises(UnknownVehicleError):
                 swarm.kill(9)
-            await asyncio.sleep(0.1)
-            assert swarm.vehicle_state(3).phase is VehiclePhase.ACTIVE
+            snap = await swarm.await_until(3, lambda s: s.sim_time_s > 0.05, timeout_s=5)
+            assert snap.phase is VehiclePhase.ACTIVE
+            with pytest.raises(EmulatorError, match="await_until"):
+                swarm.wait_until(3, lambda s: True, timeout_s=1)
         assert swarm.ports == {}
 
     asyncio.run(asyncio.wait_for(run(), 10))
