@@ -474,17 +474,17 @@ class GroundStation:
         v.base_mode = m.base_mode
         v.armed = bool(m.base_mode & BaseModeFlag.SAFETY_ARMED)
         v.system_status = m.system_status
-        if v.lost:
-            v.lost = False
-            if v.left_reason is LeaveReason.HEARTBEAT_LOST:
-                v.left_reason = None
-                self._hub.publish(SwarmEvent(EventKind.REJOINED, v.sysid, now, LeaveReason.HEARTBEAT_LOST))
         if m.custom_mode != v.custom_mode or v.mode is FlightMode.UNKNOWN:
             v.custom_mode = m.custom_mode
             new = decode_mode(v.firmware, m.base_mode, m.custom_mode)
             old, v.mode = v.mode, new
             if new is not old:
                 self._on_mode_change(v, old, new, now)
+        if v.lost:
+            v.lost = False
+            if v.left_reason is LeaveReason.HEARTBEAT_LOST:
+                v.left_reason = None
+                self._hub.publish(SwarmEvent(EventKind.REJOINED, v.sysid, now, LeaveReason.HEARTBEAT_LOST))
         self._check_rejoin(v, now)
         if (not v.armed and v.mission and not v.mission_finished and v.mission_current == len(v.mission) - 1
                 and v.mission[-1].command in (MavCmd.NAV_RETURN_TO_LAUNCH, MavCmd.NAV_LAND)
@@ -492,7 +492,8 @@ class GroundStation:
             self._finish(v, now)
 
     def _on_mode_change(self, v: _Vehicle, old: FlightMode, new: FlightMode, now: float) -> None:
-        log.info("vehicle %d mode %s -> %s", v.sysid, old.value, new.value)
+        log.info("vehicle %d mode %s -> %s (armed %s, mission item %s)", v.sysid, old.value, new.value, v.armed,
+                 v.mission_current)
         if new not in (FlightMode.RTL, FlightMode.LAND) or old is FlightMode.UNKNOWN:
             return
         asked = v.commanded.get(new)
@@ -501,9 +502,17 @@ class GroundStation:
         if v.mission and v.mission_current is not None and v.mission_current >= len(v.mission) - 1 and \
                 v.mission[-1].command in (MavCmd.NAV_RETURN_TO_LAUNCH, MavCmd.NAV_LAND):
             return  # the mission's own end
+        if not v.armed:
+            return  # on the ground: nothing to leave
+        reason = LeaveReason.UNCOMMANDED_RTL if new is FlightMode.RTL else LeaveReason.UNCOMMANDED_LAND
+        if v.left_reason is LeaveReason.HEARTBEAT_LOST:
+            # back from a link loss flying home on its own (GCS-loss failsafe): still out of the
+            # swarm, now for this reason; it rejoins once it has landed or is given a mode
+            log.info("vehicle %d is back on the link in %s, not asked for", v.sysid, new.value)
+            v.left_reason = reason
+            return
         if v.left_reason is not None:
             return
-        reason = LeaveReason.UNCOMMANDED_RTL if new is FlightMode.RTL else LeaveReason.UNCOMMANDED_LAND
         self._leave(v, reason, now, mode=new.value)
 
     def _leave(self, v: _Vehicle, reason: LeaveReason, now: float, **detail: Any) -> None:
@@ -517,10 +526,10 @@ class GroundStation:
         battery_ok = v.battery_fraction is None or v.battery_fraction >= self.low_battery_fraction + 0.05
         if r is LeaveReason.LOW_BATTERY and not battery_ok:
             return
-        if v.mode in (FlightMode.RTL, FlightMode.LAND) or not battery_ok:
-            return
+        if not battery_ok or (v.armed and v.mode in (FlightMode.RTL, FlightMode.LAND)):
+            return  # still flying home, or landing
         if r is LeaveReason.LOW_BATTERY and v.armed:
-            return  # still flying home
+            return
         v.left_reason = None
         self._hub.publish(SwarmEvent(EventKind.REJOINED, v.sysid, now, r))
 

@@ -27,6 +27,10 @@ class FakeConfig:
     command_result: int = 0
     signing_key: bytes | None = None
     telemetry_hz: float = 5.0
+    stall_at: int | None = None  # go silent once on receiving this item (the next COUNT revives it)
+    mess_requests: bool = False  # duplicate every request and re-ask an earlier item now and then
+    silent: bool = False  # answer nothing (heartbeats still go out)
+    armed: bool = False
     received: list = field(default_factory=list)
 
 
@@ -77,7 +81,8 @@ class FakeVehicle(asyncio.DatagramProtocol):
         while True:
             if self.cfg.heartbeats and k % max(int(self.cfg.telemetry_hz), 1) == 0:
                 autopilot = 3 if self.cfg.ardupilot else 12
-                self.send(self.mav.heartbeat_encode(2, autopilot, 1 | 128 * 0, self.cfg.custom_mode, 3))
+                self.send(self.mav.heartbeat_encode(2, autopilot, 1 | (128 if self.cfg.armed else 0),
+                                                         self.cfg.custom_mode, 3))
             self.send(self.mav.sys_status_encode(0, 0, 0, 500, 12600, -1, self.cfg.battery_pct, 0, 0, 0, 0, 0, 0))
             k += 1
             await asyncio.sleep(1.0 / self.cfg.telemetry_hz)
@@ -98,6 +103,8 @@ class FakeVehicle(asyncio.DatagramProtocol):
             tgt = getattr(m, "target_system", self.cfg.sysid)
             if tgt not in (0, self.cfg.sysid):
                 continue
+            if self.cfg.silent:
+                continue
             h = getattr(self, "_on_" + m.get_type().lower(), None)
             if h is not None:
                 h(m)
@@ -106,10 +113,14 @@ class FakeVehicle(asyncio.DatagramProtocol):
         self.send(self.mav.mission_ack_encode(255, 190, code, 0))
 
     def _request(self, seq: int) -> None:
-        if self.cfg.ardupilot:
-            self.send(self.mav.mission_request_encode(255, 190, seq, 0))
-        else:
-            self.send(self.mav.mission_request_int_encode(255, 190, seq, 0))
+        seqs = [seq]
+        if self.cfg.mess_requests:
+            seqs = [seq, seq] + ([seq - 1] if seq >= 1 and seq % 3 == 0 else [])
+        for s in seqs:
+            if self.cfg.ardupilot:
+                self.send(self.mav.mission_request_encode(255, 190, s, 0))
+            else:
+                self.send(self.mav.mission_request_int_encode(255, 190, s, 0))
         if self._up is not None:
             self._up["t"] = time.monotonic()
 
@@ -122,6 +133,10 @@ class FakeVehicle(asyncio.DatagramProtocol):
         self._request(0)
 
     def _on_mission_item_int(self, m) -> None:
+        if self.cfg.stall_at is not None and m.seq == self.cfg.stall_at:
+            self.cfg.stall_at = None
+            self._up = None  # silent: no request, no ACK, until the next MISSION_COUNT
+            return
         up = self._up
         if up is None:
             if self._done_at is not None and m.seq == len(self.mission) - 1:
@@ -167,6 +182,8 @@ class FakeVehicle(asyncio.DatagramProtocol):
 
     def _on_command_long(self, m) -> None:
         self.commands.append((m.command, (m.param1, m.param2, m.param3)))
+        if m.command == 400 and self.cfg.command_result == 0:
+            self.cfg.armed = m.param1 == 1.0
         if m.command == 176:
             self.cfg.custom_mode = int(m.param2) if self.cfg.ardupilot else (int(m.param2) << 16) | (int(m.param3) << 24)
         self.send(self.mav.command_ack_encode(m.command, self.cfg.command_result, 0, 0, 255, 190))

@@ -16,6 +16,7 @@ from mavlink_bridge.errors import MissionTimeoutError, MissionUnsupportedError
 from mavlink_bridge.events import EventKind, LeaveReason
 from mavlink_bridge.link import GroundStation
 from mavlink_bridge.mission import build_mission, build_missions, missions_equal
+from mavlink_bridge.modes import FlightMode
 
 emulator = pytest.importorskip("sim.emulator")
 EmulatorSwarm = emulator.EmulatorSwarm
@@ -259,3 +260,40 @@ def test_mavsdk_reads_what_we_uploaded_and_wrote(scenario, origin):
             assert [(s["sysid"], s["firmware"]) for s in systems] == [(1, "px4")]
 
     run(go())
+
+
+def test_gcs_link_loss_failsafe_and_reconcile(scenario, origin):
+    """A 3.5 s link cut far from home: the station marks the vehicle lost; the vehicle's GCS-loss
+    failsafe (1 s) sends it home; back on the link it stays out of the swarm until it has landed."""
+    items = build_mission(_plan(1), 0, origin=origin, scenario=scenario)
+
+    async def go():
+        async with GroundStation("udpin://127.0.0.1:0", scenario=scenario) as gs:
+            events = []
+            gs.on_event(events.append)
+            async with EmulatorSwarm(1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME, speedup=10.0,
+                                     gcs_timeout_s=1.0, scenario=scenario) as swarm:
+                await gs.wait_vehicles(1, timeout_s=10)
+                await gs.upload_mission(1, items)
+                await gs.fly_mission(1)
+                await asyncio.to_thread(swarm.wait_until, 1, lambda s: s.current_seq >= 6, timeout_s=15)
+                t0 = time.monotonic()
+                swarm.inject(1, Fault.link_cut(3.5))
+                while not any(e.kind is EventKind.LEFT for e in events):
+                    assert time.monotonic() - t0 < 3.0
+                    await asyncio.sleep(0.02)
+                while time.monotonic() - t0 < 3.5 or gs.vehicle_state(1).link.heartbeat_age_s > 0.3:
+                    assert time.monotonic() - t0 < 8.0
+                    await asyncio.sleep(0.05)
+                st = gs.vehicle_state(1)
+                assert st.armed and st.mode is FlightMode.RTL  # flying home on its own
+                assert not st.in_swarm and st.left_reason == "uncommanded_rtl"
+                assert [e.kind for e in events].count(EventKind.REJOINED) == 0
+                while not any(e.kind is EventKind.REJOINED for e in events):  # landed at home
+                    assert time.monotonic() - t0 < 30.0
+                    await asyncio.sleep(0.05)
+                assert not gs.vehicle_state(1).armed and gs.vehicle_state(1).in_swarm
+                left = [e for e in events if e.kind is EventKind.LEFT]
+                assert len(left) == 1 and left[0].reason is LeaveReason.HEARTBEAT_LOST
+
+    run(go(), 60)

@@ -149,7 +149,7 @@ def test_events_join_low_battery_uncommanded_rtl_and_rejoin():
             seen = []
             gs.on_event(seen.append)
             stream = gs.events()
-            fv = await start_fake(FakeConfig(sysid=5, telemetry_hz=10.0), gs.local_address[1])
+            fv = await start_fake(FakeConfig(sysid=5, telemetry_hz=10.0, armed=True), gs.local_address[1])
             try:
                 first = await asyncio.wait_for(stream.__anext__(), 5)
                 assert first.kind is EventKind.JOINED and first.sysid == 5
@@ -397,5 +397,85 @@ def test_tcp_links(direction, scenario, origin):
             if client is not None:
                 client.cancel()
                 await asyncio.gather(client, return_exceptions=True)
+
+    run(go())
+
+
+def test_duplicate_and_out_of_order_requests_are_answered(scenario, origin):
+    items = build_mission(PLAN, 0, origin=origin, scenario=scenario)
+
+    async def go():
+        async with GroundStation("udpin://127.0.0.1:0") as gs:
+            fv = await start_fake(FakeConfig(sysid=1, mess_requests=True), gs.local_address[1])
+            try:
+                await gs.wait_vehicles(sysids=[1], timeout_s=5)
+                await gs.upload_mission(1, items)
+                assert [m.seq for m in fv.mission] == list(range(len(items)))
+                assert fv.cfg.received.count("MISSION_ITEM_INT") > len(items)  # re-asked items were resent
+            finally:
+                await fv.stop()
+
+    run(go())
+
+
+def test_a_stalled_upload_restarts_within_its_bound(scenario, origin):
+    items = build_mission(PLAN, 0, origin=origin, scenario=scenario)
+    to = TransferTimeouts(handshake_s=0.3, item_s=0.05, max_retries=2, transfer_attempts=2)
+
+    async def go():
+        async with GroundStation("udpin://127.0.0.1:0", timeouts=to) as gs:
+            fv = await start_fake(FakeConfig(sysid=1, stall_at=3), gs.local_address[1])
+            try:
+                await gs.wait_vehicles(sysids=[1], timeout_s=5)
+                await gs.upload_mission(1, items)  # attempt 1 stalls at item 3, attempt 2 succeeds
+                assert len(fv.mission) == len(items) and fv.cfg.received.count("MISSION_COUNT") == 2
+            finally:
+                await fv.stop()
+
+    run(go())
+
+
+@pytest.mark.parametrize("operation", ["upload", "download", "clear"])
+def test_a_silent_vehicle_times_out_within_the_bound(operation, scenario, origin):
+    from mavlink_bridge.errors import MissionTimeoutError
+
+    items = build_mission(PLAN, 0, origin=origin, scenario=scenario)
+    to = TransferTimeouts(handshake_s=0.2, max_retries=5)
+
+    async def go():
+        async with GroundStation("udpin://127.0.0.1:0", timeouts=to) as gs:
+            fv = await start_fake(FakeConfig(sysid=1, silent=True), gs.local_address[1])
+            try:
+                await gs.wait_vehicles(sysids=[1], timeout_s=5)
+                t0 = time.monotonic()
+                with pytest.raises(MissionTimeoutError) as info:
+                    if operation == "upload":
+                        await gs.upload_mission(1, items)
+                    elif operation == "download":
+                        await gs.download_mission(1)
+                    else:
+                        await gs.clear_mission(1)
+                elapsed = time.monotonic() - t0
+                assert to.dead_link_bound_s - 0.1 <= elapsed <= to.dead_link_bound_s + 0.3
+                assert info.value.sysid == 1
+                assert {"upload": "upload", "download": "download", "clear": "MISSION_CLEAR_ALL"}[operation] in str(info.value)
+                names = {"upload": "MISSION_COUNT", "download": "MISSION_REQUEST_LIST", "clear": "MISSION_CLEAR_ALL"}
+                assert fv.cfg.received.count(names[operation]) == 6  # the first send and 5 retries
+            finally:
+                await fv.stop()
+
+    run(go())
+
+
+def test_event_stream_ends_on_close():
+    async def go():
+        gs = GroundStation("udpin://127.0.0.1:0")
+        await gs.start()
+        stream = gs.events()
+        nxt = asyncio.ensure_future(stream.__anext__())
+        await asyncio.sleep(0.05)
+        await gs.close()
+        with pytest.raises(StopAsyncIteration):
+            await asyncio.wait_for(nxt, 2)
 
     run(go())
