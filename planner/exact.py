@@ -285,7 +285,9 @@ class ExactPlanner(Planner):
             # no proof: the best of the routing solution and the greedy plan, both simulated
             routes = solve_routing(core, b, time_limit_s=self.time_limit_s)
             cands = {
-                "ortools": _simulate(clone_envs(core, np.array([b])), lambda c, r=routes: _follow_routes(c, r)),
+                "ortools": _simulate(
+                    clone_envs(core, np.array([b])), lambda c, r=routes: _follow_routes(c, r)
+                ),
             }
             from planner.classical import GreedyPlanner
 

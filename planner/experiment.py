@@ -38,7 +38,13 @@ import numpy as np
 from planner.configs import MetaConfig, SB3Config
 from planner.stats import iqm, summarize
 
-__all__ = ["run_paper", "SCALES", "episodes_to_converge", "readaptation_episodes"]
+__all__ = [
+    "run_paper",
+    "render_markdown",
+    "SCALES",
+    "episodes_to_converge",
+    "readaptation_episodes",
+]
 
 log = logging.getLogger(__name__)
 
@@ -301,6 +307,7 @@ def run_paper(
     doc["wall_s"] = time.perf_counter() - t0
     doc["figures"] = _figures(results, doc, seeds=seeds, out=out)
     (out / "results.json").write_text(json.dumps(doc, indent=2))
+    (out / "results.md").write_text(render_markdown(doc))
     return doc
 
 
@@ -466,3 +473,70 @@ def _figures(results: dict, doc: dict, *, seeds: int, out: Path) -> list[str]:
     ax.set_title("Fig. 6: convergence speed")
     save(fig, "fig6_convergence.png")
     return files
+
+
+def render_markdown(doc: dict[str, Any]) -> str:
+    """The results tables of ``results.json`` as Markdown (IQM [95 % CI] over seeds)."""
+
+    def f(s: dict[str, Any], fmt: str = "{:.3g}", scale: float = 1.0) -> str:
+        lo, hi = s["ci95"]
+        return (
+            f"{fmt.format(s['iqm'] * scale)} [{fmt.format(lo * scale)}, {fmt.format(hi * scale)}]"
+        )
+
+    lines = [
+        f"scale `{doc['scale']}`, {doc['seeds']} seeds, wall time {doc.get('wall_s', float('nan')):.0f} s",
+        "",
+    ]
+    for metric, title, fmt, scale in (
+        ("satisfaction", "Demand satisfaction (fig. 5)", "{:.3f}", 1.0),
+        ("energy_strategic_j", "Energy on strategic cells, kJ (fig. 3)", "{:.1f}", 1e-3),
+        ("energy_non_strategic_j", "Energy on non-strategic cells, kJ (fig. 4)", "{:.1f}", 1e-3),
+        ("energy_j", "Total energy, kJ", "{:.1f}", 1e-3),
+        ("optimality_gap", "Energy optimality gap (E - E_exact) / E_exact", "{:+.3f}", 1.0),
+        ("coverage", "Coverage (share of cells visited)", "{:.2f}", 1.0),
+        ("return", "Return J (docs/objective.md)", "{:.1f}", 1.0),
+    ):
+        lines += [
+            f"### {title}",
+            "",
+            "| algo | " + " | ".join(f"U={n}" for n in doc["sizes"]) + " |",
+        ]
+        lines += ["|---" * (len(doc["sizes"]) + 1) + "|"]
+        for a, e in doc["algorithms"].items():
+            lines.append(
+                f"| {a} | "
+                + " | ".join(f(e["by_uavs"][str(n)][metric], fmt, scale) for n in doc["sizes"])
+                + " |"
+            )
+        lines.append("")
+    lines += ["### Convergence (fig. 6) and re-adaptation (fig. 2)", ""]
+    lines += [
+        "| algo | episodes (frames) to converge | updates to converge | re-adapt 4->5 | re-adapt 5->3 | train samples/s |"
+    ]
+    lines += ["|---|---|---|---|---|---|"]
+    for a, e in doc["algorithms"].items():
+        if "episodes_to_converge" not in e:
+            continue
+        r = e["readaptation_episodes"]
+        upd = (
+            "n/a"
+            if not np.isfinite(e["updates_to_converge"]["iqm"])
+            else f(e["updates_to_converge"], "{:.0f}")
+        )
+        lines.append(
+            f"| {a} | {f(e['episodes_to_converge'], '{:.0f}')} | {upd} | {f(r['4->5'], '{:.0f}')} | "
+            f"{f(r['5->3'], '{:.0f}')} | {f(e['train_samples_per_s'], '{:.0f}')} |"
+        )
+    lines += ["", "### Meta-RL return J after k adaptation steps", ""]
+    steps = doc["meta_adaptation"]["steps"]
+    lines += [
+        "| U | " + " | ".join(f"k={k}" for k in steps) + " |",
+        "|---" * (len(steps) + 1) + "|",
+    ]
+    for n, row in doc["meta_adaptation"]["return"].items():
+        lines.append(f"| {n} | " + " | ".join(f(row[str(k)], "{:.1f}") for k in steps) + " |")
+    lines += ["", "### Exact planner", ""]
+    for n, p in doc["exact"].items():
+        lines.append(f"- U={n}: method `{p['method']}`, optimality proven: {p['optimal_proven']}")
+    return "\n".join(lines) + "\n"

@@ -163,7 +163,8 @@ def save_policy(
             "format": "swarmplan-actor-critic-1",
             "grid": [scenario.grid.rows, scenario.grid.cols],
             "hidden": net.hidden,
-            "state_dict": {k: v.detach().clone() for k, v in params.items()},
+            # float16 halves the shipped files; load_state_dict casts back to float32
+            "state_dict": {k: v.detach().to(torch.float16) for k, v in params.items()},
             "config": dataclasses.asdict(cfg),
             "gamma": cfg.gamma,
         },
@@ -194,6 +195,10 @@ def train_batched(
     if algo not in ("meta", "shared"):
         raise ValueError(f"algo must be meta or shared, got {algo!r}")
     torch.set_num_threads(cfg.threads)
+    if cfg.max_uavs > scenario.uav.max_count:
+        log.warning("max_uavs %d > the scenario's uav.max_count %d: clamped", cfg.max_uavs, scenario.uav.max_count)
+        top = scenario.uav.max_count
+        cfg = dataclasses.replace(cfg, max_uavs=top, min_uavs=min(cfg.min_uavs, top))
     run = RunDir(out, scenario=scenario.name, algo=algo, seed=cfg.seed, resume=resume)
     model = SystemModel.from_scenario(scenario)
     gamma = cfg.gamma
