@@ -15,6 +15,7 @@ Python API (thread form; every call is thread-safe and bounded in time)::
         sysid = swarm.add_vehicle()     # a join at run time: next sysid, its own port
         swarm.kill(3)                   # vehicle 3 vanishes (socket closed, no heartbeats)
         swarm.inject(2, Fault.packet_loss(30))      # or Fault(duplicate_pct=..., reorder_pct=...)
+        swarm.inject(2, Fault.corruption(20))       # bad CRCs, truncated frames, garbage to the GCS
         swarm.inject(None, Fault.link_cut(5.0))     # every vehicle, 5 wall-clock seconds
         swarm.inject(4, Fault.battery_failure(0.1)) # charge to 10 %: low-battery RTL
         swarm.inject(2, Fault.clear())

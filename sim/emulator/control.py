@@ -37,6 +37,7 @@ _FAULT_FIELDS = {
     "packet_loss_pct": float,
     "duplicate_pct": float,
     "reorder_pct": float,
+    "corrupt_pct": float,
     "link_cut_s": float,
     "battery_fraction": float,
     "duration_s": float,

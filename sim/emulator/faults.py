@@ -29,12 +29,19 @@ class _OneWay:
         self.loss = 0.0
         self.dup = 0.0
         self.reorder = 0.0
+        self.corrupt = 0.0
         self.until_s: float | None = None
         self.cut_until_s = 0.0
         self.held: _Held | None = None
 
     def clean(self) -> bool:
-        return self.loss == 0.0 and self.dup == 0.0 and self.reorder == 0.0 and self.held is None
+        return (
+            self.loss == 0.0
+            and self.dup == 0.0
+            and self.reorder == 0.0
+            and self.corrupt == 0.0
+            and self.held is None
+        )
 
 
 class LinkImpairment:
@@ -55,6 +62,7 @@ class LinkImpairment:
             w.loss = fault.packet_loss_pct / 100.0
             w.dup = fault.duplicate_pct / 100.0
             w.reorder = fault.reorder_pct / 100.0
+            w.corrupt = fault.corrupt_pct / 100.0
             w.until_s = None if fault.duration_s is None else now_s + fault.duration_s
             if fault.link_cut_s > 0:
                 w.cut_until_s = max(w.cut_until_s, now_s + fault.link_cut_s)
@@ -76,11 +84,26 @@ class LinkImpairment:
         """Expire timed faults; let go of datagrams held too long for reordering."""
         for w, deliver in ((self._up, deliver_up), (self._down, deliver_down)):
             if w.until_s is not None and now_s >= w.until_s:
-                w.loss = w.dup = w.reorder = 0.0
+                w.loss = w.dup = w.reorder = w.corrupt = 0.0
                 w.until_s = None
             if w.held is not None and now_s - w.held.since_s >= REORDER_MAX_HOLD_S:
                 held, w.held = w.held, None
                 deliver(*held.payload)
+
+    def _mangle(self, data: bytes) -> bytes:
+        """One of: a flipped byte past the header (bad CRC), a cut tail, garbage in front."""
+        kind = int(self._rng.integers(3))
+        if kind == 0 and len(data) > 12:
+            buf = bytearray(data)
+            i = int(self._rng.integers(10, len(buf)))
+            buf[i] ^= 0xFF
+            return bytes(buf)
+        if kind == 1 and len(data) > 2:
+            return data[: int(self._rng.integers(1, len(data)))]
+        return (
+            bytes(self._rng.integers(0, 256, size=int(self._rng.integers(1, 16)), dtype=np.uint8))
+            + data
+        )
 
     def _pass(self, w: _OneWay, payload: tuple, now_s: float, deliver: Callable[..., None]) -> bool:
         if now_s < w.cut_until_s:
@@ -90,6 +113,8 @@ class LinkImpairment:
             return True
         if w.loss > 0 and self._rng.random() < w.loss:
             return False
+        if w.corrupt > 0 and self._rng.random() < w.corrupt:
+            payload = (self._mangle(payload[0]),) + tuple(payload[1:])
         if w.reorder > 0 and w.held is None and self._rng.random() < w.reorder:
             w.held = _Held(payload, now_s)
             return True

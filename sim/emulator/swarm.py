@@ -46,8 +46,12 @@ __all__ = ["EmulatorSwarm", "EmulatorTimeoutError"]
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
-#: longest simulated step; a tick at high speedup is cut into steps no longer than this
-MAX_STEP_S = 0.5
+#: longest simulated step; a tick at high speedup is cut into steps no longer than this (a
+#: vehicle loses at most one step's flight at each waypoint it reaches)
+MAX_STEP_S = 0.2
+#: ...but never more steps per tick than this, so a huge speedup cannot make ticks run late,
+#: then longer, then later still
+MAX_STEPS_PER_TICK = 100
 #: fastest tick (100 Hz); stream rates above half of it are not met
 MIN_TICK_S = 0.01
 _API_TIMEOUT_S = 5.0
@@ -603,7 +607,7 @@ class EmulatorSwarm:
         ]
         f, cfg = self.fleet, self.config
         if sim_dt > 0 and live:
-            n_steps = max(1, math.ceil(sim_dt / MAX_STEP_S))
+            n_steps = min(MAX_STEPS_PER_TICK, max(1, math.ceil(sim_dt / MAX_STEP_S)))
             step = sim_dt / n_steps
             for _ in range(n_steps):
                 pos, dist_h, dz = step_toward(

@@ -14,6 +14,9 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sim.emulator.types import LinkCounters
+from sim.emulator.wire import parse_datagram
+
 __all__ = ["RawGcs", "waypoints", "HOME"]
 
 M = mavlink
@@ -55,6 +58,8 @@ class RawGcs:
         self.parser.robust_parsing = True
         self.peers: dict[int, tuple[str, int]] = {}
         self.pending: list[mavlink.MAVLink_message] = []
+        #: what the ground station's own parser skipped (garbage, truncated frames, bad CRCs)
+        self.counters = LinkCounters()
 
     def close(self) -> None:
         self.sock.close()
@@ -78,9 +83,8 @@ class RawGcs:
             data, addr = self.sock.recvfrom(65535)
         except TimeoutError:
             return
-        for msg in self.parser.parse_buffer(data) or []:
-            if msg.get_type() == "BAD_DATA":
-                continue
+        # one datagram at a time, like the vehicles: a truncated frame cannot eat the next one
+        for msg in parse_datagram(data, decoder=self.parser, counters=self.counters, signing=None):
             self.peers.setdefault(msg.get_srcSystem(), addr)
             self.pending.append(msg)
 

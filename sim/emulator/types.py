@@ -151,6 +151,8 @@ class Fault:
     :param packet_loss_pct: share of datagrams dropped, 0-100.
     :param duplicate_pct: share of datagrams delivered twice, 0-100.
     :param reorder_pct: share of datagrams held back and delivered after the next one, 0-100.
+    :param corrupt_pct: share of datagrams mangled, 0-100: one byte flipped (a bad CRC), the
+        tail cut off (a truncated frame) or garbage bytes put in front, chosen at random.
     :param link_cut_s: drop every datagram for this many wall-clock seconds (0: no cut).
     :param battery_fraction: set the remaining charge to this share of ``battery_j``
         (a battery failure); below ``low_battery_fraction`` the failsafe returns it to launch,
@@ -163,13 +165,14 @@ class Fault:
     packet_loss_pct: float = 0.0
     duplicate_pct: float = 0.0
     reorder_pct: float = 0.0
+    corrupt_pct: float = 0.0
     link_cut_s: float = 0.0
     battery_fraction: float | None = None
     direction: LinkDirection = LinkDirection.BOTH
     duration_s: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("packet_loss_pct", "duplicate_pct", "reorder_pct"):
+        for name in ("packet_loss_pct", "duplicate_pct", "reorder_pct", "corrupt_pct"):
             v = getattr(self, name)
             if not 0.0 <= v <= 100.0:
                 raise EmulatorError(f"Fault.{name}: {v} is outside 0..100 (a percentage)")
@@ -200,6 +203,16 @@ class Fault:
     @classmethod
     def reordering(cls, pct: float, *, duration_s: float | None = None) -> Fault:
         return cls(reorder_pct=pct, duration_s=duration_s)
+
+    @classmethod
+    def corruption(
+        cls,
+        pct: float,
+        *,
+        direction: LinkDirection = LinkDirection.DOWNLINK,
+        duration_s: float | None = None,
+    ) -> Fault:
+        return cls(corrupt_pct=pct, direction=direction, duration_s=duration_s)
 
     @classmethod
     def link_cut(cls, seconds: float, *, direction: LinkDirection = LinkDirection.BOTH) -> Fault:

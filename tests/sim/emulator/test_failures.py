@@ -327,6 +327,25 @@ def test_garbage_truncated_and_bad_crc_are_counted_and_skipped(gcs, make_swarm) 
     assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
 
 
+def test_corrupted_downlink_is_survivable(gcs, make_swarm) -> None:
+    """The vehicle's side of the same row: it can mangle what it sends, for ground-station tests."""
+    swarm = make_swarm(1, gcs_timeout_s=None)
+    swarm.inject(1, Fault.corruption(50, duration_s=1.5))
+    hits = 0
+    deadline = time.monotonic() + 1.2
+    while time.monotonic() < deadline:
+        if gcs.recv("GLOBAL_POSITION_INT", sysid=1, timeout_s=0.5) is not None:
+            hits += 1
+    c = gcs.counters
+    assert c.bad_crc + c.truncated_frames + c.garbage_bytes > 0
+    assert hits > 0
+    time.sleep(0.4)  # the timed fault ends by itself
+    assert (
+        gcs.command(1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
+        == M.MAV_RESULT_ACCEPTED
+    )
+
+
 # -- link faults, kill, join ------------------------------------------------------------------
 def test_link_cut_kill_and_join(gcs, make_swarm) -> None:
     swarm = make_swarm(3, gcs_timeout_s=None)

@@ -193,6 +193,21 @@ def test_link_impairment_loss_duplication_reorder_cut() -> None:
     assert link.downlink((3,), 21.5, got.append)  # the timed fault expired
 
 
+def test_corruption_mangles_datagrams() -> None:
+    got: list[bytes] = []
+    link = LinkImpairment(np.random.default_rng(3))
+    link.apply(Fault.corruption(100), now_s=0.0)
+    _, (frame, _) = _frames()
+    for _ in range(30):
+        link.downlink((frame,), 0.0, got.append)
+    c = LinkCounters()
+    dec = mavlink.MAVLink(None)
+    good = sum(len(parse_datagram(d, decoder=dec, counters=c, signing=None)) for d in got)
+    assert len(got) == 30 and all(d != frame for d in got)
+    assert c.bad_crc > 0 and c.truncated_frames > 0 and c.garbage_bytes > 0
+    assert good > 0  # garbage in front of an intact frame still yields the frame
+
+
 def test_fault_validation() -> None:
     with pytest.raises(EmulatorError, match="packet_loss_pct"):
         Fault(packet_loss_pct=120)
