@@ -619,6 +619,7 @@ class GroundStation:
 
     async def _heartbeat_loop(self) -> None:
         period = 1.0 / self.heartbeat_hz
+        next_s = time.monotonic()
         while True:
             if self._transport is not None:
                 msg = self._mav.heartbeat_encode(_MAV_TYPE_GCS, _MAV_AUTOPILOT_INVALID, 0, 0, 4)
@@ -626,7 +627,9 @@ class GroundStation:
                     self._transport.broadcast(self._pack(msg))
                 except OSError as err:
                     log.warning("heartbeat send failed: %s", err)
-            await asyncio.sleep(period)
+            # a fixed schedule, so the rate does not drift below 1 Hz (vehicles time GCS loss)
+            next_s = max(next_s + period, time.monotonic())
+            await asyncio.sleep(next_s - time.monotonic())
 
     async def _watch_loop(self) -> None:
         period = 1.0 / self.watch_hz

@@ -264,7 +264,7 @@ def test_mavsdk_reads_what_we_uploaded_and_wrote(scenario, origin):
 
 def test_gcs_link_loss_failsafe_and_reconcile(scenario, origin):
     """A 3.5 s link cut far from home: the station marks the vehicle lost; the vehicle's GCS-loss
-    failsafe (1 s) sends it home; back on the link it stays out of the swarm until it has landed."""
+    failsafe (1.6 s) sends it home; back on the link it stays out of the swarm until it has landed."""
     items = build_mission(_plan(1), 0, origin=origin, scenario=scenario)
 
     async def go():
@@ -272,7 +272,7 @@ def test_gcs_link_loss_failsafe_and_reconcile(scenario, origin):
             events = []
             gs.on_event(events.append)
             async with EmulatorSwarm(1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME, speedup=10.0,
-                                     gcs_timeout_s=1.0, scenario=scenario) as swarm:
+                                     gcs_timeout_s=1.6, scenario=scenario) as swarm:
                 await gs.wait_vehicles(1, timeout_s=10)
                 await gs.upload_mission(1, items)
                 await gs.fly_mission(1)

@@ -157,8 +157,10 @@ def test_events_join_low_battery_uncommanded_rtl_and_rejoin():
                 await _until(lambda: any(e.kind is EventKind.LEFT for e in seen))
                 assert seen[-1].reason is LeaveReason.LOW_BATTERY
                 assert not gs.vehicle_state(5).in_swarm
-                fv.cfg.battery_pct = 95
+                fv.cfg.battery_pct = 95  # landed (disarmed) and recharged
+                fv.cfg.armed = False
                 await _until(lambda: seen[-1].kind is EventKind.REJOINED)
+                fv.cfg.armed = True
                 fv.cfg.custom_mode = px4_custom_mode(FlightMode.RTL)  # RTL nobody asked for
                 await _until(lambda: seen[-1].kind is EventKind.LEFT)
                 assert seen[-1].reason is LeaveReason.UNCOMMANDED_RTL
