@@ -83,7 +83,9 @@ async def _run(gs: GroundStation, v: _Vehicle, once, what: str) -> Any:
 
 async def upload(gs: GroundStation, v: _Vehicle, items: list[MissionItem], *, mission_type: int = 0) -> None:
     """Upload ``items`` to ``v`` (see the module docstring)."""
-    validate_mission(items, sysid=v.sysid)
+    # the vehicle's firmware decides what seq 0 means: a PX4-convention mission sent to
+    # ArduPilot would lose its first item to "home", so the convention is checked too
+    validate_mission(items, sysid=v.sysid, firmware=v.firmware if mission_type == 0 else None)
     to = gs.timeouts
     count = len(items)
     msgs = [_item_msg(gs, v, it, mission_type) for it in items]

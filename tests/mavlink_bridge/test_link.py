@@ -92,7 +92,7 @@ def test_each_error_ack_is_its_typed_error_and_the_next_upload_works(code, scena
     run(go())
 
 
-def test_invalid_missions_are_never_sent():
+def test_invalid_missions_are_never_sent(scenario, origin):
     from mavlink_bridge.mission import MissionItem
 
     async def go():
@@ -103,6 +103,11 @@ def test_invalid_missions_are_never_sent():
                 bad = [MissionItem(seq=0, command=16, frame=6, x=950_000_000, z=10.0, current=1)]
                 with pytest.raises(MissionValidationError, match="latitude"):
                     await gs.upload_mission(1, bad)
+                await asyncio.sleep(0.1)
+                assert "MISSION_COUNT" not in fv.cfg.received
+                ap = build_mission(PLAN, 0, origin=origin, scenario=scenario, firmware="ardupilot")
+                with pytest.raises(MissionValidationError, match="PX4 flies seq 0"):
+                    await gs.upload_mission(1, ap)  # vehicle 1 is a PX4
                 await asyncio.sleep(0.1)
                 assert "MISSION_COUNT" not in fv.cfg.received
                 with pytest.raises(VehicleNotFoundError, match="vehicle 9"):
