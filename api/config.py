@@ -62,7 +62,7 @@ class Settings(BaseSettings):
     home_lon: float = Field(51.5, ge=-180, le=180, description="longitude of the area origin and of the emulator's home")
     firmware: Firmware = Field(Firmware.PX4, description="mission conventions: px4 (items from seq 0) or ardupilot (seq 0 is home)")
     signing_key_file: Path | None = Field(
-        None, description="file holding the MAVLink 2 signing key (32 bytes raw or 64 hex chars); unset: unsigned"
+        None, description="file with the MAVLink 2 signing key (64 hex digits, 32 raw bytes or a passphrase); unset: unsigned"
     )
     heartbeat_timeout_s: float = Field(3.0, gt=0, le=60, description="a vehicle is lost after this long without a heartbeat")
     reconcile_timeout_s: float = Field(5.0, gt=0, le=120, description="how long a restart waits for vehicles to reappear")
@@ -85,22 +85,14 @@ class Settings(BaseSettings):
         return v
 
     def signing_key(self) -> bytes | None:
-        """The 32-byte signing key from :attr:`signing_key_file` (never logged)."""
+        """The 32-byte signing key from :attr:`signing_key_file` (never logged): 64 hex digits,
+        32 raw bytes, or a passphrase hashed with SHA-256 -- read exactly as ``swarmplan emulate
+        --signing-key`` reads it, so one file serves both ends."""
         if self.signing_key_file is None:
             return None
-        path = Path(self.signing_key_file)
-        if not path.exists():
-            raise ValueError(f"SWARMPLAN_SIGNING_KEY_FILE: {path} does not exist; give a file with a 32-byte key")
-        raw = path.read_bytes().strip()
-        try:
-            key = bytes.fromhex(raw.decode("ascii")) if len(raw) == 64 else raw
-        except (UnicodeDecodeError, ValueError):
-            key = raw
-        if len(key) != 32:
-            raise ValueError(
-                f"SWARMPLAN_SIGNING_KEY_FILE: {path} holds {len(key)} bytes; a MAVLink 2 key has 32 (or 64 hex chars)"
-            )
-        return key
+        from sim.emulator.wire import load_signing_key
+
+        return load_signing_key(self.signing_key_file)
 
 
 def get_settings() -> Settings:

@@ -24,6 +24,7 @@ import asyncio
 import contextlib
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -387,6 +388,8 @@ class ControlCenter:
         self.counters = {"replans": 0, "uploads": 0, "events": 0}
         self.last_replan_latency_s: float | None = None
         self.emulator: Any = None  # set by the lifespan when the built-in emulator runs
+        self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="swarmplan-db")
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     # -- lifecycle
     def load_planner(self) -> str:
@@ -429,6 +432,7 @@ class ControlCenter:
         return p
 
     async def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
         await self.fleet.start()
         self._loops = [
             asyncio.create_task(self._event_loop(), name="control-events"),
@@ -447,6 +451,8 @@ class ControlCenter:
         self._loops.clear()
         for run in list(self.runs.values()):
             self._save(run)
+        await asyncio.get_running_loop().run_in_executor(self._writer, lambda: None)  # drain the writes
+        self._writer.shutdown(wait=True)
         await self.fleet.close()
 
     def _spawn(self, coro: Any, *, name: str) -> asyncio.Task[Any]:
@@ -462,24 +468,55 @@ class ControlCenter:
         return task
 
     # -- events and persistence
+    # The event loop never waits on the database: every write goes, in order, to one writer
+    # thread (``_later``), and reads the loop needs are awaited on that same thread (``_db``),
+    # so they see every write queued before them.
+    async def _db(self, fn: Any, /, **kwargs: Any) -> Any:
+        def call() -> Any:
+            with Session(self.engine, expire_on_commit=False) as s:
+                return fn(session=s, **kwargs)
+
+        return await asyncio.get_running_loop().run_in_executor(self._writer, call)
+
+    def _later(self, fn: Any, /, **kwargs: Any) -> None:
+        def call() -> None:
+            try:
+                with Session(self.engine, expire_on_commit=False) as s:
+                    fn(session=s, **kwargs)
+            except Exception:
+                log.exception("database write %s failed", getattr(fn, "__name__", fn))
+
+        self._writer.submit(call)
+
     def event(self, kind: str, reason: str = "", *, mission_id: str | None = None, sysid: int | None = None,
               **data: Any) -> None:
-        with Session(self.engine) as s:
-            ev = crud.add_event(session=s, kind=kind, reason=reason, mission_id=mission_id, sysid=sysid, data=data)
+        """Log a decision or an observation in the mission's event log (and on /ws once stored)."""
         self.counters["events"] += 1
         log.info("event %s mission=%s sysid=%s: %s", kind, mission_id, sysid, reason)
-        self.hub.publish({"type": "event", "event": crud.event_public(ev).model_dump(mode="json")})
+        loop = self._loop
 
-    def _save(self, run: MissionRun, **fields: Any) -> Mission | None:
-        with Session(self.engine) as s:
-            return crud.update_mission(session=s, mission_id=run.mission_id, progress=run.to_progress(), **fields)
+        def write(*, session: Session) -> None:
+            ev = crud.add_event(session=session, kind=kind, reason=reason, mission_id=mission_id, sysid=sysid, data=data)
+            msg = {"type": "event", "event": crud.event_public(ev).model_dump(mode="json")}
+            if loop is not None and not loop.is_closed():
+                with contextlib.suppress(RuntimeError):
+                    loop.call_soon_threadsafe(self.hub.publish, msg)
+
+        self._later(write)
+
+    def _save(self, run: MissionRun, **fields: Any) -> None:
+        self._later(crud.update_mission, mission_id=run.mission_id, progress=run.to_progress(), **fields)
 
     def _bump(self, run: MissionRun, *, replans: int = 0, uploads: int = 0) -> None:
-        with Session(self.engine) as s:
-            m = crud.get_mission(session=s, mission_id=run.mission_id)
+        progress = run.to_progress()
+
+        def write(*, session: Session) -> None:
+            m = crud.get_mission(session=session, mission_id=run.mission_id)
             if m is not None:
-                crud.update_mission(session=s, mission_id=run.mission_id, replans=m.replans + replans,
-                                    uploads=m.uploads + uploads, progress=run.to_progress())
+                crud.update_mission(session=session, mission_id=run.mission_id, replans=m.replans + replans,
+                                    uploads=m.uploads + uploads, progress=progress)
+
+        self._later(write)
         self.counters["replans"] += replans
         self.counters["uploads"] += uploads
 
@@ -493,15 +530,14 @@ class ControlCenter:
         raw = body.model_dump(mode="json")
         h = crud.request_hash(raw)
         if idempotency_key:
-            with Session(self.engine) as s:
-                rec = crud.find_idempotent(session=s, key=idempotency_key)
-                if rec is not None:
-                    if rec.request_hash != h:
-                        raise Problem(422, "this Idempotency-Key was used with a different body; use a new key",
-                                      slug="idempotency-key-reused")
-                    m = crud.get_mission(session=s, mission_id=rec.mission_id)
-                    if m is not None:
-                        return m, False
+            rec = await self._db(crud.find_idempotent, key=idempotency_key)
+            if rec is not None:
+                if rec.request_hash != h:
+                    raise Problem(422, "this Idempotency-Key was used with a different body; use a new key",
+                                  slug="idempotency-key-reused")
+                m = await self._db(crud.get_mission, mission_id=rec.mission_id)
+                if m is not None:
+                    return m, False
         views = self.fleet.vehicles()
         on_link = sorted(s for s, v in views.items() if v.healthy)
         if body.vehicles is not None:
@@ -540,32 +576,31 @@ class ControlCenter:
         plan_json = plan.to_json()
         run.apply_plan(plan_json, roster, 0)
         mission.progress = run.to_progress()
-        with Session(self.engine) as s:
-            mission = crud.save_new_mission(session=s, mission=mission, plan=plan_json, roster=roster,
-                                            idempotency_key=idempotency_key,
-                                            reason=f"initial plan by {planner_name} for {len(roster)} UAVs")
+        mission = await self._db(crud.save_new_mission, mission=mission, plan=plan_json, roster=roster,
+                                 idempotency_key=idempotency_key,
+                                 reason=f"initial plan by {planner_name} for {len(roster)} UAVs")
         self.hub.publish({"type": "mission", "id": mission.id, "state": mission.state})
         if body.start:
             await self.start_mission(mission.id, run=run)
-            with Session(self.engine) as s:
-                mission = crud.get_mission(session=s, mission_id=mission.id) or mission
+            mission = await self._db(crud.get_mission, mission_id=mission.id) or mission
         return mission, True
 
     async def start_mission(self, mission_id: str, *, run: MissionRun | None = None) -> None:
         """Upload and fly a planned mission (in the background; the state says how it goes)."""
         if self.runs and mission_id not in self.runs:
             raise Problem(409, f"mission {next(iter(self.runs))} is still flying", slug="busy")
-        with Session(self.engine) as s:
-            m = crud.get_mission(session=s, mission_id=mission_id)
-            if m is None:
-                raise Problem(404, f"no mission {mission_id}", slug="not-found")
-            if m.state != MissionState.PLANNED:
-                raise Problem(409, f"mission {mission_id} is {m.state}; only a planned mission can start", slug="bad-state")
-            if run is None:
-                run = self._run_from_row(m)
-            crud.update_mission(session=s, mission_id=mission_id, state=MissionState.UPLOADING.value,
-                                reason="uploading the missions", started_at=utcnow())
+        m = await self._db(crud.get_mission, mission_id=mission_id)
+        if m is None:
+            raise Problem(404, f"no mission {mission_id}", slug="not-found")
+        if m.state != MissionState.PLANNED:
+            raise Problem(409, f"mission {mission_id} is {m.state}; only a planned mission can start", slug="bad-state")
+        if self.runs and mission_id not in self.runs:
+            raise Problem(409, f"mission {next(iter(self.runs))} is still flying", slug="busy")
+        if run is None:
+            run = self._run_from_row(m)
         self.runs[mission_id] = run
+        await self._db(crud.update_mission, mission_id=mission_id, state=MissionState.UPLOADING.value,
+                       reason="uploading the missions", started_at=utcnow())
         run.started_wall = time.monotonic()
         self.event("uploading", f"uploading {len(run.active())} missions", mission_id=mission_id)
         self._spawn(self._launch(run), name=f"launch-{mission_id}")
@@ -579,8 +614,7 @@ class ControlCenter:
     async def _launch(self, run: MissionRun) -> None:
         t0 = time.monotonic()
         async with run.lock:
-            with Session(self.engine) as s:
-                rec = crud.latest_plan(session=s, mission_id=run.mission_id)
+            rec = await self._db(crud.latest_plan, mission_id=run.mission_id)
             assert rec is not None
             ok = await self._upload_and_fly(run, rec.plan, [t.sysid for t in run.active()], reason="initial plan")
         if not ok:
@@ -644,9 +678,8 @@ class ControlCenter:
             plan_json = plan.to_json()
             base = state.slot
             run.apply_plan(plan_json, roster, base)
-            with Session(self.engine) as s:
-                crud.add_plan(session=s, mission_id=run.mission_id, version=run.plan_version, reason=reason,
-                              plan=plan_json, roster=roster, base_slot=base)
+            self._later(crud.add_plan, mission_id=run.mission_id, version=run.plan_version, reason=reason,
+                        plan=plan_json, roster=roster, base_slot=base)
             self._bump(run, replans=1)
             idle = {s for s in roster if len(set(run.uavs[s].plan_cells)) <= 1}  # the plan has no move for it
             for t in retasked:
@@ -670,8 +703,7 @@ class ControlCenter:
 
     # -- abort
     async def abort(self, mission_id: str, *, reason: str = "aborted by the operator") -> Mission:
-        with Session(self.engine) as s:
-            m = crud.get_mission(session=s, mission_id=mission_id)
+        m = await self._db(crud.get_mission, mission_id=mission_id)
         if m is None:
             raise Problem(404, f"no mission {mission_id}", slug="not-found")
         if m.state in (MissionState.COMPLETED, MissionState.ABORTED, MissionState.FAILED):
@@ -689,8 +721,7 @@ class ControlCenter:
             if t.state in ("flying", "waiting"):
                 t.state = "finished"
         self._finish(run, MissionState.ABORTED, reason, rtl=rtl)
-        with Session(self.engine) as s:
-            return crud.get_mission(session=s, mission_id=mission_id) or m
+        return await self._db(crud.get_mission, mission_id=mission_id) or m
 
     def _finish(self, run: MissionRun, state: MissionState, reason: str, **data: Any) -> None:
         self.runs.pop(run.mission_id, None)
@@ -839,6 +870,7 @@ class ControlCenter:
             "sysid": v.sysid, "lat": v.lat_deg, "lon": v.lon_deg, "relative_alt_m": v.relative_alt_m, "cell": cell,
             "battery_fraction": v.battery_fraction, "mode": v.mode, "armed": v.armed, "link_healthy": v.healthy,
             "last_heartbeat_s": v.last_heartbeat_s, "mission_id": mission_id,
+            "msgs_received": v.msgs_received, "msgs_lost": v.msgs_lost,
         }
 
     # -- restart
@@ -846,8 +878,7 @@ class ControlCenter:
         """Reconcile missions that were uploading or flying when the service stopped: wait for
         their vehicles (bounded), download each vehicle's mission, compare it with the stored
         plan, and carry on; vehicles that do not come back are treated as left."""
-        with Session(self.engine) as s:
-            rows = crud.active_missions(session=s)
+        rows = await self._db(crud.active_missions)
         for m in rows:
             run = self._run_from_row(m)
             if self.runs:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from sqlalchemy import event
 from sqlalchemy.engine import Engine, make_url
+from sqlalchemy.pool import QueuePool
 from sqlmodel import SQLModel, create_engine
 
 from api import models  # noqa: F401  (registers the tables)
@@ -22,17 +23,23 @@ def make_engine(url: str) -> Engine:
     if u.get_backend_name() == "sqlite":
         if u.database and u.database != ":memory:":
             Path(u.database).expanduser().parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 10})
+        # the event loop never touches the pool (api.control writes from one thread), so request
+        # threads and the writer share a pool large enough for the threadpool
+        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 10},
+                               poolclass=QueuePool, pool_size=8, max_overflow=40, pool_timeout=10)
 
         @event.listens_for(engine, "connect")
         def _pragmas(dbapi_conn, _record) -> None:  # pragma: no cover - driver hook
             cur = dbapi_conn.cursor()
-            cur.execute("PRAGMA journal_mode=WAL")
             cur.execute("PRAGMA synchronous=NORMAL")
+            cur.execute("PRAGMA busy_timeout=10000")
             cur.close()
 
+        if u.database and u.database != ":memory:":
+            with engine.connect() as conn:  # WAL is a property of the file: set it once
+                conn.exec_driver_sql("PRAGMA journal_mode=WAL")
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    return create_engine(url, pool_pre_ping=True, pool_size=20, max_overflow=40)
 
 
 def init_db(engine: Engine) -> None:

@@ -72,7 +72,7 @@ async def _demo(*, speedup: float, timeout_s: float, planner: str | None, progre
             emulate=4,
             emulator_speedup=speedup,
             emulator_recharge_s=None,
-            heartbeat_timeout_s=1.5,
+            heartbeat_timeout_s=2.0,
             mission_timeout_s=timeout_s,
             **({"planner": planner} if planner else {}),
         )

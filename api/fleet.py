@@ -49,6 +49,8 @@ class VehicleView:
     healthy: bool
     mission_current: int | None = None
     mission_finished: bool = False
+    msgs_received: int = 0
+    msgs_lost: int = 0  #: gaps in the vehicle's packet sequence numbers
 
 
 class Fleet(Protocol):

@@ -250,6 +250,8 @@ class VehiclePublic(BaseModel):
     link_healthy: bool
     last_heartbeat_s: float | None = Field(description="seconds since the last heartbeat")
     mission_id: str | None
+    msgs_received: int = Field(0, description="messages received from the vehicle")
+    msgs_lost: int = Field(0, description="messages lost on the link (gaps in its sequence numbers)")
 
 
 class VehiclesPublic(BaseModel):

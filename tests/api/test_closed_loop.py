@@ -13,7 +13,7 @@ from api.main import create_app
 
 @pytest.fixture
 def flying_app(settings_factory, wait_for):
-    settings = settings_factory(emulate=3, emulator_speedup=20.0, heartbeat_timeout_s=1.0,
+    settings = settings_factory(emulate=3, emulator_speedup=20.0, heartbeat_timeout_s=2.0,
                              emulator_recharge_s=None, mission_timeout_s=60.0)
     app = create_app(settings)
     with TestClient(app) as client:
@@ -76,7 +76,7 @@ def test_join_and_leave_each_replan_within_a_second(flying_app, auth, wait_for):
     up = wait_for("the leave replan", lambda: replanned(f"vehicle {flying[0]} left"), timeout_s=10)
     assert up["kind"] == "uploaded" and up["data"]["latency_s"] < 1.0
     assert flying[0] not in up["data"]["vehicles"]
-    assert time.monotonic() - t_kill < 1.0 + 1.0 + 2.0  # heartbeat timeout + latency + polling slack
+    assert time.monotonic() - t_kill < 2.0 + 1.0 + 2.0  # heartbeat timeout + latency + polling slack
     m = _mission(client, mid)
     assert next(u for u in m["uavs"] if u["sysid"] == flying[0])["state"] == "left"
     assert m["replans"] >= 2

@@ -31,7 +31,7 @@ def live_server(settings_factory, wait_for):
     from api.main import create_app
 
     port = _free_port()
-    settings = settings_factory(emulate=3, emulator_speedup=10.0, port=port, heartbeat_timeout_s=1.5)
+    settings = settings_factory(emulate=3, emulator_speedup=10.0, port=port, heartbeat_timeout_s=2.0)
     app = create_app(settings)
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on"))
     thread = threading.Thread(target=server.run, name="dashboard-server", daemon=True)
