@@ -57,8 +57,13 @@ def _plain(value: Any) -> Any:
 
 
 def snapshot_json(snapshot: Any) -> dict[str, Any]:
-    """A :class:`VehicleSnapshot` as plain JSON-able data (enums as lower-case names)."""
-    return _plain(snapshot)
+    """A :class:`VehicleSnapshot` (or a :class:`Fault`) as plain JSON-able data, enums as
+    lower-case names; a snapshot also gets its ``landed`` and ``alive`` properties."""
+    out = _plain(snapshot)
+    for prop in ("landed", "alive"):
+        if hasattr(snapshot, prop):
+            out[prop] = getattr(snapshot, prop)
+    return out
 
 
 def _handle(swarm: EmulatorSwarm, method: str, target: str) -> tuple[int, dict[str, Any]]:

@@ -41,7 +41,8 @@ def test_control_port_spawn_kill_fault(gcs) -> None:
         base = f"http://127.0.0.1:{swarm.control_port}"
         status, body = _http("GET", f"{base}/vehicles")
         assert status == 200 and [v["sysid"] for v in body["vehicles"]] == [1, 2]
-        assert body["vehicles"][0]["mode"] == "hold" and body["vehicles"][0]["phase"] == "active"
+        first = body["vehicles"][0]
+        assert first["mode"] == "hold" and first["phase"] == "active" and first["landed"] is True
         status, body = _http("POST", f"{base}/spawn")
         assert status == 200 and body["sysid"] == 3 and body["port"] == swarm.ports[3]
         gcs.discover([1, 2, 3])
