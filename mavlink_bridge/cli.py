@@ -180,16 +180,13 @@ def _download(args: argparse.Namespace) -> int:
     fw = fw or Firmware.PX4
     if not items:
         raise _config_error(f"vehicle {args.sysid} has no mission stored; upload one first (swarmplan mission upload)")
-    items = [items[0].__class__(**{**_fields(it), "current": 1 if k == 0 else 0}) for k, it in enumerate(items)]
+    from dataclasses import replace
+
+    # vehicles report current = 0 (ArduPilot) or their own progress: a file starts at item 0
+    items = [replace(it, current=1 if k == 0 else 0) for k, it in enumerate(items)]
     write_mission_file(out, items, firmware=fw)
     print(f"vehicle {args.sysid}: {len(items)} items ({fw.value}) -> {out}")
     return 0
-
-
-def _fields(it) -> dict:
-    from dataclasses import fields
-
-    return {f.name: getattr(it, f.name) for f in fields(it)}
 
 
 def _vehicles(args: argparse.Namespace) -> int:

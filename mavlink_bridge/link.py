@@ -151,6 +151,8 @@ class _Vehicle:
     rate_t0_s: float = 0.0
     rate_msgs_per_s: float = 0.0
     statustext: list[str] = field(default_factory=list)
+    stream_requests: int = 0
+    stream_request_s: float = -1e9
     mission_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
     command_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
     mission_inbox: asyncio.Queue | None = None
@@ -455,10 +457,23 @@ class GroundStation:
         self._hub.publish(SwarmEvent(EventKind.JOINED, sysid, now,
                                      detail={"firmware": v.firmware.value if v.firmware else None,
                                              "vehicle_type": int(hb.type)}))
-        if v.firmware is Firmware.ARDUPILOT and self.request_streams_hz > 0:
-            # ArduPilot sends nothing but HEARTBEAT until streams are asked for
-            self.send(self._mav.request_data_stream_encode(sysid, v.compid, 0, int(self.request_streams_hz), 1), sysid)
+        self._request_streams(v, now)
         return True
+
+    def _request_streams(self, v: _Vehicle, now: float) -> None:
+        """ArduPilot sends nothing but HEARTBEAT until streams are asked for: ask on join and
+        again (at most 5 times, 2 s apart) while no position has come."""
+        if v.firmware is not Firmware.ARDUPILOT or self.request_streams_hz <= 0 or self._transport is None:
+            return
+        if v.lat_deg is not None or v.stream_requests >= 5 or now - v.stream_request_s < 2.0:
+            return
+        v.stream_requests += 1
+        v.stream_request_s = now
+        try:
+            self.send(self._mav.request_data_stream_encode(v.sysid, v.compid, 0, max(1, int(self.request_streams_hz)), 1),
+                      v.sysid)
+        except (OSError, LinkClosedError) as err:
+            log.warning("vehicle %d: stream request not sent: %s", v.sysid, err)
 
     # ---- telemetry handlers ------------------------------------------------------------------
 
@@ -637,6 +652,7 @@ class GroundStation:
             await asyncio.sleep(period)
             now = time.monotonic()
             for v in list(self._vehicles.values()):
+                self._request_streams(v, now)
                 if now - v.rate_t0_s >= 1.0:
                     v.rate_msgs_per_s = (v.msgs - v.rate_count) / (now - v.rate_t0_s)
                     v.rate_count, v.rate_t0_s = v.msgs, now
@@ -820,6 +836,8 @@ class GroundStation:
         """MISSION_START (300): fly the uploaded mission (last_seq 0: to its end)."""
         v = self._vehicle(sysid)
         v.mission_finished = False
+        v.reached_seqs.clear()  # a new flight: its waypoints count as visits again
+        v.mission_reached = None
         await self.command_long(sysid, MavCmd.MISSION_START, (float(first_seq), float(last_seq)))
 
     async def return_to_launch(self, sysid: int) -> None:
