@@ -297,3 +297,21 @@ def test_gcs_link_loss_failsafe_and_reconcile(scenario, origin):
                 assert len(left) == 1 and left[0].reason is LeaveReason.HEARTBEAT_LOST
 
     run(go(), 60)
+
+
+def test_corrupted_datagrams_are_counted_and_uploads_still_succeed(scenario, origin):
+    items = build_mission(_plan(1), 0, origin=origin, scenario=scenario)
+    if not hasattr(Fault, "corruption"):
+        pytest.skip("this emulator has no corruption fault")
+
+    async def go():
+        async with GroundStation("udpin://127.0.0.1:0") as gs:
+            async with EmulatorSwarm(1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME,
+                                     speedup=50.0) as swarm:
+                await gs.wait_vehicles(1, timeout_s=10)
+                swarm.inject(1, Fault.corruption(30))
+                await gs.upload_mission(1, items)
+                assert missions_equal(items, await gs.download_mission(1))
+                assert gs.stats.bad_packets > 0
+
+    run(go())
