@@ -38,6 +38,7 @@ def _emulate(args: argparse.Namespace) -> int:
         speedup=args.speedup,
         scenario=args.scenario,
         signing_key=key,
+        signing_state_file=args.signing_state,
         telemetry_hz=args.telemetry_hz,
         gcs_timeout_s=None if args.gcs_timeout_s <= 0 else args.gcs_timeout_s,
         recharge_s=None if args.recharge_s < 0 else args.recharge_s,

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import dataclasses
+import json
 import logging
 import math
 import socket
@@ -79,6 +80,9 @@ class EmulatorSwarm:
     :param speedup: simulated seconds per wall second (flight, hold, energy, recharge).
     :param scenario: a :class:`sim.config.Scenario`, a YAML/JSON path, or ``None`` (the paper's).
     :param signing_key: 32-byte MAVLink 2 signing key, or ``None`` for no signing.
+    :param signing_state_file: JSON file where each vehicle's signing timestamps (its own and
+        the last one per incoming stream) are kept across restarts, so a packet captured before
+        a restart is still a replay after it; ``None``: in memory only.
     :param telemetry_hz: GLOBAL_POSITION_INT rate (wall Hz).
     :param gcs_timeout_s: GCS heartbeat loss (wall s) before RTL; ``None`` disables.
     :param recharge_s: simulated seconds a low-battery vehicle is away; ``None``: gone for good.
@@ -102,6 +106,7 @@ class EmulatorSwarm:
         speedup: float = 1.0,
         scenario: Scenario | str | Path | None = None,
         signing_key: bytes | None = None,
+        signing_state_file: str | Path | None = None,
         telemetry_hz: float = 10.0,
         gcs_timeout_s: float | None = 10.0,
         recharge_s: float | None = 60.0,
@@ -177,6 +182,8 @@ class EmulatorSwarm:
         self.origin_lat_lon = (float(lat), float(lon))
         self.speedup = float(speedup)
         self.signing_key = signing_key
+        self.signing_state_file = Path(signing_state_file) if signing_state_file else None
+        self._signing_saved: dict[str, Any] = self._load_signing_state()
         self.telemetry_hz = float(telemetry_hz)
         self.tick_s = max(MIN_TICK_S, 1.0 / max(20.0, 2.0 * max(rates.values())))
         self._control_port_req = control_port
@@ -199,7 +206,7 @@ class EmulatorSwarm:
         self._thread: threading.Thread | None = None
         self._stop_evt: asyncio.Event | None = None
         self._ready = threading.Event()
-        self._start_error: BaseException | None = None
+        self._start_error: Exception | None = None
         self._running = False
         self._stopped = False
         #: ticks run and their total processing time (s): the benchmark reads these
@@ -262,7 +269,7 @@ class EmulatorSwarm:
         self._stop_evt = asyncio.Event()
         try:
             await self.astart()
-        except (OSError, EmulatorError) as err:
+        except Exception as err:  # handed to start(), which re-raises it on the caller's thread
             self._start_error = err
             self._ready.set()
             return
@@ -332,6 +339,7 @@ class EmulatorSwarm:
             await server.wait_closed()
         for sysid in list(self._socks):
             self._close_socket(sysid)
+        self._save_signing_state()
 
     async def __aenter__(self) -> EmulatorSwarm:
         return await self.astart()
@@ -516,12 +524,40 @@ class EmulatorSwarm:
             on_stream_period=self._stream_period,
         )
         v._sim_s = self.sim_time_s
+        saved = self._signing_saved.get(str(sysid))
+        if saved is not None:
+            v.restore_signing(saved)
         self._vehicles[sysid] = v
         self._socks[sysid] = sock
         assert self._loop is not None
         self._loop.add_reader(sock.fileno(), self._readable, sysid)
         log.info("vehicle %d joined on UDP %d", sysid, port)
         return sysid
+
+    def _load_signing_state(self) -> dict[str, Any]:
+        path = self.signing_state_file
+        if path is None or self.signing_key is None or not path.exists():
+            return {}
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as err:
+            raise EmulatorError(
+                f"signing_state_file: cannot read {path}: {err}; delete it or fix it"
+            ) from None
+        return data if isinstance(data, dict) else {}
+
+    def _save_signing_state(self) -> None:
+        path = self.signing_state_file
+        if path is None or self.signing_key is None:
+            return
+        data = dict(self._signing_saved)
+        data.update({str(sysid): v.signing_record() for sysid, v in self._vehicles.items()})
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        try:
+            tmp.write_text(json.dumps(data), encoding="utf-8")
+            tmp.replace(path)
+        except OSError as err:
+            log.warning("could not save signing timestamps to %s: %s", path, err)
 
     def _stream_period(self, period_s: float) -> None:
         """A ground station asked for a faster stream: tick at twice its rate (<= 100 Hz)."""

@@ -324,6 +324,25 @@ class Vehicle:
     def battery_fraction(self) -> float:
         return max(0.0, 1.0 - float(self.fleet.used_j[self.slot]) / self.cfg.battery_j)
 
+    # == signing state across restarts ===================================================
+    def signing_record(self) -> dict:
+        """Signing timestamps to persist (never the key)."""
+        if self.signing is None:
+            return {}
+        return {
+            "tx": max(self.enc.signing.timestamp, self.signing.timestamp),
+            "streams": [[*k, t] for k, t in self.signing.streams.items()],
+        }
+
+    def restore_signing(self, record: dict) -> None:
+        if self.signing is None or not record:
+            return
+        tx = int(record.get("tx", 0))
+        self.enc.signing.timestamp = max(self.enc.signing.timestamp, tx + 1)
+        self.signing.timestamp = max(self.signing.timestamp, tx)
+        for link_id, sysid, compid, stamp in record.get("streams", []):
+            self.signing.streams[(int(link_id), int(sysid), int(compid))] = int(stamp)
+
     # == sending ===========================================================================
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """Encode once and send to the GCS address and every peer heard from."""

@@ -306,6 +306,30 @@ def test_signing_drops_unsigned_forged_and_replayed(gcs, make_swarm) -> None:
     assert (c.unsigned, c.forged, c.replayed) == (1, 1, 2)
 
 
+def test_replay_after_restart_with_persisted_signing_state(gcs, make_swarm, tmp_path) -> None:
+    key = os.urandom(32)
+    state = tmp_path / "signing.json"
+    from sim.emulator.wire import signing_timestamp_now
+
+    gcs.mav.signing.secret_key = key
+    gcs.mav.signing.sign_outgoing = True
+    gcs.mav.signing.timestamp = signing_timestamp_now()
+    first = make_swarm(1, signing_key=key, signing_state_file=state, gcs_timeout_s=None)
+    packet = gcs.send(
+        1, gcs.mav.command_long_encode(1, 1, M.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0)
+    )
+    assert gcs.recv("COMMAND_ACK", sysid=1) is not None
+    first.stop()
+    assert "key" not in state.read_text() and key.hex() not in state.read_text()
+    gcs.drain(0.2)  # the first swarm's last packets
+    gcs.peers.clear()
+    second = make_swarm(1, signing_key=key, signing_state_file=state, gcs_timeout_s=None)
+    gcs.send_raw(1, packet)  # captured before the restart
+    assert gcs.recv("COMMAND_ACK", sysid=1, timeout_s=0.5) is None
+    assert second.vehicle_state(1).counters.replayed == 1
+    assert gcs.command(1, M.MAV_CMD_GET_HOME_POSITION) == M.MAV_RESULT_ACCEPTED  # fresh ones pass
+
+
 # -- garbage, truncated frames, bad CRC -------------------------------------------------------
 def test_garbage_truncated_and_bad_crc_are_counted_and_skipped(gcs, make_swarm) -> None:
     swarm = make_swarm(1, gcs_timeout_s=None)
