@@ -51,8 +51,32 @@ def mavsdk_url(url: str) -> str:
     return f"{_SCHEME[ep.kind]}://{ep.host}:{ep.port}"
 
 
+_mavsdk_log = logging.getLogger(__name__ + ".mavsdk")
+_log_routed = False
+
+
+def _route_mavsdk_logs() -> None:
+    """Send MAVSDK's own log lines to Python logging (instead of its coloured stderr)."""
+    global _log_routed
+    if _log_routed:
+        return
+    from mavsdk import LogLevel, log_subscribe
+
+    levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING,
+              LogLevel.ERROR: logging.ERROR}
+
+    def handler(level, message, file, line) -> bool:  # called on MAVSDK's threads
+        _mavsdk_log.log(levels.get(level, logging.INFO), "%s", message)
+        return True  # suppress MAVSDK's default output
+
+    log_subscribe(handler)
+    _log_routed = True
+
+
 async def _open(url: str):
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+    _route_mavsdk_logs()
 
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     m = Mavsdk(cfg)
