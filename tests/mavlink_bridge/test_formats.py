@@ -114,3 +114,34 @@ def test_reads_a_mission_planner_file_with_spaces_and_nan():
     assert mf.items[2].x == 472_000_000 and mf.items[2].frame == 6 and math.isnan(mf.items[1].param4)
     px4 = from_waypoints(text, firmware="px4")
     assert [it.seq for it in px4.items] == [0, 1, 2] and px4.items[0].current == 1
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_random_missions_round_trip_through_both_formats(seed, tmp_path):
+    """Any mix of frames 0/2/6/11, NaN params, autocontinue 0/1 and int32 extremes comes back bit-equal."""
+    import numpy as np
+
+    from mavlink_bridge.mission import MissionItem
+
+    rng = np.random.default_rng(seed)
+    items = [MissionItem(seq=0, command=16, frame=0, x=int(rng.integers(-900_000_000, 900_000_000)),
+                         y=int(rng.integers(-1_800_000_000, 1_800_000_000)), z=float(np.float32(rng.uniform(0, 500))),
+                         current=1)]
+    for k in range(1, 40):
+        frame = int(rng.choice([2, 6, 11]))
+        cmd = int(rng.choice([16, 21, 22, 19])) if frame != 2 else int(rng.choice([20, 177, 178, 112]))
+        p = [float(np.float32(v)) for v in rng.uniform(0, 100, 4)]
+        if rng.random() < 0.3:
+            p[3] = math.nan
+        if cmd == 177:
+            p[0] = float(rng.integers(0, k))
+        glob = frame != 2
+        items.append(MissionItem(
+            seq=k, command=cmd, frame=frame, param1=p[0], param2=p[1], param3=p[2], param4=p[3],
+            x=int(rng.integers(-900_000_000, 900_000_001)) if glob else 0,
+            y=int(rng.integers(-1_800_000_000, 1_800_000_001)) if glob else 0,
+            z=float(np.float32(rng.uniform(1, 1000))), autocontinue=int(rng.integers(0, 2))))
+    for suffix in (".plan", ".waypoints"):
+        path = write_mission_file(tmp_path / f"r{seed}{suffix}", items, firmware="ardupilot")
+        back = read_mission_file(path, firmware="ardupilot").items
+        assert missions_equal(items, back, ignore_current=False), suffix
