@@ -99,9 +99,15 @@ class Plan:
 
 
 class Planner(ABC):
-    """Base class: implement :meth:`actions`; :meth:`plan` rolls it out through the model."""
+    """Base class: implement :meth:`actions`; :meth:`plan` rolls it out through the model.
+
+    After :meth:`plan`, ``solve_ms`` holds the time spent in :meth:`begin_frame` (meta's
+    adaptation, exact's search), which ``decision_ms`` (the mean time of one :meth:`actions`
+    call) does not include.
+    """
 
     name: str = "base"
+    solve_ms: float = 0.0
 
     def __init__(self, scenario: Scenario, **kwargs: Any) -> None:
         self.scenario = scenario

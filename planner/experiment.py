@@ -10,7 +10,7 @@ paper's scenario (the task distribution of :mod:`planner.meta` for meta/shared; 
   gap ``(E - E_exact) / E_exact`` of the energy;
 * **re-adapted** while the swarm changes 4 -> 5 -> 3 (``phase_episodes`` frames each): the SB3
   learners keep learning; meta re-adapts from its meta-weights with one inner step per frame
-  after each change; shared is used as it is. ``readaptation_episodes`` counts the frames after a
+  on each of the first ``READAPT_STEPS`` frames after each change; shared is used as it is. ``readaptation_episodes`` counts the frames after a
   change until the 5-frame moving average of the return *per UAV* is back at 90 % of its mean
   over the last 10 frames before the change (the swarm size changes the return's scale);
 * ``episodes_to_converge``: frames of training until the moving average of the training return
@@ -52,6 +52,9 @@ LEARNERS = ("meta", "ppo", "a2c", "dqn", "shared")
 ALGOS = ("meta", "ppo", "a2c", "dqn", "shared", "greedy", "lawnmower", "exact")
 SIZES = (4, 5, 6, 7)
 CHANGES = (4, 5, 3)
+#: meta re-adapts with one inner step on each of the first READAPT_STEPS frames after a change
+#: (its inner learning rate was meta-trained for K steps; many more single-frame steps diverge)
+READAPT_STEPS = 5
 
 SCALES: dict[str, dict[str, Any]] = {
     "smoke": {
@@ -129,14 +132,15 @@ def _batched_adaptivity(algo: str, policy: Path, phase: int, seed: int) -> list[
     out: list[float] = []
     for n_uav in CHANGES:
         fast, batched = params, False
-        for _ in range(phase):
+        for e in range(phase):
             core.reset(n_active=n_uav)
             r = rollout(core, net, fast, n_tasks=1, gamma=cfg.gamma, batched=batched, generator=gen)
             out.append(float(r.episode_return[0]))
-            if algo == "meta":
+            if algo == "meta" and e < READAPT_STEPS:
                 with torch.no_grad():
-                    fast = _inner_step(net, cfg, fast, batched, _data(r), create_graph=False)
-                batched = True
+                    new = _inner_step(net, cfg, fast, batched, _data(r), create_graph=False)
+                if all(torch.isfinite(v).all() for v in new.values()):
+                    fast, batched = new, True
     return out
 
 

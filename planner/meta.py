@@ -196,7 +196,11 @@ def train_batched(
         raise ValueError(f"algo must be meta or shared, got {algo!r}")
     torch.set_num_threads(cfg.threads)
     if cfg.max_uavs > scenario.uav.max_count:
-        log.warning("max_uavs %d > the scenario's uav.max_count %d: clamped", cfg.max_uavs, scenario.uav.max_count)
+        log.warning(
+            "max_uavs %d > the scenario's uav.max_count %d: clamped",
+            cfg.max_uavs,
+            scenario.uav.max_count,
+        )
         top = scenario.uav.max_count
         cfg = dataclasses.replace(cfg, max_uavs=top, min_uavs=min(cfg.min_uavs, top))
     run = RunDir(out, scenario=scenario.name, algo=algo, seed=cfg.seed, resume=resume)

@@ -196,7 +196,9 @@ def save_sb3_policy(path: Path, model, *, algo: str, cfg: SB3Config, scenario: S
     sd = model.policy.state_dict()
     if algo == "dqn":  # the target network is only needed for training
         sd = {k: v for k, v in sd.items() if not k.startswith("q_net_target")}
-    sd = {k: (v.to(torch.float16) if v.is_floating_point() else v) for k, v in sd.items()}  # half the size
+    sd = {
+        k: (v.to(torch.float16) if v.is_floating_point() else v) for k, v in sd.items()
+    }  # half the size
     torch.save(
         {
             "algo": algo,
