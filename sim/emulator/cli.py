@@ -114,6 +114,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="file with a MAVLink 2 key (64 hex digits or a passphrase)",
     )
     p.add_argument(
+        "--signing-state",
+        default=None,
+        help="JSON file keeping signing timestamps across restarts (replays stay replays)",
+    )
+    p.add_argument(
         "--scenario",
         default=None,
         help="scenario YAML/JSON (speed, power, battery); default the paper's",

@@ -6,12 +6,14 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
 import pytest
 
 from sim.config import parse_scenario
 from sim.emulator import FlightMode, MissionEndAction
-from sim.emulator.kinematics import geodetic_to_local
+from sim.emulator.kinematics import geodetic_to_local, local_to_geodetic, step_toward
 from sim.emulator.testing import HOME, M, waypoints
+from sim.emulator.vehicle import Fleet, Vehicle, VehicleConfig
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -67,26 +69,94 @@ def _start(gcs, sysid: int, items: list[dict]) -> None:
     assert gcs.command(sysid, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_ACCEPTED
 
 
-def test_acceptance_radius_and_hold_time(gcs, make_swarm) -> None:
+class _Harness:
+    """One Vehicle without sockets or threads, stepped by hand at a fixed dt (deterministic)."""
+
+    def __init__(self) -> None:
+        self.fleet = Fleet()
+        self.sent: list[bytes] = []
+        self.v = Vehicle(
+            sysid=1,
+            slot=self.fleet.add_slot(),
+            port=0,
+            fleet=self.fleet,
+            config=VehicleConfig(),
+            home_m=(0.0, 0.0),
+            origin=HOME,
+            rng=np.random.default_rng(0),
+            signing_key=None,
+            gcs_addr=("127.0.0.1", 9),
+            sendto=lambda data, addr: self.sent.append(data),
+            wall_s=0.0,
+            sim_s=0.0,
+        )
+        self.sim_s = 0.0
+        #: (seq, sim time, position) at each MISSION_ITEM_REACHED
+        self.reached: list[tuple[int, float, np.ndarray]] = []
+
+    def fly(self, items: list[dict], *, until_s: float, dt_s: float = 0.05) -> None:
+        from sim.emulator.mission import item_from_message
+
+        enc = self.v.enc
+        plan = tuple(
+            item_from_message(enc.mission_item_int_encode(1, 1, k, **it, mission_type=0))
+            for k, it in enumerate(items)
+        )
+        self.v.mission.plans[0] = plan
+        assert self.v.arm() == M.MAV_RESULT_ACCEPTED
+        assert self.v._request_mode(FlightMode.MISSION) == M.MAV_RESULT_ACCEPTED
+        f = self.fleet
+        while self.sim_s < until_s and not self.v.mission_finished:
+            pos, dh, dz = step_toward(
+                f.pos_m,
+                f.target_m,
+                h_speed_m_s=f.h_speed_m_s,
+                v_speed_m_s=f.v_speed_m_s,
+                dt_s=dt_s,
+                active=f.moving,
+            )
+            f.pos_m[:] = pos
+            self.sim_s += dt_s
+            n = len(self.v.reached)
+            self.v.update(dist_h_m=float(dh[0]), dz_m=float(dz[0]), sim_s=self.sim_s)
+            for seq in self.v.reached[n:]:
+                self.reached.append((seq, self.sim_s, f.pos_m[0].copy()))
+
+
+def test_acceptance_radius_and_hold_time_deterministic() -> None:
+    h = _Harness()
+    far = local_to_geodetic(0.0, 100.0, origin_lat_deg=HOME[0], origin_lon_deg=HOME[1])
+    items = [
+        _wp(*HOME, alt=20.0),  # climb over home
+        _wp(float(far[0]), float(far[1]), alt=20.0, radius=40.0),  # reached 40 m short
+        _wp(*HOME, alt=20.0, hold=12.0),  # back, hold 12 s over home
+        _wp(float(far[0]), float(far[1]), alt=20.0),  # default radius (2 m)
+    ]
+    h.fly(items, until_s=200.0)
+    seqs = [r[0] for r in h.reached]
+    assert seqs == [0, 1, 2, 3] and h.v.mission_finished
+    _, t1, p1 = h.reached[1]
+    assert p1[1] == pytest.approx(60.0, abs=0.6)  # 100 m north, reached at 40 m: y = 60 m
+    _, t2, p2 = h.reached[2]
+    _, t3, p3 = h.reached[3]
+    assert p3[1] == pytest.approx(98.0, abs=0.6)  # default 2 m radius
+    # after reaching 2 it holds 12 s, then flies 98 m at V = 10 m/s
+    assert t3 - t2 == pytest.approx(12.0 + 98.0 / 10.0, abs=0.2)
+    assert t1 - h.reached[0][1] == pytest.approx(60.0 / 10.0, abs=0.2)
+
+
+def test_cruise_speed_on_the_wire(gcs, make_swarm) -> None:
     swarm = make_swarm(1, speedup=8.0, gcs_timeout_s=None)
     home = swarm.vehicle_state(1)
     far = (home.home_lat_deg + 0.0009, home.home_lon_deg)  # 100 m north
-    items = [
-        _wp(home.home_lat_deg, home.home_lon_deg, alt=20.0),  # climb over home
-        _wp(*far, alt=20.0, radius=40.0),  # reached 40 m short
-        _wp(home.home_lat_deg, home.home_lon_deg, alt=20.0, hold=12.0),  # then hold 12 s over home
-        _wp(*far, alt=20.0),
-    ]
-    _start(gcs, 1, items)
+    _start(gcs, 1, [_wp(home.home_lat_deg, home.home_lon_deg), _wp(*far)])
+    # cruising north at the scenario's V = 10 m/s (velocities are simulated m/s, not scaled)
+    gpi = gcs.recv("GLOBAL_POSITION_INT", sysid=1, timeout_s=5, cond=lambda m: m.vx > 100)
+    assert gpi is not None and gpi.vx == pytest.approx(1000, abs=5) and abs(gpi.vy) < 5
     assert (
         gcs.recv("MISSION_ITEM_REACHED", sysid=1, timeout_s=10, cond=lambda m: m.seq == 1)
         is not None
     )
-    s = swarm.vehicle_state(1)
-    assert 25.0 < _distance_m(s.lat_deg, s.lon_deg, *far) < 41.0
-    s2 = swarm.wait_until(1, lambda s: 2 in s.reached_seqs, timeout_s=10)
-    s3 = swarm.wait_until(1, lambda s: s.current_seq == 3, timeout_s=10)
-    assert s3.sim_time_s - s2.sim_time_s >= 12.0 - 0.6  # one simulated step of slack
 
 
 def test_jump_speed_land_item_and_scenario_speed(gcs, make_swarm) -> None:
