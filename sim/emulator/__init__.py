@@ -36,8 +36,10 @@ Python API (thread form; every call is thread-safe and bounded in time)::
 Constructor (keyword-only after ``n_vehicles``): ``base_port`` (0 = free ports),
 ``gcs_host``, ``gcs_port`` (``None``: only answer peers), ``bind_host`` ("127.0.0.1"),
 ``home_lat_lon`` (origin = SW corner of the scenario area; vehicle i starts at the centre of
-start cell i), ``speedup``, ``scenario`` (Scenario, path or None), ``signing_key`` (32 bytes),
-``telemetry_hz`` (GLOBAL_POSITION_INT), ``gcs_timeout_s`` (GCS heartbeat loss -> RTL),
+start cell i), ``speedup``, ``scenario`` (Scenario, path or None), ``signing_key`` (32 bytes;
+:func:`load_signing_key` reads a key file), ``signing_state_file`` (signing timestamps kept
+across restarts), ``telemetry_hz`` (GLOBAL_POSITION_INT), ``gcs_timeout_s`` (GCS
+heartbeat loss -> RTL),
 ``recharge_s`` (simulated; None = a low-battery vehicle never comes back), ``seed``,
 ``control_port`` (HTTP, see :mod:`sim.emulator.control`), ``stream_rates_hz``
 (``{"BATTERY_STATUS": 2}``), ``mission_end_action`` (:class:`MissionEndAction`),
@@ -70,7 +72,7 @@ Each vehicle, on the wire:
 Deliberate departures from PX4: point-mass kinematics without acceleration limits (stops
 exactly on targets), flat-earth geodesy around the origin, home at 0 m AMSL by default (so PX4's
 AMSL takeoff altitude equals the relative one), a handful of parameters only (MIS_TAKEOFF_ALT,
-NAV_ACC_RAD, MPC_XY_CRUISE, ...), no auto-disarm on the ground, no persisted signing timestamp.
+NAV_ACC_RAD, MPC_XY_CRUISE, ...), no auto-disarm on the ground, stream rates capped at half the tick rate (<= 50 Hz).
 
 Command line: ``swarmplan emulate --vehicles N ...`` (:mod:`sim.emulator.cli`); a raw test
 ground station: :mod:`sim.emulator.testing`; HTTP control port: :mod:`sim.emulator.control`.

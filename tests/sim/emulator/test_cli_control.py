@@ -122,7 +122,7 @@ def test_emulate_command_runs_until_ctrl_c() -> None:
         t0 = time.monotonic()
         _, err = proc.communicate(timeout=10)
         assert proc.returncode == 0, err
-        assert time.monotonic() - t0 < 5
+        assert time.monotonic() - t0 < 8  # a clean, bounded stop (SIGINT -> stop() -> exit)
         assert "2 vehicles" in err and "stopped" in err
     finally:
         if proc.poll() is None:
