@@ -154,7 +154,17 @@ function setAreaFromMission(m) {
   state.area = { lat: m.origin.lat, lon: m.origin.lon, width_m: m.width_m, height_m: m.height_m, rows: m.grid[0], cols: m.grid[1], strategic: m.strategic };
 }
 
-async function refreshMission() {
+let refreshing = null, refreshAgain = false;
+function refreshMission() {  // at most one request in flight; a request during it runs once after
+  if (refreshing) { refreshAgain = true; return refreshing; }
+  refreshing = doRefreshMission().finally(() => {
+    refreshing = null;
+    if (refreshAgain) { refreshAgain = false; setTimeout(refreshMission, 250); }
+  });
+  return refreshing;
+}
+
+async function doRefreshMission() {
   try {
     const list = await api("GET", "/missions?limit=1");
     if (list.data.length) {

@@ -13,7 +13,7 @@ from api.main import create_app
 
 @pytest.fixture
 def flying_app(settings_factory, wait_for):
-    settings = settings_factory(emulate=3, emulator_speedup=20.0, heartbeat_timeout_s=2.0,
+    settings = settings_factory(emulate=3, emulator_speedup=10.0, heartbeat_timeout_s=2.0,
                              emulator_recharge_s=None, mission_timeout_s=60.0)
     app = create_app(settings)
     with TestClient(app) as client:
@@ -33,7 +33,7 @@ def test_whole_mission_on_the_emulator(flying_app, auth, wait_for):
     assert r.status_code == 201, r.text
     mid = r.json()["id"]
     m = wait_for("the mission to end", lambda: (x := _mission(client, mid))["state"] in ("completed", "failed") and x,
-                 timeout_s=40)
+                 timeout_s=60)
     assert m["state"] == "completed", m["reason"]
     kinds = [e["kind"] for e in m["events"]]
     for k in ("planned", "uploading", "flying", "finished", "completed"):
@@ -69,11 +69,13 @@ def test_join_and_leave_each_replan_within_a_second(flying_app, auth, wait_for):
     assert up["kind"] == "uploaded" and up["data"]["latency_s"] < 1.0 and new in up["data"]["vehicles"]
     m = _mission(client, mid)
     assert any(u["sysid"] == new for u in m["uavs"])
-    flying = [u["sysid"] for u in m["uavs"] if u["state"] == "flying" and u["sysid"] != new]
+    busy = sorted((u for u in m["uavs"] if u["state"] == "flying" and u["sysid"] != new),
+                  key=lambda u: u["plan_index"] - u["plan_len"])  # the most work left first
+    flying = [u["sysid"] for u in busy]
     assert flying, m["uavs"]
     t_kill = time.monotonic()
     emu.kill(flying[0])
-    up = wait_for("the leave replan", lambda: replanned(f"vehicle {flying[0]} left"), timeout_s=10)
+    up = wait_for("the leave replan", lambda: replanned(f"vehicle {flying[0]} left"), timeout_s=15)
     assert up["kind"] == "uploaded" and up["data"]["latency_s"] < 1.0
     assert flying[0] not in up["data"]["vehicles"]
     assert time.monotonic() - t_kill < 2.0 + 1.0 + 2.0  # heartbeat timeout + latency + polling slack

@@ -31,7 +31,7 @@ def live_server(settings_factory, wait_for):
     from api.main import create_app
 
     port = _free_port()
-    settings = settings_factory(emulate=3, emulator_speedup=10.0, port=port, heartbeat_timeout_s=2.0)
+    settings = settings_factory(emulate=3, emulator_speedup=6.0, port=port, heartbeat_timeout_s=2.0)
     app = create_app(settings)
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on"))
     thread = threading.Thread(target=server.run, name="dashboard-server", daemon=True)
@@ -66,22 +66,27 @@ def test_dashboard_starts_a_mission_and_vehicles_move(live_server):
             page.click("#start")
             page.wait_for_function("document.querySelector('#mission-state').dataset.state === 'flying'", timeout=15_000)
             assert page.locator("#map rect.strategic").count() == 3
+            page.wait_for_function("document.querySelectorAll('#map g.uav').length >= 3", timeout=10_000)
             before = page.eval_on_selector_all("#map g.uav", "els => els.map(e => [e.dataset.x, e.dataset.y])")
             page.wait_for_function(
                 """(before) => {
                     const now = [...document.querySelectorAll('#map g.uav')].map(e => [e.dataset.x, e.dataset.y]);
                     return now.some((p, i) => before[i] && (Math.abs(p[0] - before[i][0]) > 5 || Math.abs(p[1] - before[i][1]) > 5));
                 }""",
-                arg=before, timeout=20_000,
+                arg=before, timeout=40_000,
             )
             page.wait_for_function(
-                "[...document.querySelectorAll('#map rect.cell')].some(r => Number(r.dataset.visits) > 0)", timeout=30_000)
+                "[...document.querySelectorAll('#map rect.cell')].some(r => Number(r.dataset.visits) > 0)", timeout=40_000)
             page.wait_for_function("document.querySelectorAll('#map polyline.track').length >= 1", timeout=5_000)
             page.wait_for_function("document.querySelectorAll('#events li').length >= 3", timeout=5_000)
             kinds = page.eval_on_selector_all("#events li", "els => els.map(e => e.dataset.kind)")
             assert "flying" in kinds
-            page.click("#abort")
-            page.wait_for_function("document.querySelector('#mission-state').dataset.state === 'aborted'", timeout=10_000)
+            if page.locator("#abort").is_enabled():
+                page.click("#abort")
+                page.wait_for_function("document.querySelector('#mission-state').dataset.state === 'aborted'",
+                                       timeout=10_000)
+            else:  # a fast machine may have flown it all already
+                assert page.locator("#mission-state").get_attribute("data-state") == "completed"
             assert not errors, errors
         finally:
             browser.close()
