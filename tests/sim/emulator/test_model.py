@@ -208,6 +208,19 @@ def test_corruption_mangles_datagrams() -> None:
     assert good > 0  # garbage in front of an intact frame still yields the frame
 
 
+def test_link_faults_are_deterministic_per_seed() -> None:
+    def run(seed: int) -> list[int]:
+        got: list[int] = []
+        link = LinkImpairment(np.random.default_rng(seed))
+        link.apply(Fault(packet_loss_pct=30, duplicate_pct=20, reorder_pct=20), now_s=0.0)
+        for i in range(300):
+            link.downlink((i,), 0.0, got.append)
+        return got
+
+    assert run(7) == run(7)
+    assert run(7) != run(8)
+
+
 def test_fault_validation() -> None:
     with pytest.raises(EmulatorError, match="packet_loss_pct"):
         Fault(packet_loss_pct=120)
