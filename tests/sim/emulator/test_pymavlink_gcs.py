@@ -111,6 +111,8 @@ def test_full_mission_with_mavutil(link) -> None:
             _command(link, sysid, M.MAV_CMD_MISSION_START, 0, len(items) - 1)
             == M.MAV_RESULT_ACCEPTED
         )
+        hb = _recv(link, "HEARTBEAT", sysid=sysid)
+        assert hb is not None and mavutil.mode_string_v10(hb) == "MISSION"  # mavutil's PX4 decoding
         reached: list[int] = []
         deadline = time.monotonic() + 20
         while len(reached) < len(items) and time.monotonic() < deadline:
@@ -125,6 +127,7 @@ def test_full_mission_with_mavutil(link) -> None:
             cond=lambda m: m.custom_mode == FlightMode.RTL.custom_mode,
         )
         assert hb is not None, "no RTL after the mission (mission_end_action rtl)"
+        assert mavutil.mode_string_v10(hb) == "RTL"
         assert _command(link, sysid, M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == M.MAV_RESULT_ACCEPTED
         ext = _recv(
             link,
