@@ -111,15 +111,17 @@ def test_full_mission_with_mavutil(link) -> None:
             _command(link, sysid, M.MAV_CMD_MISSION_START, 0, len(items) - 1)
             == M.MAV_RESULT_ACCEPTED
         )
-        hb = _recv(link, "HEARTBEAT", sysid=sysid)
-        assert hb is not None and mavutil.mode_string_v10(hb) == "MISSION"  # mavutil's PX4 decoding
         reached: list[int] = []
+        modes: set[str] = set()
         deadline = time.monotonic() + 20
         while len(reached) < len(items) and time.monotonic() < deadline:
-            msg = _recv(link, "MISSION_ITEM_REACHED", sysid=sysid, timeout_s=2.0)
-            if msg is not None:
+            msg = _recv(link, ["MISSION_ITEM_REACHED", "HEARTBEAT"], sysid=sysid, timeout_s=2.0)
+            if msg is not None and msg.get_type() == "HEARTBEAT":
+                modes.add(mavutil.mode_string_v10(msg))  # mavutil's own PX4 mode decoding
+            elif msg is not None:
                 reached.append(msg.seq)
         assert reached == list(range(25))
+        assert "MISSION" in modes
         hb = _recv(
             link,
             "HEARTBEAT",
