@@ -85,3 +85,26 @@ def test_join_and_leave_each_replan_within_a_second(flying_app, auth, wait_for):
     r = client.post(f"/missions/{mid}/abort", headers=auth)
     assert r.status_code == 200 and r.json()["state"] == "aborted"
     assert any(e["kind"] == "aborted" for e in _mission(client, mid)["events"])
+
+
+def test_shutdown_mid_mission_cancels_every_task(settings_factory, wait_for, auth):
+    import threading
+
+    settings = settings_factory(emulate=2, emulator_speedup=5.0, emulator_recharge_s=None)
+    app = create_app(settings)
+    with TestClient(app) as client:
+        wait_for("2 vehicles", lambda: client.get("/vehicles").json()["count"] >= 2, timeout_s=10)
+        mid = client.post("/missions", json={"planner": "greedy"}, headers=auth).json()["id"]
+        wait_for("flying", lambda: client.get(f"/missions/{mid}").json()["state"] == "flying", timeout_s=15)
+        control = app.state.control
+        emu = control.emulator
+    assert not control._tasks and not control._loops
+    assert all(t.done() for t in control._loops)
+    assert not emu.running
+    assert control.fleet.gs._tasks == [] and control.fleet.gs._transport is None
+    assert not [t for t in threading.enumerate() if t.name.startswith(("swarmplan-db", "swarmplan-emulator"))]
+    # the mission is still in the database, flying, ready for a restart to reconcile
+    again = create_app(settings_factory(emulate=0, reconcile_timeout_s=0.5))
+    with TestClient(again) as client:
+        m = client.get(f"/missions/{mid}").json()
+        assert m["id"] == mid and any(e["kind"] == "flying" for e in m["events"])
