@@ -306,9 +306,9 @@ class Vehicle:
             if hz > 0:
                 # spread vehicles over the period so their packets do not all leave at once
                 self.streams[msgid] = (1.0 / hz, wall_s + float(self._rng.random()) / hz)
-        self.cruise_m_s = self.cfg.speed_m_s
+        self.cruise_m_s = self.params["MPC_XY_CRUISE"]
         f = self.fleet
-        f.h_speed_m_s[self.slot] = self.cfg.speed_m_s
+        f.h_speed_m_s[self.slot] = self.cruise_m_s
         f.v_speed_m_s[self.slot] = self.cfg.vertical_speed_m_s
         f.moving[self.slot] = False
         f.airborne[self.slot] = False
@@ -464,6 +464,10 @@ class Vehicle:
         )
         if pid in self.params and math.isfinite(msg.param_value):
             self.params[pid] = float(msg.param_value)
+            if pid == "MPC_XY_CRUISE" and msg.param_value > 0:
+                self.cruise_m_s = float(msg.param_value)
+                if self.landed_state is not LandedState.TAKEOFF:
+                    self.fleet.h_speed_m_s[self.slot] = self.cruise_m_s
             names = list(self.params)
             self._send_param(pid, names.index(pid), len(names))
 
@@ -630,7 +634,7 @@ class Vehicle:
         speed = float(p[1])
         if not math.isfinite(speed) or speed > 100:
             return M.MAV_RESULT_DENIED
-        self.cruise_m_s = self.cfg.speed_m_s if speed <= 0 else speed
+        self.cruise_m_s = self.params["MPC_XY_CRUISE"] if speed <= 0 else speed
         self.fleet.h_speed_m_s[self.slot] = self.cruise_m_s
         return M.MAV_RESULT_ACCEPTED
 
@@ -687,8 +691,8 @@ class Vehicle:
                 self._touchdown()  # RTL on the ground: already home, disarm (and leave if low)
                 return
             self._rtl_stage = _RtlStage.CLIMB
-            f.target_m[s] = (pos[0], pos[1], max(pos[2], self.cfg.rtl_alt_m))
-            f.h_speed_m_s[s] = self.cfg.speed_m_s
+            f.target_m[s] = (pos[0], pos[1], max(pos[2], self.params["RTL_RETURN_ALT"]))
+            f.h_speed_m_s[s] = self.params["MPC_XY_CRUISE"]
         elif mode is FlightMode.MISSION:
             self._nav = _Nav.IDLE
             self._item = None
@@ -865,7 +869,7 @@ class Vehicle:
             return
         f, s = self.fleet, self.slot
         if self._nav is _Nav.GOTO:
-            radius = self.cfg.acceptance_radius_m
+            radius = self.params["NAV_ACC_RAD"]
             if it.command == M.MAV_CMD_NAV_WAYPOINT and it.param2 > 0:
                 radius = it.param2
             if dist_h_m <= radius and abs(dz_m) <= _ALT_ACCEPT_M:
@@ -955,7 +959,7 @@ class Vehicle:
         if not self.on_link:
             return
         self.mission.tick(wall_s)
-        timeout = self.cfg.gcs_timeout_s
+        timeout = self.params["COM_DL_LOSS_T"] or None  # 0 disables, as in PX4's -1
         if (
             timeout is not None
             and self.gcs_seen
@@ -1281,7 +1285,10 @@ _COMMANDS: dict[int, Callable[[Vehicle, tuple, int | None], int | tuple]] = {
 
 
 def _default_params(cfg: VehicleConfig, sysid: int) -> dict[str, float]:
-    """The few PX4 parameters a ground station may read; all REAL32 on the wire."""
+    """The few PX4 parameters a ground station may read and set (all REAL32 on the wire).
+    They are live: MIS_TAKEOFF_ALT, NAV_ACC_RAD, MPC_XY_CRUISE, RTL_RETURN_ALT and COM_DL_LOSS_T
+    (0 disables the GCS-loss failsafe) change how the vehicle flies; the rest are read-only
+    information. They survive a battery-swap reboot, as PX4's do."""
     return {
         "MAV_SYS_ID": float(sysid),
         "MIS_TAKEOFF_ALT": cfg.takeoff_alt_m,

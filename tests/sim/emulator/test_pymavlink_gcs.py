@@ -229,3 +229,38 @@ def test_legacy_mission_protocol_and_download_without_final_ack(gcs, make_swarm)
     down2 = gcs.download(1)
     assert [d.x for d in down2] == [it["x"] for it in items2]
     assert len(swarm.vehicle_state(1).mission_items) == 6
+
+
+def test_parameters_list_read_set(gcs, make_swarm) -> None:
+    swarm = make_swarm(1, gcs_timeout_s=None)
+    gcs.send(1, gcs.mav.param_request_list_encode(1, 1))
+    values = {}
+    deadline = time.monotonic() + 3
+    while time.monotonic() < deadline:
+        pv = gcs.recv("PARAM_VALUE", sysid=1, timeout_s=0.5)
+        if pv is None:
+            break
+        values[pv.param_id] = (pv.param_value, pv.param_index, pv.param_count)
+    assert {"MIS_TAKEOFF_ALT", "NAV_ACC_RAD", "MPC_XY_CRUISE", "COM_DL_LOSS_T"} <= set(values)
+    assert {v[2] for v in values.values()} == {len(values)}
+    assert values["MPC_XY_CRUISE"][0] == pytest.approx(10.0)  # the scenario's V
+    gcs.send(1, gcs.mav.param_set_encode(1, 1, b"MIS_TAKEOFF_ALT", 25.0, M.MAV_PARAM_TYPE_REAL32))
+    echo = gcs.recv("PARAM_VALUE", sysid=1, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+    assert echo is not None and echo.param_value == pytest.approx(25.0)
+    assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    nan = math.nan
+    assert (
+        gcs.command(1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, nan) == M.MAV_RESULT_ACCEPTED
+    )
+    snap = swarm.wait_until(
+        1, lambda s: s.mode is FlightMode.HOLD and s.relative_alt_m > 24.5, timeout_s=5
+    )
+    assert snap.relative_alt_m == pytest.approx(25.0, abs=0.5)
+    gcs.send(1, gcs.mav.param_set_encode(1, 1, b"MPC_XY_CRUISE", 4.0, M.MAV_PARAM_TYPE_REAL32))
+    assert (
+        gcs.recv("PARAM_VALUE", sysid=1, cond=lambda m: m.param_id == "MPC_XY_CRUISE") is not None
+    )
+    assert swarm.vehicle_state(1).armed
+    gcs.send(1, gcs.mav.param_request_read_encode(1, 1, b"NAV_ACC_RAD", -1))
+    pv = gcs.recv("PARAM_VALUE", sysid=1, cond=lambda m: m.param_id == "NAV_ACC_RAD")
+    assert pv is not None and pv.param_value == pytest.approx(2.0)
