@@ -5,7 +5,9 @@ of the benchmark do not share its interpreter; three measurements:
 
 * ``rest``: ``--clients`` concurrent HTTP clients (default 50) send ``--requests`` requests, a
   mix of ``GET /health``, ``GET /vehicles``, ``GET /missions``, ``GET /missions/{id}`` and one
-  ``POST /missions`` (plan only) in ten; p50/p99/max latency in ms and requests per second.
+  ``POST /missions`` (plan only) in ten; p50/p99/max latency in ms and requests per second. The
+  clients speak HTTP/1.1 keep-alive on bare asyncio streams (:class:`_Conn`): with httpx the
+  client library, not the server, was the bottleneck.
 * ``ingest``: ``--vehicles`` emulated vehicles (default 100) send telemetry at ``--telemetry-hz``
   (default 10) to the service for ``--duration-s``; the service's CPU time over wall time
   (``cpu_fraction_one_core``, from ``/proc``), messages per second it took in, and messages
@@ -99,42 +101,98 @@ def _percentile(xs: list[float], q: float) -> float:
     return xs[k]
 
 
+class _Conn:
+    """A minimal HTTP/1.1 keep-alive client on asyncio streams. httpx's pool becomes the
+    bottleneck with 50 connections in one process (the server then idles at half a core), so
+    the latency measured here is the server's, not the client library's."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.host, self.port = host, port
+        self.reader: Any = None
+        self.writer: Any = None
+
+    async def request(self, method: str, path: str, body: bytes = b"", headers: dict[str, str] | None = None) -> int:
+        import asyncio
+
+        if self.writer is None:
+            self.reader, self.writer = await asyncio.wait_for(asyncio.open_connection(self.host, self.port), 10)
+        head = [f"{method} {path} HTTP/1.1", f"Host: {self.host}:{self.port}", f"Content-Length: {len(body)}"]
+        if body:
+            head.append("Content-Type: application/json")
+        head += [f"{k}: {v}" for k, v in (headers or {}).items()]
+        self.writer.write(("\r\n".join(head) + "\r\n\r\n").encode() + body)
+        await self.writer.drain()
+        raw = await asyncio.wait_for(self.reader.readuntil(b"\r\n\r\n"), 30)
+        lines = raw.decode("latin-1").split("\r\n")
+        status = int(lines[0].split()[1])
+        length = 0
+        close = False
+        for line in lines[1:]:
+            k, _, v = line.partition(":")
+            if k.lower() == "content-length":
+                length = int(v)
+            elif k.lower() == "connection" and v.strip().lower() == "close":
+                close = True
+        if length:
+            await asyncio.wait_for(self.reader.readexactly(length), 30)
+        if close:
+            await self.close()
+        return status
+
+    async def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+
 def bench_rest(base: str, *, clients: int, requests: int) -> dict[str, Any]:
     import asyncio
+    from urllib.parse import urlsplit
 
     import httpx
 
-    async def main() -> dict[str, Any]:
-        limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
-        async with httpx.AsyncClient(base_url=base, timeout=30.0, limits=limits) as http:
-            r = await http.post("/missions", json={"start": False, "n_vehicles": 4, "planner": "greedy"}, headers=_AUTH)
-            r.raise_for_status()
-            mid = r.json()["id"]
-            routes = [("GET", "/health"), ("GET", "/vehicles"), ("GET", "/missions?limit=20"), ("GET", f"/missions/{mid}"),
-                      ("GET", "/health"), ("GET", f"/missions/{mid}"), ("GET", "/vehicles"), ("GET", "/missions?limit=20"),
-                      ("GET", f"/missions/{mid}"), ("POST", "/missions")]
-            lat: dict[str, list[float]] = {}
-            errors = 0
-            counter = iter(range(requests))
+    u = urlsplit(base)
+    r = httpx.post(f"{base}/missions", json={"start": False, "n_vehicles": 4, "planner": "greedy"}, headers=_AUTH,
+                   timeout=30)
+    r.raise_for_status()
+    mid = r.json()["id"]
+    post_body = json.dumps({"start": False, "n_vehicles": 4, "planner": "greedy"}).encode()
+    routes = [("GET", "/health"), ("GET", "/vehicles"), ("GET", "/missions?limit=20"), ("GET", f"/missions/{mid}"),
+              ("GET", "/health"), ("GET", f"/missions/{mid}"), ("GET", "/vehicles"), ("GET", "/missions?limit=20"),
+              ("GET", f"/missions/{mid}"), ("POST", "/missions")]
 
-            async def client() -> None:
-                nonlocal errors
+    async def main() -> dict[str, Any]:
+        lat: dict[str, list[float]] = {}
+        errors = 0
+        counter = iter(range(requests))
+
+        async def client() -> None:
+            nonlocal errors
+            conn = _Conn(u.hostname or "127.0.0.1", u.port or 80)
+            try:
                 for k in counter:
                     method, path = routes[k % len(routes)]
                     t0 = time.perf_counter()
-                    if method == "POST":
-                        resp = await http.post(path, json={"start": False, "n_vehicles": 4, "planner": "greedy"}, headers=_AUTH)
-                    else:
-                        resp = await http.get(path)
+                    try:
+                        if method == "POST":
+                            status = await conn.request("POST", path, post_body, _AUTH)
+                        else:
+                            status = await conn.request("GET", path)
+                    except (OSError, asyncio.IncompleteReadError, TimeoutError, ValueError):
+                        errors += 1  # counted, not fatal; the next request reconnects
+                        await conn.close()
+                        continue
                     dt = (time.perf_counter() - t0) * 1000
-                    if resp.status_code >= 400:
+                    if status >= 400:
                         errors += 1
                     key = f"{method} {path.split('?')[0].replace(mid, '{id}')}"
                     lat.setdefault(key, []).append(dt)
+            finally:
+                await conn.close()
 
-            t0 = time.perf_counter()
-            await asyncio.gather(*(client() for _ in range(clients)))
-            wall = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        await asyncio.gather(*(client() for _ in range(clients)))
+        wall = time.perf_counter() - t0
         every = [x for v in lat.values() for x in v]
         return {
             "clients": clients,

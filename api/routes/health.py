@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 from fastapi import APIRouter
 from sqlalchemy import text
 
@@ -11,10 +13,18 @@ from api.schemas import HealthPublic, LatLon
 router = APIRouter(tags=["health"])
 
 
-@router.get("/health", response_model=HealthPublic)
-def health(session: SessionDep, control: ControlDep) -> HealthPublic:
+@lru_cache(maxsize=1)
+def _version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
+    try:
+        return version("swarmplan")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
+@router.get("/health", response_model=HealthPublic)
+def health(session: SessionDep, control: ControlDep) -> HealthPublic:
     from planner.base import planner_names
 
     try:
@@ -22,15 +32,11 @@ def health(session: SessionDep, control: ControlDep) -> HealthPublic:
         db_ok = True
     except Exception:  # the answer is the health report, not a 500
         db_ok = False
-    try:
-        ver = version("swarmplan")
-    except PackageNotFoundError:
-        ver = "0+unknown"
     run = control.active_run()
     emu = control.emulator
     return HealthPublic(
         status="ok" if db_ok else "degraded",
-        version=ver,
+        version=_version(),
         database=db_ok,
         planner=control.default_planner,
         planners=planner_names(),
