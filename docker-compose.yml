@@ -32,6 +32,9 @@ services:
       - "14550/udp"
     volumes:
       - swarmplan-data:/data
+    networks:
+      mavlink:
+        ipv4_address: 172.28.0.10  # fixed: PX4's mavlink module wants the ground station's IP
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request,sys; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/health', timeout=2).status != 200)"]
       interval: 10s
@@ -47,25 +50,34 @@ services:
               "--gcs-port", "14550", "--bind-host", "0.0.0.0", "--home", "25.3,51.5", "--speedup", "1"]
     expose:
       - "14540-14543/udp"
+    networks: [mavlink]
     depends_on:
       api:
         condition: service_started
     restart: unless-stopped
 
   px4-sitl:
-    # optional: one PX4 SITL quadrotor (Gazebo, headless) sending MAVLink to the api container
+    # optional: one PX4 SITL quadrotor (Gazebo, headless); its argument is the IP it sends
+    # MAVLink to (the api container, UDP 14550)
     profiles: ["sitl"]
     image: jonasvautherin/px4-gazebo-headless:1.14.3
-    command: ["api"]
+    command: ["172.28.0.10"]
     environment:
       PX4_HOME_LAT: "25.3"
       PX4_HOME_LON: "51.5"
       PX4_HOME_ALT: "0"
     expose:
       - "14540/udp"
+    networks: [mavlink]
     depends_on:
       api:
         condition: service_started
+
+networks:
+  mavlink:
+    ipam:
+      config:
+        - subnet: 172.28.0.0/24
 
 volumes:
   swarmplan-data:

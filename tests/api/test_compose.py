@@ -46,6 +46,19 @@ def test_services_and_build(compose):
     assert sitl and all("sitl" in s["profiles"] for s in sitl)
 
 
+def test_sitl_sends_to_the_api(compose):
+    import ipaddress
+
+    services = compose["services"]
+    api_ip = services["api"]["networks"]["mavlink"]["ipv4_address"]
+    subnet = ipaddress.ip_network(compose["networks"]["mavlink"]["ipam"]["config"][0]["subnet"])
+    assert ipaddress.ip_address(api_ip) in subnet
+    sitl = services["px4-sitl"]
+    assert sitl["command"] == [api_ip]
+    for name in ("emulator", "px4-sitl"):
+        assert "mavlink" in services[name]["networks"]
+
+
 def test_commands_parse_and_ports_match(compose):
     api, emu = compose["services"]["api"], compose["services"]["emulator"]
     a = _parse(api["command"])
