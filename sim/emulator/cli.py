@@ -48,8 +48,8 @@ def _emulate(args: argparse.Namespace) -> int:
     )
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    swarm.start()
     try:
+        swarm.start()
         ports = swarm.ports
         lo, hi = min(ports.values(), default=0), max(ports.values(), default=0)
         where = (

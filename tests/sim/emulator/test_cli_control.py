@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import select
 import signal
 import subprocess
 import sys
@@ -118,12 +119,18 @@ def test_emulate_command_runs_until_ctrl_c() -> None:
     try:
         gcs.discover([1, 2], timeout_s=15.0)
         assert gcs.command(2, 400, 1) == 0
+        # wait for the start-up line, so that Ctrl-C comes while it runs, not while it prints
+        assert proc.stderr is not None
+        ready, _, _ = select.select([proc.stderr], [], [], 10.0)
+        assert ready, "no start-up line on stderr"
+        banner = proc.stderr.readline()
+        assert "2 vehicles" in banner
         proc.send_signal(signal.SIGINT)
         t0 = time.monotonic()
         _, err = proc.communicate(timeout=10)
         assert proc.returncode == 0, err
         assert time.monotonic() - t0 < 8  # a clean, bounded stop (SIGINT -> stop() -> exit)
-        assert "2 vehicles" in err and "stopped" in err
+        assert "stopped" in err
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -40,10 +40,23 @@ async def _systems(mavsdk, n: int, timeout_s: float) -> list:
     return await asyncio.wait_for(poll(), timeout_s)
 
 
-async def _first(agen, timeout_s: float = 5.0):
+async def _eventually(check, *, timeout_s: float, poll_s: float = 0.05) -> bool:
+    """Await ``check()`` until it is true or ``timeout_s`` passes; the last answer."""
+    deadline = asyncio.get_running_loop().time() + timeout_s
+    while True:
+        ok = await asyncio.wait_for(check(), timeout_s)
+        if ok or asyncio.get_running_loop().time() >= deadline:
+            return bool(ok)
+        await asyncio.sleep(poll_s)
+
+
+async def _first(agen, timeout_s: float = 5.0, cond=None):
+    """The first item of a MAVSDK subscription (that satisfies ``cond``), within ``timeout_s``."""
+
     async def first():
         async for item in agen:
-            return item
+            if cond is None or cond(item):
+                return item
 
     try:
         return await asyncio.wait_for(first(), timeout_s)
@@ -63,8 +76,8 @@ async def _scenario(port: int, swarm: EmulatorSwarm) -> None:
         systems = await _systems(mavsdk, N_VEHICLES, timeout_s=10)
         by_id = {await s.get_system_id(): s for s in systems}
         assert sorted(by_id) == list(range(1, N_VEHICLES + 1))
-        for s in systems:
-            assert await s.has_autopilot()
+        for s in systems:  # the autopilot component is discovered just after the system
+            assert await _eventually(s.has_autopilot, timeout_s=5)
 
         system = by_id[3]
         mission = MissionRawAsync(system)
@@ -106,9 +119,7 @@ async def _scenario(port: int, swarm: EmulatorSwarm) -> None:
         await asyncio.wait_for(action.arm(), 5)
         assert swarm.vehicle_state(3).armed
         await asyncio.wait_for(action.takeoff(), 5)
-        in_air = await _first(telemetry.subscribe_in_air(), 5)
-        while not in_air:
-            in_air = await _first(telemetry.subscribe_in_air(), 5)
+        assert await _first(telemetry.subscribe_in_air(), 10, cond=bool)
         await asyncio.sleep(0.3)
         snap = swarm.vehicle_state(3)
         assert snap.relative_alt_m > 1 and not snap.landed
@@ -127,8 +138,12 @@ async def _scenario(port: int, swarm: EmulatorSwarm) -> None:
             ActionAsync(system),
             TelemetryAsync(system),
         )
-        health = await _first(telemetry.subscribe_health())
-        assert health.is_global_position_ok and health.is_home_position_ok and health.is_armable
+        health = await _first(
+            telemetry.subscribe_health(),
+            10,
+            cond=lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable,
+        )
+        assert health.is_gyrometer_calibration_ok
         await asyncio.wait_for(mission.upload_mission(items[:4]), 10)
         await asyncio.wait_for(action.arm(), 5)
         await asyncio.wait_for(mission.start_mission(), 5)
@@ -143,7 +158,7 @@ async def _scenario(port: int, swarm: EmulatorSwarm) -> None:
             await asyncio.wait_for(finished(), 15)
         finally:
             await progress.aclose()
-        assert await asyncio.wait_for(mission.is_mission_finished(), 5)
+        assert await _eventually(mission.is_mission_finished, timeout_s=5)
         assert swarm.vehicle_state(1).reached_seqs == (0, 1, 2, 3)
         await asyncio.wait_for(action.hold(), 5)
         assert swarm.vehicle_state(1).mode is FlightMode.HOLD
