@@ -104,7 +104,33 @@ def _render_ansi(batch: SwarmBatch, b: int = 0) -> str:
     return "\n".join(lines) + f"\nslot {batch.slot[b]}/{batch.M}\n"
 
 
-class StrategicCoverageEnv(gym.Env):
+class _SwarmEnvMixin:
+    """What both envs share: the scenario, its model, a one-env core, spaces, render, metrics."""
+
+    metadata: dict[str, Any]
+
+    def _setup(self, scenario: Scenario | dict | str | Path | None, n_uav: int | None, render_mode: str | None) -> None:
+        self.scenario = resolve_scenario(scenario, n_uav)
+        self.model = SystemModel.from_scenario(self.scenario)
+        self.core = SwarmBatch(self.model, 1)
+        shape = (N_OBS_CHANNELS, self.model.rows, self.model.cols)
+        self._obs_space = spaces.Box(0.0, 1.0, shape, dtype=np.float32)
+        self._act_space = spaces.Discrete(N_ACTIONS)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None")
+        self.render_mode = render_mode
+
+    def render(self):
+        if self.render_mode == "ansi":
+            return _render_ansi(self.core)
+        return None
+
+    def metrics(self) -> dict[str, float]:
+        """Frame metrics of the current episode (see :meth:`sim.core.SwarmBatch.metrics`)."""
+        return {k: float(v[0]) for k, v in self.core.metrics().items()}
+
+
+class StrategicCoverageEnv(_SwarmEnvMixin, gym.Env):
     """The strategic-coverage MDP as a single-agent Gymnasium env (see the module docstring)."""
 
     metadata = {"render_modes": ["ansi"], "render_fps": 4}
@@ -115,15 +141,10 @@ class StrategicCoverageEnv(gym.Env):
         n_uav: int | None = None,
         render_mode: str | None = None,
     ) -> None:
-        self.scenario = resolve_scenario(scenario, n_uav)
-        self.model = SystemModel.from_scenario(self.scenario)
-        self.core = SwarmBatch(self.model, 1)
+        self._setup(scenario, n_uav, render_mode)
         rows, cols = self.model.rows, self.model.cols
-        self.observation_space = spaces.Box(0.0, 1.0, (N_OBS_CHANNELS, rows, cols), dtype=np.float32)
-        self.action_space = spaces.Discrete(N_ACTIONS)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None")
-        self.render_mode = render_mode
+        self.observation_space = self._obs_space
+        self.action_space = self._act_space
         self._uav = 0
         self._obs = np.empty((1, self.core.U, N_OBS_CHANNELS, rows, cols), dtype=np.float32)
 
@@ -182,17 +203,7 @@ class StrategicCoverageEnv(gym.Env):
             terminated = True
         return self._observation(), reward, terminated, truncated, self._info()
 
-    def render(self):
-        if self.render_mode == "ansi":
-            return _render_ansi(self.core)
-        return None
-
-    def metrics(self) -> dict[str, float]:
-        """Frame metrics of the current episode (see :meth:`sim.core.SwarmBatch.metrics`)."""
-        return {k: float(v[0]) for k, v in self.core.metrics().items()}
-
-
-class SwarmParallelEnv(ParallelEnv):
+class SwarmParallelEnv(_SwarmEnvMixin, ParallelEnv):
     """The strategic-coverage MDP with one PettingZoo agent per UAV, all acting each slot."""
 
     metadata = {"render_modes": ["ansi"], "name": "swarmplan_strategic_coverage_v0", "is_parallelizable": True}
@@ -203,14 +214,9 @@ class SwarmParallelEnv(ParallelEnv):
         n_uav: int | None = None,
         render_mode: str | None = None,
     ) -> None:
-        self.scenario = resolve_scenario(scenario, n_uav)
-        self.model = SystemModel.from_scenario(self.scenario)
-        self.core = SwarmBatch(self.model, 1)
+        self._setup(scenario, n_uav, render_mode)
         self.possible_agents = [f"uav_{i}" for i in range(self.core.U)]
         self.agents: list[str] = []
-        self.render_mode = render_mode
-        self._obs_space = spaces.Box(0.0, 1.0, (N_OBS_CHANNELS, self.model.rows, self.model.cols), dtype=np.float32)
-        self._act_space = spaces.Discrete(N_ACTIONS)
 
     @functools.cache  # noqa: B019 - spaces are per env and immutable
     def observation_space(self, agent: str) -> spaces.Box:
@@ -252,16 +258,8 @@ class SwarmParallelEnv(ParallelEnv):
         self.agents = [] if ended else now
         return obs, rewards, terms, truncs, infos
 
-    def render(self):
-        if self.render_mode == "ansi":
-            return _render_ansi(self.core)
-        return None
-
     def state(self) -> NDArray[np.float32]:
         return self.core.observe()[0].max(axis=0)
-
-    def metrics(self) -> dict[str, float]:
-        return {k: float(v[0]) for k, v in self.core.metrics().items()}
 
 
 def parallel_env(**kwargs: Any) -> SwarmParallelEnv:
