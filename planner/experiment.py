@@ -292,17 +292,30 @@ def run_paper(
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), desc=f"experiment paper ({scale})", unit="job")
+    cache = out / "jobs"
+    cache.mkdir(exist_ok=True)
+    todo = []
+    for kind, a, s in jobs:  # finished jobs of an interrupted run of the same scale are reused
+        f = cache / f"{scale}__{a}__{s}.json"
+        if f.exists():
+            results[(a, s)] = json.loads(f.read_text())
+            if bar is not None:
+                bar.update(1)
+        else:
+            todo.append((kind, a, s))
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
         futs = {}
-        for kind, a, s in jobs:
-            f = (
-                ex.submit(_fixed_job, a, scale)
-                if kind == "fixed"
-                else ex.submit(_learner_job, a, s, scale)
-            )
+        for kind, a, s in todo:
+            if kind == "fixed":
+                f = ex.submit(_fixed_job, a, scale)
+            else:
+                f = ex.submit(_learner_job, a, s, scale)
             futs[f] = (a, s)
         for f in cf.as_completed(futs):
-            results[futs[f]] = f.result()
+            a, s = futs[f]
+            results[(a, s)] = f.result()
+            (cache / f"{scale}__{a}__{s}.json").write_text(json.dumps(results[(a, s)]))
+            log.info("experiment: %s seed %d done in %.0f s", a, s, results[(a, s)]["wall_s"])
             if bar is not None:
                 bar.update(1)
     if bar is not None:
@@ -310,9 +323,20 @@ def run_paper(
     doc = _assemble(results, seeds=seeds, scale=scale)
     doc["wall_s"] = time.perf_counter() - t0
     doc["figures"] = _figures(results, doc, seeds=seeds, out=out)
-    (out / "results.json").write_text(json.dumps(doc, indent=2))
+    (out / "results.json").write_text(json.dumps(_finite(doc), indent=2))
     (out / "results.md").write_text(render_markdown(doc))
     return doc
+
+
+def _finite(x: Any) -> Any:
+    """``nan`` -> ``None`` everywhere, so results.json is strict JSON."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
 
 
 def _assemble(results: dict, *, seeds: int, scale: str) -> dict[str, Any]:
