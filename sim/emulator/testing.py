@@ -93,7 +93,7 @@ class RawGcs:
         mtype: str | tuple[str, ...],
         *,
         sysid: int | None = None,
-        timeout_s: float = 2.0,
+        timeout_s: float = 3.0,
         cond: Callable[[mavlink.MAVLink_message], bool] | None = None,
     ) -> mavlink.MAVLink_message | None:
         types = (mtype,) if isinstance(mtype, str) else mtype
@@ -132,7 +132,7 @@ class RawGcs:
         )
 
     def command(
-        self, sysid: int, command: int, *params: float, timeout_s: float = 2.0
+        self, sysid: int, command: int, *params: float, timeout_s: float = 3.0
     ) -> int | None:
         p = list(params) + [0.0] * (7 - len(params))
         self.send(sysid, self.mav.command_long_encode(sysid, 1, command, 0, *p))

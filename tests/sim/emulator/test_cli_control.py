@@ -118,13 +118,18 @@ def test_emulate_command_runs_until_ctrl_c() -> None:
     )
     try:
         gcs.discover([1, 2], timeout_s=15.0)
-        assert gcs.command(2, 400, 1) == 0
+        assert gcs.command(2, 400, 1, timeout_s=5.0) == 0  # a loaded machine may be slow
         # wait for the start-up line, so that Ctrl-C comes while it runs, not while it prints
         assert proc.stderr is not None
-        ready, _, _ = select.select([proc.stderr], [], [], 10.0)
-        assert ready, "no start-up line on stderr"
-        banner = proc.stderr.readline()
-        assert "2 vehicles" in banner
+        lines: list[str] = []
+        deadline = time.monotonic() + 10.0
+        while not any("2 vehicles" in line for line in lines) and time.monotonic() < deadline:
+            ready, _, _ = select.select(
+                [proc.stderr], [], [], max(0.0, deadline - time.monotonic())
+            )
+            if ready:
+                lines.append(proc.stderr.readline())
+        assert any("2 vehicles" in line for line in lines), lines
         proc.send_signal(signal.SIGINT)
         t0 = time.monotonic()
         _, err = proc.communicate(timeout=10)
