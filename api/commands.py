@@ -16,7 +16,7 @@ def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from api.config import Settings
-    from api.main import create_app
+    from api.main import create_app, quiet_startup_errors
     from sim.errors import SwarmplanError
 
     try:
@@ -34,7 +34,11 @@ def _serve(args: argparse.Namespace) -> int:
     if key:
         print(f"no SWARMPLAN_API_KEYS set; this run's API key: {key}", file=sys.stderr)
         print(f"dashboard with the key: http://{host}:{settings.port}/#key={key}", file=sys.stderr)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info" if args.verbose else "warning")
+    quiet_startup_errors()
+    try:
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level="info" if args.verbose else "warning")
+    except SystemExit as err:  # uvicorn exits 3 when the startup failed (the reason is logged)
+        return int(err.code or 0)
     return 0
 
 

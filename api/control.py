@@ -68,6 +68,7 @@ class ControlCenter:
         self.emulator: Any = None  # set by the lifespan when the built-in emulator runs
         self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="swarmplan-db")
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._area: MissionRun | None = None
 
     # -- lifecycle
     def load_planner(self) -> str:
@@ -533,17 +534,24 @@ class ControlCenter:
             except Exception:
                 log.exception("telemetry frame failed")
 
+    def _default_area(self) -> MissionRun:
+        """The paper's area at the home position: the cells of vehicles when no mission flies."""
+        if self._area is None:
+            self._area = MissionRun(mission_id="", scenario=Scenario(), origin=GeoOrigin(
+                self.settings.home_lat, self.settings.home_lon), planner_name=self.default_planner)
+        return self._area
+
     def vehicle_public(self, v: VehicleView) -> dict[str, Any]:
         run = self.active_run()
         cell = None
         mission_id = None
-        if run is not None:
-            if v.sysid in run.uavs and run.uavs[v.sysid].state in ("flying", "waiting"):
-                mission_id = run.mission_id
-            if v.lat_deg is not None and v.lon_deg is not None:
-                x, y = run.local(v.lat_deg, v.lon_deg)
-                if 0 <= x <= run.scenario.area.width_m and 0 <= y <= run.scenario.area.height_m:
-                    cell = list(run.rc(run.cell_at(x, y)))
+        if run is not None and v.sysid in run.uavs and run.uavs[v.sysid].state in ("flying", "waiting"):
+            mission_id = run.mission_id
+        area = run if run is not None else self._default_area()
+        if v.lat_deg is not None and v.lon_deg is not None:
+            x, y = area.local(v.lat_deg, v.lon_deg)
+            if 0 <= x <= area.scenario.area.width_m and 0 <= y <= area.scenario.area.height_m:
+                cell = list(area.rc(area.cell_at(x, y)))
         return {
             "sysid": v.sysid, "lat": v.lat_deg, "lon": v.lon_deg, "relative_alt_m": v.relative_alt_m, "cell": cell,
             "battery_fraction": v.battery_fraction, "mode": v.mode, "armed": v.armed, "link_healthy": v.healthy,

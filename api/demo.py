@@ -56,7 +56,7 @@ async def _demo(*, speedup: float, timeout_s: float, planner: str | None, progre
     import uvicorn
 
     from api.config import Settings
-    from api.main import create_app
+    from api.main import create_app, quiet_startup_errors
 
     t0 = time.monotonic()
     deadline = t0 + timeout_s
@@ -77,6 +77,7 @@ async def _demo(*, speedup: float, timeout_s: float, planner: str | None, progre
             **({"planner": planner} if planner else {}),
         )
         app = create_app(settings)
+        quiet_startup_errors()
         server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="error",
                                                lifespan="on"))
         serve = asyncio.create_task(server.serve(), name="demo-server")

@@ -23,8 +23,9 @@ from api.db import init_db, make_engine
 from api.fleet import Fleet
 from api.problems import install_problem_handlers
 from api.routes import dashboard, health, missions, vehicles, ws
+from sim.errors import SwarmplanError
 
-__all__ = ["create_app"]
+__all__ = ["create_app", "quiet_startup_errors"]
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +34,29 @@ baseline), flies them over MAVLink, watches telemetry and replans when UAVs join
 
 Mutating routes need `Authorization: Bearer KEY` with a key from `SWARMPLAN_API_KEYS`.
 Errors are RFC 9457 `application/problem+json`."""
+
+
+#: the last startup error a user can fix, for :class:`_StartupErrorFilter`
+_startup_error: list[str] = []
+
+
+class _StartupErrorFilter(logging.Filter):
+    """uvicorn logs a failed startup as a traceback; when the lifespan failed with an error the
+    user can fix (a port in use, a bad setting: any :class:`~sim.errors.SwarmplanError`), that
+    record becomes one line naming the error instead."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        text = record.getMessage() if not record.exc_info else "Traceback"
+        if _startup_error and text.lstrip().startswith("Traceback"):
+            record.msg, record.args, record.exc_info, record.exc_text = f"startup failed: {_startup_error[-1]}", (), None, None
+        return True
+
+
+def quiet_startup_errors() -> None:
+    """Install :class:`_StartupErrorFilter` on uvicorn's error logger (CLI entry points)."""
+    logger = logging.getLogger("uvicorn.error")
+    if not any(isinstance(f, _StartupErrorFilter) for f in logger.filters):
+        logger.addFilter(_StartupErrorFilter())
 
 
 def create_app(
@@ -63,11 +87,19 @@ def create_app(
         app.state.control = control
         emulator: Any = None
         try:
-            await control.start()
+            try:
+                await control.start()
+            except SwarmplanError as err:
+                _startup_error.append(str(err))
+                raise
             if settings.emulate > 0:
                 from api.link import start_emulator
 
-                emulator = await start_emulator(settings, gcs_port=fleet.port)  # type: ignore[attr-defined]
+                try:
+                    emulator = await start_emulator(settings, gcs_port=fleet.port)  # type: ignore[attr-defined]
+                except SwarmplanError as err:
+                    _startup_error.append(str(err))
+                    raise
                 control.emulator = emulator
             if generated:
                 log.warning("no SWARMPLAN_API_KEYS set: this run accepts the generated key %s", generated)
