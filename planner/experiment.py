@@ -100,11 +100,14 @@ def episodes_to_converge(curve: list[float], frames_per_point: float = 1.0) -> f
     return float((k + 1) * frames_per_point)
 
 
-def readaptation_episodes(per_uav: list[float], change_at: int, phase: int) -> float:
-    """Frames after ``change_at`` until the 5-frame mean of the per-UAV return is >= 90 % of its
-    mean over the 10 frames before the change; ``phase`` (the whole phase) when never."""
-    x = np.asarray(per_uav, float)
+def readaptation_episodes(gain: list[float], change_at: int, phase: int) -> float:
+    """Frames after ``change_at`` until the 5-frame mean of the gain (return minus the return
+    of hovering all frame with that swarm) is >= 90 % of its mean over the 10 frames before
+    the change; ``phase`` (the whole phase) when never; 1 when the gain before was <= 0."""
+    x = np.asarray(gain, float)
     pre = float(x[max(0, change_at - 10) : change_at].mean())
+    if pre <= 0:
+        return 1.0
     post = x[change_at : change_at + phase]
     for k in range(len(post)):
         if post[max(0, k - 4) : k + 1].mean() >= 0.9 * pre:
@@ -156,7 +159,8 @@ def _sb3_adaptivity(model, phase: int, seed: int) -> list[float]:
     )
     model.set_env(wrapper)
     cb = _callback(None, wrapper, phase * len(CHANGES), None, 0, lambda: None)
-    model.learn(total_timesteps=10**9, callback=cb, reset_num_timesteps=False)
+    total = phase * len(CHANGES) * 24 * max(CHANGES)  # upper bound; the callback stops first
+    model.learn(total_timesteps=total, callback=cb, reset_num_timesteps=False)
     return [float(e["episode_return"]) for e in wrapper.episodes[: phase * len(CHANGES)]]
 
 
@@ -328,6 +332,22 @@ def run_paper(
     return doc
 
 
+def _hover_return(n_uav: int) -> float:
+    """J of a frame in which every UAV hovers (the do-nothing baseline of re-adaptation)."""
+    from planner.objective import completion_bonus
+    from sim.config import Scenario
+    from sim.core import SwarmBatch
+    from sim.model import SystemModel
+
+    core = SwarmBatch(SystemModel.from_scenario(Scenario()), 1, n_slots=n_uav)
+    core.reset(n_active=n_uav)
+    ret = 0.0
+    while not core.done[0]:
+        r, res = core.step(np.zeros((1, n_uav), dtype=np.int64))
+        ret += float((r + completion_bonus(core, res)).sum())
+    return ret
+
+
 def _finite(x: Any) -> Any:
     """``nan`` -> ``None`` everywhere, so results.json is strict JSON."""
     if isinstance(x, dict):
@@ -367,11 +387,11 @@ def _assemble(results: dict, *, seeds: int, scale: str) -> dict[str, Any]:
             entry["episodes_to_converge"] = summarize([r["episodes_to_converge"] for r in runs])
             entry["updates_to_converge"] = summarize([r["updates_to_converge"] for r in runs])
             readapt = {}
+            base = np.repeat([_hover_return(n) for n in CHANGES], P)
             for i in (1, 2):
-                per_uav = [np.repeat(np.array(CHANGES, float), P) for _ in runs]
                 vals = [
-                    readaptation_episodes(list(np.asarray(r["adapt_curve"]) / pu), i * P, P)
-                    for r, pu in zip(runs, per_uav, strict=True)
+                    readaptation_episodes(list(np.asarray(r["adapt_curve"]) - base), i * P, P)
+                    for r in runs
                 ]
                 readapt[f"{CHANGES[i - 1]}->{CHANGES[i]}"] = summarize(vals)
             entry["readaptation_episodes"] = readapt

@@ -297,8 +297,11 @@ def train_sb3(
     cb = _callback(run, wrapper, cfg.episodes, bar, cfg.checkpoint_every, save)
     t0 = time.perf_counter()
     if done < cfg.episodes:
+        # the callback stops at cfg.episodes; total_timesteps (an upper bound on the frames'
+        # steps) only sets the schedules, e.g. DQN's exploration decays over its first 30 %
+        total = cfg.episodes * scenario.mission.slots * cfg.max_uavs
         model.learn(
-            total_timesteps=10**9, callback=cb, reset_num_timesteps=not (run and run.resumed)
+            total_timesteps=total, callback=cb, reset_num_timesteps=not (run and run.resumed)
         )
     wall = time.perf_counter() - t0
     save()
