@@ -10,9 +10,11 @@ paper's scenario (the task distribution of :mod:`planner.meta` for meta/shared; 
   gap ``(E - E_exact) / E_exact`` of the energy;
 * **re-adapted** while the swarm changes 4 -> 5 -> 3 (``phase_episodes`` frames each): the SB3
   learners keep learning; meta re-adapts from its meta-weights with one inner step per frame
-  on each of the first ``READAPT_STEPS`` frames after each change; shared is used as it is. ``readaptation_episodes`` counts the frames after a
-  change until the 5-frame moving average of the return *per UAV* is back at 90 % of its mean
-  over the last 10 frames before the change (the swarm size changes the return's scale);
+  on each of the first ``READAPT_STEPS`` frames after each change; shared is used as it is.
+  ``readaptation_episodes`` counts the frames after a change until the 5-frame moving average
+  of the *gain* (return minus the return of hovering all frame with that swarm size, which
+  removes the constant ``w_valid n M``) is back at 90 % of its mean over the last 10 frames
+  before the change (1 when there was no gain to recover);
 * ``episodes_to_converge``: frames of training until the moving average of the training return
   is 95 % of the way from its first to its final value (final: mean of the last 10 %). For
   meta/shared a training iteration flies ``tasks_per_batch * envs_per_task * (K + 1)`` frames.
