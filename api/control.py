@@ -32,6 +32,7 @@ from api.run import MissionRun, UavTrack, scenario_from_request
 from api.schemas import MissionCreate
 from mavlink_bridge.geodesy import GeoOrigin
 from sim.config import Scenario, parse_scenario
+from sim.errors import SwarmplanError
 
 __all__ = ["ControlCenter"]
 
@@ -90,7 +91,8 @@ class ControlCenter:
                 continue
             self.default_planner = name
             return name
-        raise Problem(500, self.planner_note)
+        raise SwarmplanError(f"no planner can be loaded: {self.planner_note}; set SWARMPLAN_PLANNER to one of "
+                             f"{', '.join(names)}")
 
     def _planner(self, name: str, scenario: Scenario) -> Any:
         from planner.base import get_planner
@@ -437,7 +439,11 @@ class ControlCenter:
         run = self.active_run()
         mid = run.mission_id if run else None
         if run is None:
-            self.event(ev.kind.value, ev.reason, sysid=ev.sysid, **ev.data)
+            verb = {FleetEventKind.JOINED: "is on the link", FleetEventKind.REJOINED: "is back on the link",
+                    FleetEventKind.LEFT: "left the link", FleetEventKind.FINISHED: "finished its mission"}[ev.kind]
+            why = f": {ev.reason}" if ev.reason else ""
+            self.event(ev.kind.value, f"vehicle {ev.sysid} {verb}{why} (no mission is flying)", sysid=ev.sysid,
+                       **ev.data)
             return
         t = run.uavs.get(ev.sysid)
         if ev.kind in (FleetEventKind.JOINED, FleetEventKind.REJOINED):

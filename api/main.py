@@ -82,7 +82,11 @@ def create_app(
 
             fleet = BridgeFleet(settings)
         control = ControlCenter(settings=settings, engine=engine, fleet=fleet)
-        await asyncio.to_thread(control.load_planner)
+        try:
+            await asyncio.to_thread(control.load_planner)
+        except SwarmplanError as err:
+            _startup_error.append(str(err))
+            raise
         app.state.engine = engine
         app.state.control = control
         emulator: Any = None
