@@ -24,7 +24,7 @@ def _version() -> str:
 
 
 @router.get("/health", response_model=HealthPublic)
-def health(session: SessionDep, control: ControlDep) -> HealthPublic:
+async def health(session: SessionDep, control: ControlDep) -> HealthPublic:
     from planner.base import planner_names
 
     try:

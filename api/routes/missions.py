@@ -40,7 +40,7 @@ async def create_mission(
 
 
 @router.get("", response_model=MissionsPublic)
-def list_missions(
+async def list_missions(
     session: SessionDep,
     state: Annotated[str | None, Query(description="only missions in this state")] = None,
     offset: Annotated[int, Query(ge=0)] = 0,
@@ -58,7 +58,7 @@ def _get(session: Any, mission_id: str) -> Any:
 
 
 @router.get("/{mission_id}", response_model=MissionPublic)
-def read_mission(session: SessionDep, mission_id: str) -> MissionPublic:
+async def read_mission(session: SessionDep, mission_id: str) -> MissionPublic:
     """State, per-UAV progress, visits, demand satisfaction, coverage, energy and the event log."""
     m = _get(session, mission_id)
     return crud.mission_public(m, events=crud.list_events(session=session, mission_id=mission_id))
@@ -83,7 +83,7 @@ async def abort_mission(control: ControlDep, mission_id: str, _key: ApiKeyDep) -
     "/{mission_id}/plan",
     responses={200: {"content": {"application/json": {}, "text/plain": {}}, "description": "the plan"}},
 )
-def mission_plan(
+async def mission_plan(
     session: SessionDep,
     settings: SettingsDep,
     mission_id: str,

@@ -11,7 +11,7 @@ router = APIRouter(prefix="/vehicles", tags=["vehicles"])
 
 
 @router.get("", response_model=VehiclesPublic)
-def list_vehicles(control: ControlDep) -> VehiclesPublic:
+async def list_vehicles(control: ControlDep) -> VehiclesPublic:
     views = sorted(control.fleet.vehicles().values(), key=lambda v: v.sysid)
     data = [VehiclePublic(**control.vehicle_public(v)) for v in views]
     return VehiclesPublic(data=data, count=len(data))
