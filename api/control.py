@@ -261,6 +261,8 @@ class ControlCenter:
                                  idempotency_key=idempotency_key,
                                  reason=f"initial plan by {planner_name} for {len(roster)} UAVs")
         self.hub.publish({"type": "mission", "id": mission.id, "state": mission.state})
+        for ev in await self._db(crud.list_events, mission_id=mission.id, limit=1):  # the "planned" event
+            self.hub.publish({"type": "event", "event": crud.event_public(ev).model_dump(mode="json")})
         if body.start:
             await self.start_mission(mission.id, run=run)
             mission = await self._db(crud.get_mission, mission_id=mission.id) or mission

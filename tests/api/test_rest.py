@@ -144,3 +144,19 @@ def test_dashboard_served(client):
     r = client.get("/")
     assert r.status_code == 200 and "swarmplan" in r.text
     assert client.get("/static/app.js").status_code == 200
+
+
+def test_websocket_streams_events(client):
+    with client.websocket_connect("/ws") as ws:
+        hello = ws.receive_json()
+        assert hello["type"] == "hello" and hello["vehicles"] == []
+        r = _create(client, {"name": "ws"})
+        assert r.status_code == 201
+        kinds = []
+        for _ in range(5):
+            msg = ws.receive_json()
+            kinds.append(msg["type"])
+            if msg["type"] == "event":
+                assert msg["event"]["kind"] == "planned" and msg["event"]["mission_id"] == r.json()["id"]
+                break
+        assert "event" in kinds
