@@ -260,6 +260,10 @@ def train_sb3(
     if algo not in SB3_ALGOS:
         raise ValueError(f"algo must be one of {SB3_ALGOS}")
     torch.set_num_threads(cfg.threads)
+    if cfg.max_uavs > scenario.uav.max_count:
+        top = scenario.uav.max_count
+        log.warning("max_uavs %d > the scenario's uav.max_count %d: clamped", cfg.max_uavs, top)
+        cfg = dataclasses.replace(cfg, max_uavs=top, min_uavs=min(cfg.min_uavs, top))
     run = (
         RunDir(out, scenario=scenario.name, algo=algo, seed=cfg.seed, resume=resume)
         if out is not None
