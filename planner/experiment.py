@@ -453,7 +453,7 @@ def _figures(results: dict, doc: dict, *, seeds: int, out: Path) -> list[str]:
                 va="center",
                 color="w" if v[r, c] < v.max() / 2 else "k",
             )
-    ax.set_title("Fig. 1: visits per cell in one frame (meta, U=4; * strategic)")
+    ax.set_title("Fig. 1: visits per cell, one frame\n(meta, U=4; * strategic)", fontsize=10)
     fig.colorbar(im, ax=ax)
     save(fig, "fig1_visits_heatmap.png")
 
