@@ -20,14 +20,34 @@ FIGURES = {
 @pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_experiment_paper_smoke(tmp_path):
-    assert main(["experiment", "paper", "--seeds", "2", "--scale", "smoke", "--out", str(tmp_path), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "experiment",
+                "paper",
+                "--seeds",
+                "2",
+                "--scale",
+                "smoke",
+                "--out",
+                str(tmp_path),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     doc = json.loads((tmp_path / "results.json").read_text())
     assert set(doc["algorithms"]) == ALGOS
     assert FIGURES <= {p.name for p in tmp_path.iterdir()}
     for algo, entry in doc["algorithms"].items():
         for n in ("4", "5", "6", "7"):
             cell = entry["by_uavs"][n]
-            for key in ("satisfaction", "energy_strategic_j", "energy_non_strategic_j", "optimality_gap"):
+            for key in (
+                "satisfaction",
+                "energy_strategic_j",
+                "energy_non_strategic_j",
+                "optimality_gap",
+            ):
                 assert len(cell[key]["per_seed"]) == 2
                 lo, hi = cell[key]["ci95"]
                 assert lo <= cell[key]["iqm"] <= hi
