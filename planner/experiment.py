@@ -68,7 +68,7 @@ SCALES: dict[str, dict[str, Any]] = {
         "meta_eval_steps": (0, 1, 2),
     },
     "full": {
-        "meta": MetaConfig(episodes=300, tasks_per_batch=16, envs_per_task=4),
+        "meta": MetaConfig(episodes=300, tasks_per_batch=16, envs_per_task=4, outer_lr=3e-3),
         "shared": MetaConfig(episodes=600, tasks_per_batch=16, envs_per_task=4),
         "sb3": SB3Config(episodes=600),
         "phase_episodes": 60,

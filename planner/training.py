@@ -22,7 +22,9 @@ log = logging.getLogger(__name__)
 
 #: algo -> config of the shipped policy (paper scenario); wall time on 2 cores in docs/results.md
 SHIPPED: dict[str, MetaConfig | SB3Config] = {
-    "meta": MetaConfig(seed=0, episodes=400, tasks_per_batch=16, envs_per_task=4, adapt_steps=1),
+    "meta": MetaConfig(
+        seed=0, episodes=400, tasks_per_batch=16, envs_per_task=4, adapt_steps=1, outer_lr=3e-3
+    ),
     "shared": MetaConfig(seed=0, episodes=1000, tasks_per_batch=16, envs_per_task=4),
     "ppo": SB3Config(seed=0, episodes=1000),
     "a2c": SB3Config(seed=0, episodes=1000),
