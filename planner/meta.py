@@ -17,8 +17,8 @@ adaptation: the zero-shot rival of meta-RL.
 
 Departures from the paper: Algorithm 1's ``epsilon``-greedy choice and replay memory are
 replaced by on-policy sampling (an actor-critic is on-policy); the Monte-Carlo return of the
-frame is the critic's target; the outer learning rate is 1e-3 (Table I's 1e-4 trains ~10x slower
-for the same result in our runs); illegal moves are masked.
+frame is the critic's target; the outer learning rate defaults to 1e-3 and is 3e-3 in the experiment and the
+shipped policy (Table I's 1e-4 trains far slower in our runs); illegal moves are masked.
 """
 
 from __future__ import annotations
