@@ -17,8 +17,6 @@ __all__ = ["export_mission", "mission_items", "BridgeFleet", "start_emulator"]
 
 log = logging.getLogger(__name__)
 
-#: UDP receive buffer asked for the ground-station socket (see BridgeFleet._grow_receive_buffer)
-RECEIVE_BUFFER_BYTES = 4 << 20
 
 
 def mission_items(*, plan_json: dict[str, Any], uav_id: int, origin: tuple[float, float], scenario: Scenario,
@@ -84,27 +82,11 @@ class BridgeFleet:
         self.gs = GroundStation(self.settings.mavlink_url, heartbeat_timeout_s=self.settings.heartbeat_timeout_s,
                                 signing=signing)
         await self.gs.start()
-        self._grow_receive_buffer()
         self._unsubscribe = self.gs.on_event(self._on_event)
         addr = self.gs.local_address
         if addr:
             self.description = f"{self.settings.mavlink_url.split('://')[0]}://{addr[0]}:{addr[1]}"
         log.info("ground station listening on %s (signing %s)", self.description, "on" if signing else "off")
-
-    def _grow_receive_buffer(self, size: int = RECEIVE_BUFFER_BYTES) -> None:
-        """A swarm's telemetry arrives in bursts (every vehicle ticks at once): the default
-        UDP receive buffer (about 200 small datagrams) overflows at 100 vehicles x 10 Hz. The
-        bridge does not size it, so the service does (bounded by ``net.core.rmem_max``)."""
-        import socket
-
-        dgram = getattr(getattr(self.gs, "_transport", None), "_t", None)
-        sock = dgram.get_extra_info("socket") if dgram is not None else None
-        if sock is None:
-            return
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
-        except OSError as err:
-            log.warning("could not grow the UDP receive buffer to %d bytes: %s", size, err)
 
     async def close(self) -> None:
         if self._unsubscribe is not None:

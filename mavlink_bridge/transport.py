@@ -147,6 +147,12 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         log.debug("udp error: %s", exc)
 
 
+#: UDP receive buffer asked for: a swarm's telemetry arrives in bursts (every vehicle ticks at
+#: once) and the default buffer (about 200 small datagrams) overflows at 100 vehicles x 10 Hz.
+#: The kernel caps it at ``net.core.rmem_max``.
+UDP_RECEIVE_BUFFER_BYTES = 4 << 20
+
+
 class UdpTransport(Transport):
     """``udpin`` (bind, answer peers where they send from) or ``udpout`` (fixed remote)."""
 
@@ -170,6 +176,18 @@ class UdpTransport(Transport):
                                      " choose a free port or another address") from None
         if self._remote is not None:
             self._peers[self._remote] = None
+        self._grow_receive_buffer(UDP_RECEIVE_BUFFER_BYTES)
+
+    def _grow_receive_buffer(self, size: int) -> None:
+        import socket
+
+        sock = self._t.get_extra_info("socket") if self._t is not None else None
+        if sock is None:
+            return
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+        except OSError as err:
+            log.warning("could not grow the UDP receive buffer to %d bytes: %s", size, err)
 
     def _on_datagram(self, data: bytes, addr: Any) -> None:
         if self._remote is None and addr not in self._peers:
