@@ -33,20 +33,9 @@ __all__ = ["ExactPlanner", "clone_envs", "solve_dp", "solve_routing"]
 
 log = logging.getLogger(__name__)
 
-_STATE = (
-    "pos", "active", "slot", "time_used_s", "data_s", "energy_j", "energy_strategic_j",
-    "energy_non_strategic_j", "battery_j", "occupancy", "visits", "covered", "demand",
-    "remaining", "remaining_total", "strategic", "blocked_count", "done", "ever_active",
-)  # fmt: skip
-
-
 def clone_envs(core: SwarmBatch, idx: NDArray[np.int64]) -> SwarmBatch:
     """A new SwarmBatch whose env k is a copy of ``core``'s env ``idx[k]``."""
-    new = SwarmBatch(core.model, len(idx), n_slots=core.U)
-    for name in _STATE:
-        setattr(new, name, getattr(core, name)[idx].copy())
-    new.rngs = [core.rngs[int(i)] for i in idx]
-    return new
+    return core.clone(idx)
 
 
 def _keys(core: SwarmBatch) -> list[bytes]:

@@ -107,6 +107,24 @@ class SwarmBatch:
 
     # ------------------------------------------------------------------ state
     def _alloc(self) -> None:
+        before = set(vars(self))
+        self._alloc_arrays()
+        #: every per-env state array (first axis B), in allocation order: what clone() copies
+        self.state_fields = tuple(k for k in vars(self) if k not in before)
+
+    def clone(self, env_ids: NDArray[np.int64] | list[int]) -> SwarmBatch:
+        """A new batch whose env k is an independent copy of this batch's env ``env_ids[k]``
+        (state arrays and random generators), for search and rollouts from a snapshot."""
+        import copy
+
+        idx = np.asarray(env_ids, dtype=np.int64)
+        new = SwarmBatch(self.model, len(idx), n_slots=self.U)
+        for name in self.state_fields:
+            setattr(new, name, getattr(self, name)[idx].copy())
+        new.rngs = [copy.deepcopy(self.rngs[int(i)]) for i in idx]
+        return new
+
+    def _alloc_arrays(self) -> None:
         B, U, C = self.B, self.U, self.n_cells
         self.pos = np.full((B, U), -1, dtype=np.int64)
         self.active = np.zeros((B, U), dtype=bool)

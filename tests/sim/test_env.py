@@ -213,3 +213,18 @@ def test_observation_shape_fixed_whatever_the_swarm():
         shapes.add(obs.shape)
         assert env.observation_space.contains(obs)
     assert shapes == {(7, 5, 5)}
+
+
+def test_clone_is_an_independent_copy():
+    c = core_for(RANDOM_SWARM, n=3)
+    c.reset([1, 2, 3])
+    c.step(np.ones((3, c.U), dtype=np.int64))
+    k = c.clone([2, 0])
+    for name in c.state_fields:
+        np.testing.assert_array_equal(getattr(k, name), getattr(c, name)[[2, 0]])
+    acts = np.random.default_rng(0).integers(0, 5, (3, c.U))
+    r_orig, _ = c.step(acts)
+    r_clone, _ = k.step(acts[[2, 0]])
+    np.testing.assert_allclose(r_clone, r_orig[[2, 0]])  # same future, same generators
+    k.step(acts[[2, 0]])
+    assert not np.array_equal(k.slot, c.slot[[2, 0]])  # and stepping the copy leaves the original
