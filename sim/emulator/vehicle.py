@@ -825,7 +825,18 @@ class Vehicle:
                 # on the link while charging: the battery fills linearly
                 f.used_j[s] = self._used_at_leave_j * max(0.0, until - sim_s) / self.cfg.recharge_s
             return
-        if self.phase is not VehiclePhase.ACTIVE or not self.armed:
+        if self.phase is not VehiclePhase.ACTIVE:
+            return
+        if not self.armed:
+            if (
+                self.landed_state is LandedState.ON_GROUND
+                and self.battery_fraction < self.cfg.low_battery_fraction
+                and not self.low_battery_rtl
+            ):
+                # a low battery on the ground needs no flight home: leave to recharge at once
+                self.low_battery_rtl = True
+                self.statustext("Low battery on the ground: recharging", M.MAV_SEVERITY_CRITICAL)
+                self._leave()
             return
         z = f.pos_m[s, 2]
         ls = self.landed_state

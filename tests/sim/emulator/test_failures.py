@@ -230,6 +230,16 @@ def test_low_battery_rtl_leave_and_rejoin(gcs, make_swarm) -> None:
     assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
 
 
+def test_low_battery_on_the_ground_leaves_recharges_and_rejoins(gcs, make_swarm) -> None:
+    swarm = make_swarm(1, recharge_s=30.0, speedup=50.0, gcs_timeout_s=None)
+    swarm.inject(1, Fault.battery_failure(0.1))  # never armed: nothing to fly home
+    snap = swarm.wait_until(1, lambda s: s.phase is VehiclePhase.RECHARGING, timeout_s=3)
+    assert snap.landed and not snap.armed
+    snap = swarm.wait_until(1, lambda s: s.phase is VehiclePhase.ACTIVE, timeout_s=3)
+    assert snap.battery_fraction == 1.0
+    assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+
+
 def test_battery_drains_by_eq12_and_low_battery_refuses_arming(gcs, make_swarm) -> None:
     swarm = make_swarm(
         2,
