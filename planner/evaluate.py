@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 from planner.base import Planner
-from planner.objective import completion_bonus
 from sim.config import Scenario
 from sim.core import SwarmBatch
 from sim.model import SystemModel
@@ -25,7 +24,7 @@ def evaluate_planner(
     ret = np.zeros(n_envs)
     while not core.done.all():
         r, res = core.step(planner.actions(core))
-        ret += (r + completion_bonus(core, res)).sum(axis=1)
+        ret += r.sum(axis=1)
     out = {k: float(v.mean()) for k, v in core.metrics().items()}
     out["return"] = float(ret.mean())
     return out

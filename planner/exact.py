@@ -26,7 +26,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.base import Plan, Planner, SwarmState, register_planner
-from planner.objective import completion_bonus
 from sim.core import SwarmBatch
 
 __all__ = ["ExactPlanner", "clone_envs", "solve_dp", "solve_routing"]
@@ -79,7 +78,7 @@ def solve_dp(
         acts[done] = 0
         before = child.blocked_count.sum(axis=1)
         r, res = child.step(acts)
-        gain = (r + completion_bonus(child, res)).sum(axis=1)
+        gain = r.sum(axis=1)
         legal = keep & (child.blocked_count.sum(axis=1) == before)
         cand = np.flatnonzero(legal)
         val = value[parent[cand]] + gain[cand]
@@ -212,7 +211,7 @@ def _simulate(core: SwarmBatch, act_fn) -> tuple[list[NDArray[np.int64]], float]
         a = act_fn(core)
         seq.append(np.asarray(a[0]).copy())
         r, res = core.step(a)
-        ret += float((r + completion_bonus(core, res)).sum())
+        ret += float(r.sum())
     return seq, ret
 
 

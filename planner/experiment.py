@@ -336,7 +336,6 @@ def run_paper(
 
 def _hover_return(n_uav: int) -> float:
     """J of a frame in which every UAV hovers (the do-nothing baseline of re-adaptation)."""
-    from planner.objective import completion_bonus
     from sim.config import Scenario
     from sim.core import SwarmBatch
     from sim.model import SystemModel
@@ -346,7 +345,7 @@ def _hover_return(n_uav: int) -> float:
     ret = 0.0
     while not core.done[0]:
         r, res = core.step(np.zeros((1, n_uav), dtype=np.int64))
-        ret += float((r + completion_bonus(core, res)).sum())
+        ret += float(r.sum())
     return ret
 
 

@@ -15,7 +15,6 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
-from planner.objective import completion_bonus
 from sim.core import N_OBS_CHANNELS, SwarmBatch
 from sim.grid import N_ACTIONS
 
@@ -184,7 +183,6 @@ def rollout(
         a = torch.from_numpy(a_np).reshape(n_tasks, E * U)
         mask = torch.from_numpy(m_np).reshape(n_tasks, E * U, N_ACTIONS)
         r, res = core.step(a_np)
-        r = r + completion_bonus(core, res)
         ep_ret += r.sum(axis=1)
         obs_l.append(obs)
         mask_l.append(mask)

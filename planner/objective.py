@@ -1,11 +1,7 @@
 """The one objective every planner optimises (docs/objective.md explains it).
 
-:class:`sim.core.SwarmBatch` ends a frame early when the mission is complete or no UAV can
-still move. The UAVs then hover for the rest of the frame, which is legal and costs
-``P_oper * hover_s`` per slot (0 in the paper), but the core no longer pays the per-slot
-``w_valid`` of those hovers. Without them, finishing early would *lower* the return and a
-learner would learn never to finish. :func:`completion_bonus` pays them, so that the return of
-every frame is the fixed-horizon objective::
+Every frame's return of :class:`sim.core.SwarmBatch` (its early-end bonus included) is the
+fixed-horizon objective::
 
     J = w_valid * (UAV-slots of the frame)  - w_penalty * blocked  - w_energy * E / e_ref
         + w_strategic * (H(D) - H(unmet))  - w_unmet * unmet  + w_coverage * covered_non_strategic
@@ -17,19 +13,10 @@ sum to ``H(D) - H(unmet)`` whatever the order of the visits).
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
-from sim.core import SlotResult, SwarmBatch
+from sim.core import SwarmBatch
 
-__all__ = ["completion_bonus", "harmonic", "objective_terms"]
-
-
-def completion_bonus(core: SwarmBatch, res: SlotResult) -> NDArray[np.float64]:
-    """Per-UAV reward ``(B, U)`` of the hover slots left after an early end of the frame."""
-    w = core.w
-    per_slot = w.valid - w.energy * core._hover_e / core.model.energy_ref_j
-    left = np.where(res.terminated, np.maximum(core.M - core.slot, 0), 0)
-    return left[:, None] * per_slot * core.active
+__all__ = ["harmonic", "objective_terms"]
 
 
 def harmonic(n: int) -> float:

@@ -4,8 +4,8 @@ One policy is shared by all UAVs: the Gymnasium env steps one UAV at a time and 
 the acting UAV's own observation, so the action space is ``Discrete(5)`` for any swarm size
 (DQN included — never a joint action space of 5^U). :class:`SwarmTaskWrapper` draws the swarm
 size of each episode (the same 3..7 as the batched learners, on the scenario's layout) or
-follows a schedule, pays the completion bonus of :mod:`planner.objective` so that every learner
-maximises the same return, and records each episode.
+follows a schedule, and records each episode; the rewards are the env's, the same return every
+learner maximises (docs/objective.md).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ SB3_ALGOS = ("ppo", "a2c", "dqn")
 
 
 class SwarmTaskWrapper(gym.Wrapper):
-    """Swarm size per episode, the completion bonus, and an episode log.
+    """Swarm size per episode and an episode log.
 
     :param env: a :class:`~sim.env.StrategicCoverageEnv`.
     :param rng: generator of the swarm-size draws.
@@ -80,11 +80,7 @@ class SwarmTaskWrapper(gym.Wrapper):
 
     def step(self, action):
         obs, r, term, trunc, info = self.env.step(action)
-        core = self.env.unwrapped.core
-        if term:
-            w = core.w
-            per_slot = w.valid - w.energy * core._hover_e / core.model.energy_ref_j
-            r += max(core.M - int(core.slot[0]), 0) * int(core.active[0].sum()) * per_slot
+        core = self.env.unwrapped.core  # the env's reward already holds the core's early-end bonus
         self._ret += r
         if term or trunc:
             m = core.metrics()

@@ -28,7 +28,10 @@ Reward of UAV u for its move (Algorithm 1, lines 10-16, with the weights of
         + w_strategic * R_Omega [served a strategic unit]      (eq. 17, after the visit)
         + w_coverage [first visit of a non-strategic cell]
 
-and at the end of the frame every active UAV also gets ``-w_unmet * unmet / n_active``.
+and at the end of the frame every active UAV also gets ``-w_unmet * unmet / n_active``. A frame
+that ends early (mission complete, or no UAV can move within T_max) also pays every active UAV
+the reward of the hovers it would fly in the slots left, ``w_valid - w_energy * P_oper hover_s /
+e_ref`` each, so the return of every frame is the fixed-horizon objective of docs/objective.md.
 """
 
 from __future__ import annotations
@@ -59,7 +62,7 @@ N_OBS_CHANNELS = len(OBS_CHANNELS)
 class SlotResult:
     """What :meth:`SwarmBatch.end_slot` reports, each of shape ``(B,)`` or ``(B, U)``."""
 
-    terminal_reward: NDArray[np.float64]  # (B, U) end-of-frame unmet-demand penalty
+    terminal_reward: NDArray[np.float64]  # (B, U) end of frame: hover bonus of an early end, unmet penalty
     terminated: NDArray[np.bool_]  # (B,) mission complete, or no UAV can act
     truncated: NDArray[np.bool_]  # (B,) the frame's M slots are over
     joined: NDArray[np.bool_]  # (B, U) joined at the end of this slot
@@ -278,7 +281,11 @@ class SwarmBatch:
         term = live & (complete | (n_act == 0) | ~can_act) & ~trunc
         ending = term | trunc
         pen = np.where(ending, self.w.unmet_demand * self.remaining_total / np.maximum(n_act, 1), 0.0)
-        terminal = -pen[:, None] * self.active
+        # an early end pays the legal hovers of the slots left, so that finishing early never
+        # lowers the return: every frame's return is the fixed-horizon objective of M slots
+        hover_r = self.w.valid - self.w.energy * self._hover_e / self.model.energy_ref_j
+        bonus = np.where(term, np.maximum(self.M - self.slot, 0) * hover_r, 0.0)
+        terminal = (bonus - pen)[:, None] * self.active
         self.done |= ending
         return SlotResult(terminal_reward=terminal, terminated=term, truncated=trunc, joined=joined, left=left)
 

@@ -5,7 +5,6 @@ import pytest
 
 from planner.base import SwarmState, get_planner, state_to_core
 from planner.exact import solve_dp
-from planner.objective import completion_bonus
 from sim.config import parse_scenario
 from sim.core import SwarmBatch
 from sim.model import SystemModel
@@ -37,7 +36,7 @@ def brute_force(sc) -> float:
     ret = np.zeros(len(seqs))
     for m in range(M):
         r, res = core.step(seqs[:, m])
-        ret += (r + completion_bonus(core, res)).sum(axis=1)
+        ret += r.sum(axis=1)
     return float(ret.max())
 
 
@@ -58,7 +57,7 @@ def test_dp_is_optimal_vs_brute_force(sc):
     ret = 0.0
     for a in seq:
         r, res = core.step(a[None])
-        ret += float((r + completion_bonus(core, res)).sum())
+        ret += float(r.sum())
     assert ret == pytest.approx(value, abs=1e-9)
 
 

@@ -228,3 +228,23 @@ def test_clone_is_an_independent_copy():
     np.testing.assert_allclose(r_clone, r_orig[[2, 0]])  # same future, same generators
     k.step(acts[[2, 0]])
     assert not np.array_equal(k.slot, c.slot[[2, 0]])  # and stepping the copy leaves the original
+
+
+def test_early_end_pays_the_hovers_left():
+    # T_max leaves one move: the frame ends after slot 1, 23 slots early
+    c = core_for({"uav": {"count": 1}, "mission": {"t_max_s": 12.0}})
+    c.reset([0])
+    moves = np.zeros((1, c.U), dtype=np.int64)
+    moves[0, 0] = Action.NORTH
+    r, res = c.step(moves)
+    assert res.terminated[0]
+    w = c.model.scenario.reward
+    unmet = c.remaining_total[0]
+    assert res.terminal_reward[0, 0] == pytest.approx((c.M - 1) * w.valid - w.unmet_demand * unmet)
+    # the same frame flown out to M slots of hovers returns the same
+    d = core_for({"uav": {"count": 1}, "mission": {"t_max_s": 12.0}})
+    d.reset([0])
+    total = d.move_uav(0, np.array([Action.NORTH]))[0]
+    for _ in range(c.M - 1):
+        total += d.move_uav(0, np.array([Action.HOVER]))[0]
+    assert r[0, 0] == pytest.approx(total - w.unmet_demand * unmet)
