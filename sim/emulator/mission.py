@@ -355,42 +355,14 @@ class MissionProtocol:
             return
         it = items[seq]
         if msg.get_msgId() == M.MAVLINK_MSG_ID_MISSION_REQUEST_INT:
-            out = self._enc.mission_item_int_encode(
-                peer[0],
-                peer[1],
-                it.seq,
-                it.frame,
-                it.command,
-                it.current,
-                it.autocontinue,
-                it.param1,
-                it.param2,
-                it.param3,
-                it.param4,
-                it.x,
-                it.y,
-                it.z,
-                mtype,
-            )
-        else:
+            encode, x, y = self._enc.mission_item_int_encode, it.x, it.y
+        else:  # legacy MISSION_ITEM: float degrees
             scale = 1e-7 if it.frame in GLOBAL_FRAMES else 1.0
-            out = self._enc.mission_item_encode(
-                peer[0],
-                peer[1],
-                it.seq,
-                it.frame,
-                it.command,
-                it.current,
-                it.autocontinue,
-                it.param1,
-                it.param2,
-                it.param3,
-                it.param4,
-                it.x * scale,
-                it.y * scale,
-                it.z,
-                mtype,
-            )
+            encode, x, y = self._enc.mission_item_encode, it.x * scale, it.y * scale
+        out = encode(
+            peer[0], peer[1], it.seq, it.frame, it.command, it.current, it.autocontinue,
+            it.param1, it.param2, it.param3, it.param4, x, y, it.z, mtype,
+        )  # fmt: skip
         self._send(out)
 
     def on_clear_all(self, msg: mavlink.MAVLink_message) -> None:
