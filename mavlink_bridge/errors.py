@@ -14,6 +14,15 @@ from enum import IntEnum
 
 from sim.errors import SwarmplanError
 
+
+def _known(enum: type[IntEnum], code: int) -> tuple[IntEnum | int, str]:
+    """``(member, its name)`` for a known result code, ``(code, "code N")`` for an unknown one."""
+    try:
+        member = enum(code)
+    except ValueError:
+        return code, f"code {code}"
+    return member, member.name
+
 __all__ = [
     "BridgeError",
     "ConfigError",
@@ -115,12 +124,8 @@ class MissionResultError(BridgeError):
     """
 
     def __init__(self, *, sysid: int, item: int | None, result: int, operation: str) -> None:
-        try:
-            self.result: MissionResult | int = MissionResult(result)
-            name = self.result.name
-        except ValueError:
-            self.result = result
-            name = f"code {result}"
+        self.result: MissionResult | int
+        self.result, name = _known(MissionResult, result)
         self.operation = operation
         where = f"item {item}" if item is not None else "the handshake"
         super().__init__(
@@ -214,12 +219,8 @@ class CommandDeniedError(BridgeError):
     """
 
     def __init__(self, *, sysid: int, command: int, result: int, params: tuple[float, ...] = ()) -> None:
-        try:
-            self.result: CommandResult | int = CommandResult(result)
-            name = self.result.name
-        except ValueError:
-            self.result = result
-            name = f"code {result}"
+        self.result: CommandResult | int
+        self.result, name = _known(CommandResult, result)
         self.command = command
         self.params = params
         super().__init__(f"vehicle {sysid} refused command {command}: MAV_RESULT_{name} ({result})", sysid=sysid)
