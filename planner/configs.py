@@ -66,6 +66,8 @@ class SB3Config:
     """seed of the env, the swarm-size draws and the learner"""
     episodes: int = 300
     """training episodes (frames of the Gymnasium env)"""
+    samples: int = 0
+    """sample budget in UAV-steps (env steps); when > 0 training stops there instead of at episodes (equal budgets across learners)"""
     min_uavs: int = 3
     """smallest swarm drawn per episode"""
     max_uavs: int = 7

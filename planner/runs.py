@@ -21,7 +21,7 @@ log = logging.getLogger(__name__)
 
 def find_latest_run(out: Path, scenario: str, algo: str, seed: int) -> Path | None:
     runs = sorted(out.glob(f"{scenario}__{algo}__{seed}__*"))
-    runs = [r for r in runs if (r / "checkpoint.pt").exists()]
+    runs = [r for r in runs if (r / "checkpoint.pt").exists() or (r / "checkpoint.zip").exists()]
     return runs[-1] if runs else None
 
 

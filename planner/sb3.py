@@ -6,6 +6,13 @@ the acting UAV's own observation, so the action space is ``Discrete(5)`` for any
 size of each episode (the same 3..7 as the batched learners, on the scenario's layout) or
 follows a schedule, and records each episode; the rewards are the env's, the same return every
 learner maximises (docs/objective.md).
+
+Action masks (fair baselines): ``ppo`` is sb3-contrib's ``MaskablePPO``, which samples only the
+moves of :meth:`sim.env.StrategicCoverageEnv.action_masks` and trains on the masked
+distribution; ``a2c`` and ``dqn`` have no masked variant in SB3, so :class:`LegalMoveWrapper`
+applies the mask in the env: an illegal move is flown as a hover (legal, no penalty). Every
+learner therefore learns without blocked moves, and at planning time every learned planner
+takes its best legal move (:func:`planner.nets.choose_in_order`).
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ __all__ = [
     "load_sb3_policy",
     "save_sb3_policy",
     "SB3_ALGOS",
+    "LegalMoveWrapper",
 ]
 
 log = logging.getLogger(__name__)
@@ -89,21 +97,40 @@ class SwarmTaskWrapper(gym.Wrapper):
                     "episode_return": self._ret,
                     "n_uav": self._n,
                     "demand_satisfaction": float(m["demand_satisfaction"][0]),
+                    "blocked_moves": float(m["blocked_moves"][0]),
                 }
             )
             self.episode += 1
         return obs, r, term, trunc, info
 
 
+class LegalMoveWrapper(gym.Wrapper):
+    """Flies an illegal move (off the grid, into a held or forbidden cell, past T_max) as a hover:
+    the action mask applied for learners without a masked variant (A2C, DQN)."""
+
+    def step(self, action):
+        mask = self.env.unwrapped.action_masks()
+        a = int(action)
+        if not mask[a]:
+            a = 0
+        return self.env.step(a)
+
+    def action_masks(self) -> np.ndarray:
+        return self.env.unwrapped.action_masks()
+
+
 def _algo_cls(algo: str):
     import stable_baselines3 as sb3
+    from sb3_contrib import MaskablePPO
 
-    return {"ppo": sb3.PPO, "a2c": sb3.A2C, "dqn": sb3.DQN}[algo]
+    return {"ppo": MaskablePPO, "a2c": sb3.A2C, "dqn": sb3.DQN}[algo]
 
 
 def make_sb3(algo: str, env: gym.Env, cfg: SB3Config):
     """A fresh SB3 learner with this project's hyperparameters."""
     cls = _algo_cls(algo)
+    if algo != "ppo":
+        env = LegalMoveWrapper(env)
     kw: dict[str, Any] = {
         "policy": "MlpPolicy",
         "env": env,
@@ -138,6 +165,7 @@ def _callback(
     bar,
     every: int,
     save: Callable[[], None],
+    max_samples: int = 0,
 ):
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -183,6 +211,8 @@ def _callback(
                     bar.update(1)
                 if every and self.logged % every == 0:
                     save()
+            if max_samples and self.num_timesteps >= max_samples:
+                return False
             return self.logged < stop_after
 
     return _CB()
@@ -199,6 +229,7 @@ def save_sb3_policy(path: Path, model, *, algo: str, cfg: SB3Config, scenario: S
         {
             "algo": algo,
             "format": "swarmplan-sb3-1",
+            "masked": True,
             "grid": [scenario.grid.rows, scenario.grid.cols],
             "hidden": cfg.hidden,
             "state_dict": sd,
@@ -275,7 +306,8 @@ def train_sb3(
     ck = run.path / "checkpoint.zip" if run is not None else None
     done = 0
     if run is not None and run.resumed and ck is not None and ck.exists():
-        model = _algo_cls(algo).load(ck, env=wrapper, device="cpu")
+        env = wrapper if algo == "ppo" else LegalMoveWrapper(wrapper)
+        model = _algo_cls(algo).load(ck, env=env, device="cpu")
         done = len(run.read_metrics())
         wrapper.episode = done
         wrapper.episodes = [{} for _ in range(done)]
@@ -294,12 +326,13 @@ def train_sb3(
             model.save(ck)
             save_sb3_policy(run.policy, model, algo=algo, cfg=cfg, scenario=scenario)
 
-    cb = _callback(run, wrapper, cfg.episodes, bar, cfg.checkpoint_every, save)
+    stop = cfg.episodes if not cfg.samples else 10**9
+    cb = _callback(run, wrapper, stop, bar, cfg.checkpoint_every, save, max_samples=cfg.samples)
     t0 = time.perf_counter()
-    if done < cfg.episodes:
+    if done < cfg.episodes or (cfg.samples and model.num_timesteps < cfg.samples):
         # the callback stops at cfg.episodes; total_timesteps (an upper bound on the frames'
         # steps) only sets the schedules, e.g. DQN's exploration decays over its first 30 %
-        total = cfg.episodes * scenario.mission.slots * cfg.max_uavs
+        total = cfg.samples or cfg.episodes * scenario.mission.slots * cfg.max_uavs
         model.learn(
             total_timesteps=total, callback=cb, reset_num_timesteps=not (run and run.resumed)
         )

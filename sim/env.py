@@ -43,9 +43,16 @@ still move within T_max. Truncation: the M slots of the frame are over.
 
 Arguments: ``scenario`` (a :class:`~sim.config.Scenario`, a mapping, or a YAML/JSON path;
 default the paper's), ``n_uav`` (UAVs at the start, default ``scenario.uav.count``),
-``render_mode`` (``None`` or ``"ansi"``).
+``render_mode`` (``None``, ``"ansi"`` or ``"rgb_array"``: an ``(rows*16, cols*16, 3)`` uint8
+image, UAVs red, strategic cells with unmet demand amber, served ones green, visited cells grey).
 
-Version history: v0 — first release.
+Action masking: :meth:`StrategicCoverageEnv.action_masks` (sb3-contrib's ``MaskablePPO``
+protocol) and ``info["action_mask"]`` give the acting UAV's legal moves ``(5,)``; both already
+account for the moves that lower-index UAVs made earlier in the slot (the core resolves them
+one by one). Hover is always legal.
+
+Version history: v0 — first release; ``action_masks()`` and ``rgb_array`` added without a
+change of dynamics.
 
 PettingZoo: :func:`parallel_env` gives the same MDP with one agent per UAV (``uav_0`` ...),
 all acting at once; agents that leave the swarm terminate, agents that join appear.
@@ -73,7 +80,9 @@ __all__ = ["StrategicCoverageEnv", "SwarmParallelEnv", "parallel_env", "resolve_
 ENV_ID = "swarmplan/StrategicCoverage-v0"
 
 
-def resolve_scenario(scenario: Scenario | dict | str | Path | None, n_uav: int | None = None) -> Scenario:
+def resolve_scenario(
+    scenario: Scenario | dict | str | Path | None, n_uav: int | None = None
+) -> Scenario:
     """A :class:`Scenario` from an object, a mapping or a file path, with ``n_uav`` UAVs."""
     if scenario is None or isinstance(scenario, str | Path):
         sc = load_scenario(scenario)
@@ -104,12 +113,37 @@ def _render_ansi(batch: SwarmBatch, b: int = 0) -> str:
     return "\n".join(lines) + f"\nslot {batch.slot[b]}/{batch.M}\n"
 
 
+_PX = 16
+
+
+def _render_rgb(batch: SwarmBatch, b: int = 0) -> NDArray[np.uint8]:
+    """The grid as an image ``(rows * 16, cols * 16, 3)`` uint8 (see the module docstring)."""
+    m = batch.model
+    col = np.full((m.n_cells, 3), 235, dtype=np.uint8)
+    col[batch.covered[b]] = (190, 190, 190)
+    col[~(m.cell_rate_ok & m.altitude_ok)] = (60, 60, 60)
+    strat = batch.strategic[b]
+    col[strat & (batch.remaining[b] > 0)] = (245, 170, 30)
+    col[strat & (batch.remaining[b] == 0)] = (60, 170, 80)
+    p = batch.pos[b][batch.active[b]]
+    col[p] = (210, 40, 40)
+    img = col.reshape(m.rows, m.cols, 3).repeat(_PX, axis=0).repeat(_PX, axis=1)
+    img[::_PX, :, :] = 120  # cell borders
+    img[:, ::_PX, :] = 120
+    return img
+
+
 class _SwarmEnvMixin:
     """What both envs share: the scenario, its model, a one-env core, spaces, render, metrics."""
 
     metadata: dict[str, Any]
 
-    def _setup(self, scenario: Scenario | dict | str | Path | None, n_uav: int | None, render_mode: str | None) -> None:
+    def _setup(
+        self,
+        scenario: Scenario | dict | str | Path | None,
+        n_uav: int | None,
+        render_mode: str | None,
+    ) -> None:
         self.scenario = resolve_scenario(scenario, n_uav)
         self.model = SystemModel.from_scenario(self.scenario)
         self.core = SwarmBatch(self.model, 1)
@@ -123,6 +157,8 @@ class _SwarmEnvMixin:
     def render(self):
         if self.render_mode == "ansi":
             return _render_ansi(self.core)
+        if self.render_mode == "rgb_array":
+            return _render_rgb(self.core)
         return None
 
     def metrics(self) -> dict[str, float]:
@@ -133,7 +169,7 @@ class _SwarmEnvMixin:
 class StrategicCoverageEnv(_SwarmEnvMixin, gym.Env):
     """The strategic-coverage MDP as a single-agent Gymnasium env (see the module docstring)."""
 
-    metadata = {"render_modes": ["ansi"], "render_fps": 4}
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -157,6 +193,14 @@ class StrategicCoverageEnv(_SwarmEnvMixin, gym.Env):
         act = np.flatnonzero(self.core.active[0, start:])
         return int(act[0]) + start if len(act) else -1
 
+    def action_masks(self) -> NDArray[np.bool_]:
+        """Legal moves of the acting UAV now ``(5,)`` (hover only when no UAV acts)."""
+        if self._uav < 0:
+            out = np.zeros(N_ACTIONS, dtype=bool)
+            out[0] = True
+            return out
+        return self.core.action_mask()[0, self._uav]
+
     def _observation(self) -> NDArray[np.float32]:
         u = max(self._uav, 0)
         self.core.observe(self._obs, only_uav=u)
@@ -168,7 +212,7 @@ class StrategicCoverageEnv(_SwarmEnvMixin, gym.Env):
             "uav": self._uav,
             "slot": int(c.slot[0]),
             "n_active": int(c.active[0].sum()),
-            "action_mask": c.action_mask()[0, max(self._uav, 0)],
+            "action_mask": self.action_masks(),
         }
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -203,10 +247,15 @@ class StrategicCoverageEnv(_SwarmEnvMixin, gym.Env):
             terminated = True
         return self._observation(), reward, terminated, truncated, self._info()
 
+
 class SwarmParallelEnv(_SwarmEnvMixin, ParallelEnv):
     """The strategic-coverage MDP with one PettingZoo agent per UAV, all acting each slot."""
 
-    metadata = {"render_modes": ["ansi"], "name": "swarmplan_strategic_coverage_v0", "is_parallelizable": True}
+    metadata = {
+        "render_modes": ["ansi", "rgb_array"],
+        "name": "swarmplan_strategic_coverage_v0",
+        "is_parallelizable": True,
+    }
 
     def __init__(
         self,

@@ -93,3 +93,29 @@ def test_resume_continues_the_run(tmp_path):
     assert again.path == first.path
     assert len(again.history) == 2
     assert SharedPlanner(Scenario(), policy_path=again.path / "policy.pt").plan().n_uav == 4
+
+
+@pytest.mark.parametrize("algo", ["ppo", "a2c", "dqn"])
+def test_sb3_learners_train_without_blocked_moves(algo, tmp_path):
+    """Fair baselines: PPO is MaskablePPO, A2C/DQN fly an illegal move as a hover, so no training
+    episode contains a blocked move; the sample budget stops training where it says."""
+    from sb3_contrib import MaskablePPO
+
+    from planner.sb3 import LegalMoveWrapper
+
+    cfg = SB3Config(episodes=10**6, samples=1200, seed=1)
+    r = train_sb3(Scenario(), cfg, algo=algo, out=tmp_path)
+    model = r["model"]
+    assert isinstance(model, MaskablePPO) == (algo == "ppo")
+    assert isinstance(model.get_env().envs[0].env, LegalMoveWrapper) == (algo != "ppo")
+    assert 1200 <= r["samples"] < 1200 + 2048 + 24 * 8
+    assert r["history"] and all(h["blocked_moves"] == 0 for h in r["history"])
+
+
+def test_sb3_resume_continues_the_run(tmp_path):
+    first = train_sb3(Scenario(), SB3Config(episodes=4, seed=2), algo="a2c", out=tmp_path)
+    again = train_sb3(
+        Scenario(), SB3Config(episodes=8, seed=2), algo="a2c", out=tmp_path, resume=True
+    )
+    assert again["path"] == first["path"]
+    assert again["samples"] > first["samples"]

@@ -65,7 +65,9 @@ def test_strategic_visit_serves_demand_with_reward_omega():
     assert c.remaining_total[0] == total - 1
     w = c.model.scenario.reward
     e = c.energy_j[0, 0]
-    assert r[0] == pytest.approx(w.valid - w.energy * e / c.model.energy_ref_j + w.strategic / (1 + total - 1))
+    assert r[0] == pytest.approx(
+        w.valid - w.energy * e / c.model.energy_ref_j + w.strategic / (1 + total - 1)
+    )
     assert c.energy_strategic_j[0, 0] == pytest.approx(e) and c.energy_non_strategic_j[0, 0] == 0
 
 
@@ -248,3 +250,40 @@ def test_early_end_pays_the_hovers_left():
     for _ in range(c.M - 1):
         total += d.move_uav(0, np.array([Action.HOVER]))[0]
     assert r[0, 0] == pytest.approx(total - w.unmet_demand * unmet)
+
+
+def test_action_masks_follow_the_moves_made_earlier_in_the_slot():
+    # UAVs 0 and 1 start at (4,0) and (4,1): UAV 0 may not go south (off the grid) and
+    # UAV 1 may not go west (held by UAV 0) -- until UAV 0 has moved north out of (4,0)
+    env = StrategicCoverageEnv(n_uav=2)
+    env.reset(seed=0)
+    m0 = env.action_masks()
+    assert m0.dtype == bool and m0.shape == (5,)
+    assert m0[Action.HOVER] and not m0[Action.SOUTH] and m0[Action.NORTH]
+    _, _, _, _, info = env.step(int(Action.NORTH))
+    assert env.acting_uav == 1
+    m1 = env.action_masks()
+    assert m1[Action.WEST], "the cell UAV 0 left in this slot is free again"
+    assert (info["action_mask"] == m1).all()
+    # a masked move is never blocked: fly random legal moves for a whole frame
+    rng = np.random.default_rng(3)
+    env.reset(seed=1)
+    done = False
+    while not done:
+        legal = np.flatnonzero(env.action_masks())
+        _, _, term, trunc, _ = env.step(int(rng.choice(legal)))
+        done = term or trunc
+    assert env.metrics()["blocked_moves"] == 0
+
+
+def test_rgb_array_render():
+    env = StrategicCoverageEnv(n_uav=3, render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    assert img.shape == (5 * 16, 5 * 16, 3) and img.dtype == np.uint8
+    # a UAV's cell is red, a strategic cell with unmet demand amber
+    r, c = divmod(int(env.core.pos[0, 0]), 5)
+    assert tuple(img[r * 16 + 8, c * 16 + 8]) == (210, 40, 40)
+    assert tuple(img[1 * 16 + 8, 3 * 16 + 8]) == (245, 170, 30)
+    with pytest.raises(ValueError):
+        StrategicCoverageEnv(render_mode="human")
