@@ -58,6 +58,7 @@ import numpy as np
 
 from sim.config import ENVIRONMENT_PRESETS, Scenario, parse_scenario
 from sim.errors import SwarmplanError
+from sim.grid import cell_centers_m
 from sim.model import SystemModel
 
 __all__ = [
@@ -247,6 +248,7 @@ def generate_scenario(
     max_count = n_uav + joins
     base = Scenario.model_validate(
         {
+            "area": {"width_m": cols * CELL_SIZE_M, "height_m": rows * CELL_SIZE_M},
             "grid": {"rows": rows, "cols": cols},
             "uav": {"count": n_uav, "max_count": max_count},
             "strategic": [],
@@ -261,13 +263,7 @@ def generate_scenario(
 
     # devices: ordinary ones near each cell centre
     per_cell = rng.integers(1, 5, size=n_cells)
-    centres = np.stack(
-        [
-            (np.arange(n_cells) % cols + 0.5) * CELL_SIZE_M,
-            (rows - np.arange(n_cells) // cols - 0.5) * CELL_SIZE_M,
-        ],
-        axis=1,
-    )
+    centres = cell_centers_m(base)  # (n_cells, 2) [x_m, y_m]
     ordinary = [
         centres[k] + rng.uniform(-_NORMAL_HALF_M, _NORMAL_HALF_M, size=(int(per_cell[k]), 2))
         for k in range(n_cells)
