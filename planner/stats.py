@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["iqm", "bootstrap_ci", "summarize"]
+__all__ = ["iqm", "bootstrap_ci", "summarize", "improvement_scores", "probability_of_improvement"]
 
 
 def iqm(x: ArrayLike) -> float:
@@ -64,3 +64,42 @@ def summarize(x: ArrayLike, *, seed: int = 0) -> dict[str, Any]:
     a = np.asarray(x, dtype=float).ravel()
     lo, hi = bootstrap_ci(a, seed=seed)
     return {"per_seed": [float(v) for v in a], "iqm": iqm(a), "ci95": [lo, hi]}
+
+
+def improvement_scores(x: ArrayLike, y: ArrayLike, *, tie_tol: float = 1e-9) -> np.ndarray:
+    """Per-pair score of "x beats y": 1 where ``x_i > y_i``, 0.5 on a tie (``|x_i - y_i| <=
+    tie_tol``), 0 where ``x_i < y_i``. Shapes ``(n,)`` and ``(n,)`` -> ``(n,)``."""
+    a = np.asarray(x, dtype=float).ravel()
+    b = np.asarray(y, dtype=float).ravel()
+    if a.shape != b.shape:
+        raise ValueError(f"improvement_scores: x has {a.size} values and y {b.size}; pair them")
+    d = a - b
+    return np.where(np.abs(d) <= tie_tol, 0.5, (d > 0).astype(float))
+
+
+def probability_of_improvement(
+    x: ArrayLike,
+    y: ArrayLike,
+    *,
+    tie_tol: float = 1e-9,
+    n_boot: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """P(X > Y) over *paired* values (e.g. two planners' J on the same cases), ties counted as
+    1/2, with a percentile bootstrap interval over the pairs.
+
+    rliable's probability of improvement compares every run of one algorithm with every run of
+    the other (a Mann-Whitney statistic); here each case is one pair, so the estimate is the
+    mean of :func:`improvement_scores` and the bootstrap resamples whole pairs.
+
+    :param x: values of the candidate ``(n,)``.
+    :param y: values of the baseline on the same items ``(n,)``.
+    :returns: ``(low, estimate, high)``; all ``nan`` when ``n == 0``.
+    """
+    s = improvement_scores(x, y, tie_tol=tie_tol)
+    if s.size == 0:
+        nan = float("nan")
+        return nan, nan, nan
+    lo, hi = bootstrap_ci(s, stat=np.mean, n_boot=n_boot, confidence=confidence, seed=seed)
+    return lo, float(s.mean()), hi

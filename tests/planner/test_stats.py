@@ -1,7 +1,13 @@
 import numpy as np
 import pytest
 
-from planner.stats import bootstrap_ci, iqm, summarize
+from planner.stats import (
+    bootstrap_ci,
+    improvement_scores,
+    iqm,
+    probability_of_improvement,
+    summarize,
+)
 
 
 def test_iqm_hand_computed():
@@ -39,3 +45,24 @@ def test_summarize():
     assert s["per_seed"] == [1.0, 2.0, 3.0, 4.0]
     assert s["iqm"] == pytest.approx(2.5)
     assert s["ci95"][0] <= 2.5 <= s["ci95"][1]
+
+
+def test_improvement_scores_count_ties_as_half():
+    assert improvement_scores([3, 1, 2, 2.0 + 1e-12], [1, 3, 2, 2]).tolist() == [1.0, 0.0, 0.5, 0.5]
+    with pytest.raises(ValueError, match="pair them"):
+        improvement_scores([1, 2], [1])
+
+
+def test_probability_of_improvement_hand_computed_and_seeded():
+    # 3 wins, 1 tie, 1 loss: (3 + 0.5) / 5 = 0.7
+    x, y = [5, 4, 3, 2, 0], [1, 1, 1, 2, 9]
+    lo, mid, hi = probability_of_improvement(x, y, n_boot=1000, seed=2)
+    assert mid == pytest.approx(0.7)
+    assert lo <= mid <= hi and 0.0 <= lo and hi <= 1.0
+    s = np.array([1, 1, 1, 0.5, 0])
+    rng = np.random.default_rng(2)
+    means = s[rng.integers(0, 5, size=(1000, 5))].mean(axis=1)
+    assert (lo, hi) == pytest.approx(tuple(np.quantile(means, [0.025, 0.975])))
+    assert probability_of_improvement([1, 2], [1, 2]) == (0.5, 0.5, 0.5)  # all ties
+    assert probability_of_improvement([2.0], [1.0]) == (1.0, 1.0, 1.0)
+    assert all(np.isnan(v) for v in probability_of_improvement([], []))
