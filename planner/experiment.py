@@ -21,15 +21,15 @@ paper's scenario (the task distribution of :mod:`planner.meta` for meta/shared; 
 
 The classical planners and exact are deterministic: their per-seed arrays repeat one value.
 Results are per-seed arrays with IQM and a 95 % bootstrap CI (:mod:`planner.stats`).
+The jobs (one per learner and seed, one per fixed planner), their cache in ``out/jobs`` and the
+engines that run them (a local process pool, or Ray) live in :mod:`planner.jobs`.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
 import json
 import logging
-import multiprocessing as mp
 import tempfile
 import time
 from pathlib import Path
@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from planner.configs import MetaConfig, SB3Config
+from planner.jobs import Job, JobCache, run_jobs
 from planner.stats import iqm, summarize
 
 __all__ = [
@@ -281,51 +282,45 @@ def _fixed_job(algo: str, scale: str) -> dict[str, Any]:
 
 # ------------------------------------------------------------------ assembly
 def run_paper(
-    *, seeds: int, scale: str, out: Path, progress: bool = False, workers: int = 2
+    *,
+    seeds: int,
+    scale: str,
+    out: Path,
+    progress: bool = False,
+    workers: int = 2,
+    ray_address: str | None = None,
 ) -> dict[str, Any]:
-    """Run the experiment and write ``out/results.json`` and the six figures."""
+    """Run the experiment and write ``out/results.json`` and the six figures.
+
+    :param workers: local processes (or the CPUs of a private Ray, ``ray_address="local"``).
+    :param ray_address: ``None``: the local process pool; else run every job as a Ray task
+        (see :func:`planner.jobs.run_jobs`).
+    """
     if scale not in SCALES:
         from sim.errors import SwarmplanError
 
         raise SwarmplanError(f"--scale {scale!r} is unknown; choose smoke or full")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    jobs = [("fixed", a, 0) for a in ("exact", "greedy", "lawnmower")]
-    jobs += [("learn", a, s) for s in range(seeds) for a in LEARNERS]
-    results: dict[tuple[str, int], dict[str, Any]] = {}
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(jobs), desc=f"experiment paper ({scale})", unit="job")
-    cache = out / "jobs"
-    cache.mkdir(exist_ok=True)
-    todo = []
-    for kind, a, s in jobs:  # finished jobs of an interrupted run of the same scale are reused
-        f = cache / f"{scale}__{a}__{s}.json"
-        if f.exists():
-            results[(a, s)] = json.loads(f.read_text())
-            if bar is not None:
-                bar.update(1)
-        else:
-            todo.append((kind, a, s))
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-        futs = {}
-        for kind, a, s in todo:
-            if kind == "fixed":
-                f = ex.submit(_fixed_job, a, scale)
-            else:
-                f = ex.submit(_learner_job, a, s, scale)
-            futs[f] = (a, s)
-        for f in cf.as_completed(futs):
-            a, s = futs[f]
-            results[(a, s)] = f.result()
-            (cache / f"{scale}__{a}__{s}.json").write_text(json.dumps(results[(a, s)]))
-            log.info("experiment: %s seed %d done in %.0f s", a, s, results[(a, s)]["wall_s"])
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+    specs = [("fixed", a, 0) for a in ("exact", "greedy", "lawnmower")]
+    specs += [("learn", a, s) for s in range(seeds) for a in LEARNERS]
+    jobs = [
+        Job(f"{scale}__{a}__{s}", _fixed_job, {"algo": a, "scale": scale})
+        if kind == "fixed"
+        else Job(f"{scale}__{a}__{s}", _learner_job, {"algo": a, "seed": s, "scale": scale})
+        for kind, a, s in specs
+    ]
+    # finished jobs of an interrupted run of the same scale are reused from out/jobs
+    done = run_jobs(
+        jobs,
+        cache=JobCache(out / "jobs"),
+        workers=workers,
+        ray_address=ray_address,
+        progress=f"experiment paper ({scale})" if progress else None,
+    )
+    results: dict[tuple[str, int], dict[str, Any]] = {
+        (a, s): done[job.key] for (_, a, s), job in zip(specs, jobs, strict=True)
+    }
     doc = _assemble(results, seeds=seeds, scale=scale)
     doc["wall_s"] = time.perf_counter() - t0
     doc["figures"] = _figures(results, doc, seeds=seeds, out=out)
