@@ -30,7 +30,8 @@ from mavlink_bridge.errors import MissionTimeoutError, mission_result_error
 from mavlink_bridge.mission import GLOBAL_FRAMES, MissionItem, validate_mission
 
 if TYPE_CHECKING:
-    from mavlink_bridge.link import GroundStation, _Vehicle
+    from mavlink_bridge.link import GroundStation
+    from mavlink_bridge.membership import VehicleRecord
 
 __all__ = ["upload", "download", "clear"]
 
@@ -57,13 +58,27 @@ async def _next(q: asyncio.Queue, timeout_s: float) -> Any | None:
         return None
 
 
-def _item_msg(gs: GroundStation, v: _Vehicle, it: MissionItem, mission_type: int) -> Any:
+def _item_msg(gs: GroundStation, v: VehicleRecord, it: MissionItem, mission_type: int) -> Any:
     return gs.encoder.mission_item_int_encode(
-        v.sysid, v.compid, it.seq, it.frame, it.command, it.current, it.autocontinue,
-        it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, mission_type)
+        v.sysid,
+        v.compid,
+        it.seq,
+        it.frame,
+        it.command,
+        it.current,
+        it.autocontinue,
+        it.param1,
+        it.param2,
+        it.param3,
+        it.param4,
+        it.x,
+        it.y,
+        it.z,
+        mission_type,
+    )
 
 
-async def _run(gs: GroundStation, v: _Vehicle, once, what: str) -> Any:
+async def _run(gs: GroundStation, v: VehicleRecord, once, what: str) -> Any:
     attempts = gs.timeouts.transfer_attempts
     async with v.mission_lock:
         for attempt in range(attempts):
@@ -74,14 +89,22 @@ async def _run(gs: GroundStation, v: _Vehicle, once, what: str) -> Any:
             except _Stalled as st:
                 if attempt == attempts - 1:
                     raise st.err from None
-                log.info("vehicle %d: mission %s stalled at item %s; restarting (%d/%d)",
-                         v.sysid, what, st.err.item, attempt + 2, attempts)
+                log.info(
+                    "vehicle %d: mission %s stalled at item %s; restarting (%d/%d)",
+                    v.sysid,
+                    what,
+                    st.err.item,
+                    attempt + 2,
+                    attempts,
+                )
             finally:
                 v.mission_inbox = None
     raise AssertionError("unreachable")
 
 
-async def upload(gs: GroundStation, v: _Vehicle, items: list[MissionItem], *, mission_type: int = 0) -> None:
+async def upload(
+    gs: GroundStation, v: VehicleRecord, items: list[MissionItem], *, mission_type: int = 0
+) -> None:
     """Upload ``items`` to ``v`` (see the module docstring)."""
     # the vehicle's firmware decides what seq 0 means: a PX4-convention mission sent to
     # ArduPilot would lose its first item to "home", so the convention is checked too
@@ -108,7 +131,11 @@ async def upload(gs: GroundStation, v: _Vehicle, items: list[MissionItem], *, mi
                         f"vehicle {v.sysid}: mission upload timed out waiting for "
                         f"{'the first request' if last is None else f'the request after item {last}'}"
                         f" ({to.max_retries} retries, {time.monotonic() - t0:.2f} s)",
-                        sysid=v.sysid, item=last, elapsed_s=time.monotonic() - t0, retries=retries - 1)
+                        sysid=v.sysid,
+                        item=last,
+                        elapsed_s=time.monotonic() - t0,
+                        retries=retries - 1,
+                    )
                     if answered:
                         raise _Stalled(err)
                     raise err
@@ -123,12 +150,19 @@ async def upload(gs: GroundStation, v: _Vehicle, items: list[MissionItem], *, mi
             if mid == _ACK:
                 if m.type == 0:
                     if highest == count - 1:
-                        log.debug("vehicle %d: %d items uploaded in %.3f s", v.sysid, count, time.monotonic() - t0)
+                        log.debug(
+                            "vehicle %d: %d items uploaded in %.3f s",
+                            v.sysid,
+                            count,
+                            time.monotonic() - t0,
+                        )
                         return
                     continue  # a stale ACCEPTED (a duplicate of an earlier transfer's)
                 if not answered and m.type == 15:
                     continue  # the cancel of an earlier transfer, before ours was answered
-                raise mission_result_error(sysid=v.sysid, item=last, result=int(m.type), operation="upload")
+                raise mission_result_error(
+                    sysid=v.sysid, item=last, result=int(m.type), operation="upload"
+                )
             if mid in _REQ:
                 seq = m.seq
                 answered = True
@@ -151,13 +185,26 @@ def _from_msg(m: Any) -> MissionItem:
     else:
         scale = 1e7 if m.frame in GLOBAL_FRAMES else 1.0
         x, y = int(round(m.x * scale)), int(round(m.y * scale))
-    return MissionItem(seq=int(m.seq), command=int(m.command), frame=int(m.frame), param1=float(m.param1),
-                       param2=float(m.param2), param3=float(m.param3), param4=float(m.param4), x=x, y=y,
-                       z=float(m.z), current=int(m.current), autocontinue=int(m.autocontinue),
-                       mission_type=int(getattr(m, "mission_type", 0)))
+    return MissionItem(
+        seq=int(m.seq),
+        command=int(m.command),
+        frame=int(m.frame),
+        param1=float(m.param1),
+        param2=float(m.param2),
+        param3=float(m.param3),
+        param4=float(m.param4),
+        x=x,
+        y=y,
+        z=float(m.z),
+        current=int(m.current),
+        autocontinue=int(m.autocontinue),
+        mission_type=int(getattr(m, "mission_type", 0)),
+    )
 
 
-async def download(gs: GroundStation, v: _Vehicle, *, mission_type: int = 0) -> list[MissionItem]:
+async def download(
+    gs: GroundStation, v: VehicleRecord, *, mission_type: int = 0
+) -> list[MissionItem]:
     """The vehicle's stored items (see the module docstring)."""
     to = gs.timeouts
 
@@ -179,47 +226,67 @@ async def download(gs: GroundStation, v: _Vehicle, *, mission_type: int = 0) -> 
                         f"vehicle {v.sysid}: mission download timed out waiting for "
                         f"{'MISSION_COUNT' if count is None else f'item {seq} of {count}'}"
                         f" ({to.max_retries} retries, {time.monotonic() - t0:.2f} s)",
-                        sysid=v.sysid, item=seq, elapsed_s=time.monotonic() - t0, retries=retries - 1)
+                        sysid=v.sysid,
+                        item=seq,
+                        elapsed_s=time.monotonic() - t0,
+                        retries=retries - 1,
+                    )
                     if count is not None:
                         raise _Stalled(err)
                     raise err
                 if count is None:
                     gs.send(req_list, v.sysid)
                 else:
-                    gs.send(gs.encoder.mission_request_int_encode(v.sysid, v.compid, len(items), mission_type), v.sysid)
+                    gs.send(
+                        gs.encoder.mission_request_int_encode(
+                            v.sysid, v.compid, len(items), mission_type
+                        ),
+                        v.sysid,
+                    )
                 continue
             mid = m._header.msgId
             if getattr(m, "mission_type", 0) != mission_type:
                 continue
             if mid == _ACK:
                 if m.type != 0:
-                    raise mission_result_error(sysid=v.sysid, item=len(items) if count else None,
-                                               result=int(m.type), operation="download")
+                    raise mission_result_error(
+                        sysid=v.sysid,
+                        item=len(items) if count else None,
+                        result=int(m.type),
+                        operation="download",
+                    )
                 continue
             if mid == _COUNT:
                 if count is not None:
                     continue  # a duplicate
                 count = int(m.count)
                 if count == 0:
-                    gs.send(gs.encoder.mission_ack_encode(v.sysid, v.compid, 0, mission_type), v.sysid)
+                    gs.send(
+                        gs.encoder.mission_ack_encode(v.sysid, v.compid, 0, mission_type), v.sysid
+                    )
                     return []
             elif mid in _ITEM:
                 if count is None or m.seq != len(items):
                     continue  # a duplicate or out of order: wait for the one asked for
                 items.append(_from_msg(m))
                 if len(items) == count:
-                    gs.send(gs.encoder.mission_ack_encode(v.sysid, v.compid, 0, mission_type), v.sysid)
+                    gs.send(
+                        gs.encoder.mission_ack_encode(v.sysid, v.compid, 0, mission_type), v.sysid
+                    )
                     return items
             else:
                 continue
             retries = 0
             timeout = to.item_s
-            gs.send(gs.encoder.mission_request_int_encode(v.sysid, v.compid, len(items), mission_type), v.sysid)
+            gs.send(
+                gs.encoder.mission_request_int_encode(v.sysid, v.compid, len(items), mission_type),
+                v.sysid,
+            )
 
     return await _run(gs, v, once, "download")
 
 
-async def clear(gs: GroundStation, v: _Vehicle, *, mission_type: int = 0) -> None:
+async def clear(gs: GroundStation, v: VehicleRecord, *, mission_type: int = 0) -> None:
     """MISSION_CLEAR_ALL and its ACK."""
     to = gs.timeouts
 
@@ -237,9 +304,15 @@ async def clear(gs: GroundStation, v: _Vehicle, *, mission_type: int = 0) -> Non
                     continue
                 if m.type == 0:
                     return
-                raise mission_result_error(sysid=v.sysid, item=None, result=int(m.type), operation="clear")
-        raise MissionTimeoutError(f"vehicle {v.sysid}: no MISSION_ACK to MISSION_CLEAR_ALL after "
-                                  f"{to.max_retries} retries ({time.monotonic() - t0:.2f} s)",
-                                  sysid=v.sysid, elapsed_s=time.monotonic() - t0, retries=to.max_retries)
+                raise mission_result_error(
+                    sysid=v.sysid, item=None, result=int(m.type), operation="clear"
+                )
+        raise MissionTimeoutError(
+            f"vehicle {v.sysid}: no MISSION_ACK to MISSION_CLEAR_ALL after "
+            f"{to.max_retries} retries ({time.monotonic() - t0:.2f} s)",
+            sysid=v.sysid,
+            elapsed_s=time.monotonic() - t0,
+            retries=to.max_retries,
+        )
 
     await _run(gs, v, once, "clear")

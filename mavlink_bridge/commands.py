@@ -1,0 +1,159 @@
+"""Commands to one vehicle, each with its COMMAND_ACK, timeout and bounded retries.
+
+:class:`Commander` sends ``COMMAND_LONG`` through the ground station's ``send`` and waits for
+the matching ``COMMAND_ACK`` on the vehicle's command inbox (filled by the telemetry side);
+``IN_PROGRESS`` extends the wait, any other result than ``ACCEPTED`` raises
+:class:`~mavlink_bridge.errors.CommandDeniedError`, silence past the retries
+:class:`~mavlink_bridge.errors.CommandTimeoutError`. On top of it: arm, disarm, modes, takeoff,
+mission start, RTL and land, in each firmware's terms.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_bridge.errors import CommandDeniedError, CommandTimeoutError, ConfigError
+from mavlink_bridge.membership import VehicleRecord
+from mavlink_bridge.mission import Firmware, MavCmd
+from mavlink_bridge.modes import FlightMode, set_mode_params
+
+__all__ = ["Commander", "FORCE_MAGIC"]
+
+M = mavlink
+
+#: COMPONENT_ARM_DISARM p2 that forces arming or disarming past the checks
+FORCE_MAGIC = 21196.0
+
+
+class Commander:
+    """Commands over a ground station's link.
+
+    :param send: ``send(msg, sysid)`` of the ground station.
+    :param encoder: the pymavlink encoder (our sysid and compid).
+    :param vehicle: ``vehicle(sysid)`` -> its :class:`VehicleRecord` (raises if unknown).
+    :param command_s: wait for one COMMAND_ACK; :param command_retries: resends.
+    :param command_in_progress_s: wait after an ``IN_PROGRESS`` ack.
+    """
+
+    def __init__(
+        self,
+        *,
+        send: Callable[[Any, int], None],
+        encoder: Any,
+        vehicle: Callable[[int], VehicleRecord],
+        command_s: float,
+        command_retries: int,
+        command_in_progress_s: float,
+    ) -> None:
+        self._send = send
+        self._mav = encoder
+        self._vehicle = vehicle
+        self.command_s = command_s
+        self.command_retries = command_retries
+        self.command_in_progress_s = command_in_progress_s
+
+    async def command_long(
+        self,
+        sysid: int,
+        command: int,
+        params: Sequence[float] = (),
+        *,
+        timeout_s: float | None = None,
+        retries: int | None = None,
+    ) -> None:
+        """Send COMMAND_LONG and wait for its COMMAND_ACK; raises
+        :class:`CommandDeniedError` or :class:`CommandTimeoutError`."""
+        v = self._vehicle(sysid)
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        timeout_s = self.command_s if timeout_s is None else timeout_s
+        retries = self.command_retries if retries is None else retries
+        t0 = time.monotonic()
+        async with v.command_lock:
+            q: asyncio.Queue = asyncio.Queue()
+            v.command_inbox = q
+            try:
+                for attempt in range(retries + 1):
+                    self._send(
+                        self._mav.command_long_encode(
+                            sysid, v.compid, int(command), min(attempt, 255), *p
+                        ),
+                        sysid,
+                    )
+                    deadline = time.monotonic() + timeout_s
+                    while True:
+                        remaining = deadline - time.monotonic()
+                        if remaining <= 0:
+                            break
+                        try:
+                            ack = await asyncio.wait_for(q.get(), remaining)
+                        except TimeoutError:
+                            break
+                        if ack.command != int(command):
+                            continue
+                        if ack.result == M.MAV_RESULT_IN_PROGRESS:
+                            deadline = time.monotonic() + self.command_in_progress_s
+                            continue
+                        if ack.result == M.MAV_RESULT_ACCEPTED:
+                            return
+                        raise CommandDeniedError(
+                            sysid=sysid,
+                            command=int(command),
+                            result=int(ack.result),
+                            params=tuple(p),
+                        )
+                elapsed = time.monotonic() - t0
+                raise CommandTimeoutError(
+                    f"vehicle {sysid}: no COMMAND_ACK for command {int(command)} after {retries + 1} tries"
+                    f" in {elapsed:.2f} s",
+                    sysid=sysid,
+                    command=int(command),
+                    elapsed_s=elapsed,
+                    retries=retries,
+                )
+            finally:
+                v.command_inbox = None
+
+    async def arm(self, sysid: int, *, force: bool = False) -> None:
+        await self.command_long(
+            sysid, MavCmd.COMPONENT_ARM_DISARM, (1.0, FORCE_MAGIC if force else 0.0)
+        )
+
+    async def disarm(self, sysid: int, *, force: bool = False) -> None:
+        await self.command_long(
+            sysid, MavCmd.COMPONENT_ARM_DISARM, (0.0, FORCE_MAGIC if force else 0.0)
+        )
+
+    async def set_mode(self, sysid: int, mode: FlightMode | str) -> None:
+        """DO_SET_MODE in the vehicle's firmware's terms (PX4 main/sub, ArduCopter number)."""
+        mode = FlightMode(mode)
+        v = self._vehicle(sysid)
+        fw = v.firmware or Firmware.PX4
+        try:
+            params = set_mode_params(fw, mode)
+        except KeyError:
+            raise ConfigError(f"mode {mode.value}: {fw.value} has no such mode") from None
+        v.commanded[mode] = time.monotonic()
+        await self.command_long(sysid, MavCmd.DO_SET_MODE, params)
+
+    async def takeoff(self, sysid: int, altitude_m: float) -> None:
+        await self.command_long(
+            sysid, MavCmd.NAV_TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, float(altitude_m))
+        )
+
+    async def start_mission(self, sysid: int, *, first_seq: int = 0, last_seq: int = 0) -> None:
+        """MISSION_START: fly the uploaded mission (last_seq 0: to its end)."""
+        await self.command_long(sysid, MavCmd.MISSION_START, (float(first_seq), float(last_seq)))
+
+    async def return_to_launch(self, sysid: int) -> None:
+        self._vehicle(sysid).commanded[FlightMode.RTL] = time.monotonic()
+        await self.command_long(sysid, MavCmd.NAV_RETURN_TO_LAUNCH)
+
+    async def land(self, sysid: int) -> None:
+        self._vehicle(sysid).commanded[FlightMode.LAND] = time.monotonic()
+        await self.command_long(sysid, MavCmd.NAV_LAND, (0, 0, 0, math.nan, math.nan, math.nan, 0))
