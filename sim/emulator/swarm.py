@@ -24,6 +24,7 @@ import numpy as np
 
 from sim.config import Scenario, load_scenario
 from sim.emulator.kinematics import battery_drain_j, step_toward
+from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ, STREAM_NAMES
 from sim.emulator.types import (
     EmulatorError,
     EmulatorNotRunningError,
@@ -33,13 +34,7 @@ from sim.emulator.types import (
     VehiclePhase,
     VehicleSnapshot,
 )
-from sim.emulator.vehicle import (
-    DEFAULT_STREAM_RATES_HZ,
-    STREAM_NAMES,
-    Fleet,
-    Vehicle,
-    VehicleConfig,
-)
+from sim.emulator.vehicle import Fleet, Vehicle, VehicleConfig
 from sim.grid import cell_centers_m
 
 __all__ = ["EmulatorSwarm", "EmulatorTimeoutError"]
@@ -523,7 +518,7 @@ class EmulatorSwarm:
             sim_s=self.sim_time_s,
             on_stream_period=self._stream_period,
         )
-        v._sim_s = self.sim_time_s
+        v.sim_s = self.sim_time_s
         saved = self._signing_saved.get(str(sysid))
         if saved is not None:
             v.restore_signing(saved)
@@ -669,8 +664,8 @@ class EmulatorSwarm:
                     v.update(dist_h_m=dh[v.slot], dz_m=dzl[v.slot], sim_s=self.sim_time_s)
         else:
             for v in live:
-                v._sim_s = self.sim_time_s
+                v.sim_s = self.sim_time_s
         for v in live:
-            v.link.flush(wall_s, v._receive, v._sendto)
+            v.link.flush(wall_s, v.receive, v.sendto)
             v.timers(wall_s)
             v.telemetry(wall_s)

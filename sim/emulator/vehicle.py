@@ -1,9 +1,11 @@
-"""One emulated PX4-like quadrotor: its protocol handlers, flight logic and telemetry.
+"""One emulated quadrotor: dispatch, the mode machine, the mission sequencer and failsafes.
 
 Positions, targets, speeds and energy of all vehicles live in one :class:`Fleet` of numpy
 arrays that the swarm steps in one call (:func:`sim.emulator.kinematics.step_toward`); each
 :class:`Vehicle` owns one row (``slot``) and the discrete logic around it: modes, the mission
-sequencer, failsafes, MAVLink in and out.
+sequencer, failsafes, MAVLink in and out. Its other parts: the command handlers
+(:mod:`sim.emulator.commands`), the telemetry builders (:mod:`sim.emulator.telemetry`) and the
+mission protocol (:mod:`sim.emulator.mission`).
 
 Clocks: ``sim_s`` is simulated time (scaled by ``speedup``) and drives flight, hold times,
 energy and recharging; ``wall_s`` is the event loop's monotonic clock and drives telemetry
@@ -23,9 +25,11 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink
 
+from sim.emulator.commands import COMMANDS
 from sim.emulator.faults import LinkImpairment
 from sim.emulator.kinematics import geodetic_to_local, local_to_geodetic
 from sim.emulator.mission import NAV_COMMANDS, MissionProtocol
+from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ, STREAMS, mission_current
 from sim.emulator.types import (
     FlightMode,
     LandedState,
@@ -44,63 +48,8 @@ M = mavlink
 
 Addr = tuple[str, int]
 
-#: default telemetry rates by message id (Hz, wall clock); GLOBAL_POSITION_INT follows
-#: ``telemetry_hz``
-DEFAULT_STREAM_RATES_HZ: dict[int, float] = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
-    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
-    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-}
-STREAM_NAMES: dict[str, int] = {
-    "HEARTBEAT": M.MAVLINK_MSG_ID_HEARTBEAT,
-    "SYS_STATUS": M.MAVLINK_MSG_ID_SYS_STATUS,
-    "GPS_RAW_INT": M.MAVLINK_MSG_ID_GPS_RAW_INT,
-    "ATTITUDE": M.MAVLINK_MSG_ID_ATTITUDE,
-    "GLOBAL_POSITION_INT": M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    "MISSION_CURRENT": M.MAVLINK_MSG_ID_MISSION_CURRENT,
-    "VFR_HUD": M.MAVLINK_MSG_ID_VFR_HUD,
-    "BATTERY_STATUS": M.MAVLINK_MSG_ID_BATTERY_STATUS,
-    "HOME_POSITION": M.MAVLINK_MSG_ID_HOME_POSITION,
-    "EXTENDED_SYS_STATE": M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-    "AUTOPILOT_VERSION": M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-}
-
-_SENSORS = (
-    M.MAV_SYS_STATUS_SENSOR_3D_GYRO
-    | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | M.MAV_SYS_STATUS_SENSOR_3D_MAG
-    | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-    | M.MAV_SYS_STATUS_SENSOR_GPS
-    | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-    | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-    | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    | M.MAV_SYS_STATUS_AHRS
-    | M.MAV_SYS_STATUS_SENSOR_BATTERY
-)
-_CAPABILITIES = (
-    M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-    | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-    | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-    | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-    | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
-)
-#: PX4 v1.14.0, official release
-_FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255
-_FORCE_DISARM_MAGIC = 21196
 _ALT_ACCEPT_M = 1.0
 _TOUCHDOWN_M = 0.05
-_CELLS = 4  # a 4S pack
-_CELL_FULL_V, _CELL_EMPTY_V = 4.2, 3.5
 _MAX_PEERS = 8
 
 
@@ -248,7 +197,7 @@ class Vehicle:
         )
         self.home_lat_deg, self.home_lon_deg = float(lat), float(lon)
         self.gcs_addr = gcs_addr
-        self._sendto = sendto
+        self.sendto = sendto
         self.counters = LinkCounters()
         self.link = LinkImpairment(rng)
         self._rng = rng
@@ -267,7 +216,7 @@ class Vehicle:
             send=self.send,
             encoder=self.enc,
             on_mission_changed=self._mission_changed,
-            on_set_current=self._set_current,
+            on_set_current=self.set_current,
             item_timeout_s=config.mission_item_timeout_s,
             max_retries=config.mission_max_retries,
             legacy_requests=config.legacy_mission_requests,
@@ -351,17 +300,18 @@ class Vehicle:
         buf = msg.pack(self.enc)
         self.enc.seq = (self.enc.seq + 1) & 0xFF
         self.counters.tx_packets += 1
-        now = self._now_wall
+        now = self.now_wall_s
         if self.gcs_addr is not None:
             self._down(buf, self.gcs_addr, now)
         for addr in self.peers:
             if addr != self.gcs_addr:
                 self._down(buf, addr, now)
 
-    _now_wall = 0.0
+    now_wall_s = 0.0
+    takeoff_alt_m = 10.0
 
     def _down(self, buf: bytes, addr: Addr, now: float) -> None:
-        if not self.link.downlink((buf, addr), now, self._sendto):
+        if not self.link.downlink((buf, addr), now, self.sendto):
             self.counters.fault_dropped_tx += 1
 
     def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
@@ -370,13 +320,13 @@ class Vehicle:
     # == receiving =========================================================================
     def datagram(self, data: bytes, addr: Addr, wall_s: float) -> None:
         """A datagram arrived on the vehicle's port (before link faults)."""
-        self._now_wall = wall_s
+        self.now_wall_s = wall_s
         if not self.on_link:
             return
-        if not self.link.uplink((data, addr, wall_s), wall_s, self._receive):
+        if not self.link.uplink((data, addr, wall_s), wall_s, self.receive):
             self.counters.fault_dropped_rx += 1
 
-    def _receive(self, data: bytes, addr: Addr, wall_s: float) -> None:
+    def receive(self, data: bytes, addr: Addr, wall_s: float) -> None:
         c = self.counters
         c.rx_datagrams += 1
         msgs = parse_datagram(data, decoder=self.dec, counters=c, signing=self.signing)
@@ -436,7 +386,7 @@ class Vehicle:
         main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
         mode = FlightMode.from_px4(main, sub)
         if mode is not None:
-            self._request_mode(mode)
+            self.request_mode(mode)
 
     def _on_param_request_list(self, msg: mavlink.MAVLink_message, wall_s: float) -> None:
         names = list(self.params)
@@ -482,7 +432,7 @@ class Vehicle:
     def _command(
         self, msg: mavlink.MAVLink_message, command: int, p: tuple, *, frame: int | None
     ) -> None:
-        handler = _COMMANDS.get(command)
+        handler = COMMANDS.get(command)
         if handler is None:
             result: int | tuple = M.MAV_RESULT_UNSUPPORTED
         else:
@@ -502,15 +452,6 @@ class Vehicle:
         if followup is not None:
             followup()
 
-    def _cmd_arm(self, p: tuple, frame: int | None) -> int:
-        if p[0] >= 0.5:
-            return self.arm()
-        airborne = self.landed_state is not LandedState.ON_GROUND
-        if airborne and int(p[1]) != _FORCE_DISARM_MAGIC:
-            return M.MAV_RESULT_DENIED
-        self.disarm()
-        return M.MAV_RESULT_ACCEPTED
-
     def arm(self) -> int:
         if self.phase is not VehiclePhase.ACTIVE:
             self.statustext("Arming denied: battery charging", M.MAV_SEVERITY_WARNING)
@@ -522,7 +463,7 @@ class Vehicle:
             self.armed = True
             self.fleet.moving[self.slot] = True
             self.fleet.target_m[self.slot] = self.fleet.pos_m[self.slot]
-            self._enter_mode(self.mode)
+            self.enter_mode(self.mode)
         return M.MAV_RESULT_ACCEPTED
 
     def disarm(self) -> None:
@@ -532,141 +473,20 @@ class Vehicle:
         f.collecting[s] = False
         if self.landed_state is not LandedState.ON_GROUND:  # forced disarm in the air: it falls
             f.pos_m[s, 2] = 0.0
-            self._touchdown()
+            self.touchdown()
 
-    def _cmd_takeoff(self, p: tuple, frame: int | None) -> int:
-        if not self.armed:
-            return M.MAV_RESULT_DENIED
-        alt = float(p[6])
-        if math.isfinite(alt) and frame in (
-            M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-            M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-        ):
-            rel = alt
-        elif math.isfinite(alt):
-            rel = alt - self.cfg.home_amsl_m  # PX4: param7 is AMSL
-        else:
-            rel = float(self.params["MIS_TAKEOFF_ALT"])
-        if rel < 1.0:
-            rel = float(self.params["MIS_TAKEOFF_ALT"])
-        self._takeoff_alt_m = rel
-        self._enter_mode(FlightMode.TAKEOFF)
-        return M.MAV_RESULT_ACCEPTED
-
-    _takeoff_alt_m = 10.0
-
-    def _cmd_land(self, p: tuple, frame: int | None) -> int:
-        self._enter_mode(FlightMode.LAND)
-        return M.MAV_RESULT_ACCEPTED
-
-    def _cmd_rtl(self, p: tuple, frame: int | None) -> int:
-        self._enter_mode(FlightMode.RTL)
-        return M.MAV_RESULT_ACCEPTED
-
-    def _cmd_mission_start(self, p: tuple, frame: int | None) -> int:
-        n = len(self.mission.mission)
-        if n == 0:
-            return M.MAV_RESULT_DENIED
-        first = int(p[0]) if math.isfinite(p[0]) else 0
-        if self.mission_finished:
-            self._set_current(0)
-        elif 0 < first < n:
-            self._set_current(first)
-        self._enter_mode(FlightMode.MISSION)
-        return M.MAV_RESULT_ACCEPTED
-
-    def _cmd_set_mode(self, p: tuple, frame: int | None) -> int:
-        base = int(p[0])
-        if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return M.MAV_RESULT_DENIED
-        mode = FlightMode.from_px4(int(p[1]), int(p[2]))
-        if mode is None:
-            return M.MAV_RESULT_DENIED
-        return self._request_mode(mode)
-
-    def _request_mode(self, mode: FlightMode) -> int:
+    def request_mode(self, mode: FlightMode) -> int:
         if mode is FlightMode.MISSION and not self.mission.mission:
             return M.MAV_RESULT_DENIED
         if mode is FlightMode.MISSION and self.mission_finished:
-            self._set_current(0)
+            self.set_current(0)
         if mode is FlightMode.TAKEOFF:
-            self._takeoff_alt_m = float(self.params["MIS_TAKEOFF_ALT"])
-        self._enter_mode(mode)
-        return M.MAV_RESULT_ACCEPTED
-
-    def _cmd_request_message(self, p: tuple, frame: int | None) -> int | tuple:
-        msgid = int(p[0])
-        build = _STREAMS.get(msgid)
-        if build is None:
-            return M.MAV_RESULT_UNSUPPORTED
-        return M.MAV_RESULT_ACCEPTED, lambda: self.send(build(self))
-
-    def _cmd_message_interval(self, p: tuple, frame: int | None) -> int:
-        msgid, interval_us = int(p[0]), float(p[1])
-        if msgid not in _STREAMS or msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return M.MAV_RESULT_UNSUPPORTED
-        if interval_us < 0:
-            self.streams.pop(msgid, None)
-        else:
-            if interval_us == 0:
-                hz = self.cfg.stream_rates_hz.get(msgid, 0.0)
-                if hz <= 0:
-                    self.streams.pop(msgid, None)
-                    return M.MAV_RESULT_ACCEPTED
-                period = 1.0 / hz
-            else:
-                period = max(interval_us * 1e-6, 0.005)
-            self.streams[msgid] = (period, self._now_wall + period)
-            if self.on_stream_period is not None:
-                self.on_stream_period(period)
-        return M.MAV_RESULT_ACCEPTED
-
-    def _cmd_capabilities(self, p: tuple, frame: int | None) -> tuple:
-        return M.MAV_RESULT_ACCEPTED, lambda: self.send(_autopilot_version(self))
-
-    def _cmd_home(self, p: tuple, frame: int | None) -> tuple:
-        return M.MAV_RESULT_ACCEPTED, lambda: self.send(_home_position(self))
-
-    def _cmd_set_current(self, p: tuple, frame: int | None) -> int:
-        return M.MAV_RESULT_ACCEPTED if self._set_current(int(p[0])) else M.MAV_RESULT_DENIED
-
-    def _cmd_change_speed(self, p: tuple, frame: int | None) -> int:
-        speed = float(p[1])
-        if not math.isfinite(speed) or speed > 100:
-            return M.MAV_RESULT_DENIED
-        self.cruise_m_s = self.params["MPC_XY_CRUISE"] if speed <= 0 else speed
-        self.fleet.h_speed_m_s[self.slot] = self.cruise_m_s
-        return M.MAV_RESULT_ACCEPTED
-
-    def _cmd_reposition(self, p: tuple, frame: int | None) -> int:
-        if not self.armed or self.landed_state is LandedState.ON_GROUND:
-            return M.MAV_RESULT_DENIED
-        lat, lon, alt = p[4], p[5], float(p[6])
-        if frame is not None:  # COMMAND_INT: degE7
-            lat, lon = lat * 1e-7, lon * 1e-7
-        if not (
-            math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180
-        ):
-            return M.MAV_RESULT_DENIED
-        e, n = geodetic_to_local(
-            lat, lon, origin_lat_deg=self.origin[0], origin_lon_deg=self.origin[1]
-        )
-        z = (
-            self.fleet.pos_m[self.slot, 2]
-            if not math.isfinite(alt)
-            else alt
-            - (
-                0.0
-                if frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-                else self.cfg.home_amsl_m
-            )
-        )
-        self._enter_mode(FlightMode.HOLD)
-        self.fleet.target_m[self.slot] = (float(e), float(n), max(1.0, float(z)))
+            self.takeoff_alt_m = float(self.params["MIS_TAKEOFF_ALT"])
+        self.enter_mode(mode)
         return M.MAV_RESULT_ACCEPTED
 
     # == modes and mission sequencing ======================================================
-    def _enter_mode(self, mode: FlightMode) -> None:
+    def enter_mode(self, mode: FlightMode) -> None:
         changed = mode is not self.mode
         self.mode = mode
         f, s = self.fleet, self.slot
@@ -679,7 +499,7 @@ class Vehicle:
             if self.landed_state is not LandedState.ON_GROUND:
                 self.landed_state = LandedState.IN_AIR
         elif mode is FlightMode.TAKEOFF:
-            f.target_m[s] = (pos[0], pos[1], max(pos[2], self._takeoff_alt_m))
+            f.target_m[s] = (pos[0], pos[1], max(pos[2], self.takeoff_alt_m))
             if self.landed_state is LandedState.ON_GROUND:
                 self.landed_state = LandedState.TAKEOFF
         elif mode is FlightMode.LAND:
@@ -688,7 +508,7 @@ class Vehicle:
                 self.landed_state = LandedState.LANDING
         elif mode is FlightMode.RTL:
             if self.landed_state is LandedState.ON_GROUND:
-                self._touchdown()  # RTL on the ground: already home, disarm (and leave if low)
+                self.touchdown()  # RTL on the ground: already home, disarm (and leave if low)
                 return
             self._rtl_stage = _RtlStage.CLIMB
             f.target_m[s] = (pos[0], pos[1], max(pos[2], self.params["RTL_RETURN_ALT"]))
@@ -700,7 +520,7 @@ class Vehicle:
         if changed:
             log.debug("vehicle %d: mode %s", self.sysid, mode.name)
 
-    def _set_current(self, seq: int) -> bool:
+    def set_current(self, seq: int) -> bool:
         n = len(self.mission.mission)
         if not 0 <= seq < n:
             return False
@@ -725,7 +545,7 @@ class Vehicle:
             if self.mission.mission:
                 self._begin_item(0)
             else:
-                self._enter_mode(FlightMode.HOLD)
+                self.enter_mode(FlightMode.HOLD)
         self.send_mission_current()
 
     def _item_target(self, it: MissionItem) -> NDArray[np.float64]:
@@ -776,7 +596,7 @@ class Vehicle:
         if it.command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self._reach(seq)
             self.mission_finished = seq == len(items) - 1
-            self._enter_mode(FlightMode.RTL)
+            self.enter_mode(FlightMode.RTL)
             return
         target = self._item_target(it)
         if it.command == M.MAV_CMD_NAV_TAKEOFF:
@@ -803,19 +623,19 @@ class Vehicle:
         self.statustext("Mission finished")
         action = self.cfg.mission_end_action
         if self.landed_state is LandedState.ON_GROUND:
-            self._enter_mode(FlightMode.HOLD)
+            self.enter_mode(FlightMode.HOLD)
         elif action is MissionEndAction.RTL:
-            self._enter_mode(FlightMode.RTL)
+            self.enter_mode(FlightMode.RTL)
         elif action is MissionEndAction.LAND:
-            self._enter_mode(FlightMode.LAND)
+            self.enter_mode(FlightMode.LAND)
         else:
-            self._enter_mode(FlightMode.HOLD)
+            self.enter_mode(FlightMode.HOLD)
 
     # == physics-side update (simulated time) ==============================================
     def update(self, *, dist_h_m: float, dz_m: float, sim_s: float) -> None:
         """Discrete logic after one kinematic step. ``dist_h_m``/``dz_m``: distance left to the
         target (horizontal; vertical, target minus position)."""
-        self._sim_s = sim_s
+        self.sim_s = sim_s
         f, s = self.fleet, self.slot
         if self.phase is VehiclePhase.RECHARGING:
             until = self.recharge_until_s
@@ -853,10 +673,10 @@ class Vehicle:
         if mode is FlightMode.TAKEOFF:
             if abs(dz_m) < 0.3 and dist_h_m < 0.5:
                 self.landed_state = LandedState.IN_AIR
-                self._enter_mode(FlightMode.HOLD)
+                self.enter_mode(FlightMode.HOLD)
         elif mode is FlightMode.LAND:
             if z <= _TOUCHDOWN_M:
-                self._touchdown()
+                self.touchdown()
         elif mode is FlightMode.RTL:
             self._rtl_step(dist_h_m, dz_m, z)
         elif mode is FlightMode.MISSION:
@@ -872,7 +692,7 @@ class Vehicle:
             self.landed_state = LandedState.LANDING
             f.target_m[s] = self.home_m
         elif self._rtl_stage is _RtlStage.DESCEND and z <= _TOUCHDOWN_M:
-            self._touchdown()
+            self.touchdown()
 
     def _mission_step(self, dist_h_m: float, dz_m: float, z: float, sim_s: float) -> None:
         it = self._item
@@ -910,12 +730,12 @@ class Vehicle:
             self.mission_finished = True
             self._item = None
             self._nav = _Nav.IDLE
-            self._touchdown()
+            self.touchdown()
 
     def _advance(self) -> None:
         self._begin_item(self.current_seq + 1)
 
-    def _touchdown(self) -> None:
+    def touchdown(self) -> None:
         f, s = self.fleet, self.slot
         f.pos_m[s, 2] = 0.0
         f.target_m[s] = f.pos_m[s]
@@ -935,12 +755,12 @@ class Vehicle:
         if frac <= 0.0 and self.mode is not FlightMode.LAND:
             self.low_battery_rtl = True
             self.statustext("Battery depleted: landing", M.MAV_SEVERITY_EMERGENCY)
-            self._enter_mode(FlightMode.LAND)
+            self.enter_mode(FlightMode.LAND)
         elif frac < self.cfg.low_battery_fraction and not self.low_battery_rtl:
             self.low_battery_rtl = True
             self.statustext("Low battery: returning to launch", M.MAV_SEVERITY_CRITICAL)
             if self.mode not in (FlightMode.LAND, FlightMode.RTL):
-                self._enter_mode(FlightMode.RTL)
+                self.enter_mode(FlightMode.RTL)
 
     def _leave(self) -> None:
         if self.cfg.recharge_s is None:
@@ -949,7 +769,7 @@ class Vehicle:
         else:
             self.phase = VehiclePhase.RECHARGING
             self._used_at_leave_j = float(self.fleet.used_j[self.slot])
-            self.recharge_until_s = self._sim_s + self.cfg.recharge_s
+            self.recharge_until_s = self.sim_s + self.cfg.recharge_s
             log.info(
                 "vehicle %d left the swarm to recharge for %.0f s", self.sysid, self.cfg.recharge_s
             )
@@ -958,15 +778,15 @@ class Vehicle:
         log.info("vehicle %d recharged; rejoining", self.sysid)
         self.fleet.used_j[self.slot] = 0.0
         self.phase = VehiclePhase.ACTIVE
-        self._boot(wall_s=self._now_wall, sim_s=sim_s)
+        self._boot(wall_s=self.now_wall_s, sim_s=sim_s)
         self.statustext("Battery replaced; ready")
 
-    _sim_s = 0.0
+    sim_s = 0.0
     _used_at_leave_j = 0.0
 
     # == wall-clock timers and telemetry ===================================================
     def timers(self, wall_s: float) -> None:
-        self._now_wall = wall_s
+        self.now_wall_s = wall_s
         if not self.on_link:
             return
         self.mission.tick(wall_s)
@@ -991,23 +811,23 @@ class Vehicle:
                     FlightMode.LAND,
                 )
             ):
-                self._enter_mode(FlightMode.RTL)
+                self.enter_mode(FlightMode.RTL)
 
     def telemetry(self, wall_s: float) -> None:
         if not self.on_link:
             return
-        self._now_wall = wall_s
+        self.now_wall_s = wall_s
         for msgid, (period, due) in self.streams.items():
             if wall_s >= due:
                 due += period
                 if due < wall_s:  # fell behind (a stall): do not burst to catch up
                     due = wall_s + period
                 self.streams[msgid] = (period, due)
-                self.send(_STREAMS[msgid](self))
+                self.send(STREAMS[msgid](self))
 
     def send_mission_current(self) -> None:
         if self.on_link:
-            self.send(_mission_current(self))
+            self.send(mission_current(self))
 
     # == snapshot ==========================================================================
     def snapshot(self, sim_s: float) -> VehicleSnapshot:
@@ -1042,223 +862,6 @@ class Vehicle:
         )
 
 
-# == message builders (module level so the stream table can map ids to them) ==============
-def _time_boot_ms(v: Vehicle) -> int:
-    return int((v._sim_s - v.boot_sim_s) * 1000) & 0xFFFFFFFF
-
-
-def _latlon_e7(v: Vehicle) -> tuple[int, int, float]:
-    f, s = v.fleet, v.slot
-    lat, lon = local_to_geodetic(
-        f.pos_m[s, 0], f.pos_m[s, 1], origin_lat_deg=v.origin[0], origin_lon_deg=v.origin[1]
-    )
-    return int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), float(f.pos_m[s, 2])
-
-
-def _velocity_ned_m_s(v: Vehicle) -> tuple[float, float, float]:
-    f, s = v.fleet, v.slot
-    if not f.moving[s]:
-        return 0.0, 0.0, 0.0
-    d = f.target_m[s] - f.pos_m[s]
-    dh = math.hypot(d[0], d[1])
-    vh = min(float(f.h_speed_m_s[s]), dh * 5.0)
-    ve, vn = (d[0] / dh * vh, d[1] / dh * vh) if dh > 1e-6 else (0.0, 0.0)
-    vu = float(np.clip(d[2] * 5.0, -f.v_speed_m_s[s], f.v_speed_m_s[s]))
-    return vn, ve, -vu
-
-
-def _heartbeat(v: Vehicle) -> mavlink.MAVLink_message:
-    base = (
-        M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        | M.MAV_MODE_FLAG_AUTO_ENABLED
-        | M.MAV_MODE_FLAG_GUIDED_ENABLED
-        | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-    )
-    if v.armed:
-        base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-    if v.phase is not VehiclePhase.ACTIVE:
-        status = M.MAV_STATE_STANDBY
-    elif v.landed_state is LandedState.ON_GROUND:
-        status = M.MAV_STATE_STANDBY
-    elif v.low_battery_rtl:
-        status = M.MAV_STATE_CRITICAL
-    else:
-        status = M.MAV_STATE_ACTIVE
-    return v.enc.heartbeat_encode(
-        M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, v.mode.custom_mode, status, 3
-    )
-
-
-def _global_position_int(v: Vehicle) -> mavlink.MAVLink_message:
-    lat, lon, rel = _latlon_e7(v)
-    vn, ve, vd = _velocity_ned_m_s(v)
-    hdg = int(math.degrees(math.atan2(ve, vn)) % 360 * 100) if (vn or ve) else 65535
-    return v.enc.global_position_int_encode(
-        _time_boot_ms(v),
-        lat,
-        lon,
-        int((rel + v.cfg.home_amsl_m) * 1000),
-        int(rel * 1000),
-        int(vn * 100),
-        int(ve * 100),
-        int(vd * 100),
-        hdg,
-    )
-
-
-def _gps_raw_int(v: Vehicle) -> mavlink.MAVLink_message:
-    lat, lon, rel = _latlon_e7(v)
-    vn, ve, _ = _velocity_ned_m_s(v)
-    vel = int(math.hypot(vn, ve) * 100)
-    cog = int(math.degrees(math.atan2(ve, vn)) % 360 * 100) if vel else 65535
-    return v.enc.gps_raw_int_encode(
-        int(v._sim_s * 1e6),
-        M.GPS_FIX_TYPE_3D_FIX,
-        lat,
-        lon,
-        int((rel + v.cfg.home_amsl_m) * 1000),
-        80,
-        120,
-        vel,
-        cog,
-        14,
-    )
-
-
-def _battery_voltage_v(v: Vehicle) -> float:
-    return _CELLS * (_CELL_EMPTY_V + (_CELL_FULL_V - _CELL_EMPTY_V) * v.battery_fraction)
-
-
-def _battery_current_a(v: Vehicle) -> float:
-    f, s = v.fleet, v.slot
-    power = (v.cfg.p_oper_w if f.airborne[s] else 0.0) + (
-        v.cfg.p_comm_w if f.collecting[s] else 0.0
-    )
-    return power / _battery_voltage_v(v)
-
-
-def _sys_status(v: Vehicle) -> mavlink.MAVLink_message:
-    c = v.counters
-    bad = c.bad_crc + c.truncated_frames
-    drop = int(10_000 * bad / max(1, c.rx_datagrams)) if c.rx_datagrams else 0
-    armable = v.phase is VehiclePhase.ACTIVE and v.battery_fraction > v.cfg.low_battery_fraction
-    prearm = M.MAV_SYS_STATUS_PREARM_CHECK
-    return v.enc.sys_status_encode(
-        _SENSORS | prearm,
-        _SENSORS | prearm,
-        _SENSORS | (prearm if armable else 0),
-        200,
-        int(_battery_voltage_v(v) * 1000),
-        int(_battery_current_a(v) * 100),
-        int(round(v.battery_fraction * 100)),
-        min(drop, 10_000),
-        min(bad, 65535),
-        0,
-        0,
-        0,
-        0,
-    )
-
-
-def _battery_status(v: Vehicle) -> mavlink.MAVLink_message:
-    cell_mv = int(_battery_voltage_v(v) / _CELLS * 1000)
-    voltages = [cell_mv] * _CELLS + [65535] * (10 - _CELLS)
-    used_j = float(v.fleet.used_j[v.slot])
-    used_mah = int(used_j / (_CELLS * 3.7) / 3.6)
-    return v.enc.battery_status_encode(
-        0,
-        M.MAV_BATTERY_FUNCTION_ALL,
-        M.MAV_BATTERY_TYPE_LIPO,
-        32767,
-        voltages,
-        int(_battery_current_a(v) * 100),
-        used_mah,
-        int(used_j / 100),
-        int(round(v.battery_fraction * 100)),
-    )
-
-
-def _home_position(v: Vehicle) -> mavlink.MAVLink_message:
-    return v.enc.home_position_encode(
-        int(round(v.home_lat_deg * 1e7)),
-        int(round(v.home_lon_deg * 1e7)),
-        int(v.cfg.home_amsl_m * 1000),
-        0.0,
-        0.0,
-        0.0,
-        [1.0, 0.0, 0.0, 0.0],
-        0.0,
-        0.0,
-        0.0,
-        int(v._sim_s * 1e6),
-    )
-
-
-def _extended_sys_state(v: Vehicle) -> mavlink.MAVLink_message:
-    return v.enc.extended_sys_state_encode(M.MAV_VTOL_STATE_MC, int(v.landed_state))
-
-
-def _mission_current(v: Vehicle) -> mavlink.MAVLink_message:
-    n = len(v.mission.mission)
-    if n == 0:
-        state = M.MISSION_STATE_NO_MISSION
-    elif v.mission_finished:
-        state = M.MISSION_STATE_COMPLETE
-    elif v.mode is FlightMode.MISSION and v.armed:
-        state = M.MISSION_STATE_ACTIVE
-    elif v.reached:
-        state = M.MISSION_STATE_PAUSED
-    else:
-        state = M.MISSION_STATE_NOT_STARTED
-    mode = 1 if v.mode is FlightMode.MISSION else 0
-    return v.enc.mission_current_encode(v.current_seq, n, state, mode)
-
-
-def _attitude(v: Vehicle) -> mavlink.MAVLink_message:
-    vn, ve, _ = _velocity_ned_m_s(v)
-    yaw = math.atan2(ve, vn) if (vn or ve) else 0.0
-    return v.enc.attitude_encode(_time_boot_ms(v), 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
-
-
-def _vfr_hud(v: Vehicle) -> mavlink.MAVLink_message:
-    vn, ve, vd = _velocity_ned_m_s(v)
-    speed = math.hypot(vn, ve)
-    hdg = int(math.degrees(math.atan2(ve, vn)) % 360) if speed else 0
-    alt = float(v.fleet.pos_m[v.slot, 2]) + v.cfg.home_amsl_m
-    return v.enc.vfr_hud_encode(speed, speed, hdg, 50 if v.armed else 0, alt, -vd)
-
-
-def _autopilot_version(v: Vehicle) -> mavlink.MAVLink_message:
-    return v.enc.autopilot_version_encode(
-        _CAPABILITIES,
-        _FLIGHT_SW_VERSION,
-        0,
-        0,
-        0,
-        [0] * 8,
-        [0] * 8,
-        [0] * 8,
-        0x26AC,
-        0x0011,
-        0x5357_0000_0000 + v.sysid,
-        [0] * 18,
-    )
-
-
-_STREAMS: dict[int, Callable[[Vehicle], mavlink.MAVLink_message]] = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
-    M.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
-    M.MAVLINK_MSG_ID_GPS_RAW_INT: _gps_raw_int,
-    M.MAVLINK_MSG_ID_ATTITUDE: _attitude,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _global_position_int,
-    M.MAVLINK_MSG_ID_MISSION_CURRENT: _mission_current,
-    M.MAVLINK_MSG_ID_VFR_HUD: _vfr_hud,
-    M.MAVLINK_MSG_ID_BATTERY_STATUS: _battery_status,
-    M.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
-    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
-}
-
 _HANDLERS: dict[int, Callable[[Vehicle, mavlink.MAVLink_message, float], None]] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: Vehicle._on_heartbeat,
     M.MAVLINK_MSG_ID_COMMAND_LONG: Vehicle._on_command_long,
@@ -1276,22 +879,6 @@ _HANDLERS: dict[int, Callable[[Vehicle, mavlink.MAVLink_message, float], None]] 
     M.MAVLINK_MSG_ID_MISSION_REQUEST: lambda v, m, t: v.mission.on_request(m),
     M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: lambda v, m, t: v.mission.on_clear_all(m),
     M.MAVLINK_MSG_ID_MISSION_SET_CURRENT: lambda v, m, t: v.mission.on_set_current(m),
-}
-
-_COMMANDS: dict[int, Callable[[Vehicle, tuple, int | None], int | tuple]] = {
-    M.MAV_CMD_COMPONENT_ARM_DISARM: Vehicle._cmd_arm,
-    M.MAV_CMD_NAV_TAKEOFF: Vehicle._cmd_takeoff,
-    M.MAV_CMD_NAV_LAND: Vehicle._cmd_land,
-    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Vehicle._cmd_rtl,
-    M.MAV_CMD_MISSION_START: Vehicle._cmd_mission_start,
-    M.MAV_CMD_DO_SET_MODE: Vehicle._cmd_set_mode,
-    M.MAV_CMD_REQUEST_MESSAGE: Vehicle._cmd_request_message,
-    M.MAV_CMD_SET_MESSAGE_INTERVAL: Vehicle._cmd_message_interval,
-    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Vehicle._cmd_capabilities,
-    M.MAV_CMD_GET_HOME_POSITION: Vehicle._cmd_home,
-    M.MAV_CMD_DO_SET_MISSION_CURRENT: Vehicle._cmd_set_current,
-    M.MAV_CMD_DO_CHANGE_SPEED: Vehicle._cmd_change_speed,
-    M.MAV_CMD_DO_REPOSITION: Vehicle._cmd_reposition,
 }
 
 

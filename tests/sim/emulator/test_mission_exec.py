@@ -104,7 +104,7 @@ class _Harness:
         )
         self.v.mission.plans[0] = plan
         assert self.v.arm() == M.MAV_RESULT_ACCEPTED
-        assert self.v._request_mode(FlightMode.MISSION) == M.MAV_RESULT_ACCEPTED
+        assert self.v.request_mode(FlightMode.MISSION) == M.MAV_RESULT_ACCEPTED
         f = self.fleet
         while self.sim_s < until_s and not self.v.mission_finished:
             pos, dh, dz = step_toward(
