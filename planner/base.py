@@ -227,7 +227,7 @@ def get_planner(name: str, scenario: Scenario, **kwargs: Any) -> Planner:
 def _load_builtin() -> None:
     import importlib
 
-    for mod in ("planner.classical", "planner.exact", "planner.learned"):
+    for mod in ("planner.classical", "planner.exact", "planner.learned", "planner.pomo"):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as err:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 __all__ = ["register"]
 
-LEARNERS = ("meta", "ppo", "a2c", "dqn", "shared")
+LEARNERS = ("meta", "ppo", "a2c", "dqn", "shared", "pomo")
 log = logging.getLogger(__name__)
 
 
@@ -91,14 +91,14 @@ def _experiment(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     from planner.configs import add_config_args
 
-    tr = sub.add_parser("train", help="train a learned planner (meta, ppo, a2c, dqn, shared)")
+    tr = sub.add_parser("train", help="train a learned planner (meta, ppo, a2c, dqn, shared, pomo)")
     tr.add_argument("--algo", choices=LEARNERS, required=True, help="learner")
     tr.add_argument("--scenario", default=None, help="scenario YAML/JSON (default: the paper's)")
     tr.add_argument(
         "--episodes",
         type=int,
         required=True,
-        help="meta/shared: outer iterations (Algorithm 1 episodes, each a batch of frames); ppo/a2c/dqn: frames",
+        help="meta/shared: outer iterations (Algorithm 1 episodes, each a batch of frames); ppo/a2c/dqn: frames; pomo: policy-gradient updates",
     )
     tr.add_argument("--seed", type=int, default=0, help="seed of every generator")
     tr.add_argument("--out", default="runs", help="parent folder of the run directory")
@@ -109,11 +109,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     # the learners' Config fields, each with its docstring as help (unset = the default)
-    from planner.configs import MetaConfig, SB3Config
+    from planner.configs import MetaConfig, PomoConfig, SB3Config
 
     add_config_args(tr, MetaConfig, skip=("seed", "episodes"))
     names = {f for f in MetaConfig.__dataclass_fields__}
     _add_missing(tr, SB3Config, names)
+    _add_missing(tr, PomoConfig, names | set(SB3Config.__dataclass_fields__), title="pomo")
     tr.set_defaults(func=_train)
 
     ts = sub.add_parser("train-shipped", help="retrain the policies shipped in planner/policies/")
@@ -157,13 +158,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     pa.set_defaults(func=_experiment)
 
 
-def _add_missing(parser: argparse.ArgumentParser, cls: type, have: set[str]) -> None:
+def _add_missing(
+    parser: argparse.ArgumentParser, cls: type, have: set[str], title: str = "ppo, a2c, dqn"
+) -> None:
     import dataclasses
 
     from planner.configs import field_docs
 
     docs = field_docs(cls)
-    group = parser.add_argument_group(f"{cls.__name__} (ppo, a2c, dqn)")
+    group = parser.add_argument_group(f"{cls.__name__} ({title})")
     for f in dataclasses.fields(cls):
         if f.name in have or f.name in ("seed", "episodes"):
             continue

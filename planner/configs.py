@@ -15,7 +15,14 @@ import textwrap
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["MetaConfig", "SB3Config", "field_docs", "add_config_args", "config_from_args"]
+__all__ = [
+    "MetaConfig",
+    "SB3Config",
+    "PomoConfig",
+    "field_docs",
+    "add_config_args",
+    "config_from_args",
+]
 
 
 @dataclass
@@ -80,6 +87,46 @@ class SB3Config:
     """width of the two hidden layers (net_arch [hidden, hidden])"""
     checkpoint_every: int = 100
     """episodes between checkpoints"""
+    threads: int = 1
+    """torch CPU threads"""
+
+
+@dataclass
+class PomoConfig:
+    seed: int = 0
+    """seed of every generator of the run (network init, instance seeds, sampling)"""
+    episodes: int = 400
+    """policy-gradient updates; each flies rollouts frames on each of instances instances"""
+    instances: int = 8
+    """generated instances per update (generator seeds drawn from the training range only)"""
+    rollouts: int = 16
+    """sampled frames per instance in one SwarmBatch; their mean J is the shared baseline"""
+    lr: float = 1e-3
+    """Adam learning rate"""
+    entropy_coef: float = 0.01
+    """weight of the mean policy entropy bonus per decision"""
+    grad_clip: float = 1.0
+    """largest global gradient norm"""
+    channels: int = 32
+    """feature maps of every conv layer of the trunk"""
+    layers: int = 4
+    """dilated 3x3 conv layers of the trunk (dilations 1, 2, 4, 8, 1, 2, ...)"""
+    head_hidden: int = 64
+    """width of the per-action readout MLP"""
+    min_side: int = 4
+    """smallest grid side (rows and cols) of the generated instances"""
+    max_side: int = 12
+    """largest grid side of the generated instances at the end of the curriculum"""
+    curriculum_frac: float = 0.5
+    """share of the updates over which the largest side grows from min_side + 2 to max_side"""
+    paper_prob: float = 0.15
+    """share of instances that are the given scenario (default the paper's) with U drawn in 3..7"""
+    first_instance_seed: int = 0
+    """generator seed of the run's first instance; instance i uses first_instance_seed + i (all must be training seeds, below sim.generator.EVAL_SEED_BASE)"""
+    time_budget_s: float = 0.0
+    """stop after this much wall time (0: run all episodes); the shipped recipe uses episodes"""
+    checkpoint_every: int = 50
+    """updates between checkpoints"""
     threads: int = 1
     """torch CPU threads"""
 

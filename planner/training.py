@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from planner.configs import MetaConfig, SB3Config, config_from_args
+from planner.configs import MetaConfig, PomoConfig, SB3Config, config_from_args
 from sim.config import Scenario
 
 __all__ = ["train_any", "train_shipped", "SHIPPED"]
@@ -21,7 +21,7 @@ __all__ = ["train_any", "train_shipped", "SHIPPED"]
 log = logging.getLogger(__name__)
 
 #: algo -> config of the shipped policy (paper scenario); wall time on 2 cores in docs/results.md
-SHIPPED: dict[str, MetaConfig | SB3Config] = {
+SHIPPED: dict[str, MetaConfig | SB3Config | PomoConfig] = {
     "meta": MetaConfig(
         seed=0, episodes=400, tasks_per_batch=16, envs_per_task=4, adapt_steps=1, outer_lr=3e-3
     ),
@@ -29,6 +29,8 @@ SHIPPED: dict[str, MetaConfig | SB3Config] = {
     "ppo": SB3Config(seed=0, episodes=1000),
     "a2c": SB3Config(seed=0, episodes=1000),
     "dqn": SB3Config(seed=0, episodes=1000),
+    # generated layouts 4x4..12x12 (sim.generator training seeds) and the paper's scenario
+    "pomo": PomoConfig(seed=0, episodes=450),
 }
 
 
@@ -42,9 +44,17 @@ def train_any(
     resume: bool = False,
     progress: bool = False,
     args: argparse.Namespace | None = None,
-    cfg: MetaConfig | SB3Config | None = None,
+    cfg: MetaConfig | SB3Config | PomoConfig | None = None,
 ) -> dict[str, Any]:
     """Train ``algo`` and return ``{"run", "path", "history", "samples", "wall_s"}``."""
+    if algo == "pomo":
+        from planner.pomo_train import train_pomo
+
+        if cfg is None:
+            cfg = config_from_args(
+                PomoConfig, args or argparse.Namespace(), episodes=episodes, seed=seed
+            )
+        return train_pomo(scenario, cfg, out=out, resume=resume, progress=progress)
     if algo in ("meta", "shared"):
         from planner.meta import train_batched
 

@@ -1,0 +1,226 @@
+"""``pomo``: a fully convolutional policy (:mod:`planner.pomo_net`) trained with POMO's
+shared-baseline REINFORCE (:mod:`planner.pomo_train`) and searched at decision time.
+
+Kwon et al., "POMO: Policy Optimization with Multiple Optima for Reinforcement Learning",
+NeurIPS 2020: many rollouts of one instance share their mean return as the baseline, and at
+inference the instance's symmetries (here the grid's 8, or 4 for a rectangular grid) give as
+many views of it; the best rollout is kept.
+
+**Decision-time search** (:meth:`PomoPlanner.search`): from the current state (the start of the
+frame, or a mid-frame state after a join or a leave), one :class:`~sim.core.SwarmBatch` of
+``G * (S + 1)`` copies is flown to the end of the frame: for each of the G symmetries one greedy
+(argmax) decode and S sampled rollouts. The plan is the rollout with the highest J
+(docs/objective.md) from that state; ties go to the lowest env index (the identity's greedy
+decode first). S is fixed by the problem size (:func:`samples_per_view`), never by a clock, so
+the same seed, policy and state give the same plan. No heuristic plan is a candidate.
+
+**Size bound**: grids up to :data:`MAX_SIDE` x :data:`MAX_SIDE` and :data:`MAX_UAV_SLOTS`
+agent slots; beyond, :class:`PlanSizeError` names the field. The work per plan is bounded by
+:data:`CELL_SLOT_BUDGET` (about ``G (S + 1) n_cells M`` cell-slots through the trunk).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from planner.base import Plan, Planner, SwarmState, register_planner
+from planner.pomo_net import CellTables, PomoNet, fly, transforms_for
+from sim.core import SwarmBatch
+from sim.errors import SwarmplanError
+
+__all__ = [
+    "MAX_SIDE",
+    "MAX_UAV_SLOTS",
+    "CELL_SLOT_BUDGET",
+    "PlanSizeError",
+    "PomoPlanner",
+    "samples_per_view",
+    "save_pomo",
+    "load_pomo",
+    "search",
+    "replicate",
+]
+
+log = logging.getLogger(__name__)
+
+#: largest grid side the planner accepts (cells)
+MAX_SIDE = 16
+#: most agent slots (UAVs, joins included) the planner accepts
+MAX_UAV_SLOTS = 32
+#: cell-slots through the trunk per plan (G views x (S + 1) rollouts x cells x slots left)
+CELL_SLOT_BUDGET = 160_000
+#: sampled rollouts per view: at least, at most
+MIN_SAMPLES, MAX_SAMPLES = 1, 15
+FORMAT = "swarmplan-pomo-1"
+
+
+class PlanSizeError(SwarmplanError, ValueError):
+    """The scenario is larger than the planner's size bound (the message names the field)."""
+
+
+def samples_per_view(n_views: int, n_cells: int, slots_left: int) -> int:
+    """S, the sampled rollouts per symmetry, from the problem size alone:
+    ``floor(CELL_SLOT_BUDGET / (G n_cells M_left)) - 1`` clipped to ``[1, 15]``."""
+    work = max(n_views * n_cells * max(slots_left, 1), 1)
+    return int(np.clip(CELL_SLOT_BUDGET // work - 1, MIN_SAMPLES, MAX_SAMPLES))
+
+
+def save_pomo(path: str | Path, net: PomoNet, *, config: dict[str, Any]) -> None:
+    """Write a policy file (weights as float16: the shipped file stays small)."""
+    torch.save(
+        {
+            "algo": "pomo",
+            "format": FORMAT,
+            "channels": net.channels,
+            "layers": net.layers,
+            "head_hidden": net.head_hidden,
+            "state_dict": {k: v.detach().to(torch.float16) for k, v in net.state_dict().items()},
+            "config": config,
+        },
+        path,
+    )
+
+
+def load_pomo(path: str | Path) -> tuple[PomoNet, dict[str, Any]]:
+    """The network of a policy file and its blob."""
+    from planner.learned import PolicyError
+
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError as err:
+        raise PolicyError(
+            f"policy file {path} for planner 'pomo' does not exist; run "
+            "`swarmplan train-shipped --only pomo` or give policy_path= of a run's policy.pt"
+        ) from err
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise PolicyError(f"{path} is not a pomo policy file (format {FORMAT!r})")
+    net = PomoNet(blob["channels"], blob["layers"], blob["head_hidden"])
+    net.load_state_dict({k: v.float() for k, v in blob["state_dict"].items()})
+    net.eval()
+    return net, blob
+
+
+def replicate(core: SwarmBatch, b: int, n: int) -> SwarmBatch:
+    """A batch of ``n`` copies of env ``b`` of ``core`` (state arrays and random generator):
+    :meth:`SwarmBatch.clone` with the generators copied by state instead of deep copies."""
+    new = SwarmBatch(core.model, n, n_slots=core.U)
+    for name in core.state_fields:
+        src = getattr(core, name)
+        setattr(new, name, np.repeat(src[b : b + 1], n, axis=0))
+    src_rng = core.rngs[b]
+    rngs = []
+    for _ in range(n):
+        g = np.random.Generator(type(src_rng.bit_generator)())
+        g.bit_generator.state = src_rng.bit_generator.state
+        rngs.append(g)
+    new.rngs = rngs
+    return new
+
+
+def search(
+    net: PomoNet,
+    core: SwarmBatch,
+    tables: CellTables,
+    *,
+    b: int = 0,
+    samples: int | None,
+    seed: int,
+) -> tuple[NDArray[np.int64], float, int]:
+    """The best rollout from env ``b``'s state: its joint moves ``(T, U)``, its J and the number
+    of rollouts flown (module docstring)."""
+    views = transforms_for(tables.rows, tables.cols)
+    G = len(views)
+    slots_left = int(tables.n_slots - core.slot[b])
+    S = samples if samples is not None else samples_per_view(G, tables.n_cells, slots_left)
+    per = S + 1
+    batch = replicate(core, b, G * per)
+    groups = [(i * per, (i + 1) * per, k) for i, k in enumerate(views)]
+    greedy = np.zeros(G * per, dtype=bool)
+    greedy[::per] = True
+    rng = np.random.default_rng([int(seed), int(core.slot[b])])
+    r = fly(net, batch, tables, groups=groups, rng=rng, greedy=greedy)
+    best = int(np.argmax(r.returns))
+    return r.actions[:, best].copy(), float(r.returns[best]), G * per
+
+
+@register_planner("pomo")
+class PomoPlanner(Planner):
+    """POMO-trained conv policy with symmetry-augmented sampling search (module docstring).
+
+    :param scenario: the scenario to plan (any grid up to 16 x 16).
+    :param policy_path: a ``policy.pt`` of a pomo run (default: the shipped one).
+    :param samples: sampled rollouts per symmetry (default: :func:`samples_per_view`; 0: only
+        the G greedy decodes).
+    :param seed: seed of the sampling (same seed and state, same plan).
+    """
+
+    def __init__(
+        self,
+        scenario,
+        policy_path: str | Path | None = None,
+        samples: int | None = None,
+        seed: int = 0,
+        **kwargs: Any,
+    ) -> None:
+        rows, cols = scenario.grid.rows, scenario.grid.cols
+        if rows > MAX_SIDE or cols > MAX_SIDE:
+            raise PlanSizeError(
+                f"grid: {rows}x{cols} is larger than the pomo planner's bound "
+                f"{MAX_SIDE}x{MAX_SIDE}; use a coarser grid (grid.rows, grid.cols <= {MAX_SIDE})"
+            )
+        if scenario.uav.max_count > MAX_UAV_SLOTS:
+            raise PlanSizeError(
+                f"uav.max_count: {scenario.uav.max_count} exceeds the pomo planner's bound "
+                f"{MAX_UAV_SLOTS}; plan at most {MAX_UAV_SLOTS} UAVs"
+            )
+        if samples is not None and not 0 <= int(samples) <= 256:
+            raise PlanSizeError(
+                f"samples: {samples} must be within 0..256 (0: the greedy decodes only)"
+            )
+        super().__init__(scenario)
+        from planner.learned import shipped_policy_path
+
+        torch.set_num_threads(1)
+        path = Path(policy_path) if policy_path is not None else shipped_policy_path("pomo")
+        self.net, self.blob = load_pomo(path)
+        self.tables = CellTables(self.model)
+        self.samples = None if samples is None else int(samples)
+        self.seed = int(seed)
+        self.value: list[float] = []
+        self.n_rollouts = 0
+
+    def begin_frame(self, core: SwarmBatch) -> None:
+        self._seq: list[NDArray[np.int64]] = []
+        self._start_slot = core.slot.copy()
+        self.value = []
+        for b in range(core.B):
+            seq, j, n = search(
+                self.net, core, self.tables, b=b, samples=self.samples, seed=self.seed
+            )
+            self._seq.append(seq)
+            self.value.append(j)
+            self.n_rollouts = n
+
+    def actions(self, core: SwarmBatch) -> NDArray[np.int64]:
+        if not hasattr(self, "_seq") or len(self._seq) != core.B:
+            self.begin_frame(core)
+        out = np.zeros((core.B, core.U), dtype=np.int64)
+        for b in range(core.B):
+            k = int(core.slot[b] - self._start_slot[b])
+            seq = self._seq[b]
+            if 0 <= k < len(seq):
+                out[b, : seq.shape[1]] = seq[k, : core.U]
+        return out
+
+    def plan(self, state: SwarmState | None = None) -> Plan:
+        plan = super().plan(state)
+        plan.extra["solve_ms"] = self.solve_ms
+        plan.extra["rollouts"] = self.n_rollouts
+        plan.extra["predicted_return"] = self.value[0] if self.value else float("nan")
+        return plan

@@ -1,0 +1,406 @@
+"""The ``pomo`` policy: a fully convolutional trunk over the grid's cells and a per-UAV readout
+at the UAV's own cell and its four neighbours, so one set of weights serves every grid size and
+every swarm size; and the batched, masked, in-order rollout that both training and the
+planner's decision-time search fly on :class:`~sim.core.SwarmBatch`.
+
+**Input planes** ``(N, 9, rows, cols)``, one set per env (shared by its UAVs), see
+:data:`PLANES`: on-grid (1 everywhere: with the convs' zero padding it marks the border),
+occupied by a UAV, remaining demand (``min(remaining, 5) / 5``), open demand (remaining > 0),
+covered, forbidden (eq. 6 or 7 fails), frame left ``1 - slot / M``, energy of entering the cell
+``E / e_ref - 1`` (eq. 12, mean of a north-south and an east-west move), and the moves left of
+the UAV in that cell (``min(M - slot, T_left / mean move time) / (rows + cols)``, 0 where none).
+
+**Trunk**: a 3x3 stem, then ``layers`` residual 3x3 convs with dilations 1, 2, 4, 8, 1, ...
+(receptive field 33 cells at 4 layers, the whole of a 16x16 grid); after each, the mean and the
+max over the cells go through a linear layer and are added back at every cell, so every cell
+sees the whole map. Output ``h (N, F, rows, cols)``.
+
+**Readout**: for UAV u in cell p and action a with target cell t (t = p for hover), one shared
+MLP scores ``[h[p], h[t], uav features (3), action features (5)]`` (:data:`UAV_FEATS`,
+:data:`ACT_FEATS`). The head never sees *which* direction a is, only the cells, so running the
+trunk on a rotated or mirrored map and rotating ``h`` back is exactly the policy applied to the
+transformed observation with its action mapped back (POMO's 8-fold augmentation,
+:func:`trunk_sym`).
+
+**Mask**: UAVs decide in index order, as the core resolves them; UAV u's move is legal when its
+target is on the grid, allowed by eqs. 6-7, within T_max, and free *after* the UAVs before it
+have moved this slot (:func:`decide_in_order`), so no plan ever contains a blocked move.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import nn
+
+from sim.core import SwarmBatch
+from sim.grid import N_ACTIONS
+from sim.model import SystemModel
+
+__all__ = [
+    "PLANES",
+    "UAV_FEATS",
+    "ACT_FEATS",
+    "PomoNet",
+    "CellTables",
+    "transforms_for",
+    "trunk_sym",
+    "decide_in_order",
+    "Rollouts",
+    "fly",
+    "log_probs",
+]
+
+PLANES = (
+    "on_grid",
+    "occupied",
+    "remaining_demand",
+    "open_demand",
+    "covered",
+    "forbidden",
+    "frame_left",
+    "move_energy",
+    "uav_moves_left",
+)
+UAV_FEATS = ("moves_left_per_side", "moves_left_per_frame", "own_open_demand")
+ACT_FEATS = ("is_hover", "energy", "target_open_demand", "target_uncovered", "time_left_after")
+N_PLANES = len(PLANES)
+
+
+class PomoNet(nn.Module):
+    """Conv trunk + shared per-action readout (module docstring).
+
+    :param channels: feature maps F of every trunk layer.
+    :param layers: dilated residual conv layers.
+    :param head_hidden: width of the readout MLP.
+    """
+
+    def __init__(self, channels: int = 32, layers: int = 4, head_hidden: int = 32) -> None:
+        super().__init__()
+        self.channels, self.layers, self.head_hidden = channels, layers, head_hidden
+        self.stem = nn.Conv2d(N_PLANES, channels, 3, padding=1)
+        dil = [(1, 2, 4, 8)[i % 4] for i in range(layers)]
+        self.convs = nn.ModuleList(
+            nn.Conv2d(channels, channels, 3, padding=d, dilation=d) for d in dil
+        )
+        self.glob = nn.ModuleList(nn.Linear(2 * channels, channels) for _ in dil)
+        n_in = 2 * channels + len(UAV_FEATS) + len(ACT_FEATS)
+        self.head = nn.Sequential(
+            nn.Linear(n_in, head_hidden),
+            nn.ReLU(),
+            nn.Linear(head_hidden, head_hidden),
+            nn.ReLU(),
+            nn.Linear(head_hidden, 1),
+        )
+
+    def trunk(self, x: torch.Tensor) -> torch.Tensor:
+        """``(N, 9, rows, cols) -> (N, F, rows, cols)``."""
+        h = torch.relu(self.stem(x))
+        for conv, g in zip(self.convs, self.glob, strict=True):
+            y = conv(h)
+            pooled = torch.cat([y.mean((2, 3)), y.amax((2, 3))], 1)
+            h = torch.relu(h + y + g(pooled)[:, :, None, None])
+        return h
+
+    def readout(
+        self,
+        h: torch.Tensor,
+        pos: torch.Tensor,
+        tgt: torch.Tensor,
+        uav_f: torch.Tensor,
+        act_f: torch.Tensor,
+    ) -> torch.Tensor:
+        """Logits ``(N, U, 5)`` from ``h (N, F, rows, cols)``, own cells ``pos (N, U)``, target
+        cells ``tgt (N, U, 5)`` (flat indices, >= 0), ``uav_f (N, U, 3)``, ``act_f (N, U, 5, 5)``."""
+        N, F = h.shape[:2]
+        U = pos.shape[1]
+        flat = h.reshape(N, F, -1).transpose(1, 2)  # (N, n_cells, F)
+        own = torch.gather(flat, 1, pos.unsqueeze(-1).expand(N, U, F))  # (N, U, F)
+        t = torch.gather(flat, 1, tgt.reshape(N, U * N_ACTIONS, 1).expand(N, U * N_ACTIONS, F))
+        # the first layer on [h_own, h_tgt, uav_f, act_f], split by input block so that the
+        # own-cell and per-UAV parts are computed once per UAV rather than once per action
+        first = self.head[0]
+        w = first.weight
+        n_u = uav_f.shape[-1]
+        w_own, w_tgt, w_u, w_a = (
+            w[:, :F],
+            w[:, F : 2 * F],
+            w[:, 2 * F : 2 * F + n_u],
+            w[:, 2 * F + n_u :],
+        )
+        per_uav = own @ w_own.T + uav_f @ w_u.T + first.bias  # (N, U, H)
+        per_act = (t @ w_tgt.T).reshape(N, U, N_ACTIONS, -1) + act_f @ w_a.T
+        z = self.head[1](per_uav.unsqueeze(2) + per_act)
+        for layer in self.head[2:]:
+            z = layer(z)
+        return z.squeeze(-1)
+
+
+# ---------------------------------------------------------------------------- symmetries
+def transforms_for(rows: int, cols: int) -> list[int]:
+    """The grid's symmetries as ids ``k``: mirror left-right when ``k >= 4``, then rotate by
+    ``k % 4`` quarter turns. Square grids have all 8; rectangular ones the 4 that keep the shape."""
+    return list(range(8)) if rows == cols else [0, 2, 4, 6]
+
+
+def _apply(x: torch.Tensor, k: int) -> torch.Tensor:
+    if k >= 4:
+        x = x.flip(-1)
+    return torch.rot90(x, k % 4, dims=(-2, -1)) if k % 4 else x
+
+
+def _invert(x: torch.Tensor, k: int) -> torch.Tensor:
+    if k % 4:
+        x = torch.rot90(x, -(k % 4), dims=(-2, -1))
+    return x.flip(-1) if k >= 4 else x
+
+
+_PERMS: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+def _perms(
+    rows: int, cols: int, groups: tuple[tuple[int, int, int], ...]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-env cell permutations ``(N, n_cells)`` of the symmetries of ``groups`` and their
+    inverses: ``x_k.flat[j] = x.flat[perm[j]]`` (cached: one gather instead of a rotation per
+    block of envs)."""
+    key = (rows, cols, groups)
+    if key not in _PERMS:
+        idx = torch.arange(rows * cols).reshape(1, 1, rows, cols)
+        fwd, inv = [], []
+        for a, b, k in groups:
+            p = _apply(idx, k).reshape(-1)
+            fwd.append(p.expand(b - a, -1))
+            inv.append(torch.argsort(p).expand(b - a, -1))
+        if len(_PERMS) > 64:
+            _PERMS.clear()
+        _PERMS[key] = (torch.cat(fwd, 0), torch.cat(inv, 0))
+    return _PERMS[key]
+
+
+def trunk_sym(net: PomoNet, x: torch.Tensor, groups: list[tuple[int, int, int]]) -> torch.Tensor:
+    """The trunk on each env's transformed planes, mapped back to the grid's orientation.
+
+    :param x: planes ``(N, 9, rows, cols)``.
+    :param groups: ``(start, stop, k)``: envs ``start:stop`` use symmetry ``k``; they must
+        cover ``0..N`` in order.
+    """
+    if all(k == 0 for _, _, k in groups):
+        return net.trunk(x)
+    N, C, rows, cols = x.shape
+    fwd, inv = _perms(rows, cols, tuple(groups))
+    xt = torch.gather(x.reshape(N, C, -1), 2, fwd.unsqueeze(1).expand(N, C, -1))
+    ht = net.trunk(xt.reshape(N, C, rows, cols))
+    F = ht.shape[1]
+    h = torch.gather(ht.reshape(N, F, -1), 2, inv.unsqueeze(1).expand(N, F, -1))
+    return h.reshape(N, F, rows, cols)
+
+
+# ---------------------------------------------------------------------------- features
+class CellTables:
+    """Per-scenario tables the features and the mask read, indexed by the *source* cell.
+
+    ``target (n_cells, 5)`` target cell of each action (own cell for hover and off-grid),
+    ``energy (n_cells, 5)`` eq. 12 of the move / e_ref, ``seconds (n_cells, 5)`` its D_tot,
+    ``legal (n_cells, 5)`` on the grid and allowed by eqs. 6-7 (hover always).
+    """
+
+    def __init__(self, model: SystemModel) -> None:
+        sc = model.scenario
+        n = model.n_cells
+        self.rows, self.cols, self.n_cells = model.rows, model.cols, n
+        mt = model.move_target
+        acts = np.broadcast_to(np.arange(N_ACTIONS), (n, N_ACTIONS))
+        own = np.broadcast_to(np.arange(n)[:, None], (n, N_ACTIONS))
+        self.target = np.where(mt >= 0, mt, own).astype(np.int64)
+        self.target[:, 0] = np.arange(n)
+        self.energy = model.move_energy_j(acts, np.maximum(mt, 0)) / model.energy_ref_j
+        self.seconds = model.action_travel_s[acts] + model.cell_data_s[self.target]
+        self.seconds[:, 0] = sc.uav.hover_s
+        ok = model.cell_rate_ok & model.altitude_ok
+        self.legal = (mt >= 0) & ok[np.maximum(mt, 0)]
+        self.legal[:, 0] = True
+        self.t_max_s = sc.mission.t_max_s
+        self.n_slots = sc.mission.slots
+        self.mean_move_s = float(np.mean(model.action_travel_s[1:]) + model.cell_data_s.mean())
+        into = 0.5 * (
+            model.move_energy_j(np.ones(n, np.int64), np.arange(n))
+            + model.move_energy_j(np.full(n, 3, np.int64), np.arange(n))
+        )
+        self.energy_plane = (into / model.energy_ref_j - 1.0).astype(np.float32)
+        self.forbidden = (~ok).astype(np.float32)
+
+    def moves_left(self, core: SwarmBatch) -> NDArray[np.float64]:
+        """Moves each UAV can still fly this frame ``(B, U)`` (slots and T_max)."""
+        by_time = np.maximum(self.t_max_s - core.time_used_s, 0.0) / self.mean_move_s
+        return np.minimum((self.n_slots - core.slot)[:, None], by_time) * core.active
+
+    def features(
+        self, core: SwarmBatch
+    ) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32], NDArray[np.float32]]:
+        """Planes ``(B, 9, rows, cols)``, own cells ``(B, U)`` (0 where inactive), UAV features
+        ``(B, U, 3)`` and action features ``(B, U, 5, 5)``."""
+        B, U, n = core.B, core.U, self.n_cells
+        x = np.zeros((B, N_PLANES, n), dtype=np.float32)
+        x[:, 0] = 1.0
+        x[:, 1] = core.occupancy > 0
+        x[:, 2] = np.minimum(core.remaining, 5) / 5.0
+        open_d = core.remaining > 0
+        x[:, 3] = open_d
+        x[:, 4] = core.covered
+        x[:, 5] = self.forbidden
+        x[:, 6] = (1.0 - core.slot / self.n_slots)[:, None]
+        x[:, 7] = self.energy_plane
+        ml = self.moves_left(core)
+        pos = np.maximum(core.pos, 0)
+        b, u = np.nonzero(core.active)
+        x[b, 8, pos[b, u]] = ml[b, u] / (self.rows + self.cols)
+        ar = np.arange(B)[:, None]
+        uav_f = np.stack(
+            [ml / (self.rows + self.cols), ml / self.n_slots, open_d[ar, pos]], -1
+        ).astype(np.float32)
+        tgt = self.target[pos]  # (B, U, 5)
+        act_f = np.empty((B, U, N_ACTIONS, len(ACT_FEATS)), dtype=np.float32)
+        act_f[..., 0] = 0.0
+        act_f[:, :, 0, 0] = 1.0
+        act_f[..., 1] = self.energy[pos]
+        act_f[..., 2] = open_d[ar[:, :, None], tgt]
+        act_f[..., 3] = ~core.covered[ar[:, :, None], tgt]
+        act_f[..., 4] = (
+            self.t_max_s - core.time_used_s[:, :, None] - self.seconds[pos]
+        ) / self.t_max_s
+        return x.reshape(B, N_PLANES, self.rows, self.cols), pos, uav_f, act_f
+
+    def static_legal(self, core: SwarmBatch) -> NDArray[np.bool_]:
+        """Moves legal whatever the other UAVs do ``(B, U, 5)``: on the grid, eqs. 6-7, T_max
+        (the core's own checks, :func:`sim._kernels.move_uav_kernel`)."""
+        pos = np.maximum(core.pos, 0)
+        ok = self.legal[pos] & (
+            core.time_used_s[:, :, None] + self.seconds[pos] <= self.t_max_s + 1e-9
+        )
+        ok[..., 0] = True
+        return ok
+
+
+def decide_in_order(
+    core: SwarmBatch,
+    tables: CellTables,
+    logits: NDArray[np.float32],
+    noise: NDArray[np.float64] | None,
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Every UAV's move in index order: the best legal move by ``logits (B, U, 5)`` (plus Gumbel
+    ``noise`` of the same shape, which samples from the masked softmax). A target is legal when
+    :meth:`CellTables.static_legal` holds and no UAV is in it after the UAVs before this one
+    moved. Returns actions ``(B, U)`` (0 where inactive) and the masks used ``(B, U, 5)``."""
+    B, U = core.B, core.U
+    static = tables.static_legal(core)
+    occ = core.occupancy.copy()
+    pos = np.maximum(core.pos, 0)
+    tgt = tables.target[pos]  # (B, U, 5)
+    ar = np.arange(B)
+    live = core.active & ~core.done[:, None]
+    actions = np.zeros((B, U), dtype=np.int64)
+    masks = np.zeros((B, U, N_ACTIONS), dtype=bool)
+    s = logits if noise is None else logits + noise
+    for u in range(U):
+        if not live[:, u].any():
+            continue
+        m = static[:, u] & (occ[ar[:, None], tgt[:, u]] == 0)
+        m[:, 0] = True
+        m &= live[:, u, None]
+        m[:, 0] |= ~live[:, u]
+        masks[:, u] = m
+        a = np.where(m, s[:, u], -np.inf).argmax(-1)
+        a = np.where(live[:, u], a, 0)
+        actions[:, u] = a
+        mv = np.flatnonzero(a != 0)
+        if len(mv):
+            occ[mv, pos[mv, u]] -= 1
+            occ[mv, tgt[mv, u, a[mv]]] += 1
+    return actions, masks & live[:, :, None]
+
+
+@dataclass
+class Rollouts:
+    """What :func:`fly` returns. ``T`` slots flown, ``N`` envs, ``U`` agent slots."""
+
+    returns: NDArray[np.float64]  # (N,) J of each env from its start state
+    actions: NDArray[np.int64]  # (T, N, U)
+    metrics: dict[str, NDArray[np.float64]]  # SwarmBatch.metrics() at the end, each (N,)
+    slot_rewards: NDArray[np.float64]  # (T, N) the swarm's reward of each slot (terminal included)
+    record: list[tuple] = field(
+        default_factory=list
+    )  # per slot (x, pos, tgt, uav_f, act_f, mask, a)
+
+
+def fly(
+    net: PomoNet,
+    core: SwarmBatch,
+    tables: CellTables,
+    *,
+    groups: list[tuple[int, int, int]],
+    rng: np.random.Generator | None,
+    greedy: NDArray[np.bool_] | None = None,
+    record: bool = False,
+) -> Rollouts:
+    """Fly every env of ``core`` to the end of its frame with the policy.
+
+    :param groups: symmetry of each block of envs (:func:`trunk_sym`).
+    :param rng: source of the Gumbel noise (sampling); ``None`` decodes every env greedily.
+    :param greedy: ``(N,)`` envs that take the argmax move even when ``rng`` is given.
+    :param record: keep each slot's inputs, masks and actions (for the policy gradient).
+    """
+    N = core.B
+    ret = np.zeros(N)
+    acts: list[NDArray[np.int64]] = []
+    rews: list[NDArray[np.float64]] = []
+    rec: list[tuple] = []
+    with torch.no_grad():
+        while not core.done.all():
+            x, pos, uav_f, act_f = tables.features(core)
+            tgt = tables.target[pos]
+            xt, pt, tt = torch.from_numpy(x), torch.from_numpy(pos), torch.from_numpy(tgt)
+            uf, af = torch.from_numpy(uav_f), torch.from_numpy(act_f)
+            h = trunk_sym(net, xt, groups)
+            logits = net.readout(h, pt, tt, uf, af).numpy()
+            noise = None
+            if rng is not None:
+                noise = rng.gumbel(size=logits.shape)
+                if greedy is not None:
+                    noise[greedy] = 0.0
+            a, m = decide_in_order(core, tables, logits, noise)
+            if record:
+                rec.append((xt, pt, tt, uf, af, torch.from_numpy(m), torch.from_numpy(a)))
+            r, _ = core.step(a)
+            ret += r.sum(axis=1)
+            acts.append(a)
+            rews.append(r.sum(axis=1))
+    T = len(acts)
+    stacked = np.stack(acts) if T else np.zeros((0, N, core.U), dtype=np.int64)
+    rew = np.stack(rews) if T else np.zeros((0, N))
+    return Rollouts(
+        returns=ret, actions=stacked, metrics=core.metrics(), slot_rewards=rew, record=rec
+    )
+
+
+def log_probs(
+    net: PomoNet, record: list[tuple], groups: list[tuple[int, int, int]]
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """From a :func:`fly` record, with gradients: per slot and env ``(T, N)``, the sum of
+    log pi(a) over the UAVs' decisions, their summed entropy and the number of real decisions
+    (those with more than one legal move; forced hovers carry no gradient). All slots go
+    through the trunk as one batch."""
+    T = len(record)
+    xs, ps, ts, ufs, afs, ms, acts = (torch.cat(z, 0) for z in zip(*record, strict=True))
+    N = record[0][0].shape[0]
+    all_groups = [(t * N + a, t * N + b, k) for t in range(T) for a, b, k in groups]
+    h = trunk_sym(net, xs, all_groups)
+    logits = net.readout(h, ps, ts, ufs, afs).masked_fill(~ms, -1e9)
+    lp = torch.log_softmax(logits, -1)
+    real = (ms.sum(-1) > 1).float()  # (T N, U)
+    lp_a = (lp.gather(-1, acts.unsqueeze(-1)).squeeze(-1) * real).sum(-1)
+    ent = (-(lp.exp() * lp.masked_fill(~ms, 0.0)).sum(-1) * real).sum(-1)
+    return lp_a.reshape(T, N), ent.reshape(T, N), real.sum(-1).reshape(T, N)
