@@ -77,13 +77,68 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _experiment(args: argparse.Namespace) -> int:
+    from planner.jobs import parse_ray_address
+
+    ray_address = parse_ray_address(args.ray_address)
+    if args.experiment == "heldout":
+        return _heldout(args, ray_address)
     from planner.experiment import run_paper
 
     res = run_paper(
-        seeds=args.seeds, scale=args.scale, out=Path(args.out), progress=not args.no_progress
+        seeds=args.seeds,
+        scale=args.scale,
+        out=Path(args.out),
+        progress=not args.no_progress,
+        workers=args.workers,
+        ray_address=ray_address,
     )
     print(
         f"wrote {Path(args.out) / 'results.json'} and {len(res['figures'])} figures in {res['wall_s']:.1f} s"
+    )
+    return 0
+
+
+def _heldout(args: argparse.Namespace, ray_address: str | None) -> int:
+    import shlex
+    import sys
+    import time
+
+    from planner.heldout import (
+        SCALES,
+        default_algos,
+        file_cases,
+        generated_cases,
+        paper_cases,
+        run_heldout,
+    )
+
+    scale = SCALES[args.scale]
+    t0 = time.perf_counter()
+    if args.scenarios:
+        cases = file_cases(args.scenarios, n_uav=args.uavs)
+    else:
+        n = scale.cases if args.cases is None else args.cases
+        cases = generated_cases(n, seed=args.seed, n_uav=args.uavs, **scale.generator)
+    if args.include_paper:
+        cases += paper_cases()
+    algos = (
+        default_algos(scale) if args.algos is None else [a.strip() for a in args.algos.split(",")]
+    )
+    limit = scale.time_limit_s if args.time_limit_s is None else args.time_limit_s
+    doc = run_heldout(
+        cases=cases,
+        algos=list(algos),
+        time_limit_s=limit,
+        out=Path(args.out),
+        workers=args.workers,
+        ray_address=ray_address,
+        progress=not args.no_progress,
+        run_info={"command": "swarmplan " + shlex.join(sys.argv[1:]), "scale": args.scale},
+    )
+    n_err = sum(c["error"] is not None for c in doc["cases"])
+    print(
+        f"wrote {Path(args.out) / 'results.json'} ({len(cases)} cases x {len(algos)} planners, "
+        f"{n_err} failures) in {time.perf_counter() - t0:.1f} s"
     )
     return 0
 
@@ -155,7 +210,68 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     pa.add_argument("--out", required=True, help="output folder")
     pa.add_argument("--no-progress", action="store_true")
+    _add_engine_args(pa)
     pa.set_defaults(func=_experiment)
+
+    ho = esub.add_parser(
+        "heldout",
+        help="every planner on held-out layouts against exact (results.json + results.md)",
+    )
+    ho.add_argument(
+        "--cases",
+        type=int,
+        default=None,
+        help="generated cases (default: 3 smoke, 100 full); case k uses the evaluation seed "
+        "EVAL_SEED_BASE + S + k of sim.generator",
+    )
+    ho.add_argument("--seed", type=int, default=0, help="S: the first evaluation case")
+    ho.add_argument(
+        "--scenarios",
+        default=None,
+        help="folder whose *.yaml/*.json files are the cases (instead of generated ones)",
+    )
+    ho.add_argument(
+        "--uavs", type=int, default=None, help="U of every case (default: its uav.count)"
+    )
+    ho.add_argument(
+        "--include-paper", action="store_true", help="add the paper's scenario at U = 4, 5, 6, 7"
+    )
+    ho.add_argument(
+        "--algos",
+        default=None,
+        help="comma-separated planners (default: greedy,lawnmower,exact smoke; every one full)",
+    )
+    ho.add_argument(
+        "--time-limit-s",
+        type=float,
+        default=None,
+        help="time limit of each planner call, exact's search (default: 2 smoke, 60 full)",
+    )
+    ho.add_argument(
+        "--scale",
+        choices=("smoke", "full"),
+        default="full",
+        help="smoke: a few small cases (CI, < 3 min); full: 100 cases of 4x4..12x12",
+    )
+    ho.add_argument("--out", required=True, help="output folder (its jobs/ is the cache)")
+    ho.add_argument("--no-progress", action="store_true")
+    _add_engine_args(ho)
+    ho.set_defaults(func=_experiment)
+
+
+def _add_engine_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        help="run every job as a Ray task: local (a private Ray), auto (this node's cluster), "
+        "HOST:PORT (a cluster's head) or ray://HOST:PORT (Ray Client); default: local processes",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="local processes (0: in this process), or the CPUs of --ray-address local",
+    )
 
 
 def _add_missing(

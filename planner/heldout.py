@@ -1,0 +1,527 @@
+"""``swarmplan experiment heldout``: every planner on layouts it never saw, against ``exact``.
+
+**Cases.** A case is a scenario and a swarm size U:
+
+* generated (the default): ``--cases N --seed S`` gives the scenarios of
+  :func:`sim.generator.generate_scenario` for the evaluation seeds ``EVAL_SEED_BASE + S + k``,
+  k = 0..N-1 (:func:`sim.generator.eval_seeds`; training never uses these seeds); U is the
+  generated one;
+* ``--scenarios DIR``: every ``*.yaml`` / ``*.json`` file of DIR (sorted by name) is one case
+  named after the file's stem; U is the file's ``uav.count``;
+* ``--include-paper`` adds the paper's scenario at U = 4, 5, 6, 7 (named ``paper``).
+
+``--uavs U`` sets U of every generated and file case.
+
+**Jobs.** Each (case, planner) pair is one job of :mod:`planner.jobs` (local process pool or
+Ray), cached in ``OUT/jobs`` under a key made of the case's name, U, the planner, and a hash of
+the scenario's content, U, the planner, the time limit and :func:`planner.jobs.code_version`:
+a rerun reuses every finished job, and ``exact`` is solved once per case whatever the planners
+asked for. ``exact`` and ``greedy`` always run (the optimum and the baseline).
+
+**One job** (:func:`fly_plan`): ``get_planner(algo, scenario, time_limit_s=T)`` (every planner
+takes the keyword; those that search, exact, stop there), then one timed ``plan()`` call from the start of the
+frame: ``decision_ms`` is the wall time of that whole call, adaptation and search included. The
+planner's joint moves during that call are recorded and replayed in a fresh
+:class:`~sim.core.SwarmBatch`; the replay gives ``objective_j`` (J of docs/objective.md, the
+frame's return) and the metrics, the same way for every planner, joined UAVs included. A
+planner that cannot run the case (a policy tied to another grid, a problem over exact's size
+cap...) records ``error`` and the run goes on.
+
+**Optimum.** ``optimum_j`` is J of exact's plan on the case (its replay, as for every planner),
+``optimum_proven`` and ``bound_j`` its ``plan.extra["exact"]`` entries (``optimal_proven``,
+``bound_j``; older exacts without that entry give ``plan.extra["optimal_proven"]`` and no
+bound). Where exact is not proven, its plan may be beaten: a gap can be negative.
+
+**Summary** per planner, over the cases it ran (its failures are counted, not scored):
+``iqm_satisfaction`` and ``worst_satisfaction`` of demand satisfaction;
+``iqm_energy_ratio_to_optimum`` = IQM of E / E_exact; ``iqm_j_gap_to_optimum`` = IQM of
+(J_exact - J) / |J_exact|; ``p_improvement_over_greedy`` = [lo, estimate, hi] of P(J > J_greedy)
+over the cases both ran, ties counting 1/2, with a 95 % bootstrap interval over cases
+(:func:`planner.stats.probability_of_improvement`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.jobs import Job, JobCache, code_version, content_key, run_jobs
+from planner.stats import iqm, probability_of_improvement
+from sim.config import Scenario, load_scenario, parse_scenario
+from sim.errors import ScenarioError, SwarmplanError
+
+__all__ = [
+    "PAPER_SIZES",
+    "SCALES",
+    "Case",
+    "HeldoutScale",
+    "file_cases",
+    "fly_plan",
+    "generated_cases",
+    "paper_cases",
+    "default_algos",
+    "render_markdown",
+    "run_heldout",
+]
+
+log = logging.getLogger(__name__)
+
+PAPER_SIZES = (4, 5, 6, 7)
+CASE_KEYS = (
+    "scenario",
+    "grid",
+    "n_uav",
+    "algo",
+    "demand_satisfaction",
+    "coverage",
+    "energy_j",
+    "objective_j",
+    "optimum_j",
+    "optimum_proven",
+    "bound_j",
+    "decision_ms",
+    "error",
+)
+SUMMARY_KEYS = (
+    "iqm_satisfaction",
+    "worst_satisfaction",
+    "iqm_energy_ratio_to_optimum",
+    "iqm_j_gap_to_optimum",
+    "p_improvement_over_greedy",
+    "failures",
+)
+
+
+@dataclass(frozen=True)
+class HeldoutScale:
+    """Defaults of one ``--scale`` (each can be overridden on the command line).
+
+    :param cases: generated cases.
+    :param time_limit_s: time limit of every planner call (exact's search), s.
+    :param algos: planners (``None``: every registered planner, :func:`default_algos`).
+    :param generator: keyword arguments of :func:`sim.generator.generate_scenario`.
+    """
+
+    cases: int
+    time_limit_s: float
+    algos: tuple[str, ...] | None
+    generator: dict[str, Any] = field(default_factory=dict)
+
+
+SCALES: dict[str, HeldoutScale] = {
+    # CI: a few small cases, cheap planners, short searches (< 3 min on a loaded 2-core machine)
+    "smoke": HeldoutScale(
+        cases=3,
+        time_limit_s=2.0,
+        algos=("greedy", "lawnmower", "exact"),
+        generator={"side": (4, 5), "uavs": (3, 4)},
+    ),
+    "full": HeldoutScale(cases=100, time_limit_s=60.0, algos=None),
+}
+
+
+def default_algos(scale: HeldoutScale) -> list[str]:
+    """The planners of ``scale``: its list, or every registered planner (the classical ones and
+    exact first)."""
+    if scale.algos is not None:
+        return list(scale.algos)
+    from planner.base import planner_names
+
+    first = ["greedy", "lawnmower", "exact"]
+    return first + [a for a in planner_names() if a not in first]
+
+
+@dataclass(frozen=True)
+class Case:
+    """One held-out case: ``scenario`` flown with ``n_uav`` UAVs at the start."""
+
+    name: str
+    scenario: Scenario
+    n_uav: int
+
+
+def _with_uavs(sc: Scenario, n_uav: int | None, where: str) -> Scenario:
+    if n_uav is None:
+        return sc
+    if not 1 <= n_uav <= sc.n_cells:
+        raise ScenarioError(
+            [f"--uavs: {n_uav} is out of range for {where}; allowed 1..{sc.n_cells}"]
+        )
+    return sc.with_uavs(n_uav)
+
+
+def generated_cases(
+    n: int, *, seed: int = 0, n_uav: int | None = None, **generator: Any
+) -> list[Case]:
+    """``n`` generated cases from the evaluation seeds ``EVAL_SEED_BASE + seed + k``; ``n_uav``
+    overrides U; ``generator``: keyword arguments of :func:`sim.generator.generate_scenario`."""
+    from sim.generator import eval_seeds, generate_scenario
+
+    if n < 0 or seed < 0:
+        raise SwarmplanError(f"--cases {n} and --seed {seed} must be >= 0")
+    out = []
+    for s in eval_seeds(n, start=seed):
+        sc = _with_uavs(generate_scenario(s, **generator), n_uav, f"gen-{s}")
+        out.append(Case(sc.name, sc, sc.uav.count))
+    return out
+
+
+def file_cases(folder: str | Path, *, n_uav: int | None = None) -> list[Case]:
+    """One case per ``*.yaml`` / ``*.json`` file of ``folder`` (sorted), named by its stem."""
+    d = Path(folder)
+    if not d.is_dir():
+        raise SwarmplanError(
+            f"--scenarios: {d} is not a folder; give a folder of .yaml/.json files"
+        )
+    files = sorted(p for p in d.iterdir() if p.suffix.lower() in (".yaml", ".json") and p.is_file())
+    if not files:
+        raise SwarmplanError(f"--scenarios: {d} holds no *.yaml or *.json file")
+    out = []
+    for p in files:
+        sc = _with_uavs(load_scenario(p), n_uav, str(p))
+        out.append(Case(p.stem, sc, sc.uav.count))
+    return out
+
+
+def paper_cases() -> list[Case]:
+    """The paper's scenario at U = 4, 5, 6, 7."""
+    return [Case("paper", Scenario().with_uavs(n), n) for n in PAPER_SIZES]
+
+
+# ------------------------------------------------------------------ one job
+def _track_actions(plan: Any, core: Any) -> NDArray[np.int64]:
+    """Joint moves ``(steps, U)`` read off a plan's cell sequences (UAVs without one hover)."""
+    from sim.grid import ACTION_DELTAS
+
+    by_delta = {(int(dr), int(dc)): a for a, (dr, dc) in enumerate(ACTION_DELTAS)}
+    steps = max((len(u["cells"]) for u in plan.uavs), default=1) - 1
+    out = np.zeros((max(steps, 0), core.U), dtype=np.int64)
+    for u in plan.uavs:
+        cells = u["cells"]
+        for k in range(len(cells) - 1):
+            d = (cells[k + 1][0] - cells[k][0], cells[k + 1][1] - cells[k][1])
+            out[k, int(u["id"])] = by_delta.get(d, 0)
+    return out
+
+
+def fly_plan(planner: Any, scenario: Scenario, n_uav: int) -> dict[str, Any]:
+    """One timed ``planner.plan()`` call from the frame's start, replayed in a SwarmBatch.
+
+    :returns: ``{"demand_satisfaction", "coverage", "energy_j", "objective_j", "decision_ms",
+        "extra"}``: the replay's metrics and J, the wall time of the plan call (ms), and the
+        plan's ``extra`` entries.
+    """
+    from planner.base import SwarmState, state_to_core
+
+    state = SwarmState.initial(scenario, n_uav)
+    calls: list[tuple[int, NDArray[np.int64]]] = []
+    inner = planner.actions
+
+    def recording(core: Any) -> NDArray[np.int64]:
+        a = inner(core)
+        calls.append((id(core), np.array(a, dtype=np.int64, copy=True)))
+        return a
+
+    planner.actions = recording  # record the moves the plan() call flies (public method only)
+    try:
+        t0 = time.perf_counter()
+        plan = planner.plan(state)
+        decision_ms = 1000.0 * (time.perf_counter() - t0)
+    finally:
+        del planner.actions
+    core = state_to_core(planner.model, state)
+    if calls:  # the rollout of plan() is the last run of calls on one core
+        last = calls[-1][0]
+        k = len(calls)
+        while k > 0 and calls[k - 1][0] == last:
+            k -= 1
+        moves = [a[0] for _, a in calls[k:]]
+    else:  # a planner that builds its plan without actions(): follow its cell sequences
+        moves = list(_track_actions(plan, core))
+    ret = 0.0
+    i = 0
+    while not core.done[0]:
+        a = moves[i] if i < len(moves) else np.zeros(core.U, dtype=np.int64)
+        r, _ = core.step(np.asarray(a, dtype=np.int64).reshape(1, core.U))
+        ret += float(r.sum())
+        i += 1
+    m = {k: float(v[0]) for k, v in core.metrics().items()}
+    if abs(m["energy_j"] - plan.predicted["energy_j"]) > 1e-6 * max(1.0, m["energy_j"]):
+        log.warning(
+            "%s: the replay's energy %.6g J differs from the plan's %.6g J",
+            planner.name,
+            m["energy_j"],
+            plan.predicted["energy_j"],
+        )
+    return {
+        "demand_satisfaction": m["demand_satisfaction"],
+        "coverage": m["coverage"],
+        "energy_j": m["energy_j"],
+        "objective_j": ret,
+        "decision_ms": decision_ms,
+        "extra": json.loads(json.dumps(plan.extra, default=str)),
+    }
+
+
+_warm = False
+
+
+def _warm_up() -> None:
+    """Load the core's compiled kernels once per process, so that no planner's ``decision_ms``
+    pays for it."""
+    global _warm
+    if _warm:
+        return
+    from sim.core import SwarmBatch
+    from sim.model import SystemModel
+
+    core = SwarmBatch(SystemModel.from_scenario(Scenario()), 1)
+    core.reset(n_active=2)
+    core.observe()
+    core.action_mask()
+    core.step(np.zeros((1, core.U), dtype=np.int64))
+    _warm = True
+
+
+def _case_job(
+    scenario: dict[str, Any], n_uav: int, algo: str, time_limit_s: float
+) -> dict[str, Any]:
+    """Job: one planner on one case; a planner that fails records ``error``."""
+    import torch
+
+    torch.set_num_threads(1)
+    from planner.base import get_planner
+
+    sc = parse_scenario(scenario)
+    _warm_up()
+    try:
+        planner = get_planner(algo, sc, time_limit_s=float(time_limit_s))
+        res = fly_plan(planner, sc, n_uav)
+        res["error"] = None
+    except Exception as err:  # any planner failure is a result of the benchmark, not a crash
+        log.info("heldout: %s on %s (U=%d) failed: %s", algo, sc.name, n_uav, err)
+        res = {
+            "demand_satisfaction": None,
+            "coverage": None,
+            "energy_j": None,
+            "objective_j": None,
+            "decision_ms": None,
+            "extra": {},
+            "error": f"{type(err).__name__}: {err}",
+        }
+    if algo == "exact":
+        ex = res["extra"].get("exact") if isinstance(res["extra"].get("exact"), dict) else {}
+        res["proof"] = {
+            "optimal_proven": bool(
+                ex.get("optimal_proven", res["extra"].get("optimal_proven", False))
+            ),
+            "bound_j": ex.get("bound_j"),
+            "method": ex.get("method", res["extra"].get("method")),
+        }
+    return res
+
+
+def _job(case: Case, algo: str, time_limit_s: float) -> Job:
+    data = case.scenario.model_dump(mode="json")
+    h = content_key(data, case.n_uav, algo, float(time_limit_s), code_version())
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", case.name)[:60]
+    return Job(
+        f"{stem}__u{case.n_uav}__{algo}__{h}",
+        _case_job,
+        {"scenario": data, "n_uav": case.n_uav, "algo": algo, "time_limit_s": float(time_limit_s)},
+    )
+
+
+# ------------------------------------------------------------------ the run
+def _check_algos(algos: list[str]) -> list[str]:
+    from planner.base import planner_names
+
+    known = planner_names()
+    bad = [a for a in algos if a not in known]
+    if bad or not algos:
+        raise SwarmplanError(
+            f"--algos: {', '.join(bad) or '(none)'} unknown; choose from {','.join(known)}"
+        )
+    return list(dict.fromkeys(algos))
+
+
+def run_heldout(
+    *,
+    cases: list[Case],
+    algos: list[str],
+    time_limit_s: float,
+    out: Path,
+    workers: int = 2,
+    ray_address: str | None = None,
+    progress: bool = False,
+    run_info: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Run every planner of ``algos`` on every case; write ``out/results.json`` (the cases and
+    the summary), ``out/results.md`` (the summary table) and ``out/run.json`` (how it ran).
+
+    :returns: the document of results.json.
+    """
+    if not cases:
+        raise SwarmplanError(
+            "heldout: no cases; give --cases N > 0, --scenarios DIR or --include-paper"
+        )
+    if not time_limit_s > 0:
+        raise SwarmplanError(f"--time-limit-s: {time_limit_s} must be > 0")
+    algos = _check_algos(algos)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    run_algos = list(dict.fromkeys(["exact", "greedy", *algos]))
+    jobs = {(i, a): _job(c, a, time_limit_s) for i, c in enumerate(cases) for a in run_algos}
+    done = run_jobs(
+        list(jobs.values()),
+        cache=JobCache(out / "jobs"),
+        workers=workers,
+        ray_address=ray_address,
+        progress=f"experiment heldout ({len(cases)} cases)" if progress else None,
+    )
+    res = {ia: done[j.key] for ia, j in jobs.items()}
+    rows = []
+    for i, c in enumerate(cases):
+        ex = res[(i, "exact")]
+        for a in algos:
+            r = res[(i, a)]
+            rows.append(
+                {
+                    "scenario": c.name,
+                    "grid": [c.scenario.grid.rows, c.scenario.grid.cols],
+                    "n_uav": c.n_uav,
+                    "algo": a,
+                    "demand_satisfaction": r["demand_satisfaction"],
+                    "coverage": r["coverage"],
+                    "energy_j": r["energy_j"],
+                    "objective_j": r["objective_j"],
+                    "optimum_j": ex["objective_j"],
+                    "optimum_proven": ex["proof"]["optimal_proven"]
+                    if ex["error"] is None
+                    else False,
+                    "bound_j": ex["proof"]["bound_j"] if ex["error"] is None else None,
+                    "decision_ms": r["decision_ms"],
+                    "error": r["error"],
+                }
+            )
+    doc = {"cases": rows, "summary": summarize_cases(res, n_cases=len(cases), algos=algos)}
+    doc = _finite(doc)
+    info = {
+        **(run_info or {}),
+        "n_cases": len(cases),
+        "algos": algos,
+        "time_limit_s": time_limit_s,
+        "engine": "local" if ray_address is None else f"ray ({ray_address})",
+        "workers": workers,
+        "code_version": code_version(),
+        "exact_proven": sum(
+            bool(res[(i, "exact")].get("proof", {}).get("optimal_proven"))
+            for i in range(len(cases))
+        ),
+        "exact_failed": sum(res[(i, "exact")]["error"] is not None for i in range(len(cases))),
+        "wall_s": time.perf_counter() - t0,
+    }
+    (out / "results.json").write_text(json.dumps(doc, indent=2))
+    (out / "run.json").write_text(json.dumps(info, indent=2))
+    (out / "results.md").write_text(render_markdown(doc, info))
+    return doc
+
+
+def summarize_cases(
+    res: dict[tuple[int, str], dict[str, Any]], *, n_cases: int, algos: list[str]
+) -> dict[str, dict[str, Any]]:
+    """The per-planner summary of results.json (see the module docstring)."""
+    out: dict[str, dict[str, Any]] = {}
+    for a in algos:
+        sat, ratio, gap, j_a, j_g = [], [], [], [], []
+        failures = 0
+        for i in range(n_cases):
+            r, ex, gr = res[(i, a)], res[(i, "exact")], res[(i, "greedy")]
+            if r["error"] is not None:
+                failures += 1
+                continue
+            sat.append(r["demand_satisfaction"])
+            if ex["error"] is None:
+                if ex["energy_j"] > 0:
+                    ratio.append(r["energy_j"] / ex["energy_j"])
+                if abs(ex["objective_j"]) > 0:
+                    gap.append((ex["objective_j"] - r["objective_j"]) / abs(ex["objective_j"]))
+            if gr["error"] is None:
+                j_a.append(r["objective_j"])
+                j_g.append(gr["objective_j"])
+        lo, mid, hi = probability_of_improvement(j_a, j_g)
+        out[a] = {
+            "iqm_satisfaction": iqm(sat),
+            "worst_satisfaction": float(min(sat)) if sat else float("nan"),
+            "iqm_energy_ratio_to_optimum": iqm(ratio),
+            "iqm_j_gap_to_optimum": iqm(gap),
+            "p_improvement_over_greedy": [lo, mid, hi],
+            "failures": failures,
+        }
+    return out
+
+
+def _finite(x: Any) -> Any:
+    """``nan`` -> ``None`` everywhere, so results.json is strict JSON."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def render_markdown(doc: dict[str, Any], info: dict[str, Any]) -> str:
+    """The summary of results.json as a Markdown table, with how the run was made."""
+
+    def num(v: Any, fmt: str) -> str:
+        return "n/a" if v is None else fmt.format(v)
+
+    n = info.get("n_cases", 0)
+    lines = [
+        f"{n} cases, planners {', '.join(info.get('algos', []))}, time limit "
+        f"{info.get('time_limit_s')} s, engine {info.get('engine')}, wall time "
+        f"{info.get('wall_s', float('nan')):.0f} s, code {info.get('code_version')}",
+    ]
+    if info.get("command"):
+        lines += ["", f"command: `{info['command']}`"]
+    lines += [
+        "",
+        f"exact proved its plan optimal on {info.get('exact_proven', 0)} of {n} cases "
+        f"(failed on {info.get('exact_failed', 0)}); the gaps below are to exact's plan.",
+        "",
+        "| algo | cases run | failures | IQM satisfaction | worst satisfaction | IQM E / E_exact "
+        "| IQM J gap to exact | P(J > J_greedy) [95 % CI] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for a, s in doc["summary"].items():
+        lo, mid, hi = s["p_improvement_over_greedy"]
+        p = "n/a" if mid is None else f"{mid:.2f} [{lo:.2f}, {hi:.2f}]"
+        lines.append(
+            f"| {a} | {n - s['failures']} | {s['failures']} | {num(s['iqm_satisfaction'], '{:.3f}')} "
+            f"| {num(s['worst_satisfaction'], '{:.3f}')} "
+            f"| {num(s['iqm_energy_ratio_to_optimum'], '{:.3f}')} "
+            f"| {num(s['iqm_j_gap_to_optimum'], '{:+.3f}')} | {p} |"
+        )
+    lines += [
+        "",
+        "IQM over the cases each planner ran; gap = (J_exact - J) / |J_exact|; P(J > J_greedy) "
+        "counts ties as 1/2, 95 % bootstrap CI over cases.",
+    ]
+    errors = [c for c in doc["cases"] if c["error"]]
+    if errors:
+        lines += ["", "Failures (first 10):", ""]
+        lines += [
+            f"- {c['algo']} on {c['scenario']} (U={c['n_uav']}): {c['error']}" for c in errors[:10]
+        ]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,187 @@
+"""``swarmplan experiment heldout``: the schema, a folder of scenario files, a failing planner
+recorded as an error, the job cache, one scoring for every planner, and Ray = local engine."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import yaml
+
+from api.cli import main
+from planner.base import Planner, get_planner, register_planner
+from planner.evaluate import evaluate_planner
+from planner.heldout import (
+    CASE_KEYS,
+    SUMMARY_KEYS,
+    file_cases,
+    fly_plan,
+    generated_cases,
+    run_heldout,
+)
+from sim.generator import EVAL_SEED_BASE, generate_scenario
+
+SMALL = {"side": (4, 4), "uavs": (3, 3)}
+
+
+@register_planner("test-broken")
+class BrokenPlanner(Planner):
+    """A planner that cannot run any case."""
+
+    def actions(self, core):
+        raise RuntimeError("this planner is broken on purpose")
+
+
+def _numbers(doc):
+    """results.json without the wall times."""
+    return {
+        "cases": [{k: v for k, v in c.items() if k != "decision_ms"} for c in doc["cases"]],
+        "summary": doc["summary"],
+    }
+
+
+def _check_schema(doc, algos):
+    assert set(doc) == {"cases", "summary"}
+    for c in doc["cases"]:
+        assert tuple(c) == CASE_KEYS
+        assert c["algo"] in algos
+    assert list(doc["summary"]) == algos
+    for a, s in doc["summary"].items():
+        assert tuple(s) == SUMMARY_KEYS
+        rows = [c for c in doc["cases"] if c["algo"] == a]
+        assert s["failures"] == sum(c["error"] is not None for c in rows)
+        if s["failures"] < len(rows):
+            lo, mid, hi = s["p_improvement_over_greedy"]
+            assert 0.0 <= lo <= mid <= hi <= 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_smoke_cli_schema_errors_and_cache(tmp_path):
+    out = tmp_path / "ho"
+    argv = ["experiment", "heldout", "--scale", "smoke", "--cases", "2", "--seed", "0"]
+    argv += ["--algos", "greedy,lawnmower,exact,ppo", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    doc = json.loads((out / "results.json").read_text())
+    algos = ["greedy", "lawnmower", "exact", "ppo"]
+    _check_schema(doc, algos)
+    assert len(doc["cases"]) == 2 * len(algos)
+    assert {c["scenario"] for c in doc["cases"]} == {
+        f"gen-{EVAL_SEED_BASE}",
+        f"gen-{EVAL_SEED_BASE + 1}",
+    }
+    for c in doc["cases"]:
+        case = generate_scenario(int(c["scenario"][4:]), side=(4, 5), uavs=(3, 4))
+        assert c["grid"] == [case.grid.rows, case.grid.cols] and c["n_uav"] == case.uav.count
+        exact = next(
+            e for e in doc["cases"] if e["scenario"] == c["scenario"] and e["algo"] == "exact"
+        )
+        assert c["optimum_j"] == exact["objective_j"]
+        if c["error"] is None:
+            assert 0.0 <= c["demand_satisfaction"] <= 1.0 and c["decision_ms"] > 0
+    # the shipped ppo policy is tied to the paper's 5 x 5 grid: on another grid it is an error
+    ppo = [c for c in doc["cases"] if c["algo"] == "ppo"]
+    for c in ppo:
+        if c["grid"] != [5, 5]:
+            assert "5x5" in c["error"] and c["objective_j"] is None
+    assert doc["summary"]["exact"]["iqm_j_gap_to_optimum"] == 0.0
+    assert doc["summary"]["exact"]["iqm_energy_ratio_to_optimum"] == 1.0
+    assert doc["summary"]["greedy"]["p_improvement_over_greedy"] == [0.5, 0.5, 0.5]
+    md = (out / "results.md").read_text()
+    for a in algos:
+        assert f"| {a} |" in md
+    run = json.loads((out / "run.json").read_text())
+    assert run["n_cases"] == 2 and run["engine"] == "local"
+    # a rerun takes every job from the cache: the same file, byte for byte
+    first = (out / "results.json").read_text()
+    n_jobs = len(list((out / "jobs").glob("*.json")))
+    assert n_jobs == 2 * len(algos)
+    assert main(argv) == 0
+    assert (out / "results.json").read_text() == first
+
+
+def test_folder_of_scenario_files_and_a_broken_planner(tmp_path):
+    folder = tmp_path / "cases"
+    folder.mkdir()
+    a = generate_scenario(3, **SMALL, max_events=0)
+    b = generate_scenario(4, **SMALL)
+    (folder / "alpha.yaml").write_text(yaml.safe_dump(json.loads(a.model_dump_json())))
+    (folder / "beta.json").write_text(b.model_dump_json())
+    (folder / "notes.txt").write_text("not a case")
+    doc = run_heldout(
+        cases=file_cases(folder),
+        algos=["greedy", "test-broken"],
+        time_limit_s=1.0,
+        out=tmp_path / "out",
+        workers=0,  # in this process: the test's planner is registered here only
+    )
+    _check_schema(doc, ["greedy", "test-broken"])
+    assert [(c["scenario"], c["algo"]) for c in doc["cases"]] == [
+        ("alpha", "greedy"),
+        ("alpha", "test-broken"),
+        ("beta", "greedy"),
+        ("beta", "test-broken"),
+    ]
+    assert [c["n_uav"] for c in doc["cases"]] == [a.uav.count] * 2 + [b.uav.count] * 2
+    broken = [c for c in doc["cases"] if c["algo"] == "test-broken"]
+    assert all("broken on purpose" in c["error"] for c in broken)
+    assert doc["summary"]["test-broken"]["failures"] == 2
+    assert doc["summary"]["test-broken"]["iqm_satisfaction"] is None
+    assert all(c["error"] is None for c in doc["cases"] if c["algo"] == "greedy")
+    assert doc["summary"]["greedy"]["failures"] == 0
+
+
+def test_bad_input_is_a_clear_error(tmp_path, capsys):
+    base = ["experiment", "heldout", "--out", str(tmp_path / "o"), "--no-progress"]
+    assert main(base + ["--scenarios", str(tmp_path / "nowhere")]) == 2
+    assert "--scenarios" in capsys.readouterr().err
+    assert main(base + ["--cases", "1", "--algos", "greedy,nosuch"]) == 2
+    assert "--algos: nosuch" in capsys.readouterr().err
+    assert main(base + ["--cases", "1", "--ray-address", "not an address"]) == 2
+    assert "--ray-address" in capsys.readouterr().err
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "x.yaml").write_text("uav: {count: 0}\n")
+    assert main(base + ["--scenarios", str(bad)]) == 2
+    assert "uav.count" in capsys.readouterr().err
+
+
+def test_one_scoring_for_every_planner_joins_included():
+    cases = [c for c in generated_cases(12, seed=50, **SMALL) if c.scenario.swarm.schedule][:3]
+    assert cases
+    for case in cases:
+        for algo in ("greedy", "lawnmower"):
+            got = fly_plan(get_planner(algo, case.scenario), case.scenario, case.n_uav)
+            ref = evaluate_planner(get_planner(algo, case.scenario), case.scenario, case.n_uav)
+            assert got["objective_j"] == pytest.approx(ref["return"], abs=1e-9)
+            assert got["energy_j"] == pytest.approx(ref["energy_j"], abs=1e-6)
+            assert got["decision_ms"] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_ray_engine_gives_the_local_numbers(tmp_path):
+    """One local Ray session. exact stops at a wall-clock limit, so its plan depends on the
+    machine's speed whatever the engine: as in any rerun, its solutions come from the job cache
+    (solved once per case); every other job runs again as a Ray task."""
+    ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'swarmplan[ray]')")
+    cases = generated_cases(2, seed=7, **SMALL)
+    kw = {"cases": cases, "algos": ["greedy", "lawnmower", "exact"], "time_limit_s": 1.0}
+    local = run_heldout(**kw, out=tmp_path / "local", workers=2)
+    (tmp_path / "ray" / "jobs").mkdir(parents=True)
+    copied = set()
+    for f in (tmp_path / "local" / "jobs").glob("*__exact__*.json"):
+        shutil.copy(f, tmp_path / "ray" / "jobs" / f.name)
+        copied.add(f.name)
+    assert len(copied) == 2
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = run_heldout(**kw, out=tmp_path / "ray", ray_address="local")
+    finally:
+        ray.shutdown()
+    assert _numbers(remote) == _numbers(local)
+    ran = {f.name for f in (tmp_path / "ray" / "jobs").glob("*.json")} - copied
+    assert len(ran) == 2 * 2  # greedy and lawnmower of both cases were run by Ray
+    run = json.loads((tmp_path / "ray" / "run.json").read_text())
+    assert run["engine"] == "ray (local)"
+    assert np.isfinite([c["objective_j"] for c in remote["cases"]]).all()
