@@ -14,7 +14,9 @@ grid                    rows and cols independently in 4..12 (rectangular grids 
 area                    rows x 88 m by cols x 88 m: the paper's cell size (440 m / 5)
 environment             uniform over every preset of :data:`sim.config.ENVIRONMENT_PRESETS`
 altitude                60..140 m in steps of 5 m (always under eq. 7's ceiling, see below)
-UAVs at the start U     3..12, at most one UAV per three cells (a 4 x 4 grid gets 3..5)
+UAVs at the start U     3..12, at most one UAV per three cells (a 4 x 4 grid gets 3..5), and
+                        cells x M x (U + joins) <= 30 000, the exact planner's size cap
+                        (a 12 x 12 grid gets 3..5 UAVs, 8 x 8 up to 12)
 joins and leaves        0..2 events in ``swarm.schedule`` at slots 1..M-2, each joining or
                         leaving 1..2 UAVs; the swarm never drops below max(1, U - 2) UAVs;
                         ``uav.max_count`` = U + all joins (a UAV that joins takes a fresh slot)
@@ -64,6 +66,7 @@ from sim.model import SystemModel
 __all__ = [
     "CELL_SIZE_M",
     "EVAL_SEED_BASE",
+    "EXACT_MAX_SIZE",
     "GENERATOR_STREAM",
     "GeneratorError",
     "ReservedSeedError",
@@ -77,6 +80,9 @@ __all__ = [
 
 #: The paper's cell size: 440 m / 5 cells.
 CELL_SIZE_M = 88.0
+#: The exact planner's default cap on cells x slots x UAVs (``planner.exact.DEFAULT_MAX_SIZE``;
+#: sim cannot import planner, a test checks that the two agree).
+EXACT_MAX_SIZE = 30_000
 #: First seed reserved for evaluation; evaluation case k uses seed EVAL_SEED_BASE + k.
 EVAL_SEED_BASE = 1_000_000
 #: Mixed into every generator seed so that its stream differs from other uses of the same integer.
@@ -181,6 +187,7 @@ def generate_scenario(
     demand: tuple[int, int] = (1, 5),
     max_events: int = 2,
     unreachable: bool = True,
+    max_size: int | None = EXACT_MAX_SIZE,
     environments: Sequence[str] | None = None,
     name: str | None = None,
 ) -> Scenario:
@@ -194,6 +201,8 @@ def generate_scenario(
     :param demand: (low, high) demand phi of each strategic cell, visits per frame.
     :param max_events: most join/leave events in ``swarm.schedule`` (0: a fixed swarm).
     :param unreachable: whether some cells are made unreachable by eq. (6).
+    :param max_size: cap on cells x slots x (U + joins), the size of the exact planner's program
+        (``None``: no cap); kept whenever ``uavs[0]`` allows it.
     :param environments: presets to draw from (default: every one of ENVIRONMENT_PRESETS).
     :param name: scenario name (default ``gen-<seed>``).
     :returns: a validated :class:`~sim.config.Scenario`.
@@ -205,6 +214,8 @@ def generate_scenario(
     _check_range("uavs", *uavs, floor=1, ceil=32)
     _check_range("strategic", *strategic, floor=0, ceil=64)
     _check_range("demand", *demand, floor=1, ceil=1000)
+    if max_size is not None and max_size < 1:
+        raise GeneratorError(f"generate_scenario: max_size={max_size} must be >= 1 or None")
     if not 0 <= max_events <= 8:
         raise GeneratorError(f"generate_scenario: max_events={max_events} must be within 0..8")
     envs = list(environments) if environments is not None else list(ENVIRONMENT_PRESETS)
@@ -222,9 +233,11 @@ def generate_scenario(
     environment = envs[int(rng.integers(len(envs)))]
     altitude_m = float(5 * rng.integers(12, 29))  # 60..140 m
 
-    u_high = max(uavs[0], min(uavs[1], n_cells // 3))
-    n_uav = int(rng.integers(uavs[0], u_high + 1))
     slots = rows + cols + 14
+    # UAVs that fly in the frame (U + joins) within the exact planner's size cap
+    cap_uavs = max_size // (n_cells * slots) if max_size is not None else 10**9
+    u_high = max(uavs[0], min(uavs[1], n_cells // 3, cap_uavs))
+    n_uav = int(rng.integers(uavs[0], u_high + 1))
     t_max_s = float(10 * round(slots * 200.0 / 24.0 * rng.uniform(0.85, 1.15) / 10))
 
     # joins and leaves inside the frame
@@ -236,7 +249,7 @@ def generate_scenario(
     for s in ev_slots:
         k = int(rng.integers(1, 3))
         if rng.random() < 0.5 or active - k < floor_uavs:
-            k = min(k, max(0, n_cells - n_uav - joins))
+            k = min(k, max(0, n_cells - n_uav - joins), max(0, cap_uavs - n_uav - joins))
             if k == 0:
                 continue
             events.append({"slot": s, "join": k})

@@ -13,6 +13,7 @@ from sim.errors import SwarmplanError
 from sim.generator import (
     CELL_SIZE_M,
     EVAL_SEED_BASE,
+    EXACT_MAX_SIZE,
     GeneratorError,
     ReservedSeedError,
     _hops_from,
@@ -53,6 +54,7 @@ def test_documented_ranges(generated):
         assert 4 <= r <= 12 and 4 <= c <= 12
         assert sc.cell_size_m == pytest.approx((CELL_SIZE_M, CELL_SIZE_M))
         assert 3 <= sc.uav.count <= 12
+        assert r * c * sc.mission.slots * sc.uav.max_count <= EXACT_MAX_SIZE  # exact can try it
         assert 1 <= len(sc.strategic) <= 6
         assert all(1 <= s.demand <= 5 for s in sc.strategic)
         assert sc.mission.slots == r + c + 14
@@ -70,6 +72,7 @@ def test_documented_ranges(generated):
     assert sum(bool(sc.swarm.schedule) for sc in generated) > len(generated) // 3
     assert len({(sc.grid.rows, sc.grid.cols) for sc in generated}) > 30
     assert {sc.uav.count for sc in generated} == set(range(3, 13))
+    assert max(sc.grid.rows * sc.grid.cols for sc in generated) == 144
 
 
 def test_unreachable_cells_spare_strategic_and_launch_cells(generated):
@@ -109,6 +112,8 @@ def test_options_narrow_the_draw():
     small = [generate_scenario(s, side=(4, 5), uavs=(3, 4), max_events=0) for s in range(20)]
     assert all(4 <= sc.grid.rows <= 5 and 3 <= sc.uav.count <= 4 for sc in small)
     assert all(not sc.swarm.schedule for sc in small)
+    big = [generate_scenario(s, side=(12, 12), uavs=(12, 12), max_size=None) for s in range(3)]
+    assert all(sc.uav.count == 12 for sc in big)
     flat = [generate_scenario(s, unreachable=False, environments=["suburban"]) for s in range(10)]
     assert all(not unreachable_cells(SystemModel.from_scenario(sc)) for sc in flat)
     assert {sc.channel.environment for sc in flat} == {"suburban"}
