@@ -185,3 +185,12 @@ def test_ray_engine_gives_the_local_numbers(tmp_path):
     run = json.loads((tmp_path / "ray" / "run.json").read_text())
     assert run["engine"] == "ray (local)"
     assert np.isfinite([c["objective_j"] for c in remote["cases"]]).all()
+
+
+def test_generator_cap_is_exacts_cap():
+    import planner.exact as exact
+    from sim.generator import EXACT_MAX_SIZE
+
+    if not hasattr(exact, "DEFAULT_MAX_SIZE"):
+        pytest.skip("this exact planner has no size cap")
+    assert EXACT_MAX_SIZE == exact.DEFAULT_MAX_SIZE
