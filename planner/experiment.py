@@ -40,6 +40,7 @@ import numpy as np
 from planner.configs import MetaConfig, SB3Config
 from planner.jobs import Job, JobCache, run_jobs
 from planner.stats import iqm, summarize
+from sim.jsonio import to_jsonable
 
 __all__ = [
     "run_paper",
@@ -324,7 +325,7 @@ def run_paper(
     doc = _assemble(results, seeds=seeds, scale=scale)
     doc["wall_s"] = time.perf_counter() - t0
     doc["figures"] = _figures(results, doc, seeds=seeds, out=out)
-    (out / "results.json").write_text(json.dumps(_finite(doc), indent=2))
+    (out / "results.json").write_text(json.dumps(to_jsonable(doc), indent=2))
     (out / "results.md").write_text(render_markdown(doc))
     return doc
 
@@ -342,17 +343,6 @@ def _hover_return(n_uav: int) -> float:
         r, res = core.step(np.zeros((1, n_uav), dtype=np.int64))
         ret += float(r.sum())
     return ret
-
-
-def _finite(x: Any) -> Any:
-    """``nan`` -> ``None`` everywhere, so results.json is strict JSON."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
 
 
 def _assemble(results: dict, *, seeds: int, scale: str) -> dict[str, Any]:

@@ -57,6 +57,7 @@ from planner.jobs import Job, JobCache, code_version, content_key, run_jobs
 from planner.stats import iqm, probability_of_improvement
 from sim.config import Scenario, load_scenario, parse_scenario
 from sim.errors import ScenarioError, SwarmplanError
+from sim.jsonio import to_jsonable
 
 __all__ = [
     "PAPER_SIZES",
@@ -267,7 +268,7 @@ def fly_plan(planner: Any, scenario: Scenario, n_uav: int) -> dict[str, Any]:
         "energy_j": m["energy_j"],
         "objective_j": ret,
         "decision_ms": decision_ms,
-        "extra": json.loads(json.dumps(plan.extra, default=str)),
+        "extra": json.loads(json.dumps(to_jsonable(plan.extra), default=str)),
     }
 
 
@@ -414,7 +415,7 @@ def run_heldout(
                 }
             )
     doc = {"cases": rows, "summary": summarize_cases(res, n_cases=len(cases), algos=algos)}
-    doc = _finite(doc)
+    doc = to_jsonable(doc)  # nan (an empty statistic) -> null
     info = {
         **(run_info or {}),
         "n_cases": len(cases),
@@ -468,17 +469,6 @@ def summarize_cases(
             "failures": failures,
         }
     return out
-
-
-def _finite(x: Any) -> Any:
-    """``nan`` -> ``None`` everywhere, so results.json is strict JSON."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
 
 
 def render_markdown(doc: dict[str, Any], info: dict[str, Any]) -> str:
