@@ -44,7 +44,11 @@ def _emulate(args: argparse.Namespace) -> int:
         recharge_s=None if args.recharge_s < 0 else args.recharge_s,
         seed=args.seed,
         control_port=args.control_port,
-        mission_end_action=MissionEndAction(args.mission_end),
+        mission_end_action=None
+        if args.mission_end == "firmware"
+        else MissionEndAction(args.mission_end),
+        firmware=args.firmware,
+        estimator_ready_s=args.estimator_ready_s,
     )
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -133,7 +137,22 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--recharge-s", type=float, default=60.0, help="simulated recharge time (<0: never rejoin)"
     )
     p.add_argument(
-        "--mission-end", choices=["rtl", "land", "hold"], default="rtl", help="after the last item"
+        "--mission-end",
+        choices=["firmware", "rtl", "land", "hold"],
+        default="firmware",
+        help="after the last item (firmware: PX4 loiters, ArduCopter hovers in AUTO)",
+    )
+    p.add_argument(
+        "--firmware",
+        choices=["px4", "ardupilot"],
+        default="px4",
+        help="autopilot personality: heartbeat, modes, mission semantics (sim/emulator/firmware.py)",
+    )
+    p.add_argument(
+        "--estimator-ready-s",
+        type=float,
+        default=0.0,
+        help="simulated seconds after boot before a vehicle has a position estimate and may arm",
     )
     p.add_argument(
         "--control-port",

@@ -72,6 +72,9 @@ def cmd_mission_start(v: Vehicle, p: tuple, frame: int | None) -> int:
     if n == 0:
         return M.MAV_RESULT_DENIED
     first = int(p[0]) if math.isfinite(p[0]) else 0
+    running = v.mode is FlightMode.MISSION and v.armed and not v.mission_finished
+    if running and v.fw.mission_start_ignored_while_running:
+        return M.MAV_RESULT_ACCEPTED  # ArduCopter: accepted, and nothing happens
     if v.mission_finished:
         v.set_current(0)
     elif 0 < first < n:
@@ -84,7 +87,7 @@ def cmd_set_mode(v: Vehicle, p: tuple, frame: int | None) -> int:
     base = int(p[0])
     if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return M.MAV_RESULT_DENIED
-    mode = FlightMode.from_px4(int(p[1]), int(p[2]))
+    mode = v.fw.mode_of(int(p[1]), int(p[2]))
     if mode is None:
         return M.MAV_RESULT_DENIED
     return v.request_mode(mode)
@@ -95,7 +98,10 @@ def cmd_request_message(v: Vehicle, p: tuple, frame: int | None) -> int | tuple:
     build = STREAMS.get(msgid)
     if build is None:
         return M.MAV_RESULT_UNSUPPORTED
-    return M.MAV_RESULT_ACCEPTED, lambda: v.send(build(v))
+    msg = build(v)
+    if msg is None:
+        return M.MAV_RESULT_TEMPORARILY_REJECTED  # e.g. no position estimate yet
+    return M.MAV_RESULT_ACCEPTED, lambda: v.send(msg)
 
 
 def cmd_message_interval(v: Vehicle, p: tuple, frame: int | None) -> int:

@@ -23,6 +23,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from sim.config import Scenario, load_scenario
+from sim.emulator.firmware import PERSONALITIES
 from sim.emulator.kinematics import battery_drain_j, step_toward
 from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ, STREAM_NAMES
 from sim.emulator.types import (
@@ -85,7 +86,12 @@ class EmulatorSwarm:
     :param control_port: serve the HTTP control interface on 127.0.0.1:PORT (0: any free port,
         read :attr:`control_port`); ``None``: no control port.
     :param stream_rates_hz: telemetry rates by message name (``{"BATTERY_STATUS": 2.0}``).
-    :param mission_end_action: what a vehicle does after its last mission item.
+    :param mission_end_action: what a vehicle does after its last mission item (``None``: what
+        its firmware does: PX4 loiters, ArduCopter hovers in AUTO).
+    :param firmware: the vehicles' personality, ``px4`` or ``ardupilot``
+        (:mod:`sim.emulator.firmware`).
+    :param estimator_ready_s: simulated seconds after boot before a vehicle has a position
+        estimate and may arm.
     :param vehicle_options: any other :class:`VehicleConfig` field by name.
     """
 
@@ -108,7 +114,9 @@ class EmulatorSwarm:
         seed: int = 0,
         control_port: int | None = None,
         stream_rates_hz: Mapping[str, float] | None = None,
-        mission_end_action: MissionEndAction = MissionEndAction.RTL,
+        mission_end_action: MissionEndAction | None = None,
+        firmware: str = "px4",
+        estimator_ready_s: float = 0.0,
         vehicle_options: Mapping[str, Any] | None = None,
     ) -> None:
         problems = []
@@ -135,6 +143,10 @@ class EmulatorSwarm:
             problems.append(f"gcs_timeout_s: {gcs_timeout_s} must be > 0 or None")
         if recharge_s is not None and recharge_s < 0:
             problems.append(f"recharge_s: {recharge_s} must be >= 0 or None")
+        if firmware not in PERSONALITIES:
+            problems.append(f"firmware: {firmware!r} is not one of {sorted(PERSONALITIES)}")
+        if not (math.isfinite(estimator_ready_s) and estimator_ready_s >= 0):
+            problems.append(f"estimator_ready_s: {estimator_ready_s} must be >= 0 s")
         rates = dict(DEFAULT_STREAM_RATES_HZ)
         rates[STREAM_NAMES["GLOBAL_POSITION_INT"]] = telemetry_hz
         for name, hz in (stream_rates_hz or {}).items():
@@ -160,6 +172,8 @@ class EmulatorSwarm:
             gcs_timeout_s=gcs_timeout_s,
             recharge_s=recharge_s,
             mission_end_action=mission_end_action,
+            firmware=firmware,
+            estimator_ready_s=float(estimator_ready_s),
             stream_rates_hz=rates,
         )
         if vehicle_options:

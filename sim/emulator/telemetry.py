@@ -131,12 +131,16 @@ def _heartbeat(v: Vehicle) -> mavlink.MAVLink_message:
     else:
         status = M.MAV_STATE_ACTIVE
     return v.enc.heartbeat_encode(
-        M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, v.mode.custom_mode, status, 3
+        M.MAV_TYPE_QUADROTOR, v.fw.autopilot, base, v.fw.custom_mode(v.mode), status, 3
     )
 
 
-def _global_position_int(v: Vehicle) -> mavlink.MAVLink_message:
+def _global_position_int(v: Vehicle) -> mavlink.MAVLink_message | None:
+    if not v.estimator_ready and not v.fw.position_before_ready:
+        return None  # PX4 publishes no global position before it has one
     lat, lon, rel = _latlon_e7(v)
+    if not v.estimator_ready:
+        lat, lon = 0, 0  # ArduPilot before its EKF has an origin
     vn, ve, vd = _velocity_ned_m_s(v)
     hdg = int(math.degrees(math.atan2(ve, vn)) % 360 * 100) if (vn or ve) else 65535
     return v.enc.global_position_int_encode(
@@ -159,7 +163,7 @@ def _gps_raw_int(v: Vehicle) -> mavlink.MAVLink_message:
     cog = int(math.degrees(math.atan2(ve, vn)) % 360 * 100) if vel else 65535
     return v.enc.gps_raw_int_encode(
         int(v.sim_s * 1e6),
-        M.GPS_FIX_TYPE_3D_FIX,
+        M.GPS_FIX_TYPE_3D_FIX if v.estimator_ready else M.GPS_FIX_TYPE_NO_FIX,
         lat,
         lon,
         int((rel + v.cfg.home_amsl_m) * 1000),
@@ -187,7 +191,11 @@ def _sys_status(v: Vehicle) -> mavlink.MAVLink_message:
     c = v.counters
     bad = c.bad_crc + c.truncated_frames
     drop = int(10_000 * bad / max(1, c.rx_datagrams)) if c.rx_datagrams else 0
-    armable = v.phase is VehiclePhase.ACTIVE and v.battery_fraction > v.cfg.low_battery_fraction
+    armable = (
+        v.phase is VehiclePhase.ACTIVE
+        and v.battery_fraction > v.cfg.low_battery_fraction
+        and v.estimator_ready
+    )
     prearm = M.MAV_SYS_STATUS_PREARM_CHECK
     return v.enc.sys_status_encode(
         _SENSORS | prearm,
@@ -291,7 +299,7 @@ def autopilot_version(v: Vehicle) -> mavlink.MAVLink_message:
     )
 
 
-STREAMS: dict[int, Callable[[Vehicle], mavlink.MAVLink_message]] = {
+STREAMS: dict[int, Callable[[Vehicle], mavlink.MAVLink_message | None]] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
     M.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
     M.MAVLINK_MSG_ID_GPS_RAW_INT: _gps_raw_int,

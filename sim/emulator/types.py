@@ -85,6 +85,9 @@ class FlightMode(Enum):
     MISSION = (Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
     RTL = (Px4MainMode.AUTO, Px4AutoSubMode.RTL)
     LAND = (Px4MainMode.AUTO, Px4AutoSubMode.LAND)
+    #: ArduCopter GUIDED (holds its position until given a target); PX4 OFFBOARD, which the
+    #: PX4 personality refuses
+    GUIDED = (Px4MainMode.OFFBOARD, 0)
 
     @property
     def custom_mode(self) -> int:
@@ -101,6 +104,8 @@ class FlightMode(Enum):
         if main in (Px4MainMode.POSCTL, Px4MainMode.ALTCTL):
             return cls.HOLD
         for mode in cls:
+            if mode is cls.GUIDED:
+                continue  # OFFBOARD needs setpoints the emulator does not take
             if (int(mode.value[0]), int(mode.value[1])) == (main, sub):
                 return mode
         return None

@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator.commands import COMMANDS
 from sim.emulator.faults import LinkImpairment
+from sim.emulator.firmware import Personality, personality
 from sim.emulator.kinematics import geodetic_to_local, local_to_geodetic
 from sim.emulator.mission import NAV_COMMANDS, MissionProtocol
 from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ, STREAMS, mission_current
@@ -72,7 +73,12 @@ class VehicleConfig:
         rejoins with a full one; ``None``: it never comes back.
     :param recharge_silent: off the link while recharging (a battery swap reboots it); False
         keeps heartbeats going and refuses to arm until charged.
-    :param mission_end_action: what to do after the last mission item.
+    :param mission_end_action: what to do after the last mission item; ``None``: what the
+        firmware does (PX4 loiters, ArduCopter hovers in AUTO).
+    :param firmware: the personality, ``px4`` or ``ardupilot`` (:mod:`sim.emulator.firmware`).
+    :param estimator_ready_s: simulated seconds after boot before the position estimate is
+        ready: arming is refused, SYS_STATUS reports the pre-arm check failing and GPS_RAW_INT
+        no fix until then (0: ready at once).
     :param home_amsl_m: home altitude above mean sea level (AMSL altitudes = this + relative).
     :param stream_rates_hz: telemetry rates by message id (wall Hz; 0 disables).
     :param mission_item_timeout_s: re-request a mission item after this long (wall).
@@ -92,7 +98,9 @@ class VehicleConfig:
     gcs_timeout_s: float | None = 10.0
     recharge_s: float | None = 60.0
     recharge_silent: bool = True
-    mission_end_action: MissionEndAction = MissionEndAction.RTL
+    mission_end_action: MissionEndAction | None = None
+    firmware: str = "px4"
+    estimator_ready_s: float = 0.0
     home_amsl_m: float = 0.0
     stream_rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_STREAM_RATES_HZ))
     mission_item_timeout_s: float = 0.5
@@ -212,6 +220,7 @@ class Vehicle:
             self.enc.signing.link_id = 0
             self.enc.signing.timestamp = signing_timestamp_now()
 
+        self.fw: Personality = personality(config.firmware)
         self.mission = MissionProtocol(
             send=self.send,
             encoder=self.enc,
@@ -219,7 +228,7 @@ class Vehicle:
             on_set_current=self.set_current,
             item_timeout_s=config.mission_item_timeout_s,
             max_retries=config.mission_max_retries,
-            legacy_requests=config.legacy_mission_requests,
+            legacy_requests=config.legacy_mission_requests or self.fw.legacy_mission_requests,
         )
         self.peers: dict[Addr, float] = {}
         self.phase = VehiclePhase.ACTIVE
@@ -383,8 +392,11 @@ class Vehicle:
         self._command(msg, msg.command, params, frame=msg.frame)
 
     def _on_set_mode(self, msg: mavlink.MAVLink_message, wall_s: float) -> None:
-        main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
-        mode = FlightMode.from_px4(main, sub)
+        if self.fw.autopilot == M.MAV_AUTOPILOT_PX4:
+            main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+            mode = self.fw.mode_of(main, sub)
+        else:
+            mode = self.fw.mode_of(msg.custom_mode)
         if mode is not None:
             self.request_mode(mode)
 
@@ -452,7 +464,15 @@ class Vehicle:
         if followup is not None:
             followup()
 
+    @property
+    def estimator_ready(self) -> bool:
+        """Whether the position estimate is ready (``estimator_ready_s`` after boot)."""
+        return self.sim_s - self.boot_sim_s >= self.cfg.estimator_ready_s
+
     def arm(self) -> int:
+        if not self.armed and not self.estimator_ready:
+            self.statustext(self.fw.not_ready_text, M.MAV_SEVERITY_CRITICAL)
+            return self.fw.not_ready_result
         if self.phase is not VehiclePhase.ACTIVE:
             self.statustext("Arming denied: battery charging", M.MAV_SEVERITY_WARNING)
             return M.MAV_RESULT_TEMPORARILY_REJECTED
@@ -494,7 +514,7 @@ class Vehicle:
         pos = f.pos_m[s]
         if not self.armed:
             return
-        if mode is FlightMode.HOLD:
+        if mode in (FlightMode.HOLD, FlightMode.GUIDED):
             f.target_m[s] = pos
             if self.landed_state is not LandedState.ON_GROUND:
                 self.landed_state = LandedState.IN_AIR
@@ -521,9 +541,13 @@ class Vehicle:
             log.debug("vehicle %d: mode %s", self.sysid, mode.name)
 
     def set_current(self, seq: int) -> bool:
+        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT: fly from ``seq`` (ArduCopter: seq 0
+        is home, so 0 means its first item); restarts a finished mission flown in AUTO."""
         n = len(self.mission.mission)
         if not 0 <= seq < n:
             return False
+        if seq < self.fw.first_seq < n:
+            seq = self.fw.first_seq
         self.current_seq = seq
         self.mission_finished = False
         if seq == 0:
@@ -535,6 +559,20 @@ class Vehicle:
         return True
 
     def _mission_changed(self) -> None:
+        if (
+            self.fw.keeps_index_on_mission_change
+            and self.mode is FlightMode.MISSION
+            and self.armed
+            and not self.mission_finished
+        ):
+            # ArduCopter: re-read the command at the current index of the new mission; the
+            # items before it are never flown (set the current item to fly them)
+            self.statustext("Auto mission changed, restarted command")
+            self._jumps_left.clear()
+            self._item = None
+            self._nav = _Nav.IDLE
+            self._begin_item(self.current_seq)
+            return
         self.current_seq = 0
         self.reached.clear()
         self._jumps_left.clear()
@@ -569,6 +607,7 @@ class Vehicle:
         navigation item, or finish the mission."""
         items = self.mission.mission
         f, s = self.fleet, self.slot
+        seq = max(seq, self.fw.first_seq)
         for _ in range(len(items) + 1):  # bounded: DO_JUMP cannot loop us here forever
             if seq >= len(items):
                 self._finish_mission()
@@ -621,9 +660,11 @@ class Vehicle:
         self.current_seq = max(0, len(self.mission.mission) - 1)
         self.send_mission_current()
         self.statustext("Mission finished")
-        action = self.cfg.mission_end_action
+        action = self.cfg.mission_end_action or self.fw.mission_end
         if self.landed_state is LandedState.ON_GROUND:
             self.enter_mode(FlightMode.HOLD)
+        elif action is MissionEndAction.HOLD and self.fw.hovers_in_auto:
+            self.fleet.target_m[self.slot] = self.fleet.pos_m[self.slot]  # hovers, still in AUTO
         elif action is MissionEndAction.RTL:
             self.enter_mode(FlightMode.RTL)
         elif action is MissionEndAction.LAND:
@@ -823,7 +864,9 @@ class Vehicle:
                 if due < wall_s:  # fell behind (a stall): do not burst to catch up
                     due = wall_s + period
                 self.streams[msgid] = (period, due)
-                self.send(STREAMS[msgid](self))
+                msg = STREAMS[msgid](self)
+                if msg is not None:  # e.g. no position before the estimator is ready
+                    self.send(msg)
 
     def send_mission_current(self) -> None:
         if self.on_link:

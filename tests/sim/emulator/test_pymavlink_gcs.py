@@ -9,7 +9,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from sim.emulator import EmulatorSwarm, FlightMode
+from sim.emulator import EmulatorSwarm, FlightMode, MissionEndAction
 from sim.emulator.testing import HOME, M, waypoints
 
 pytestmark = pytest.mark.timeout(60)
@@ -77,7 +77,13 @@ def _command(conn, sysid: int, command: int, *params: float):
 def test_full_mission_with_mavutil(link) -> None:
     port = link.port.getsockname()[1]
     with EmulatorSwarm(
-        3, base_port=0, gcs_port=port, speedup=60.0, home_lat_lon=HOME, gcs_timeout_s=None
+        3,
+        base_port=0,
+        gcs_port=port,
+        speedup=60.0,
+        home_lat_lon=HOME,
+        gcs_timeout_s=None,
+        mission_end_action=MissionEndAction.RTL,
     ) as swarm:
         hb = link.wait_heartbeat(timeout=3)
         assert hb is not None

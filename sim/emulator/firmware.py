@@ -1,0 +1,158 @@
+"""Firmware personalities of the emulated vehicle: what differs between PX4 and ArduCopter.
+
+The flight logic (:mod:`sim.emulator.vehicle`) is one; a :class:`Personality` decides the parts
+where the two autopilots disagree, as observed on their SITL builds (/work/shared/MAVLINK.md):
+
+========================  ==================================  ====================================
+                          PX4 (``px4``)                       ArduCopter (``ardupilot``)
+========================  ==================================  ====================================
+HEARTBEAT                 autopilot 12, ``sub << 24 | main     autopilot 3, the copter mode number
+                          << 16``                             (AUTO 3, GUIDED 4, LOITER 5, RTL 6,
+                                                              LAND 9)
+first item flown          seq 0                               seq 1 (seq 0 is home)
+mission replaced while    restarts from its first item        "Auto mission changed, restarted
+flying it                                                     command": re-reads the command at
+                                                              its *current index* of the new
+                                                              mission; earlier items never flown
+MISSION_START while the   restarts the mission                accepted and ignored
+mission runs
+mission end (no RTL or    loiters (AUTO.LOITER)               hovers in AUTO, mission complete
+LAND item)
+arming before the         denied, "Preflight Fail: ..."       ``MAV_RESULT_FAILED``, "PreArm: Need
+estimator is ready                                            Position Estimate"
+position before the       no GLOBAL_POSITION_INT              GLOBAL_POSITION_INT at 0, 0
+estimator is ready
+mission item requests     MISSION_REQUEST_INT                 legacy MISSION_REQUEST
+========================  ==================================  ====================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim.emulator.types import FlightMode, MissionEndAction
+
+__all__ = ["Personality", "PX4", "ARDUPILOT", "PERSONALITIES", "personality", "ArduCopterMode"]
+
+M = mavlink
+
+
+class ArduCopterMode:
+    """ArduCopter ``custom_mode`` numbers (``Copter::Mode::Number``)."""
+
+    STABILIZE = 0
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    LAND = 9
+    POSHOLD = 16
+    BRAKE = 17
+
+
+_AP_TO_MODE = {
+    ArduCopterMode.AUTO: FlightMode.MISSION,
+    ArduCopterMode.GUIDED: FlightMode.GUIDED,
+    ArduCopterMode.LOITER: FlightMode.HOLD,
+    ArduCopterMode.POSHOLD: FlightMode.HOLD,
+    ArduCopterMode.BRAKE: FlightMode.HOLD,
+    ArduCopterMode.ALT_HOLD: FlightMode.HOLD,
+    ArduCopterMode.RTL: FlightMode.RTL,
+    ArduCopterMode.LAND: FlightMode.LAND,
+}
+_MODE_TO_AP = {
+    FlightMode.MISSION: ArduCopterMode.AUTO,
+    FlightMode.GUIDED: ArduCopterMode.GUIDED,
+    FlightMode.TAKEOFF: ArduCopterMode.GUIDED,  # ArduCopter takes off in GUIDED
+    FlightMode.HOLD: ArduCopterMode.LOITER,
+    FlightMode.RTL: ArduCopterMode.RTL,
+    FlightMode.LAND: ArduCopterMode.LAND,
+}
+
+
+@dataclass(frozen=True)
+class Personality:
+    """What one firmware does where the autopilots differ (see the module docstring).
+
+    :param name: ``px4`` or ``ardupilot`` (the ``--firmware`` value).
+    :param autopilot: HEARTBEAT ``MAV_AUTOPILOT``.
+    :param first_seq: seq of the first item flown.
+    :param keeps_index_on_mission_change: re-read the command at the current index of a mission
+        replaced in flight (ArduCopter) instead of starting the new one from its first item.
+    :param mission_start_ignored_while_running: MISSION_START does nothing while a mission runs.
+    :param mission_end: what the vehicle does after the last item if that item did not bring
+        it down (ArduCopter hovers in AUTO: ``HOLD`` of the sequencer with the mode kept).
+    :param hovers_in_auto: at the mission's end the mode stays MISSION (AUTO).
+    :param legacy_mission_requests: ask for items with MISSION_REQUEST.
+    :param not_ready_result: COMMAND_ACK result of an arm refused for want of a position.
+    :param not_ready_text: its STATUSTEXT.
+    :param position_before_ready: GLOBAL_POSITION_INT is sent (at lat 0, lon 0) before the
+        estimator is ready; else it is not sent at all.
+    """
+
+    name: str
+    autopilot: int
+    first_seq: int
+    keeps_index_on_mission_change: bool
+    mission_start_ignored_while_running: bool
+    mission_end: MissionEndAction
+    hovers_in_auto: bool
+    legacy_mission_requests: bool
+    not_ready_result: int
+    not_ready_text: str
+    position_before_ready: bool
+
+    def custom_mode(self, mode: FlightMode) -> int:
+        """HEARTBEAT.custom_mode of ``mode``."""
+        if self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            return _MODE_TO_AP[mode]
+        if mode is FlightMode.GUIDED:
+            return FlightMode.HOLD.custom_mode
+        return mode.custom_mode
+
+    def mode_of(self, custom: int, sub: int = 0) -> FlightMode | None:
+        """The mode a DO_SET_MODE (p2 = ``custom``, p3 = ``sub``) or SET_MODE asks for;
+        ``None`` where the emulator has none."""
+        if self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            return _AP_TO_MODE.get(custom)
+        return FlightMode.from_px4(custom, sub)
+
+
+PX4 = Personality(
+    name="px4",
+    autopilot=M.MAV_AUTOPILOT_PX4,
+    first_seq=0,
+    keeps_index_on_mission_change=False,
+    mission_start_ignored_while_running=False,
+    mission_end=MissionEndAction.HOLD,
+    hovers_in_auto=False,
+    legacy_mission_requests=False,
+    not_ready_result=M.MAV_RESULT_DENIED,
+    not_ready_text="Preflight Fail: no global position estimate",
+    position_before_ready=False,
+)
+ARDUPILOT = Personality(
+    name="ardupilot",
+    autopilot=M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+    first_seq=1,
+    keeps_index_on_mission_change=True,
+    mission_start_ignored_while_running=True,
+    mission_end=MissionEndAction.HOLD,
+    hovers_in_auto=True,
+    legacy_mission_requests=True,
+    not_ready_result=M.MAV_RESULT_FAILED,
+    not_ready_text="PreArm: Need Position Estimate",
+    position_before_ready=True,
+)
+PERSONALITIES: dict[str, Personality] = {p.name: p for p in (PX4, ARDUPILOT)}
+
+
+def personality(name: str) -> Personality:
+    """The personality called ``name``; raises ``ValueError`` naming the choices."""
+    try:
+        return PERSONALITIES[name.lower()]
+    except KeyError:
+        raise ValueError(f"firmware {name!r}: choose one of {sorted(PERSONALITIES)}") from None

@@ -1,0 +1,143 @@
+"""The two firmware personalities over loopback: ArduCopter's mission-change and MISSION_START
+semantics, the mission end (hover in AUTO / loiter), and arming refused until the estimator is
+ready, with SYS_STATUS, GPS_RAW_INT and GLOBAL_POSITION_INT telling so."""
+
+from __future__ import annotations
+
+import pytest
+
+from sim.emulator.firmware import ARDUPILOT, PX4, ArduCopterMode, personality
+from sim.emulator.testing import M, waypoints
+from sim.emulator.types import FlightMode
+
+pytestmark = pytest.mark.timeout(90)
+
+_AP_GUIDED = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ArduCopterMode.GUIDED)
+_AP_AUTO = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ArduCopterMode.AUTO)
+
+
+def _home_item() -> dict:
+    it = waypoints(1)[0]
+    it.update(frame=M.MAV_FRAME_GLOBAL, current=0, z=0.0)
+    return it
+
+
+def _ap_mission(n: int, *, spacing_deg: float = 0.0004) -> list[dict]:
+    items = [_home_item()] + waypoints(n, spacing_deg=spacing_deg)
+    for k, it in enumerate(items):
+        it["current"] = int(k == 0)
+    return items
+
+
+def _fly_ap(gcs, sysid: int) -> None:
+    assert gcs.command(sysid, M.MAV_CMD_DO_SET_MODE, *_AP_GUIDED) == M.MAV_RESULT_ACCEPTED
+    assert gcs.command(sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert gcs.command(sysid, M.MAV_CMD_DO_SET_MODE, *_AP_AUTO) == M.MAV_RESULT_ACCEPTED
+    assert gcs.command(sysid, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_ACCEPTED
+
+
+def _current(gcs, sysid: int, cond, timeout_s: float = 20.0):
+    return gcs.recv("MISSION_CURRENT", sysid=sysid, timeout_s=timeout_s, cond=cond)
+
+
+def test_personality_lookup_names_the_choices() -> None:
+    assert personality("ArduPilot") is ARDUPILOT and personality("px4") is PX4
+    with pytest.raises(ValueError, match="px4"):
+        personality("inav")
+
+
+def test_ardupilot_heartbeat_and_modes(gcs, make_swarm) -> None:
+    make_swarm(1, firmware="ardupilot", gcs_timeout_s=None)
+    hb = gcs.recv("HEARTBEAT", sysid=1)
+    assert hb is not None and hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert gcs.command(1, M.MAV_CMD_DO_SET_MODE, *_AP_GUIDED) == M.MAV_RESULT_ACCEPTED
+    hb = gcs.recv("HEARTBEAT", sysid=1, cond=lambda m: m.custom_mode == ArduCopterMode.GUIDED)
+    assert hb is not None
+    assert gcs.command(1, M.MAV_CMD_DO_SET_MODE, *_AP_AUTO) == M.MAV_RESULT_DENIED  # no mission
+    # CIRCLE (7) is an ArduCopter mode the emulator does not fly
+    assert gcs.command(1, M.MAV_CMD_DO_SET_MODE, 1, 7) == M.MAV_RESULT_DENIED
+
+
+def test_ardupilot_mission_change_restarts_the_command_at_the_current_index(
+    gcs, make_swarm
+) -> None:
+    make_swarm(1, firmware="ardupilot", gcs_timeout_s=None, speedup=20.0)
+    assert gcs.upload(1, _ap_mission(8)) == M.MAV_MISSION_ACCEPTED
+    _fly_ap(gcs, 1)
+    assert _current(gcs, 1, lambda m: m.seq >= 4) is not None
+    gcs.drain(0.05)
+    # a new mission, uploaded while it flies item >= 4 of the old one
+    assert gcs.upload(1, _ap_mission(8, spacing_deg=0.0005)) == M.MAV_MISSION_ACCEPTED
+    txt = gcs.recv("STATUSTEXT", sysid=1, cond=lambda m: "Auto mission changed" in m.text)
+    assert txt is not None
+    cur = _current(gcs, 1, lambda m: True, timeout_s=3.0)
+    assert cur is not None and cur.seq >= 4  # it went on from its index: items 1..3 are skipped
+    # MISSION_START while the mission runs: accepted, and nothing happens
+    assert gcs.command(1, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_ACCEPTED
+    cur = _current(gcs, 1, lambda m: True, timeout_s=3.0)
+    assert cur is not None and cur.seq >= 4
+    # setting the current item is what flies the new mission from its first item
+    gcs.send(1, gcs.mav.mission_set_current_encode(1, 1, 1))
+    assert _current(gcs, 1, lambda m: m.seq == 1, timeout_s=3.0) is not None
+    assert (
+        gcs.recv("MISSION_ITEM_REACHED", sysid=1, cond=lambda m: m.seq == 1, timeout_s=20)
+        is not None
+    )
+
+
+def test_px4_mission_change_starts_the_new_mission_from_its_first_item(gcs, make_swarm) -> None:
+    make_swarm(1, firmware="px4", gcs_timeout_s=None, speedup=20.0)
+    assert gcs.upload(1, waypoints(8)) == M.MAV_MISSION_ACCEPTED
+    assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert gcs.command(1, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_ACCEPTED
+    assert _current(gcs, 1, lambda m: m.seq >= 4) is not None
+    assert gcs.upload(1, waypoints(8, spacing_deg=0.0005)) == M.MAV_MISSION_ACCEPTED
+    assert _current(gcs, 1, lambda m: m.seq == 0, timeout_s=3.0) is not None
+
+
+@pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
+def test_mission_end_hovers_in_auto_or_loiters(gcs, make_swarm, firmware) -> None:
+    swarm = make_swarm(1, firmware=firmware, gcs_timeout_s=None, speedup=40.0)
+    if firmware == "ardupilot":
+        assert gcs.upload(1, _ap_mission(3)) == M.MAV_MISSION_ACCEPTED
+        _fly_ap(gcs, 1)
+    else:
+        assert gcs.upload(1, waypoints(3)) == M.MAV_MISSION_ACCEPTED
+        assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+        assert gcs.command(1, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_ACCEPTED
+    done = _current(gcs, 1, lambda m: m.mission_state == M.MISSION_STATE_COMPLETE, timeout_s=30)
+    assert done is not None
+    gcs.drain(0.3)
+    s = swarm.vehicle_state(1)
+    assert s.armed and s.relative_alt_m > 20.0  # still up there: nobody brought it home
+    want = FlightMode.MISSION if firmware == "ardupilot" else FlightMode.HOLD
+    assert s.mode is want
+
+
+@pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
+def test_arming_refused_until_the_estimator_is_ready(gcs, make_swarm, firmware) -> None:
+    # 30 simulated seconds at speedup 10: 3 s of wall time
+    make_swarm(1, firmware=firmware, gcs_timeout_s=None, speedup=10.0, estimator_ready_s=30.0)
+    fw = personality(firmware)
+    st = gcs.recv("SYS_STATUS", sysid=1)
+    assert st is not None and not st.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+    gps = gcs.recv("GPS_RAW_INT", sysid=1)
+    assert gps is not None and gps.fix_type < M.GPS_FIX_TYPE_3D_FIX
+    pos = gcs.recv("GLOBAL_POSITION_INT", sysid=1, timeout_s=0.5)
+    if firmware == "ardupilot":
+        assert pos is not None and pos.lat == 0 and pos.lon == 0
+    else:
+        assert pos is None
+    assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == fw.not_ready_result
+    txt = gcs.recv("STATUSTEXT", sysid=1, cond=lambda m: m.text == fw.not_ready_text)
+    assert txt is not None
+    st = gcs.recv(
+        "SYS_STATUS",
+        sysid=1,
+        timeout_s=10,
+        cond=lambda m: m.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK,
+    )
+    assert st is not None
+    pos = gcs.recv("GLOBAL_POSITION_INT", sysid=1, cond=lambda m: m.lat != 0)
+    assert pos is not None
+    assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
