@@ -1,13 +1,17 @@
 """``swarmplan bench train``: training throughput of every learner on the same environment,
-and the planning decision time for 7 UAVs.
+the planning decision time for 7 UAVs, and the time of a whole plan of the searching planners.
 
 Prints ``{"samples_per_s": {algo: ...}, "meta_vs_ppo": x, "decision_ms_7_uav": {planner: ...},
-"targets": ...}``. A *sample* is one UAV decision that the learner trains on: a Gymnasium
+"plan_ms": {case: {planner: ...}}, "targets": ...}``. A *sample* is one UAV decision that the learner trains on: a Gymnasium
 ``step`` for the Stable-Baselines3 learners, one UAV's move in one env of the batched
 :class:`~sim.core.SwarmBatch` for meta and shared (the same MDP, same scenario). Each learner
 trains for about ``seconds`` on one torch thread. The decision time is the median time of one
 ``Planner.actions`` call (every UAV's next move) on one env with 7 UAVs, after warm-up.
-Targets: meta >= 20x PPO's samples/s; decision <= 5 ms.
+``plan_ms`` is the median wall time of one whole ``Planner.plan()`` call from the start of the
+frame (decision-time search included) on one torch thread, after one warm-up call, for two
+cases: ``7_uav_5x5`` (the paper's scenario with 7 UAVs) and ``12_uav_12x12`` (:func:`case_12x12`).
+Targets: meta >= 20x PPO's samples/s; decision <= 5 ms; pomo's plan <= 50 ms on 5x5 with 7
+UAVs and <= 500 ms on 12x12 with 12 UAVs (issue 10).
 """
 
 from __future__ import annotations
@@ -67,6 +71,60 @@ def _decision_ms(name: str, repeats: int = 30) -> float:
     return float(1000 * np.median(times[3:]))
 
 
+def case_12x12():
+    """12 UAVs on a 12 x 12 grid of the paper's 88 m cells, with the generator's frame rules
+    (M = rows + cols + 14 = 38 slots, T_max = 200 s per 24 slots = 320 s rounded to 10 s) and
+    four strategic cells of demand 3, 2, 2 and 4."""
+    from sim.config import Scenario, parse_scenario
+
+    d = Scenario().model_dump()
+    d["name"] = "bench-12x12"
+    d["grid"] = {"rows": 12, "cols": 12}
+    d["area"] = {"width_m": 12 * 88.0, "height_m": 12 * 88.0}
+    d["uav"]["count"] = 12
+    d["uav"]["max_count"] = 12
+    d["mission"] = {"slots": 38, "t_max_s": 320.0}
+    d["strategic"] = [
+        {"cell": [2, 9], "demand": 3},
+        {"cell": [5, 2], "demand": 2},
+        {"cell": [9, 6], "demand": 2},
+        {"cell": [0, 0], "demand": 4},
+    ]
+    return parse_scenario(d)
+
+
+def _plan_ms(name: str, scenario, repeats: int = 5) -> float:
+    import numpy as np
+
+    from planner.base import SwarmState, get_planner
+
+    p = get_planner(name, scenario)
+    state = SwarmState.initial(scenario)
+    p.plan(state)  # warm-up: kernels compiled, policy loaded
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        p.plan(state)
+        times.append(time.perf_counter() - t0)
+    return float(1000 * np.median(times))
+
+
+def plan_times(planners: tuple[str, ...] = ("pomo", "greedy")) -> dict[str, dict]:
+    """``{case: {planner: ms}}`` of whole plans (module docstring)."""
+    from sim.config import Scenario
+
+    cases = {"7_uav_5x5": Scenario().with_uavs(7), "12_uav_12x12": case_12x12()}
+    out: dict[str, dict] = {}
+    for case, sc in cases.items():
+        out[case] = {}
+        for name in planners:
+            try:
+                out[case][name] = round(_plan_ms(name, sc), 2)
+            except Exception as err:  # noqa: BLE001 - a missing policy must not hide the others
+                out[case][name] = f"unavailable: {err}"
+    return out
+
+
 def run(
     *,
     seconds: float = 8.0,
@@ -90,8 +148,13 @@ def run(
         "samples_per_s": sps,
         "meta_vs_ppo": round(sps["meta"] / sps["ppo"], 1),
         "decision_ms_7_uav": decision,
+        "plan_ms": plan_times(),
         "threads": 1,
-        "targets": {"meta_vs_ppo": 20, "decision_ms_7_uav": 5},
+        "targets": {
+            "meta_vs_ppo": 20,
+            "decision_ms_7_uav": 5,
+            "plan_ms": {"7_uav_5x5": {"pomo": 50}, "12_uav_12x12": {"pomo": 500}},
+        },
     }
 
 

@@ -15,8 +15,8 @@ decode first). S is fixed by the problem size (:func:`samples_per_view`), never 
 the same seed, policy and state give the same plan. No heuristic plan is a candidate.
 
 **Size bound**: grids up to :data:`MAX_SIDE` x :data:`MAX_SIDE` and :data:`MAX_UAV_SLOTS`
-agent slots; beyond, :class:`PlanSizeError` names the field. The work per plan is bounded by
-:data:`CELL_SLOT_BUDGET` (about ``G (S + 1) n_cells M`` cell-slots through the trunk).
+agent slots; beyond, :class:`PlanSizeError` names the field. The work per plan is bounded by the
+cost model of :func:`samples_per_view` (at most ``8 x 16`` rollouts of the frame's slots).
 """
 
 from __future__ import annotations
@@ -30,14 +30,14 @@ import torch
 from numpy.typing import NDArray
 
 from planner.base import Plan, Planner, SwarmState, register_planner
-from planner.pomo_net import CellTables, PomoNet, fly, transforms_for
+from planner.pomo_net import CellTables, PomoNet, fly, transforms_for, views_of
 from sim.core import SwarmBatch
 from sim.errors import SwarmplanError
 
 __all__ = [
     "MAX_SIDE",
     "MAX_UAV_SLOTS",
-    "CELL_SLOT_BUDGET",
+    "BUDGET_PER_CELL_SLOT",
     "PlanSizeError",
     "PomoPlanner",
     "samples_per_view",
@@ -53,10 +53,15 @@ log = logging.getLogger(__name__)
 MAX_SIDE = 16
 #: most agent slots (UAVs, joins included) the planner accepts
 MAX_UAV_SLOTS = 32
-#: cell-slots through the trunk per plan (G views x (S + 1) rollouts x cells x slots left)
-CELL_SLOT_BUDGET = 160_000
+#: the cost model of one plan, in cost units of about 1 ms of one core of the (loaded)
+#: development machine: each slot flown costs ``F0 + F1 U`` (the per-slot work in Python) and
+#: each rollout in it ``G0 n_cells + G1 U`` (trunk and readout); fitted to measured plans
+COST_F0, COST_F1, COST_G0, COST_G1 = 0.8, 0.1, 1.55e-4, 1.23e-2
+#: the budget of one plan, cost units per cell and slot left: 48 for 7 UAVs on the paper's 5x5
+#: grid (24 slots), 438 for 12 UAVs on 12x12 (38 slots), the ratio of issue 10's two targets
+BUDGET_PER_CELL_SLOT = 0.08
 #: sampled rollouts per view: at least, at most
-MIN_SAMPLES, MAX_SAMPLES = 1, 15
+MIN_SAMPLES, MAX_SAMPLES = 0, 15
 FORMAT = "swarmplan-pomo-1"
 
 
@@ -64,11 +69,16 @@ class PlanSizeError(SwarmplanError, ValueError):
     """The scenario is larger than the planner's size bound (the message names the field)."""
 
 
-def samples_per_view(n_views: int, n_cells: int, slots_left: int) -> int:
-    """S, the sampled rollouts per symmetry, from the problem size alone:
-    ``floor(CELL_SLOT_BUDGET / (G n_cells M_left)) - 1`` clipped to ``[1, 15]``."""
-    work = max(n_views * n_cells * max(slots_left, 1), 1)
-    return int(np.clip(CELL_SLOT_BUDGET // work - 1, MIN_SAMPLES, MAX_SAMPLES))
+def samples_per_view(n_views: int, n_cells: int, n_uav_slots: int, slots_left: int) -> int:
+    """S, the sampled rollouts per symmetry, from the problem size alone (no clock): the most
+    rollouts ``G (S + 1)`` whose modelled cost ``slots (F0 + F1 U) + G (S + 1) slots (G0 cells +
+    G1 U)`` fits ``BUDGET_PER_CELL_SLOT * cells * slots``, clipped to ``[0, 15]``."""
+    slots = max(int(slots_left), 1)
+    budget = BUDGET_PER_CELL_SLOT * n_cells * slots
+    fixed = slots * (COST_F0 + COST_F1 * n_uav_slots)
+    per_rollout = slots * (COST_G0 * n_cells + COST_G1 * n_uav_slots)
+    n = (budget - fixed) / per_rollout
+    return int(np.clip(np.floor(n / max(n_views, 1)) - 1, MIN_SAMPLES, MAX_SAMPLES))
 
 
 def save_pomo(path: str | Path, net: PomoNet, *, config: dict[str, Any]) -> None:
@@ -137,14 +147,16 @@ def search(
     views = transforms_for(tables.rows, tables.cols)
     G = len(views)
     slots_left = int(tables.n_slots - core.slot[b])
-    S = samples if samples is not None else samples_per_view(G, tables.n_cells, slots_left)
+    S = samples
+    if S is None:
+        S = samples_per_view(G, tables.n_cells, core.U, slots_left)
     per = S + 1
     batch = replicate(core, b, G * per)
     groups = [(i * per, (i + 1) * per, k) for i, k in enumerate(views)]
     greedy = np.zeros(G * per, dtype=bool)
     greedy[::per] = True
     rng = np.random.default_rng([int(seed), int(core.slot[b])])
-    r = fly(net, batch, tables, groups=groups, rng=rng, greedy=greedy)
+    r = fly(net, batch, tables, views=views_of(groups), rng=rng, greedy=greedy)
     best = int(np.argmax(r.returns))
     return r.actions[:, best].copy(), float(r.returns[best]), G * per
 

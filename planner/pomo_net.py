@@ -48,6 +48,7 @@ __all__ = [
     "CellTables",
     "transforms_for",
     "trunk_sym",
+    "views_of",
     "decide_in_order",
     "Rollouts",
     "fly",
@@ -158,45 +159,45 @@ def _invert(x: torch.Tensor, k: int) -> torch.Tensor:
     return x.flip(-1) if k >= 4 else x
 
 
-_PERMS: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+_PERMS: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
 
 
-def _perms(
-    rows: int, cols: int, groups: tuple[tuple[int, int, int], ...]
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-env cell permutations ``(N, n_cells)`` of the symmetries of ``groups`` and their
-    inverses: ``x_k.flat[j] = x.flat[perm[j]]`` (cached: one gather instead of a rotation per
-    block of envs)."""
-    key = (rows, cols, groups)
-    if key not in _PERMS:
+def _perms(rows: int, cols: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Cell permutations ``(8, n_cells)`` of the 8 symmetries and their inverses:
+    ``x_k.flat[j] = x.flat[perm[k, j]]`` (a rectangular grid uses only the shape-keeping ones)."""
+    if (rows, cols) not in _PERMS:
         idx = torch.arange(rows * cols).reshape(1, 1, rows, cols)
-        fwd, inv = [], []
-        for a, b, k in groups:
-            p = _apply(idx, k).reshape(-1)
-            fwd.append(p.expand(b - a, -1))
-            inv.append(torch.argsort(p).expand(b - a, -1))
+        ks = transforms_for(rows, cols)
+        fwd = torch.zeros(8, rows * cols, dtype=torch.long)
+        for k in ks:
+            fwd[k] = _apply(idx, k).reshape(-1)
+        inv = torch.argsort(fwd, dim=1)
         if len(_PERMS) > 64:
             _PERMS.clear()
-        _PERMS[key] = (torch.cat(fwd, 0), torch.cat(inv, 0))
-    return _PERMS[key]
+        _PERMS[(rows, cols)] = (fwd, inv)
+    return _PERMS[(rows, cols)]
 
 
-def trunk_sym(net: PomoNet, x: torch.Tensor, groups: list[tuple[int, int, int]]) -> torch.Tensor:
+def trunk_sym(net: PomoNet, x: torch.Tensor, views: torch.Tensor) -> torch.Tensor:
     """The trunk on each env's transformed planes, mapped back to the grid's orientation.
 
     :param x: planes ``(N, 9, rows, cols)``.
-    :param groups: ``(start, stop, k)``: envs ``start:stop`` use symmetry ``k``; they must
-        cover ``0..N`` in order.
+    :param views: ``(N,)`` symmetry id of each env (:func:`transforms_for`).
     """
-    if all(k == 0 for _, _, k in groups):
+    if not bool(views.any()):
         return net.trunk(x)
     N, C, rows, cols = x.shape
-    fwd, inv = _perms(rows, cols, tuple(groups))
-    xt = torch.gather(x.reshape(N, C, -1), 2, fwd.unsqueeze(1).expand(N, C, -1))
+    fwd, inv = _perms(rows, cols)
+    xt = torch.gather(x.reshape(N, C, -1), 2, fwd[views].unsqueeze(1).expand(N, C, -1))
     ht = net.trunk(xt.reshape(N, C, rows, cols))
     F = ht.shape[1]
-    h = torch.gather(ht.reshape(N, F, -1), 2, inv.unsqueeze(1).expand(N, F, -1))
+    h = torch.gather(ht.reshape(N, F, -1), 2, inv[views].unsqueeze(1).expand(N, F, -1))
     return h.reshape(N, F, rows, cols)
+
+
+def views_of(groups: list[tuple[int, int, int]]) -> torch.Tensor:
+    """``(N,)`` view ids from blocks ``(start, stop, k)`` covering ``0..N`` in order."""
+    return torch.cat([torch.full((b - a,), k, dtype=torch.long) for a, b, k in groups])
 
 
 # ---------------------------------------------------------------------------- features
@@ -341,14 +342,14 @@ def fly(
     core: SwarmBatch,
     tables: CellTables,
     *,
-    groups: list[tuple[int, int, int]],
+    views: torch.Tensor,
     rng: np.random.Generator | None,
     greedy: NDArray[np.bool_] | None = None,
     record: bool = False,
 ) -> Rollouts:
     """Fly every env of ``core`` to the end of its frame with the policy.
 
-    :param groups: symmetry of each block of envs (:func:`trunk_sym`).
+    :param views: ``(N,)`` symmetry of each env (:func:`trunk_sym`, :func:`views_of`).
     :param rng: source of the Gumbel noise (sampling); ``None`` decodes every env greedily.
     :param greedy: ``(N,)`` envs that take the argmax move even when ``rng`` is given.
     :param record: keep each slot's inputs, masks and actions (for the policy gradient).
@@ -364,8 +365,15 @@ def fly(
             tgt = tables.target[pos]
             xt, pt, tt = torch.from_numpy(x), torch.from_numpy(pos), torch.from_numpy(tgt)
             uf, af = torch.from_numpy(uav_f), torch.from_numpy(act_f)
-            h = trunk_sym(net, xt, groups)
-            logits = net.readout(h, pt, tt, uf, af).numpy()
+            live = np.flatnonzero(~core.done)
+            logits = np.zeros((N, core.U, N_ACTIONS), dtype=np.float32)
+            if len(live) == N:
+                h = trunk_sym(net, xt, views)
+                logits[:] = net.readout(h, pt, tt, uf, af).numpy()
+            else:  # envs whose frame is over take no decision: leave them out of the forward
+                li = torch.from_numpy(live)
+                h = trunk_sym(net, xt[li], views[li])
+                logits[live] = net.readout(h, pt[li], tt[li], uf[li], af[li]).numpy()
             noise = None
             if rng is not None:
                 noise = rng.gumbel(size=logits.shape)
@@ -387,20 +395,28 @@ def fly(
 
 
 def log_probs(
-    net: PomoNet, record: list[tuple], groups: list[tuple[int, int, int]]
+    net: PomoNet, record: list[tuple], views: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """From a :func:`fly` record, with gradients: per slot and env ``(T, N)``, the sum of
     log pi(a) over the UAVs' decisions, their summed entropy and the number of real decisions
-    (those with more than one legal move; forced hovers carry no gradient). All slots go
-    through the trunk as one batch."""
+    (those with more than one legal move; forced hovers and finished envs carry no gradient).
+    All slots go through the trunk as one batch."""
     T = len(record)
     xs, ps, ts, ufs, afs, ms, acts = (torch.cat(z, 0) for z in zip(*record, strict=True))
     N = record[0][0].shape[0]
-    all_groups = [(t * N + a, t * N + b, k) for t in range(T) for a, b, k in groups]
-    h = trunk_sym(net, xs, all_groups)
-    logits = net.readout(h, ps, ts, ufs, afs).masked_fill(~ms, -1e9)
-    lp = torch.log_softmax(logits, -1)
-    real = (ms.sum(-1) > 1).float()  # (T N, U)
-    lp_a = (lp.gather(-1, acts.unsqueeze(-1)).squeeze(-1) * real).sum(-1)
-    ent = (-(lp.exp() * lp.masked_fill(~ms, 0.0)).sum(-1) * real).sum(-1)
-    return lp_a.reshape(T, N), ent.reshape(T, N), real.sum(-1).reshape(T, N)
+    rows = torch.nonzero((ms.sum(-1) > 1).any(-1)).squeeze(-1)  # (slot, env) with a choice
+    lp_a = torch.zeros(T * N)
+    ent = torch.zeros(T * N)
+    cnt = torch.zeros(T * N)
+    if len(rows):
+        m = ms[rows]
+        h = trunk_sym(net, xs[rows], views.repeat(T)[rows])
+        logits = net.readout(h, ps[rows], ts[rows], ufs[rows], afs[rows]).masked_fill(~m, -1e9)
+        lp = torch.log_softmax(logits, -1)
+        real = (m.sum(-1) > 1).float()  # (rows, U)
+        lp_a = lp_a.index_put(
+            (rows,), (lp.gather(-1, acts[rows].unsqueeze(-1)).squeeze(-1) * real).sum(-1)
+        )
+        ent = ent.index_put((rows,), (-(lp.exp() * lp.masked_fill(~m, 0.0)).sum(-1) * real).sum(-1))
+        cnt = cnt.index_put((rows,), real.sum(-1))
+    return lp_a.reshape(T, N), ent.reshape(T, N), cnt.reshape(T, N)

@@ -36,7 +36,7 @@ import torch
 
 from planner.configs import PomoConfig
 from planner.pomo import save_pomo
-from planner.pomo_net import CellTables, PomoNet, fly, log_probs, transforms_for
+from planner.pomo_net import CellTables, PomoNet, fly, log_probs, transforms_for, views_of
 from planner.runs import RunDir
 from sim.config import Scenario
 from sim.core import SwarmBatch
@@ -139,8 +139,8 @@ def train_pomo(
             tables = CellTables(model)
             core = SwarmBatch(model, cfg.rollouts)
             core.reset(seeds=[int(s) for s in rng.integers(0, 2**31, size=cfg.rollouts)])
-            groups = _groups(model.rows, model.cols, cfg.rollouts)
-            r = fly(net, core, tables, groups=groups, rng=rng, record=True)
+            views = views_of(_groups(model.rows, model.cols, cfg.rollouts))
+            r = fly(net, core, tables, views=views, rng=rng, record=True)
             if not r.record:
                 continue
             J = torch.from_numpy(r.returns).float()
@@ -148,7 +148,7 @@ def train_pomo(
             # rollouts at that slot (POMO's shared baseline, per slot: still unbiased)
             rtg = torch.from_numpy(np.cumsum(r.slot_rewards[::-1], 0)[::-1].copy()).float()
             adv = (rtg - rtg.mean(1, keepdim=True)) / (J.std() + 1.0)
-            logp, ent, cnt = log_probs(net, r.record, groups)
+            logp, ent, cnt = log_probs(net, r.record, views)
             n_dec = cnt.sum().clamp_min(1.0)
             ent_mean = ent.sum() / n_dec
             loss = (-(adv * logp).sum() / n_dec - cfg.entropy_coef * ent_mean) / cfg.instances

@@ -11,7 +11,15 @@ from planner.base import SwarmState, get_planner, state_to_core
 from planner.configs import PomoConfig
 from planner.learned import shipped_policy_path
 from planner.pomo import PlanSizeError, PomoPlanner, samples_per_view, save_pomo
-from planner.pomo_net import CellTables, PomoNet, _apply, _invert, fly, transforms_for
+from planner.pomo_net import (
+    CellTables,
+    PomoNet,
+    _apply,
+    _invert,
+    fly,
+    transforms_for,
+    views_of,
+)
 from sim.config import Scenario, parse_scenario
 from sim.core import SwarmBatch
 from sim.generator import EVAL_SEED_BASE, ReservedSeedError, generate_scenario
@@ -76,7 +84,7 @@ def test_no_blocked_move_when_sampling_on_generated_layouts(tiny_policy):
         core.reset()
         views = transforms_for(model.rows, model.cols)
         groups = [(i * 4, (i + 1) * 4, k) for i, k in enumerate(views[:4])]
-        r = fly(net, core, CellTables(model), groups=groups, rng=rng)
+        r = fly(net, core, CellTables(model), views=views_of(groups), rng=rng)
         assert core.blocked_count.sum() == 0, seed
         assert r.returns.shape == (16,)
         assert np.allclose(r.slot_rewards.sum(0), r.returns)
@@ -131,7 +139,7 @@ def test_size_bound_is_a_typed_error(tiny_policy):
         PomoPlanner(_grid(17, 17, 3), policy_path=tiny_policy)
     with pytest.raises(PlanSizeError, match="samples"):
         PomoPlanner(Scenario(), policy_path=tiny_policy, samples=-1)
-    assert samples_per_view(8, 144, 38) >= 1
+    assert samples_per_view(8, 25, 7, 24) == 0 and samples_per_view(8, 144, 12, 38) == 6
 
 
 def test_shipped_policy_is_small_and_beats_a_random_policy(tiny_policy):
@@ -191,7 +199,7 @@ def test_trunk_sym_is_the_trunk_on_the_rotated_map():
     x = torch.randn(8, 9, 5, 5)
     groups = [(i, i + 1, k) for i, k in enumerate(range(8))]
     with torch.no_grad():
-        got = trunk_sym(net, x, groups)
+        got = trunk_sym(net, x, views_of(groups))
         for i, k in enumerate(range(8)):
             want = _invert(net.trunk(_apply(x[i : i + 1], k)), k)
             assert torch.allclose(got[i : i + 1], want, atol=1e-6)
