@@ -212,22 +212,35 @@ def run_jobs(
 def _run_pool(
     todo: list[Job], workers: int, stall_s: float, done: Callable[[Job, dict], None]
 ) -> None:
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    failed = True
+    try:
         pending = {ex.submit(job.fn, **job.kwargs): job for job in todo}
-        try:
-            while pending:
-                finished, _ = cf.wait(pending, timeout=stall_s, return_when=cf.FIRST_COMPLETED)
-                if not finished:
-                    raise JobStallError(
-                        f"no job finished in {stall_s:.0f} s; {len(pending)} still running "
-                        f"(first: {next(iter(pending.values())).key})"
-                    )
-                for f in finished:
-                    done(pending.pop(f), f.result())
-        except BaseException:
-            for f in pending:
-                f.cancel()
-            raise
+        while pending:
+            finished, _ = cf.wait(pending, timeout=stall_s, return_when=cf.FIRST_COMPLETED)
+            if not finished:
+                raise JobStallError(
+                    f"no job finished in {stall_s:.0f} s; {len(pending)} still running "
+                    f"(first: {next(iter(pending.values())).key})"
+                )
+            for f in finished:
+                done(pending.pop(f), f.result())
+        failed = False
+    finally:
+        if failed:  # an error, a stall or an interrupt: drop the queued jobs, stop the running
+            _terminate(ex)
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _terminate(ex: cf.ProcessPoolExecutor) -> None:
+    """Stop the pool's worker processes now (a stalled job would otherwise keep the program
+    alive until it ends)."""
+    if hasattr(ex, "terminate_workers"):  # Python >= 3.14
+        ex.terminate_workers()
+        return
+    # before 3.14 the executor has no public way to stop its workers
+    for proc in list((getattr(ex, "_processes", None) or {}).values()):
+        proc.terminate()
 
 
 def _call(fn: Callable[..., dict[str, Any]], kwargs: dict[str, Any]) -> dict[str, Any]:

@@ -1,0 +1,90 @@
+"""planner/jobs: the job cache, the local engine, the stall bound, the Ray address."""
+
+import json
+import time
+
+import pytest
+
+from planner.jobs import (
+    Job,
+    JobCache,
+    JobStallError,
+    code_version,
+    content_key,
+    parse_ray_address,
+    run_jobs,
+)
+from sim.errors import SwarmplanError
+
+
+def square(x: int, marks: str) -> dict:
+    """A job that leaves a file behind each time it really runs."""
+    from pathlib import Path
+
+    (Path(marks) / f"{x}-{time.monotonic_ns()}").write_text("ran")
+    return {"y": x * x}
+
+
+def sleepy(seconds: float) -> dict:
+    time.sleep(seconds)
+    return {}
+
+
+def _jobs(marks, xs):
+    return [Job(f"sq__{x}", square, {"x": x, "marks": str(marks)}) for x in xs]
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_results_by_key_and_the_cache_is_reused(tmp_path, workers):
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    cache = JobCache(tmp_path / "jobs")
+    got = run_jobs(_jobs(marks, [3, 1, 2]), cache=cache, workers=workers)
+    assert list(got) == ["sq__3", "sq__1", "sq__2"]
+    assert [r["y"] for r in got.values()] == [9, 1, 4]
+    assert len(list(marks.iterdir())) == 3
+    assert json.loads(cache.path("sq__2").read_text()) == {"y": 4}
+    # a rerun runs only what is missing; a file cut short is run again
+    cache.path("sq__1").write_text('{"y": ')
+    again = run_jobs(_jobs(marks, [3, 1, 2, 5]), cache=cache, workers=workers)
+    assert [r["y"] for r in again.values()] == [9, 1, 4, 25]
+    assert len(list(marks.iterdir())) == 5
+
+
+def test_duplicate_keys_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="unique"):
+        run_jobs(_jobs(tmp_path, [1, 1]), cache=JobCache(tmp_path / "c"), workers=0)
+
+
+@pytest.mark.timeout(120)
+def test_a_stalled_run_stops_with_a_typed_error(tmp_path):
+    t0 = time.monotonic()
+    with pytest.raises(JobStallError, match="no job finished"):
+        run_jobs(
+            [Job("slow", sleepy, {"seconds": 60.0})],
+            cache=JobCache(tmp_path / "c"),
+            workers=1,
+            stall_timeout_s=1.0,
+        )
+    assert time.monotonic() - t0 < 45.0  # it does not wait for the 60 s job
+    assert not (tmp_path / "c" / "slow.json").exists()
+
+
+def test_keys_and_code_version():
+    assert content_key({"a": 1, "b": [2]}, "x") == content_key({"b": [2], "a": 1}, "x")
+    assert content_key({"a": 1}, "x") != content_key({"a": 2}, "x")
+    v = code_version()
+    assert len(v) == 12 and int(v, 16) >= 0 and code_version() == v
+
+
+@pytest.mark.parametrize(
+    "text", ["local", "auto", "10.0.0.5:6379", "head-node.lan:6379", "ray://10.0.0.5:10001"]
+)
+def test_ray_addresses(text):
+    assert parse_ray_address(text) == text
+
+
+@pytest.mark.parametrize("text", ["", "somewhere", "http://x:1", "host:", "a b:1"])
+def test_bad_ray_address_names_the_option(text):
+    with pytest.raises(SwarmplanError, match="--ray-address"):
+        parse_ray_address(text)
