@@ -102,7 +102,9 @@ class PomoConfig:
     rollouts: int = 16
     """sampled frames per instance in one SwarmBatch; their mean J is the shared baseline"""
     lr: float = 1e-3
-    """Adam learning rate"""
+    """Adam learning rate of the first update"""
+    final_lr_frac: float = 0.1
+    """learning rate of the last update as a share of lr (linear decay in between)"""
     entropy_coef: float = 0.01
     """weight of the mean policy entropy bonus per decision"""
     grad_clip: float = 1.0

@@ -170,6 +170,9 @@ class PomoPlanner(Planner):
     :param samples: sampled rollouts per symmetry (default: :func:`samples_per_view`; 0: only
         the G greedy decodes).
     :param seed: seed of the sampling (same seed and state, same plan).
+
+    Other keywords are accepted and ignored (``time_limit_s``: the search is sized by the
+    problem, not by a clock), except ``checkpoint``, an alias of ``policy_path``.
     """
 
     def __init__(
@@ -199,6 +202,8 @@ class PomoPlanner(Planner):
         from planner.learned import shipped_policy_path
 
         torch.set_num_threads(1)
+        if policy_path is None and kwargs.get("checkpoint") is not None:
+            policy_path = kwargs["checkpoint"]  # the service's --policy-checkpoint
         path = Path(policy_path) if policy_path is not None else shipped_policy_path("pomo")
         self.net, self.blob = load_pomo(path)
         self.tables = CellTables(self.model)

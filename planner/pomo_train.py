@@ -14,7 +14,8 @@ actions sampled from the masked policy. The loss of the instance is
 with G_t^i the swarm's reward-to-go from slot t of rollout i and J = G_0 the return of
 docs/objective.md (no shaping: the shared per-slot baseline alone makes the frame's return a
 usable signal; the past rewards a slot cannot change are left out), averaged over the instances of the update; Adam with a
-clipped gradient norm. **Curriculum**: the largest grid side grows linearly from
+clipped gradient norm and a learning rate decaying linearly from ``lr`` to
+``final_lr_frac * lr``. **Curriculum**: the largest grid side grows linearly from
 ``min_side + 2`` to ``max_side`` over the first ``curriculum_frac`` of the updates.
 
 The run directory (``{scenario}__pomo__{seed}__{time}``) holds ``metrics.csv`` (``charts/return``:
@@ -130,6 +131,9 @@ def train_pomo(
         if cfg.time_budget_s > 0 and wall0 + time.perf_counter() - t0 > cfg.time_budget_s:
             log.info("pomo: time budget reached after %d updates", it)
             break
+        frac = it / max(cfg.episodes - 1, 1)
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr * (1.0 - (1.0 - cfg.final_lr_frac) * frac)
         net.train()
         opt.zero_grad()
         rets, bests, sats, ents, losses = [], [], [], [], []

@@ -30,7 +30,7 @@ SHIPPED: dict[str, MetaConfig | SB3Config | PomoConfig] = {
     "a2c": SB3Config(seed=0, episodes=1000),
     "dqn": SB3Config(seed=0, episodes=1000),
     # generated layouts 4x4..12x12 (sim.generator training seeds) and the paper's scenario
-    "pomo": PomoConfig(seed=0, episodes=450),
+    "pomo": PomoConfig(seed=0, episodes=600),
 }
 
 
