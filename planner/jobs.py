@@ -115,11 +115,12 @@ class JobCache:
 def code_version() -> str:
     """A 12-hex-digit hash of the code and the shipped policies that produce job results:
     every ``*.py`` of ``sim/`` and ``planner/`` and every file of ``planner/policies/``
-    (the report modules are left out: they do not change a job's numbers)."""
+    (the MAVLink emulator and the report modules are left out: they do not change a job's
+    numbers)."""
     root = Path(__file__).resolve().parents[1]
     report_only = {"experiment.py", "heldout.py", "jobs.py", "cli.py", "stats.py"}
     files = sorted(
-        [p for p in (root / "sim").rglob("*.py")]
+        [p for p in (root / "sim").rglob("*.py") if "emulator" not in p.parts]
         + [p for p in (root / "planner").glob("*.py") if p.name not in report_only]
         + [p for p in (root / "planner" / "policies").rglob("*") if p.is_file()]
     )
