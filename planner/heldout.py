@@ -14,8 +14,8 @@
 
 **Jobs.** Each (case, planner) pair is one job of :mod:`planner.jobs` (local process pool or
 Ray), cached in ``OUT/jobs`` under a key made of the case's name, U, the planner, and a hash of
-the scenario's content, U, the planner, the time limit and :func:`planner.jobs.code_version`:
-a rerun reuses every finished job, and ``exact`` is solved once per case whatever the planners
+the scenario's content, U, the planner, the time limit and the planner's code version
+(:func:`planner_version`): a rerun reuses every finished job whose code did not change, and ``exact`` is solved once per case whatever the planners
 asked for. ``exact`` and ``greedy`` always run (the optimum and the baseline).
 
 **One job** (:func:`fly_plan`): ``get_planner(algo, scenario, time_limit_s=T)`` (every planner
@@ -47,6 +47,7 @@ import logging
 import re
 import time
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +69,7 @@ __all__ = [
     "fly_plan",
     "generated_cases",
     "paper_cases",
+    "planner_version",
     "default_algos",
     "render_markdown",
     "run_heldout",
@@ -330,9 +332,24 @@ def _case_job(
     return res
 
 
+@cache
+def planner_version(algo: str) -> str:
+    """:func:`planner.jobs.code_version` of planner ``algo``: the module of its class and every
+    module it imports, this module (the scoring), and its shipped policy ``planner/policies/
+    <algo>.*``; editing one planner reruns only its jobs."""
+    from planner.base import get_planner
+
+    try:
+        module = type(get_planner(algo, Scenario())).__module__
+    except Exception:  # a planner that cannot be built for the paper: version all the code
+        return code_version()
+    policies = tuple(sorted((Path(__file__).parent / "policies").glob(f"{algo}.*")))
+    return code_version(module, __name__, files=policies)
+
+
 def _job(case: Case, algo: str, time_limit_s: float) -> Job:
     data = case.scenario.model_dump(mode="json")
-    h = content_key(data, case.n_uav, algo, float(time_limit_s), code_version())
+    h = content_key(data, case.n_uav, algo, float(time_limit_s), planner_version(algo))
     stem = re.sub(r"[^A-Za-z0-9_.-]", "_", case.name)[:60]
     return Job(
         f"{stem}__u{case.n_uav}__{algo}__{h}",
@@ -423,7 +440,7 @@ def run_heldout(
         "time_limit_s": time_limit_s,
         "engine": "local" if ray_address is None else f"ray ({ray_address})",
         "workers": workers,
-        "code_version": code_version(),
+        "code_version": {a: planner_version(a) for a in run_algos},
         "exact_proven": sum(
             bool(res[(i, "exact")].get("proof", {}).get("optimal_proven"))
             for i in range(len(cases))
@@ -481,7 +498,7 @@ def render_markdown(doc: dict[str, Any], info: dict[str, Any]) -> str:
     lines = [
         f"{n} cases, planners {', '.join(info.get('algos', []))}, time limit "
         f"{info.get('time_limit_s')} s, engine {info.get('engine')}, wall time "
-        f"{info.get('wall_s', float('nan')):.0f} s, code {info.get('code_version')}",
+        f"{info.get('wall_s', float('nan')):.0f} s",
     ]
     if info.get("command"):
         lines += ["", f"command: `{info['command']}`"]

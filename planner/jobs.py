@@ -8,8 +8,8 @@ engine can run it and the result can be cached:
 * :class:`JobCache` keeps each finished job's result as ``<folder>/<key>.json``; a run that
   finds a job's file reuses it (an interrupted run picks up where it stopped). The key is the
   job's identity: the paper's jobs use ``<scale>__<algo>__<seed>``; the held-out jobs add a hash
-  of the scenario's content, the algorithm, its time limit and :func:`code_version`
-  (:func:`content_key`).
+  of the scenario's content, the algorithm, its time limit and the :func:`code_version` of the
+  planner's code (:func:`content_key`), so that editing one planner reruns only its jobs.
 * The local engine (the default, needs nothing) spreads the jobs over a pool of ``workers``
   spawned processes on this machine.
 * The Ray engine runs every job as a Ray task (the ``ray`` extra:
@@ -111,22 +111,64 @@ class JobCache:
         tmp.replace(self.path(key))  # atomic: a reader never sees half a file
 
 
-@lru_cache(maxsize=1)
-def code_version() -> str:
-    """A 12-hex-digit hash of the code and the shipped policies that produce job results:
-    every ``*.py`` of ``sim/`` and ``planner/`` and every file of ``planner/policies/``
-    (the MAVLink emulator and the report modules are left out: they do not change a job's
-    numbers)."""
-    root = Path(__file__).resolve().parents[1]
-    report_only = {"experiment.py", "heldout.py", "jobs.py", "cli.py", "stats.py"}
-    files = sorted(
-        [p for p in (root / "sim").rglob("*.py") if "emulator" not in p.parts]
-        + [p for p in (root / "planner").glob("*.py") if p.name not in report_only]
-        + [p for p in (root / "planner" / "policies").rglob("*") if p.is_file()]
-    )
+_ROOT = Path(__file__).resolve().parents[1]
+_REPORT_ONLY = {"experiment.py", "heldout.py", "jobs.py", "cli.py", "stats.py"}
+
+
+def _module_file(name: str) -> Path | None:
+    """The source file of module ``name`` when it is part of this repository (found by its
+    path, without importing anything)."""
+    base = _ROOT.joinpath(*name.split("."))
+    for path in (base.with_suffix(".py"), base / "__init__.py"):
+        if path.is_file():
+            return path
+    return None
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module named by an import statement of ``path`` (function-level ones included)."""
+    import ast
+
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)  # submodules
+    return names
+
+
+@lru_cache(maxsize=64)
+def code_version(*modules: str, files: tuple[Path, ...] = ()) -> str:
+    """12 hex digits that change when the code behind a job's numbers changes.
+
+    With ``modules``: the source of those modules and of every module of this repository they
+    import, transitively (imports inside functions included), plus ``files`` (e.g. a planner's
+    shipped policy). Without: every ``*.py`` of ``sim/`` and ``planner/`` and every file of
+    ``planner/policies/`` (the MAVLink emulator and the report modules are left out: they do
+    not change a job's numbers).
+    """
+    if modules:
+        seen: dict[str, Path] = {}
+        todo = list(modules)
+        while todo:
+            name = todo.pop()
+            path = _module_file(name)
+            if path is None or str(path) in seen:
+                continue
+            seen[str(path)] = path
+            todo.extend(_imports(path))
+        paths = sorted(seen.values()) + sorted(Path(f).resolve() for f in files)
+    else:
+        paths = sorted(
+            [p for p in (_ROOT / "sim").rglob("*.py") if "emulator" not in p.parts]
+            + [p for p in (_ROOT / "planner").glob("*.py") if p.name not in _REPORT_ONLY]
+            + [p for p in (_ROOT / "planner" / "policies").rglob("*") if p.is_file()]
+        )
     h = hashlib.sha256()
-    for p in files:
-        h.update(str(p.relative_to(root)).encode())
+    for p in paths:
+        h.update(str(p.relative_to(_ROOT) if _ROOT in p.parents else p).encode())
         h.update(p.read_bytes())
     return h.hexdigest()[:12]
 

@@ -75,6 +75,10 @@ def test_keys_and_code_version():
     assert content_key({"a": 1}, "x") != content_key({"a": 2}, "x")
     v = code_version()
     assert len(v) == 12 and int(v, 16) >= 0 and code_version() == v
+    # per planner: its module and what it imports, transitively
+    greedy, exact = code_version("planner.classical"), code_version("planner.exact")
+    assert len({v, greedy, exact}) == 3
+    assert code_version("planner.classical", "planner.base") == greedy  # classical imports base
 
 
 @pytest.mark.parametrize(
