@@ -194,3 +194,38 @@ def test_generator_cap_is_exacts_cap():
     if not hasattr(exact, "DEFAULT_MAX_SIZE"):
         pytest.skip("this exact planner has no size cap")
     assert EXACT_MAX_SIZE == exact.DEFAULT_MAX_SIZE
+
+
+def test_summary_hand_computed():
+    from planner.heldout import summarize_cases
+
+    def ok(j, e, sat=1.0):
+        return {"objective_j": j, "energy_j": e, "demand_satisfaction": sat, "error": None}
+
+    bad = {"objective_j": None, "energy_j": None, "demand_satisfaction": None, "error": "X: no"}
+    res = {
+        (0, "exact"): ok(100.0, 50.0),
+        (0, "greedy"): ok(90.0, 60.0),
+        (0, "mine"): ok(95.0, 40.0, 0.5),
+        (1, "exact"): bad,  # no optimum here: the case scores satisfaction and P only
+        (1, "greedy"): ok(10.0, 10.0),
+        (1, "mine"): ok(10.0, 20.0, 0.25),
+        (2, "exact"): ok(-50.0, 10.0),
+        (2, "greedy"): ok(-60.0, 10.0),
+        (2, "mine"): bad,
+    }
+    s = summarize_cases(res, n_cases=3, algos=["mine", "greedy"])
+    mine = s["mine"]
+    assert mine["failures"] == 1
+    assert mine["iqm_satisfaction"] == pytest.approx(0.375)  # (0.5 + 0.25) / 2
+    assert mine["worst_satisfaction"] == 0.25
+    assert mine["iqm_energy_ratio_to_optimum"] == pytest.approx(0.8)  # 40 / 50, case 0 only
+    assert mine["iqm_j_gap_to_optimum"] == pytest.approx(0.05)  # (100 - 95) / 100
+    lo, mid, hi = mine["p_improvement_over_greedy"]
+    assert mid == pytest.approx(0.75)  # a win (95 > 90) and a tie (10 = 10)
+    assert 0.5 <= lo <= mid <= hi <= 1.0
+    g = s["greedy"]
+    assert g["failures"] == 0
+    # gaps: (100 - 90) / 100 = 0.1 and (-50 - -60) / 50 = 0.2
+    assert g["iqm_j_gap_to_optimum"] == pytest.approx(0.15)
+    assert g["iqm_energy_ratio_to_optimum"] == pytest.approx((1.2 + 1.0) / 2)
