@@ -245,7 +245,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--time-limit-s",
         type=float,
         default=None,
-        help="time limit of each planner call, exact's search (default: 2 smoke, 60 full)",
+        help="time limit of each planner call, exact's search (default: 2 smoke, 30 full)",
     )
     ho.add_argument(
         "--scale",

@@ -15,15 +15,16 @@
 **Jobs.** Each (case, planner) pair is one job of :mod:`planner.jobs` (local process pool or
 Ray), cached in ``OUT/jobs`` under a key made of the case's name, U, the planner, and a hash of
 the scenario's content, U, the planner, the time limit and the planner's code version
-(:func:`planner_version`): a rerun reuses every finished job whose code did not change, and ``exact`` is solved once per case whatever the planners
-asked for. ``exact`` and ``greedy`` always run (the optimum and the baseline).
+(:func:`planner_version`): a rerun with the same ``--out`` reuses every finished job whose code
+did not change, and ``exact`` is solved once per case whatever the planners asked for.
+``exact`` and ``greedy`` always run (the optimum and the baseline).
 
 **One job** (:func:`fly_plan`): ``get_planner(algo, scenario, time_limit_s=T)`` (every planner
-takes the keyword; those that search, exact, stop there), then one timed ``plan()`` call from the start of the
-frame: ``decision_ms`` is the wall time of that whole call, adaptation and search included. The
-planner's joint moves during that call are recorded and replayed in a fresh
-:class:`~sim.core.SwarmBatch`; the replay gives ``objective_j`` (J of docs/objective.md, the
-frame's return) and the metrics, the same way for every planner, joined UAVs included. A
+takes the keyword; those that search, exact, stop there), then one timed ``plan()`` call from
+the start of the frame: ``decision_ms`` is the wall time of that whole call, adaptation and
+search included. The planner's joint moves during that call are recorded and replayed in a
+fresh :class:`~sim.core.SwarmBatch`; the replay gives ``objective_j`` (J of docs/objective.md,
+the frame's return) and the metrics, the same way for every planner, joined UAVs included. A
 planner that cannot run the case (a policy tied to another grid, a problem over exact's size
 cap...) records ``error`` and the run goes on.
 
@@ -127,7 +128,9 @@ SCALES: dict[str, HeldoutScale] = {
         algos=("greedy", "lawnmower", "exact"),
         generator={"side": (4, 5), "uavs": (3, 4)},
     ),
-    "full": HeldoutScale(cases=100, time_limit_s=60.0, algos=None),
+    # docs/results.md: 100 cases of 4x4..12x12, every planner; exact stops at 30 s, which keeps
+    # the run (plus --include-paper) near 30 min on 2 cores
+    "full": HeldoutScale(cases=100, time_limit_s=30.0, algos=None),
 }
 
 
@@ -515,7 +518,8 @@ def render_markdown(doc: dict[str, Any], info: dict[str, Any]) -> str:
         lo, mid, hi = s["p_improvement_over_greedy"]
         p = "n/a" if mid is None else f"{mid:.2f} [{lo:.2f}, {hi:.2f}]"
         lines.append(
-            f"| {a} | {n - s['failures']} | {s['failures']} | {num(s['iqm_satisfaction'], '{:.3f}')} "
+            f"| {a} | {n - s['failures']} | {s['failures']} "
+            f"| {num(s['iqm_satisfaction'], '{:.3f}')} "
             f"| {num(s['worst_satisfaction'], '{:.3f}')} "
             f"| {num(s['iqm_energy_ratio_to_optimum'], '{:.3f}')} "
             f"| {num(s['iqm_j_gap_to_optimum'], '{:+.3f}')} | {p} |"
