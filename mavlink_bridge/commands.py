@@ -18,10 +18,17 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavlink_bridge.errors import CommandDeniedError, CommandTimeoutError, ConfigError
+from mavlink_bridge.errors import (
+    CommandDeniedError,
+    CommandTimeoutError,
+    ConfigError,
+    MissionSetCurrentError,
+    NotReadyError,
+)
 from mavlink_bridge.membership import VehicleRecord
 from mavlink_bridge.mission import Firmware, MavCmd
 from mavlink_bridge.modes import FlightMode, set_mode_params
+from mavlink_bridge.readiness import Readiness
 
 __all__ = ["Commander", "FORCE_MAGIC"]
 
@@ -37,6 +44,7 @@ class Commander:
     :param send: ``send(msg, sysid)`` of the ground station.
     :param encoder: the pymavlink encoder (our sysid and compid).
     :param vehicle: ``vehicle(sysid)`` -> its :class:`VehicleRecord` (raises if unknown).
+    :param readiness: ``readiness(sysid)`` -> whether it may be armed, and why not.
     :param command_s: wait for one COMMAND_ACK; :param command_retries: resends.
     :param command_in_progress_s: wait after an ``IN_PROGRESS`` ack.
     """
@@ -47,6 +55,7 @@ class Commander:
         send: Callable[[Any, int], None],
         encoder: Any,
         vehicle: Callable[[int], VehicleRecord],
+        readiness: Callable[[int], Readiness],
         command_s: float,
         command_retries: int,
         command_in_progress_s: float,
@@ -54,6 +63,7 @@ class Commander:
         self._send = send
         self._mav = encoder
         self._vehicle = vehicle
+        self._readiness = readiness
         self.command_s = command_s
         self.command_retries = command_retries
         self.command_in_progress_s = command_in_progress_s
@@ -153,6 +163,95 @@ class Commander:
     async def return_to_launch(self, sysid: int) -> None:
         self._vehicle(sysid).commanded[FlightMode.RTL] = time.monotonic()
         await self.command_long(sysid, MavCmd.NAV_RETURN_TO_LAUNCH)
+
+    async def set_current(
+        self, sysid: int, seq: int, *, attempts: int = 3, confirm_s: float = 1.5
+    ) -> None:
+        """Make ``seq`` the current mission item and wait until the vehicle confirms it.
+
+        Sends ``MAV_CMD_DO_SET_MISSION_CURRENT`` (PX4 >= 1.14, ArduPilot >= 4.3); where the
+        vehicle answers ``UNSUPPORTED`` or nothing, the older ``MISSION_SET_CURRENT`` message.
+        Confirmed by a MISSION_CURRENT with that seq, or a MISSION_ITEM_REACHED of it or a later
+        item, received after the request. At most ``attempts`` tries of ``confirm_s`` each; then
+        :class:`~mavlink_bridge.errors.MissionSetCurrentError`.
+        """
+        v = self._vehicle(sysid)
+        t0 = time.monotonic()
+        use_message = False
+        for attempt in range(attempts):
+            sent_s = time.monotonic()
+            if not use_message:
+                try:
+                    await self.command_long(
+                        sysid, MavCmd.DO_SET_MISSION_CURRENT, (float(seq),), retries=0
+                    )
+                except CommandDeniedError as err:
+                    if err.result != M.MAV_RESULT_UNSUPPORTED:
+                        raise MissionSetCurrentError(
+                            f"vehicle {sysid}: refused to set the current item to {seq}: {err}",
+                            sysid=sysid,
+                            seq=seq,
+                            elapsed_s=time.monotonic() - t0,
+                            retries=attempt,
+                        ) from err
+                    use_message = True
+                except CommandTimeoutError:
+                    use_message = True
+            if use_message:
+                self._send(self._mav.mission_set_current_encode(sysid, v.compid, int(seq)), sysid)
+            deadline = sent_s + confirm_s
+            while time.monotonic() < deadline:
+                if (v.mission_current == seq and v.mission_current_s >= sent_s) or any(
+                    s >= seq and t >= sent_s for s, t in v.reached_s.items()
+                ):
+                    return
+                await asyncio.sleep(0.02)
+        elapsed = time.monotonic() - t0
+        raise MissionSetCurrentError(
+            f"vehicle {sysid}: current item {seq} not confirmed by MISSION_CURRENT after {attempts} tries in "
+            f"{elapsed:.2f} s (it reports {v.mission_current})",
+            sysid=sysid,
+            seq=seq,
+            elapsed_s=elapsed,
+            retries=attempts - 1,
+        )
+
+    async def arm_when_ready(
+        self, sysid: int, *, timeout_s: float = 30.0, retry_s: float = 1.0
+    ) -> None:
+        """Wait until the vehicle reports itself ready (:mod:`mavlink_bridge.readiness`), then
+        arm; an arm it refuses is retried every ``retry_s`` until ``timeout_s`` has passed in all,
+        then :class:`~mavlink_bridge.errors.NotReadyError` with the vehicle's last reason."""
+        t0 = time.monotonic()
+        deadline = t0 + timeout_s
+        tries = 0
+        last: str | None = None
+        while True:
+            r = self._readiness(sysid)
+            last = r.reason or last
+            if r.ready:
+                tries += 1
+                try:
+                    await self.arm(sysid)
+                    return
+                except CommandDeniedError as err:
+                    v = self._vehicle(sysid)
+                    last = f"arm refused ({err}){': ' + v.prearm_text if v.prearm_text else ''}"
+                    if time.monotonic() + retry_s > deadline:
+                        break
+                    await asyncio.sleep(retry_s)
+                    continue
+            if time.monotonic() >= deadline:
+                break
+            await asyncio.sleep(0.05)
+        elapsed = time.monotonic() - t0
+        raise NotReadyError(
+            f"vehicle {sysid}: not ready to arm after {elapsed:.1f} s ({tries} arm tries): {last}",
+            sysid=sysid,
+            reason=last,
+            elapsed_s=elapsed,
+            retries=max(0, tries - 1),
+        )
 
     async def land(self, sysid: int) -> None:
         self._vehicle(sysid).commanded[FlightMode.LAND] = time.monotonic()

@@ -23,8 +23,11 @@ def _known(enum: type[IntEnum], code: int) -> tuple[IntEnum | int, str]:
         return code, f"code {code}"
     return member, member.name
 
+
 __all__ = [
     "BridgeError",
+    "MissionSetCurrentError",
+    "NotReadyError",
     "ConfigError",
     "ConnectionUrlError",
     "MissionValidationError",
@@ -188,7 +191,9 @@ _RESULT_CLASSES: dict[int, type[MissionResultError]] = {
 }
 
 
-def mission_result_error(*, sysid: int, item: int | None, result: int, operation: str) -> MissionResultError:
+def mission_result_error(
+    *, sysid: int, item: int | None, result: int, operation: str
+) -> MissionResultError:
     """The typed error for an error ``MISSION_ACK`` (unknown codes give the base class)."""
     cls = _RESULT_CLASSES.get(int(result), MissionResultError)
     return cls(sysid=sysid, item=item, result=result, operation=operation)
@@ -218,12 +223,16 @@ class CommandDeniedError(BridgeError):
     :param result: the ``MAV_RESULT``. :param params: the command's p1..p7 as sent.
     """
 
-    def __init__(self, *, sysid: int, command: int, result: int, params: tuple[float, ...] = ()) -> None:
+    def __init__(
+        self, *, sysid: int, command: int, result: int, params: tuple[float, ...] = ()
+    ) -> None:
         self.result: CommandResult | int
         self.result, name = _known(CommandResult, result)
         self.command = command
         self.params = params
-        super().__init__(f"vehicle {sysid} refused command {command}: MAV_RESULT_{name} ({result})", sysid=sysid)
+        super().__init__(
+            f"vehicle {sysid} refused command {command}: MAV_RESULT_{name} ({result})", sysid=sysid
+        )
 
 
 # ---- timeouts and links ----------------------------------------------------------------------
@@ -236,8 +245,15 @@ class BridgeTimeoutError(BridgeError, TimeoutError):
     :param retries: how many times the last message was resent.
     """
 
-    def __init__(self, message: str, *, sysid: int | None, item: int | None = None,
-                 elapsed_s: float = 0.0, retries: int = 0) -> None:
+    def __init__(
+        self,
+        message: str,
+        *,
+        sysid: int | None,
+        item: int | None = None,
+        elapsed_s: float = 0.0,
+        retries: int = 0,
+    ) -> None:
         super().__init__(message, sysid=sysid, item=item)
         self.elapsed_s = elapsed_s
         self.retries = retries
@@ -250,9 +266,38 @@ class MissionTimeoutError(BridgeTimeoutError):
 class CommandTimeoutError(BridgeTimeoutError):
     """No ``COMMAND_ACK`` came for a command (``command`` is the ``MAV_CMD`` number)."""
 
-    def __init__(self, message: str, *, sysid: int, command: int, elapsed_s: float = 0.0, retries: int = 0) -> None:
+    def __init__(
+        self, message: str, *, sysid: int, command: int, elapsed_s: float = 0.0, retries: int = 0
+    ) -> None:
         super().__init__(message, sysid=sysid, elapsed_s=elapsed_s, retries=retries)
         self.command = command
+
+
+class MissionSetCurrentError(BridgeTimeoutError):
+    """A vehicle did not confirm (MISSION_CURRENT) the current item it was set to."""
+
+    def __init__(
+        self, message: str, *, sysid: int, seq: int, elapsed_s: float = 0.0, retries: int = 0
+    ) -> None:
+        super().__init__(message, sysid=sysid, item=seq, elapsed_s=elapsed_s, retries=retries)
+        self.seq = seq
+
+
+class NotReadyError(BridgeTimeoutError):
+    """A vehicle did not become ready to arm (or refused every arm) within the bound;
+    ``reason`` is what it last said."""
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        sysid: int,
+        reason: str | None,
+        elapsed_s: float = 0.0,
+        retries: int = 0,
+    ) -> None:
+        super().__init__(message, sysid=sysid, elapsed_s=elapsed_s, retries=retries)
+        self.reason = reason
 
 
 class VehicleNotFoundError(BridgeError, LookupError):

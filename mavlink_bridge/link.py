@@ -36,8 +36,9 @@ from mavlink_bridge.errors import ConfigError, LinkClosedError, VehicleNotFoundE
 from mavlink_bridge.events import EventHub, SwarmEvent
 from mavlink_bridge.geodesy import GeoOrigin
 from mavlink_bridge.membership import Membership, VehicleRecord
-from mavlink_bridge.mission import Firmware, MissionItem, waypoint_cells
+from mavlink_bridge.mission import Firmware, MissionItem, first_flight_seq, waypoint_cells
 from mavlink_bridge.modes import FlightMode
+from mavlink_bridge.readiness import Readiness, position_estimated, readiness
 from mavlink_bridge.signing import SigningConfig, signing_timestamp_now
 from mavlink_bridge.state import LinkHealth, SwarmSnapshot, VehicleState
 from mavlink_bridge.telemetry import CellMap, TelemetryHandlers
@@ -186,6 +187,7 @@ class GroundStation:
             send=self.send,
             encoder=self._mav,
             vehicle=self._vehicle,
+            readiness=self.readiness,
             command_s=to.command_s,
             command_retries=to.command_retries,
             command_in_progress_s=to.command_in_progress_s,
@@ -427,12 +429,17 @@ class GroundStation:
             )
         return v
 
+    def readiness(self, sysid: int) -> Readiness:
+        """Whether vehicle ``sysid`` may be armed, from its own reports, and why not."""
+        return readiness(self._vehicle(sysid), low_battery_fraction=self.low_battery_fraction)
+
     def vehicle_state(self, sysid: int) -> VehicleState:
         return self._state_of(self._vehicle(sysid), time.monotonic())
 
     def _state_of(self, v: VehicleRecord, now: float) -> VehicleState:
         age = now - v.last_heartbeat_s
         total = v.msgs + v.lost_msgs
+        r = readiness(v, low_battery_fraction=self.low_battery_fraction)
         return VehicleState(
             sysid=v.sysid,
             firmware=v.firmware,
@@ -455,8 +462,12 @@ class GroundStation:
             mission_reached_seq=v.mission_reached,
             mission_finished=v.mission_finished,
             cells_visited=tuple(v.cells_visited),
+            reached_seqs=tuple(sorted(v.reached_seqs)),
             in_swarm=not v.lost and v.left_reason is None,
             left_reason=v.left_reason.value if v.left_reason else None,
+            ready=r.ready,
+            not_ready_reason=r.reason,
+            position_estimated=position_estimated(v),
             link=LinkHealth(
                 connected=not v.lost,
                 heartbeat_age_s=age,
@@ -603,14 +614,41 @@ class GroundStation:
     async def land(self, sysid: int) -> None:
         await self.commands.land(sysid)
 
-    async def fly_mission(self, sysid: int) -> None:
-        """Arm, take off and start the uploaded mission, the way the firmware wants it:
-        ArduPilot GUIDED -> arm -> AUTO -> MISSION_START; PX4 arm -> MISSION_START."""
+    async def set_current(
+        self, sysid: int, seq: int, *, attempts: int = 3, confirm_s: float = 1.5
+    ) -> None:
+        """Make ``seq`` the current item, confirmed by MISSION_CURRENT (bounded retries; raises
+        :class:`~mavlink_bridge.errors.MissionSetCurrentError`)."""
+        await self.commands.set_current(sysid, seq, attempts=attempts, confirm_s=confirm_s)
+
+    async def arm_when_ready(self, sysid: int, *, timeout_s: float = 30.0) -> None:
+        """Arm once the vehicle reports itself ready, retrying a refused arm until ``timeout_s``
+        (raises :class:`~mavlink_bridge.errors.NotReadyError`)."""
+        await self.commands.arm_when_ready(sysid, timeout_s=timeout_s)
+
+    async def fly_mission(self, sysid: int, *, ready_timeout_s: float = 30.0) -> None:
+        """Arm (once ready), take off and start the uploaded mission, the way the firmware
+        wants it: ArduPilot GUIDED -> arm -> AUTO -> MISSION_START; PX4 arm -> MISSION_START."""
         v = self._vehicle(sysid)
         if v.firmware is Firmware.ARDUPILOT:
             await self.set_mode(sysid, FlightMode.GUIDED)
-            await self.arm(sysid)
+            await self.arm_when_ready(sysid, timeout_s=ready_timeout_s)
             await self.set_mode(sysid, FlightMode.MISSION)
         else:
-            await self.arm(sysid)
+            await self.arm_when_ready(sysid, timeout_s=ready_timeout_s)
         await self.start_mission(sysid)
+
+    async def fly_replanned(self, sysid: int) -> None:
+        """Fly a mission just uploaded to an airborne vehicle from its first item.
+
+        Neither firmware can be trusted to do so by itself: ArduCopter, in AUTO, re-reads the
+        command at its *current index* of the new mission and ignores MISSION_START while a
+        mission runs; a vehicle hovering at the end of its last mission stays there. So: mission
+        mode if it is not in it, then the current item set to the first flown item (seq 1 on
+        ArduPilot, 0 on PX4) and confirmed by MISSION_CURRENT -- whatever item numbers the old
+        mission had."""
+        v = self._vehicle(sysid)
+        self._membership.new_flight(v)
+        if v.mode is not FlightMode.MISSION:
+            await self.set_mode(sysid, FlightMode.MISSION)
+        await self.set_current(sysid, first_flight_seq(v.firmware or Firmware.PX4))

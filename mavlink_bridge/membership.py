@@ -96,6 +96,12 @@ class VehicleRecord:
     mission: list[MissionItem] | None = None
     mission_cells: dict[int, tuple[int, int]] = field(default_factory=dict)
     mission_current: int | None = None
+    mission_current_s: float = -1e9  #: when the last MISSION_CURRENT came
+    reached_s: dict[int, float] = field(default_factory=dict)  #: seq -> when it was last reached
+    gps_fix_type: int | None = None  #: GPS_RAW_INT.fix_type (None: no GPS reported)
+    sensors_present: int | None = None  #: SYS_STATUS onboard_control_sensors_present
+    sensors_health: int | None = None  #: SYS_STATUS onboard_control_sensors_health
+    prearm_text: str | None = None  #: the last reason given for refusing to arm
     mission_reached: int | None = None
     mission_finished: bool = False
     reached_seqs: set[int] = field(default_factory=set)
@@ -280,11 +286,13 @@ class Membership:
 
     def mission_current(self, v: VehicleRecord, seq: int, mission_state: int, now_s: float) -> None:
         v.mission_current = seq
+        v.mission_current_s = now_s
         if mission_state == M.MISSION_STATE_COMPLETE and v.mission and not v.mission_finished:
             self.finish(v, now_s)
 
     def item_reached(self, v: VehicleRecord, seq: int, now_s: float) -> None:
         v.mission_reached = seq
+        v.reached_s[seq] = now_s
         if seq in v.reached_seqs:
             return
         v.reached_seqs.add(seq)

@@ -64,6 +64,10 @@ class VehicleState:
     in_swarm: bool
     left_reason: str | None
     link: LinkHealth
+    ready: bool = False  #: ready to arm, from its own reports (:mod:`mavlink_bridge.readiness`)
+    not_ready_reason: str | None = None
+    position_estimated: bool = False  #: lat/lon come from a position estimate
+    reached_seqs: tuple[int, ...] = ()  #: items of our last upload reached since
 
     @property
     def uav_id(self) -> int:
@@ -94,6 +98,9 @@ class VehicleState:
             "cells_visited": [list(c) for c in self.cells_visited],
             "in_swarm": self.in_swarm,
             "left_reason": self.left_reason,
+            "ready": self.ready,
+            "not_ready_reason": self.not_ready_reason,
+            "position_estimated": self.position_estimated,
             "link": {
                 "connected": self.link.connected,
                 "heartbeat_age_s": self.link.heartbeat_age_s,
@@ -138,13 +145,18 @@ class SwarmSnapshot:
 
     def planner_state(self) -> dict[str, Any]:
         """Keyword arguments for ``planner.base.SwarmState`` (active vehicles with a known cell)."""
-        cells = {v.uav_id: v.cell for v in self.vehicles.values() if v.in_swarm and v.cell is not None}
+        cells = {
+            v.uav_id: v.cell for v in self.vehicles.values() if v.in_swarm and v.cell is not None
+        }
         return {
             "cells": cells,
             "remaining_demand": self.remaining_demand if self.demand else None,
             "visited": self.cells_visited,
-            "battery_fraction": {v.uav_id: v.battery_fraction for v in self.vehicles.values()
-                                 if v.in_swarm and v.battery_fraction is not None},
+            "battery_fraction": {
+                v.uav_id: v.battery_fraction
+                for v in self.vehicles.values()
+                if v.in_swarm and v.battery_fraction is not None
+            },
         }
 
     def to_json(self) -> dict[str, Any]:
@@ -153,6 +165,8 @@ class SwarmSnapshot:
             "vehicles": {str(s): v.to_json() for s, v in sorted(self.vehicles.items())},
             "active": self.active,
             "visits": [{"cell": list(c), "count": n} for c, n in sorted(self.visits.items())],
-            "demand_served": [{"cell": list(c), "served": n, "demand": self.demand[c]}
-                              for c, n in sorted(self.demand_served.items())],
+            "demand_served": [
+                {"cell": list(c), "served": n, "demand": self.demand[c]}
+                for c, n in sorted(self.demand_served.items())
+            ],
         }

@@ -22,6 +22,7 @@ from mavlink_bridge.geodesy import GeoOrigin, radii_of_curvature_m
 from mavlink_bridge.membership import Membership, VehicleRecord
 from mavlink_bridge.mission import Firmware
 from mavlink_bridge.modes import BaseModeFlag, FlightMode, decode_mode
+from mavlink_bridge.readiness import is_prearm_text
 from sim.config import Scenario
 
 __all__ = ["CellMap", "TelemetryHandlers", "MISSION_PROTOCOL_IDS"]
@@ -110,6 +111,7 @@ class TelemetryHandlers:
             M.MAVLINK_MSG_ID_MISSION_ITEM_REACHED: self.on_item_reached,
             M.MAVLINK_MSG_ID_COMMAND_ACK: self.on_command_ack,
             M.MAVLINK_MSG_ID_STATUSTEXT: self.on_statustext,
+            M.MAVLINK_MSG_ID_GPS_RAW_INT: self.on_gps_raw,
         }
         for mid in MISSION_PROTOCOL_IDS:
             self.table[mid] = self.on_mission_protocol
@@ -131,6 +133,8 @@ class TelemetryHandlers:
         self.membership.heartbeat(v, old_mode=old, now_s=time.monotonic())
 
     def on_sys_status(self, v: VehicleRecord, m: Any) -> None:
+        v.sensors_present = m.onboard_control_sensors_present
+        v.sensors_health = m.onboard_control_sensors_health
         if m.battery_remaining >= 0:
             self.membership.battery(v, m.battery_remaining / 100.0, time.monotonic())
         if m.voltage_battery != _NO_VOLTAGE:
@@ -139,6 +143,9 @@ class TelemetryHandlers:
     def on_battery(self, v: VehicleRecord, m: Any) -> None:
         if m.battery_remaining >= 0:
             self.membership.battery(v, m.battery_remaining / 100.0, time.monotonic())
+
+    def on_gps_raw(self, v: VehicleRecord, m: Any) -> None:
+        v.gps_fix_type = m.fix_type
 
     def on_position(self, v: VehicleRecord, m: Any) -> None:
         lat = m.lat * 1e-7
@@ -173,5 +180,7 @@ class TelemetryHandlers:
     def on_statustext(self, v: VehicleRecord, m: Any) -> None:
         text = m.text if isinstance(m.text, str) else m.text.decode("utf-8", "replace")
         v.statustext.append(text)
+        if is_prearm_text(text):
+            v.prearm_text = text
         del v.statustext[:-_STATUSTEXT_KEPT]
         log.info("vehicle %d says: %s", v.sysid, text)
