@@ -1,6 +1,8 @@
 """Adaptivity of a planner after a join or a leave inside the frame (issue 10, target 6).
 
-``python -m planner.pomo_eval --cases N --algos pomo,greedy,exact --out FILE.json``
+``python -m planner.pomo_eval --cases N --algos pomo,greedy,exact --out FILE.json``;
+``python -m planner.pomo_eval --heldout DIR`` reads ``swarmplan experiment heldout``'s
+``DIR/results.json`` and prints issue 10's targets 1-3 for ``pomo`` (:func:`heldout_targets`).
 
 **Cases.** For each evaluation seed ``EVAL_SEED_BASE + k`` (:func:`sim.generator.eval_seeds`,
 never trained on) the generated scenario without its own schedule is flown by the ``greedy``
@@ -33,7 +35,7 @@ from sim.core import SwarmBatch
 from sim.generator import eval_seeds, generate_scenario
 from sim.model import SystemModel
 
-__all__ = ["replan_cases", "j_from_state", "run"]
+__all__ = ["replan_cases", "j_from_state", "run", "heldout_targets"]
 
 log = logging.getLogger(__name__)
 
@@ -178,14 +180,63 @@ def run(
     return doc
 
 
+def heldout_targets(results: dict[str, Any], algo: str = "pomo") -> dict[str, Any]:
+    """Targets 1-3 of issue 10 for ``algo`` from a heldout ``results.json`` document.
+
+    Per case: ``algo``'s satisfaction, ``E / E_exact`` over the cases where both serve all
+    demand, ``(J_exact - J) / |J_exact|``, and whether J beats greedy's. Where exact did not
+    prove its plan, its J is only the best *it* found; the gap to the best plan known
+    (``max(J_exact, J)``) is reported beside it.
+    """
+    from planner.stats import iqm, probability_of_improvement
+
+    by = {}
+    for c in results["cases"]:
+        by.setdefault((c["scenario"], c["n_uav"]), {})[c["algo"]] = c
+    rows = [v for v in by.values() if algo in v and "exact" in v and "greedy" in v]
+    rows = [v for v in rows if v[algo]["error"] is None and v["exact"]["error"] is None]
+    sat = np.array([v[algo]["demand_satisfaction"] for v in rows])
+    sat_x = np.array([v["exact"]["demand_satisfaction"] for v in rows])
+    j = np.array([v[algo]["objective_j"] for v in rows])
+    jx = np.array([v["exact"]["objective_j"] for v in rows])
+    jg = np.array([v["greedy"]["objective_j"] for v in rows])
+    proven = np.array([bool(v["exact"]["optimum_proven"]) for v in rows])
+    both = (sat >= 1.0 - 1e-9) & (sat_x >= 1.0 - 1e-9)
+    e_ratio = np.array([v[algo]["energy_j"] / max(v["exact"]["energy_j"], 1e-9) for v in rows])
+    gap = (jx - j) / np.maximum(np.abs(jx), 1e-9)
+    best = np.maximum(jx, j)
+    gap_best = (best - j) / np.maximum(np.abs(best), 1e-9)
+    pi = probability_of_improvement(j, jg)
+    return {
+        "cases": len(rows),
+        "exact_proven": int(proven.sum()),
+        "iqm_satisfaction": float(iqm(sat)),
+        "worst_satisfaction": float(sat.min()),
+        "cases_below_exact_satisfaction": int(np.sum(sat < sat_x - 1e-9)),
+        "iqm_energy_ratio_both_serve_all": float(iqm(e_ratio[both])) if both.any() else None,
+        "cases_both_serve_all": int(both.sum()),
+        "iqm_j_gap_to_exact": float(iqm(gap)),
+        "iqm_j_gap_to_exact_proven_only": float(iqm(gap[proven])) if proven.any() else None,
+        "iqm_j_gap_to_best_known": float(iqm(gap_best)),
+        "share_beats_greedy": float(np.mean(j > jg + 1e-9)),
+        "p_improvement_over_greedy": pi,
+        "share_beats_exact": float(np.mean(j > jx + 1e-9)),
+    }
+
+
 def _main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", type=int, default=20, help="generated evaluation cases")
     ap.add_argument("--algos", default="pomo,greedy,exact", help="planners, comma separated")
     ap.add_argument("--time-limit-s", type=float, default=10.0, help="exact's time limit (s)")
     ap.add_argument("--out", default=None, help="JSON file to write")
+    ap.add_argument("--heldout", default=None, help="a heldout run's folder: print targets 1-3")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    if args.heldout:
+        doc = json.loads((Path(args.heldout) / "results.json").read_text())
+        print(json.dumps(heldout_targets(doc), indent=1, default=str))
+        return 0
     doc = run(
         n=args.cases,
         algos=[a.strip() for a in args.algos.split(",")],
