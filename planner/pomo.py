@@ -16,7 +16,7 @@ the same seed, policy and state give the same plan. No heuristic plan is a candi
 
 **Size bound**: grids up to :data:`MAX_SIDE` x :data:`MAX_SIDE` and :data:`MAX_UAV_SLOTS`
 agent slots; beyond, :class:`PlanSizeError` names the field. The work per plan is bounded by the
-cost model of :func:`samples_per_view` (at most ``8 x 16`` rollouts of the frame's slots).
+cost model of :func:`samples_per_view` (16 to 128 rollouts of the frame's slots left).
 """
 
 from __future__ import annotations
@@ -56,12 +56,13 @@ MAX_UAV_SLOTS = 32
 #: the cost model of one plan, in cost units of about 1 ms of one core of the (loaded)
 #: development machine: each slot flown costs ``F0 + F1 U`` (the per-slot work in Python) and
 #: each rollout in it ``G0 n_cells + G1 U`` (trunk and readout); fitted to measured plans
-COST_F0, COST_F1, COST_G0, COST_G1 = 0.8, 0.1, 1.55e-4, 1.23e-2
+COST_F0, COST_F1, COST_G0, COST_G1 = 1.2, 0.03, 1.3e-3, 1.07e-3
 #: the budget of one plan, cost units per cell and slot left: 48 for 7 UAVs on the paper's 5x5
 #: grid (24 slots), 438 for 12 UAVs on 12x12 (38 slots), the ratio of issue 10's two targets
 BUDGET_PER_CELL_SLOT = 0.08
-#: sampled rollouts per view: at least, at most
-MIN_SAMPLES, MAX_SAMPLES = 0, 15
+#: sampled rollouts per view at most, and rollouts per plan at least (16: with fewer, the
+#: small grids lose demand units that one sample per view recovers)
+MAX_SAMPLES, MIN_ROLLOUTS = 15, 16
 FORMAT = "swarmplan-pomo-1"
 
 
@@ -72,13 +73,15 @@ class PlanSizeError(SwarmplanError, ValueError):
 def samples_per_view(n_views: int, n_cells: int, n_uav_slots: int, slots_left: int) -> int:
     """S, the sampled rollouts per symmetry, from the problem size alone (no clock): the most
     rollouts ``G (S + 1)`` whose modelled cost ``slots (F0 + F1 U) + G (S + 1) slots (G0 cells +
-    G1 U)`` fits ``BUDGET_PER_CELL_SLOT * cells * slots``, clipped to ``[0, 15]``."""
+    G1 U)`` fits ``BUDGET_PER_CELL_SLOT * cells * slots``, at least ``MIN_ROLLOUTS`` rollouts in
+    all and at most 15 samples per view."""
     slots = max(int(slots_left), 1)
+    g = max(n_views, 1)
     budget = BUDGET_PER_CELL_SLOT * n_cells * slots
     fixed = slots * (COST_F0 + COST_F1 * n_uav_slots)
     per_rollout = slots * (COST_G0 * n_cells + COST_G1 * n_uav_slots)
-    n = (budget - fixed) / per_rollout
-    return int(np.clip(np.floor(n / max(n_views, 1)) - 1, MIN_SAMPLES, MAX_SAMPLES))
+    s = int(np.floor((budget - fixed) / per_rollout / g)) - 1
+    return int(np.clip(s, -(-MIN_ROLLOUTS // g) - 1, MAX_SAMPLES))
 
 
 def save_pomo(path: str | Path, net: PomoNet, *, config: dict[str, Any]) -> None:

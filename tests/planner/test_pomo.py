@@ -139,7 +139,8 @@ def test_size_bound_is_a_typed_error(tiny_policy):
         PomoPlanner(_grid(17, 17, 3), policy_path=tiny_policy)
     with pytest.raises(PlanSizeError, match="samples"):
         PomoPlanner(Scenario(), policy_path=tiny_policy, samples=-1)
-    assert samples_per_view(8, 25, 7, 24) == 0 and samples_per_view(8, 144, 12, 38) == 6
+    assert samples_per_view(8, 25, 7, 24) == 1 and samples_per_view(8, 144, 12, 38) == 5
+    assert samples_per_view(4, 20, 3, 20) == 3  # at least 16 rollouts
 
 
 def test_shipped_policy_is_small_and_beats_a_random_policy(tiny_policy):
