@@ -24,7 +24,8 @@ from sqlmodel import Session
 
 from api import crud
 from api.config import Settings
-from api.fleet import Fleet, FleetEvent, FleetEventKind, VehicleView
+from api.fleet import ARM_READY_TIMEOUT_S, Fleet, FleetEvent, FleetEventKind, VehicleView
+from api.homing import HomeKeeper
 from api.hub import Hub
 from api.models import Mission, MissionState, utcnow
 from api.problems import Problem
@@ -70,6 +71,7 @@ class ControlCenter:
         self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="swarmplan-db")
         self._loop: asyncio.AbstractEventLoop | None = None
         self._area: MissionRun | None = None
+        self._homes_of: dict[str, HomeKeeper] = {}
 
     # -- lifecycle
     def load_planner(self) -> str:
@@ -91,8 +93,10 @@ class ControlCenter:
                 continue
             self.default_planner = name
             return name
-        raise SwarmplanError(f"no planner can be loaded: {self.planner_note}; set SWARMPLAN_PLANNER to one of "
-                             f"{', '.join(names)}")
+        raise SwarmplanError(
+            f"no planner can be loaded: {self.planner_note}; set SWARMPLAN_PLANNER to one of "
+            f"{', '.join(names)}"
+        )
 
     def _planner(self, name: str, scenario: Scenario) -> Any:
         from planner.base import get_planner
@@ -132,7 +136,9 @@ class ControlCenter:
         self._loops.clear()
         for run in list(self.runs.values()):
             self._save(run)
-        await asyncio.get_running_loop().run_in_executor(self._writer, lambda: None)  # drain the writes
+        await asyncio.get_running_loop().run_in_executor(
+            self._writer, lambda: None
+        )  # drain the writes
         self._writer.shutdown(wait=True)
         await self.fleet.close()
 
@@ -169,15 +175,29 @@ class ControlCenter:
 
         self._writer.submit(call)
 
-    def event(self, kind: str, reason: str = "", *, mission_id: str | None = None, sysid: int | None = None,
-              **data: Any) -> None:
+    def event(
+        self,
+        kind: str,
+        reason: str = "",
+        *,
+        mission_id: str | None = None,
+        sysid: int | None = None,
+        **data: Any,
+    ) -> None:
         """Log a decision or an observation in the mission's event log (and on /ws once stored)."""
         self.counters["events"] += 1
         log.info("event %s mission=%s sysid=%s: %s", kind, mission_id, sysid, reason)
         loop = self._loop
 
         def write(*, session: Session) -> None:
-            ev = crud.add_event(session=session, kind=kind, reason=reason, mission_id=mission_id, sysid=sysid, data=data)
+            ev = crud.add_event(
+                session=session,
+                kind=kind,
+                reason=reason,
+                mission_id=mission_id,
+                sysid=sysid,
+                data=data,
+            )
             msg = {"type": "event", "event": crud.event_public(ev).model_dump(mode="json")}
             if loop is not None and not loop.is_closed():
                 with contextlib.suppress(RuntimeError):
@@ -186,7 +206,9 @@ class ControlCenter:
         self._later(write)
 
     def _save(self, run: MissionRun, **fields: Any) -> None:
-        self._later(crud.update_mission, mission_id=run.mission_id, progress=run.to_progress(), **fields)
+        self._later(
+            crud.update_mission, mission_id=run.mission_id, progress=run.to_progress(), **fields
+        )
 
     def _bump(self, run: MissionRun, *, replans: int = 0, uploads: int = 0) -> None:
         progress = run.to_progress()
@@ -194,18 +216,38 @@ class ControlCenter:
         def write(*, session: Session) -> None:
             m = crud.get_mission(session=session, mission_id=run.mission_id)
             if m is not None:
-                crud.update_mission(session=session, mission_id=run.mission_id, replans=m.replans + replans,
-                                    uploads=m.uploads + uploads, progress=progress)
+                crud.update_mission(
+                    session=session,
+                    mission_id=run.mission_id,
+                    replans=m.replans + replans,
+                    uploads=m.uploads + uploads,
+                    progress=progress,
+                )
 
         self._later(write)
         self.counters["replans"] += replans
         self.counters["uploads"] += uploads
 
+    def _homes(self, run: MissionRun) -> HomeKeeper:
+        """The mission's :class:`~api.homing.HomeKeeper` (every vehicle ends on the ground)."""
+        keeper = self._homes_of.get(run.mission_id)
+        if keeper is None:
+            mid = run.mission_id
+
+            def event(kind: str, reason: str = "", **data: Any) -> None:
+                self.event(kind, reason, mission_id=mid, **data)
+
+            keeper = HomeKeeper(fleet=self.fleet, event=event, command_timeout_s=_COMMAND_TIMEOUT_S)
+            self._homes_of[mid] = keeper
+        return keeper
+
     def active_run(self) -> MissionRun | None:
         return next(iter(self.runs.values()), None)
 
     # -- creating and starting missions
-    async def create_mission(self, body: MissionCreate, *, idempotency_key: str | None) -> tuple[Mission, bool]:
+    async def create_mission(
+        self, body: MissionCreate, *, idempotency_key: str | None
+    ) -> tuple[Mission, bool]:
         """Plan and store a mission (and start it when ``body.start``); returns (mission,
         created). A repeated ``Idempotency-Key`` with the same body returns the stored mission."""
         raw = body.model_dump(mode="json")
@@ -214,8 +256,11 @@ class ControlCenter:
             rec = await self._db(crud.find_idempotent, key=idempotency_key)
             if rec is not None:
                 if rec.request_hash != h:
-                    raise Problem(422, "this Idempotency-Key was used with a different body; use a new key",
-                                  slug="idempotency-key-reused")
+                    raise Problem(
+                        422,
+                        "this Idempotency-Key was used with a different body; use a new key",
+                        slug="idempotency-key-reused",
+                    )
                 m = await self._db(crud.get_mission, mission_id=rec.mission_id)
                 if m is not None:
                     return m, False
@@ -225,30 +270,53 @@ class ControlCenter:
             sysids = list(body.vehicles)
             missing = [s for s in sysids if s not in on_link]
             if body.start and missing:
-                raise Problem(409, f"vehicles {missing} are not on the link (on the link: {on_link or 'none'})",
-                              slug="vehicles-unavailable")
+                raise Problem(
+                    409,
+                    f"vehicles {missing} are not on the link (on the link: {on_link or 'none'})",
+                    slug="vehicles-unavailable",
+                )
         elif body.start:
             sysids = on_link[: body.n_vehicles] if body.n_vehicles else on_link
             if not sysids:
-                raise Problem(409, "no vehicle is on the link; start the emulator (swarmplan serve --emulate N) "
-                              "or connect autopilots", slug="vehicles-unavailable")
+                raise Problem(
+                    409,
+                    "no vehicle is on the link; start the emulator (swarmplan serve --emulate N) "
+                    "or connect autopilots",
+                    slug="vehicles-unavailable",
+                )
             if body.n_vehicles and len(sysids) < body.n_vehicles:
-                raise Problem(409, f"n_vehicles is {body.n_vehicles} but only {len(sysids)} are on the link",
-                              slug="vehicles-unavailable")
+                raise Problem(
+                    409,
+                    f"n_vehicles is {body.n_vehicles} but only {len(sysids)} are on the link",
+                    slug="vehicles-unavailable",
+                )
         else:
             sysids = on_link[: body.n_vehicles] if body.n_vehicles else on_link
             if not sysids:
                 sysids = list(range(1, (body.n_vehicles or 4) + 1))
         if body.start and self.runs:
             busy = next(iter(self.runs))
-            raise Problem(409, f"mission {busy} is still flying; abort it or wait for it to end", slug="busy")
+            raise Problem(
+                409, f"mission {busy} is still flying; abort it or wait for it to end", slug="busy"
+            )
         planner_name = body.planner or self.default_planner
         scenario, lat, lon = scenario_from_request(body, n_uav=len(sysids), settings=self.settings)
         origin = GeoOrigin(lat, lon)
-        mission = Mission(name=body.name, planner=planner_name, request={**raw, "_hash": h},
-                          scenario=scenario.model_dump(mode="json"), origin_lat=lat, origin_lon=lon)
-        run = MissionRun(mission_id=mission.id, scenario=scenario, origin=origin, planner_name=planner_name,
-                         adopt_joiners=body.vehicles is None)
+        mission = Mission(
+            name=body.name,
+            planner=planner_name,
+            request={**raw, "_hash": h},
+            scenario=scenario.model_dump(mode="json"),
+            origin_lat=lat,
+            origin_lon=lon,
+        )
+        run = MissionRun(
+            mission_id=mission.id,
+            scenario=scenario,
+            origin=origin,
+            planner_name=planner_name,
+            adopt_joiners=body.vehicles is None,
+        )
         for k, sysid in enumerate(sysids):
             run.uavs[sysid] = UavTrack(sysid=sysid, slot=k)
         state, roster = run.swarm_state(views)
@@ -257,12 +325,21 @@ class ControlCenter:
         plan_json = plan.to_json()
         run.apply_plan(plan_json, roster, 0)
         mission.progress = run.to_progress()
-        mission = await self._db(crud.save_new_mission, mission=mission, plan=plan_json, roster=roster,
-                                 idempotency_key=idempotency_key,
-                                 reason=f"initial plan by {planner_name} for {len(roster)} UAVs")
+        mission = await self._db(
+            crud.save_new_mission,
+            mission=mission,
+            plan=plan_json,
+            roster=roster,
+            idempotency_key=idempotency_key,
+            reason=f"initial plan by {planner_name} for {len(roster)} UAVs",
+        )
         self.hub.publish({"type": "mission", "id": mission.id, "state": mission.state})
-        for ev in await self._db(crud.list_events, mission_id=mission.id, limit=1):  # the "planned" event
-            self.hub.publish({"type": "event", "event": crud.event_public(ev).model_dump(mode="json")})
+        for ev in await self._db(
+            crud.list_events, mission_id=mission.id, limit=1
+        ):  # the "planned" event
+            self.hub.publish(
+                {"type": "event", "event": crud.event_public(ev).model_dump(mode="json")}
+            )
         if body.start:
             await self.start_mission(mission.id, run=run)
             mission = await self._db(crud.get_mission, mission_id=mission.id) or mission
@@ -276,21 +353,34 @@ class ControlCenter:
         if m is None:
             raise Problem(404, f"no mission {mission_id}", slug="not-found")
         if m.state != MissionState.PLANNED:
-            raise Problem(409, f"mission {mission_id} is {m.state}; only a planned mission can start", slug="bad-state")
+            raise Problem(
+                409,
+                f"mission {mission_id} is {m.state}; only a planned mission can start",
+                slug="bad-state",
+            )
         if self.runs and mission_id not in self.runs:
             raise Problem(409, f"mission {next(iter(self.runs))} is still flying", slug="busy")
         if run is None:
             run = self._run_from_row(m)
         self.runs[mission_id] = run
-        await self._db(crud.update_mission, mission_id=mission_id, state=MissionState.UPLOADING.value,
-                       reason="uploading the missions", started_at=utcnow())
+        await self._db(
+            crud.update_mission,
+            mission_id=mission_id,
+            state=MissionState.UPLOADING.value,
+            reason="uploading the missions",
+            started_at=utcnow(),
+        )
         run.started_wall = time.monotonic()
         self.event("uploading", f"uploading {len(run.active())} missions", mission_id=mission_id)
         self._spawn(self._launch(run), name=f"launch-{mission_id}")
 
     def _run_from_row(self, m: Mission) -> MissionRun:
-        run = MissionRun(mission_id=m.id, scenario=parse_scenario(m.scenario), origin=GeoOrigin(m.origin_lat, m.origin_lon),
-                         planner_name=m.planner)
+        run = MissionRun(
+            mission_id=m.id,
+            scenario=parse_scenario(m.scenario),
+            origin=GeoOrigin(m.origin_lat, m.origin_lon),
+            planner_name=m.planner,
+        )
         run.load_progress(m.progress)
         return run
 
@@ -299,15 +389,23 @@ class ControlCenter:
         async with run.lock:
             rec = await self._db(crud.latest_plan, mission_id=run.mission_id)
             assert rec is not None
-            ok = await self._upload_and_fly(run, rec.plan, [t.sysid for t in run.active()], reason="initial plan")
+            ok = await self._upload_and_fly(
+                run, rec.plan, [t.sysid for t in run.active()], reason="initial plan"
+            )
         if not ok:
             self._finish(run, MissionState.FAILED, "no vehicle accepted its mission")
             return
         self._save(run, state=MissionState.FLYING.value, reason="flying")
-        self.event("flying", f"{len(run.active())} vehicles flying", mission_id=run.mission_id,
-                   latency_s=round(time.monotonic() - t0, 3))
+        self.event(
+            "flying",
+            f"{len(run.active())} vehicles flying",
+            mission_id=run.mission_id,
+            latency_s=round(time.monotonic() - t0, 3),
+        )
 
-    async def _upload_and_fly(self, run: MissionRun, plan_json: dict[str, Any], sysids: list[int], *, reason: str) -> bool:
+    async def _upload_and_fly(
+        self, run: MissionRun, plan_json: dict[str, Any], sysids: list[int], *, reason: str
+    ) -> bool:
         """Upload to every listed vehicle at once, then start each; vehicles that fail are
         dropped from the roster (an event each). Returns whether at least one flies."""
         views = self.fleet.vehicles()
@@ -317,11 +415,18 @@ class ControlCenter:
             v = views.get(sysid)
             airborne = bool(v is not None and v.in_air and t.state == "flying")
             n = await asyncio.wait_for(
-                self.fleet.upload(sysid, plan_json=plan_json, uav_id=t.slot, origin=(run.origin.lat_deg, run.origin.lon_deg),
-                                  scenario=run.scenario, airborne=airborne),
+                self.fleet.upload(
+                    sysid,
+                    plan_json=plan_json,
+                    uav_id=t.slot,
+                    origin=(run.origin.lat_deg, run.origin.lon_deg),
+                    scenario=run.scenario,
+                    airborne=airborne,
+                ),
                 _UPLOAD_TIMEOUT_S,
             )
-            await asyncio.wait_for(self.fleet.fly(sysid, airborne=airborne), _COMMAND_TIMEOUT_S)
+            fly_bound_s = _COMMAND_TIMEOUT_S + (0.0 if airborne else ARM_READY_TIMEOUT_S)
+            await asyncio.wait_for(self.fleet.fly(sysid, airborne=airborne), fly_bound_s)
             t.state = "flying"
             return n
 
@@ -332,8 +437,12 @@ class ControlCenter:
                 if isinstance(res, asyncio.CancelledError):
                     raise res
                 run.uavs[sysid].state = "left"
-                self.event("upload_failed", f"vehicle {sysid}: {res or type(res).__name__}; dropped from the swarm",
-                           mission_id=run.mission_id, sysid=sysid)
+                self.event(
+                    "upload_failed",
+                    f"vehicle {sysid}: {res or type(res).__name__}; dropped from the swarm",
+                    mission_id=run.mission_id,
+                    sysid=sysid,
+                )
             else:
                 uploaded += 1
         self._bump(run, uploads=uploaded)
@@ -350,7 +459,9 @@ class ControlCenter:
                 return
             views = self.fleet.vehicles()
             retasked = []
-            for t in run.uavs.values():  # vehicles done with their part but still up may be re-tasked
+            for (
+                t
+            ) in run.uavs.values():  # vehicles done with their part but still up may be re-tasked
                 v = views.get(t.sysid)
                 if t.state == "finished" and v is not None and v.in_air and v.healthy:
                     t.state = "flying"
@@ -361,27 +472,58 @@ class ControlCenter:
             plan_json = plan.to_json()
             base = state.slot
             run.apply_plan(plan_json, roster, base)
-            self._later(crud.add_plan, mission_id=run.mission_id, version=run.plan_version, reason=reason,
-                        plan=plan_json, roster=roster, base_slot=base)
+            self._later(
+                crud.add_plan,
+                mission_id=run.mission_id,
+                version=run.plan_version,
+                reason=reason,
+                plan=plan_json,
+                roster=roster,
+                base_slot=base,
+            )
             self._bump(run, replans=1)
-            idle = {s for s in roster if len(set(run.uavs[s].plan_cells)) <= 1}  # the plan has no move for it
+            idle = {
+                s for s in roster if len(set(run.uavs[s].plan_cells)) <= 1
+            }  # the plan has no move for it
             for t in retasked:
                 if t.sysid in idle:  # it is on its way home already: leave it be
                     t.state = "finished"
+                else:
+                    self._homes(run).forget(t.sysid)  # it has work again
+            for s in (
+                idle
+            ):  # no work and on the ground: nothing to fly (a go-home mission would take off)
+                v = views.get(s)
+                if run.uavs[s].state == "waiting" and (v is None or not v.in_air):
+                    run.uavs[s].state = "finished"
             send = [s for s in roster if run.uavs[s].state != "finished"]
-            self.event("replanned", reason, mission_id=run.mission_id, version=run.plan_version, n_uav=len(roster),
-                       slot=base, decision_ms=round(plan.decision_ms, 3), predicted=plan_json.get("predicted", {}),
-                       upload_to=send)
+            self.event(
+                "replanned",
+                reason,
+                mission_id=run.mission_id,
+                version=run.plan_version,
+                n_uav=len(roster),
+                slot=base,
+                decision_ms=round(plan.decision_ms, 3),
+                predicted=plan_json.get("predicted", {}),
+                upload_to=send,
+            )
             if not send:
                 return
             ok = await self._upload_and_fly(run, plan_json, send, reason=reason)
-            for s in send:  # an empty mission (return home) is done once it is uploaded
+            for s in send:  # an empty mission (return home): its part is done, once it has landed
                 if s in idle and run.uavs[s].state == "flying":
                     run.uavs[s].state = "finished"
+                    self._homes(run).send_home(s, "the new plan has no work for it")
             latency = time.monotonic() - t0
             self.last_replan_latency_s = latency
-            self.event("uploaded" if ok else "upload_failed", f"new missions for plan v{run.plan_version}",
-                       mission_id=run.mission_id, vehicles=sorted(send), latency_s=round(latency, 3))
+            self.event(
+                "uploaded" if ok else "upload_failed",
+                f"new missions for plan v{run.plan_version}",
+                mission_id=run.mission_id,
+                vehicles=sorted(send),
+                latency_s=round(latency, 3),
+            )
         self._check_done(run)
 
     # -- abort
@@ -408,10 +550,16 @@ class ControlCenter:
 
     def _finish(self, run: MissionRun, state: MissionState, reason: str, **data: Any) -> None:
         self.runs.pop(run.mission_id, None)
+        self._homes_of.pop(run.mission_id, None)
         self._save(run, state=state.value, reason=reason, finished_at=utcnow())
         met = run.metrics()
-        self.event(state.value, reason, mission_id=run.mission_id, **data,
-                   **{k: round(v, 4) for k, v in met.items()})
+        self.event(
+            state.value,
+            reason,
+            mission_id=run.mission_id,
+            **data,
+            **{k: round(v, 4) for k, v in met.items()},
+        )
         self.hub.publish({"type": "mission", "id": run.mission_id, "state": state.value})
 
     def _check_done(self, run: MissionRun) -> None:
@@ -420,8 +568,15 @@ class ControlCenter:
         states = [t.state for t in run.uavs.values()]
         if any(s in ("flying", "waiting") for s in states):
             return
+        if self._homes(run).pending(set(run.uavs)):
+            return  # a vehicle is still on its way home
         if "finished" in states:
-            self._finish(run, MissionState.COMPLETED, "every vehicle finished its mission")
+            self._finish(
+                run,
+                MissionState.COMPLETED,
+                "every vehicle finished its mission and is on the ground "
+                "(or was handed to the operator)",
+            )
         else:
             self._finish(run, MissionState.FAILED, "every vehicle left the swarm before finishing")
 
@@ -441,29 +596,51 @@ class ControlCenter:
         run = self.active_run()
         mid = run.mission_id if run else None
         if run is None:
-            verb = {FleetEventKind.JOINED: "is on the link", FleetEventKind.REJOINED: "is back on the link",
-                    FleetEventKind.LEFT: "left the link", FleetEventKind.FINISHED: "finished its mission"}[ev.kind]
+            verb = {
+                FleetEventKind.JOINED: "is on the link",
+                FleetEventKind.REJOINED: "is back on the link",
+                FleetEventKind.LEFT: "left the link",
+                FleetEventKind.FINISHED: "finished its mission",
+            }[ev.kind]
             why = f": {ev.reason}" if ev.reason else ""
-            self.event(ev.kind.value, f"vehicle {ev.sysid} {verb}{why} (no mission is flying)", sysid=ev.sysid,
-                       **ev.data)
+            self.event(
+                ev.kind.value,
+                f"vehicle {ev.sysid} {verb}{why} (no mission is flying)",
+                sysid=ev.sysid,
+                **ev.data,
+            )
             return
         t = run.uavs.get(ev.sysid)
         if ev.kind in (FleetEventKind.JOINED, FleetEventKind.REJOINED):
             if t is not None and t.state in ("flying", "waiting"):
-                self.event(ev.kind.value, f"vehicle {ev.sysid} is back on the link; it keeps its mission",
-                           mission_id=mid, sysid=ev.sysid)
+                self.event(
+                    ev.kind.value,
+                    f"vehicle {ev.sysid} is back on the link; it keeps its mission",
+                    mission_id=mid,
+                    sysid=ev.sysid,
+                )
                 return
             if not run.adopt_joiners and t is None:
-                self.event(ev.kind.value, f"vehicle {ev.sysid} joined the link; not part of this mission",
-                           mission_id=mid, sysid=ev.sysid)
+                self.event(
+                    ev.kind.value,
+                    f"vehicle {ev.sysid} joined the link; not part of this mission",
+                    mission_id=mid,
+                    sysid=ev.sysid,
+                )
                 return
             slot = run.free_slot()
+            self._homes(run).forget(ev.sysid)
             if t is None:
                 run.uavs[ev.sysid] = UavTrack(sysid=ev.sysid, slot=slot)
             else:
                 t.state, t.slot, t.cell, t.last_xy = "waiting", slot, -1, None
-            self.event(ev.kind.value, f"vehicle {ev.sysid} joined the swarm (slot {slot}): replan to share the work",
-                       mission_id=mid, sysid=ev.sysid, slot=slot)
+            self.event(
+                ev.kind.value,
+                f"vehicle {ev.sysid} joined the swarm (slot {slot}): replan to share the work",
+                mission_id=mid,
+                sysid=ev.sysid,
+                slot=slot,
+            )
             await self.replan(run, f"vehicle {ev.sysid} joined", t_event=t_event)
         elif ev.kind is FleetEventKind.LEFT:
             if t is None or t.state not in ("flying", "waiting"):
@@ -471,30 +648,73 @@ class ControlCenter:
                 return
             t.state = "left"
             self._save(run)
-            self.event("left", f"vehicle {ev.sysid} left the swarm: {ev.reason or 'lost'}; replan its targets",
-                       mission_id=mid, sysid=ev.sysid)
+            self.event(
+                "left",
+                f"vehicle {ev.sysid} left the swarm: {ev.reason or 'lost'}; replan its targets",
+                mission_id=mid,
+                sysid=ev.sysid,
+            )
+            homes = self._homes(run)
+            if ev.reason == "heartbeat_lost":
+                homes.hand_over(
+                    ev.sysid, "its link is lost (its own GCS-loss failsafe should bring it home)"
+                )
+            elif ev.reason == "low_battery":
+                homes.send_home(
+                    ev.sysid, "it left on a low battery"
+                )  # RTL commanded, not left to its failsafe
+            else:
+                homes.send_home(
+                    ev.sysid, f"it left the swarm ({ev.reason}) and is flying home on its own"
+                )
             if run.active():
-                await self.replan(run, f"vehicle {ev.sysid} left ({ev.reason or 'lost'})", t_event=t_event)
+                await self.replan(
+                    run, f"vehicle {ev.sysid} left ({ev.reason or 'lost'})", t_event=t_event
+                )
             self._check_done(run)
         elif ev.kind is FleetEventKind.FINISHED:
             if t is None or t.state != "flying":
                 return
             t.state = "finished"
             self._save(run)
-            self.event("finished", f"vehicle {ev.sysid} finished its mission", mission_id=mid, sysid=ev.sysid,
-                       visits=len(t.track))
+            self.event(
+                "finished",
+                f"vehicle {ev.sysid} finished its mission",
+                mission_id=mid,
+                sysid=ev.sysid,
+                visits=len(t.track),
+            )
             unmet = int(run.remaining.sum())
             uncovered = int((~run.covered).sum())
             flying = [u.sysid for u in run.uavs.values() if u.state == "flying"]
             if (unmet or uncovered) and flying and run.finish_replans < 2 * len(run.uavs):
                 run.finish_replans += 1
-                await self.replan(run, f"vehicle {ev.sysid} finished with {unmet} demand unmet and {uncovered} "
-                                  "cells unvisited: share what is left", t_event=t_event)
+                await self.replan(
+                    run,
+                    f"vehicle {ev.sysid} finished with {unmet} demand unmet and {uncovered} "
+                    "cells unvisited: share what is left",
+                    t_event=t_event,
+                )
             else:
-                why = "nothing left to serve" if not (unmet or uncovered) else (
-                    "no other vehicle is flying" if not flying else "finish replans exhausted for this mission")
-                self.event("no_replan", f"vehicle {ev.sysid} finished; no replan: {why}", mission_id=mid,
-                           sysid=ev.sysid)
+                why = (
+                    "nothing left to serve"
+                    if not (unmet or uncovered)
+                    else (
+                        "no other vehicle is flying"
+                        if not flying
+                        else "finish replans exhausted for this mission"
+                    )
+                )
+                self.event(
+                    "no_replan",
+                    f"vehicle {ev.sysid} finished; no replan: {why}",
+                    mission_id=mid,
+                    sysid=ev.sysid,
+                )
+            if t.state == "finished":
+                v = self.fleet.vehicles().get(ev.sysid)
+                if v is None or v.armed or v.in_air:
+                    self._homes(run).send_home(ev.sysid, "its work is done")
             self._check_done(run)
 
     async def _tick_loop(self) -> None:
@@ -517,19 +737,48 @@ class ControlCenter:
                     continue
                 if run.observe(t, v):
                     changed = True
-                if (t.state == "flying" and t.airborne_seen and not run.lock.locked() and not v.in_air
-                        and not v.armed and t.plan_index >= len(t.plan_cells) - 1):
+                if (
+                    t.state == "flying"
+                    and t.airborne_seen
+                    and not run.lock.locked()
+                    and not v.in_air
+                    and not v.armed
+                    and t.plan_index >= len(t.plan_cells) - 1
+                ):
                     t.state = "finished"
                     changed = True
-                    self.event("finished", f"vehicle {t.sysid} landed at the end of its mission",
-                               mission_id=run.mission_id, sysid=t.sysid, visits=len(t.track))
+                    self.event(
+                        "finished",
+                        f"vehicle {t.sysid} landed at the end of its mission",
+                        mission_id=run.mission_id,
+                        sysid=t.sysid,
+                        visits=len(t.track),
+                    )
+            if self._homes(run).step(
+                views, lambda c, s=run.mission_id: self._spawn(c, name=f"home-{s}")
+            ):
+                changed = True
             if changed:
                 self._save(run)
-                self.hub.publish({"type": "progress", "mission_id": run.mission_id, **run.metrics(),
-                                  "visits": run.visits.tolist(), "remaining": run.remaining.tolist()})
+                self.hub.publish(
+                    {
+                        "type": "progress",
+                        "mission_id": run.mission_id,
+                        **run.metrics(),
+                        "visits": run.visits.tolist(),
+                        "remaining": run.remaining.tolist(),
+                    }
+                )
                 self._check_done(run)
-            if run.mission_id in self.runs and time.monotonic() - run.started_wall > self.settings.mission_timeout_s:
-                self._finish(run, MissionState.FAILED, f"mission ran past {self.settings.mission_timeout_s} s")
+            if (
+                run.mission_id in self.runs
+                and time.monotonic() - run.started_wall > self.settings.mission_timeout_s
+            ):
+                self._finish(
+                    run,
+                    MissionState.FAILED,
+                    f"mission ran past {self.settings.mission_timeout_s} s",
+                )
 
     async def _telemetry_loop(self) -> None:
         period = 1.0 / self.settings.telemetry_ws_hz
@@ -538,22 +787,37 @@ class ControlCenter:
             if not self.hub._subs:
                 continue
             try:
-                self.hub.publish({"type": "telemetry", "vehicles": [self.vehicle_public(v) for v in self.fleet.vehicles().values()]})
+                self.hub.publish(
+                    {
+                        "type": "telemetry",
+                        "vehicles": [
+                            self.vehicle_public(v) for v in self.fleet.vehicles().values()
+                        ],
+                    }
+                )
             except Exception:
                 log.exception("telemetry frame failed")
 
     def _default_area(self) -> MissionRun:
         """The paper's area at the home position: the cells of vehicles when no mission flies."""
         if self._area is None:
-            self._area = MissionRun(mission_id="", scenario=Scenario(), origin=GeoOrigin(
-                self.settings.home_lat, self.settings.home_lon), planner_name=self.default_planner)
+            self._area = MissionRun(
+                mission_id="",
+                scenario=Scenario(),
+                origin=GeoOrigin(self.settings.home_lat, self.settings.home_lon),
+                planner_name=self.default_planner,
+            )
         return self._area
 
     def vehicle_public(self, v: VehicleView) -> dict[str, Any]:
         run = self.active_run()
         cell = None
         mission_id = None
-        if run is not None and v.sysid in run.uavs and run.uavs[v.sysid].state in ("flying", "waiting"):
+        if (
+            run is not None
+            and v.sysid in run.uavs
+            and run.uavs[v.sysid].state in ("flying", "waiting")
+        ):
             mission_id = run.mission_id
         area = run if run is not None else self._default_area()
         if v.lat_deg is not None and v.lon_deg is not None:
@@ -561,10 +825,22 @@ class ControlCenter:
             if 0 <= x <= area.scenario.area.width_m and 0 <= y <= area.scenario.area.height_m:
                 cell = list(area.rc(area.cell_at(x, y)))
         return {
-            "sysid": v.sysid, "lat": v.lat_deg, "lon": v.lon_deg, "relative_alt_m": v.relative_alt_m, "cell": cell,
-            "battery_fraction": v.battery_fraction, "mode": v.mode, "armed": v.armed, "link_healthy": v.healthy,
-            "last_heartbeat_s": v.last_heartbeat_s, "mission_id": mission_id,
-            "msgs_received": v.msgs_received, "msgs_lost": v.msgs_lost,
+            "sysid": v.sysid,
+            "lat": v.lat_deg,
+            "lon": v.lon_deg,
+            "relative_alt_m": v.relative_alt_m,
+            "cell": cell,
+            "battery_fraction": v.battery_fraction,
+            "mode": v.mode,
+            "armed": v.armed,
+            "link_healthy": v.healthy,
+            "last_heartbeat_s": v.last_heartbeat_s,
+            "mission_id": mission_id,
+            "msgs_received": v.msgs_received,
+            "msgs_lost": v.msgs_lost,
+            "ready": v.ready,
+            "not_ready_reason": v.not_ready_reason,
+            "position_estimated": v.position_estimated,
         }
 
     # -- restart
@@ -580,8 +856,11 @@ class ControlCenter:
                 continue
             self.runs[m.id] = run
             run.started_wall = time.monotonic()
-            self.event("resumed", f"service restarted while the mission was {m.state}; reconciling with the vehicles",
-                       mission_id=m.id)
+            self.event(
+                "resumed",
+                f"service restarted while the mission was {m.state}; reconciling with the vehicles",
+                mission_id=m.id,
+            )
             try:
                 await self._reconcile(run, m.state)
             except Exception as err:
@@ -602,14 +881,22 @@ class ControlCenter:
             t = run.uavs[sysid]
             if sysid not in views or not views[sysid].healthy:
                 t.state = "left"
-                self.event("left", f"vehicle {sysid} did not come back within {self.settings.reconcile_timeout_s} s",
-                           mission_id=run.mission_id, sysid=sysid)
+                self.event(
+                    "left",
+                    f"vehicle {sysid} did not come back within {self.settings.reconcile_timeout_s} s",
+                    mission_id=run.mission_id,
+                    sysid=sysid,
+                )
                 continue
             try:
                 items = await asyncio.wait_for(self.fleet.download(sysid), _UPLOAD_TIMEOUT_S)
             except Exception as err:
-                self.event("reconciled", f"vehicle {sysid}: download failed ({err}); will re-upload",
-                           mission_id=run.mission_id, sysid=sysid)
+                self.event(
+                    "reconciled",
+                    f"vehicle {sysid}: download failed ({err}); will re-upload",
+                    mission_id=run.mission_id,
+                    sysid=sysid,
+                )
                 need_replan = True
                 continue
             cells = []
@@ -620,10 +907,17 @@ class ControlCenter:
             planned = [c for k, c in enumerate(t.plan_cells) if k == 0 or c != t.plan_cells[k - 1]]
             match = bool(cells) and set(cells) <= set(planned) | {t.cell}
             v = views[sysid]
-            self.event("reconciled", f"vehicle {sysid}: {len(items)} items on board, "
-                       f"{'matches' if match else 'differs from'} plan v{run.plan_version}; "
-                       f"{'in the air' if v.in_air else 'on the ground'}",
-                       mission_id=run.mission_id, sysid=sysid, items=len(items), matches=match, in_air=v.in_air)
+            self.event(
+                "reconciled",
+                f"vehicle {sysid}: {len(items)} items on board, "
+                f"{'matches' if match else 'differs from'} plan v{run.plan_version}; "
+                f"{'in the air' if v.in_air else 'on the ground'}",
+                mission_id=run.mission_id,
+                sysid=sysid,
+                items=len(items),
+                matches=match,
+                in_air=v.in_air,
+            )
             if v.in_air:
                 t.state = "flying"
                 t.airborne_seen = True
@@ -636,5 +930,7 @@ class ControlCenter:
             return
         self._save(run, state=MissionState.FLYING.value, reason="flying (resumed after a restart)")
         if need_replan:
-            await self.replan(run, "resumed after a restart: vehicles' missions differ from the plan")
+            await self.replan(
+                run, "resumed after a restart: vehicles' missions differ from the plan"
+            )
         self._check_done(run)

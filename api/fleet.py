@@ -15,7 +15,17 @@ from typing import Any, Protocol
 
 from sim.config import Scenario
 
-__all__ = ["FleetEventKind", "FleetEvent", "VehicleView", "Fleet", "NullFleet"]
+__all__ = [
+    "FleetEventKind",
+    "FleetEvent",
+    "VehicleView",
+    "Fleet",
+    "NullFleet",
+    "ARM_READY_TIMEOUT_S",
+]
+
+#: how long arming waits for a vehicle to report itself ready, retrying refused arms (s)
+ARM_READY_TIMEOUT_S = 30.0
 
 
 class FleetEventKind(StrEnum):
@@ -51,6 +61,11 @@ class VehicleView:
     mission_finished: bool = False
     msgs_received: int = 0
     msgs_lost: int = 0  #: gaps in the vehicle's packet sequence numbers
+    ready: bool = (
+        True  #: ready to arm, by its own reports (pre-arm checks, GPS fix, position estimate)
+    )
+    not_ready_reason: str | None = None
+    position_estimated: bool = True  #: lat/lon are an estimate the vehicle has (else they are None)
 
 
 class Fleet(Protocol):
@@ -67,14 +82,21 @@ class Fleet(Protocol):
     async def next_event(self) -> FleetEvent: ...
 
     async def upload(
-        self, sysid: int, *, plan_json: dict[str, Any], uav_id: int, origin: tuple[float, float], scenario: Scenario,
+        self,
+        sysid: int,
+        *,
+        plan_json: dict[str, Any],
+        uav_id: int,
+        origin: tuple[float, float],
+        scenario: Scenario,
         airborne: bool,
     ) -> int:
         """Build and upload the UAV's mission; returns the number of items."""
         ...
 
     async def fly(self, sysid: int, *, airborne: bool) -> None:
-        """Start the uploaded mission (arm and take off first when on the ground)."""
+        """Start the uploaded mission: on the ground, arm once ready and take off; in the air,
+        fly the new mission from its first item (confirmed by the vehicle)."""
         ...
 
     async def return_to_launch(self, sysid: int) -> None: ...

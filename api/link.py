@@ -10,17 +10,26 @@ from pathlib import Path
 from typing import Any
 
 from api.config import Settings
-from api.fleet import FleetEvent, FleetEventKind, VehicleView
+from api.fleet import ARM_READY_TIMEOUT_S, FleetEvent, FleetEventKind, VehicleView
 from sim.config import Scenario
 
 __all__ = ["export_mission", "mission_items", "BridgeFleet", "start_emulator"]
 
 log = logging.getLogger(__name__)
 
+#: simulated seconds after boot before a built-in emulator vehicle has a position and may arm
+EMULATOR_ESTIMATOR_READY_S = 3.0
 
 
-def mission_items(*, plan_json: dict[str, Any], uav_id: int, origin: tuple[float, float], scenario: Scenario,
-                  firmware: str, airborne: bool = False) -> list[Any]:
+def mission_items(
+    *,
+    plan_json: dict[str, Any],
+    uav_id: int,
+    origin: tuple[float, float],
+    scenario: Scenario,
+    firmware: str,
+    airborne: bool = False,
+) -> list[Any]:
     """The bridge's mission items for one UAV; for a UAV already in the air the takeoff item is
     left out (it flies on from where it is)."""
     from dataclasses import replace
@@ -28,7 +37,9 @@ def mission_items(*, plan_json: dict[str, Any], uav_id: int, origin: tuple[float
     from mavlink_bridge.geodesy import GeoOrigin
     from mavlink_bridge.mission import build_mission, first_flight_seq
 
-    items = build_mission(plan_json, uav_id, origin=GeoOrigin(*origin), scenario=scenario, firmware=firmware)
+    items = build_mission(
+        plan_json, uav_id, origin=GeoOrigin(*origin), scenario=scenario, firmware=firmware
+    )
     if airborne:
         k = first_flight_seq(firmware)
         items = items[:k] + [it for it in items[k:] if int(it.command) != 22]
@@ -36,15 +47,26 @@ def mission_items(*, plan_json: dict[str, Any], uav_id: int, origin: tuple[float
     return items
 
 
-def export_mission(*, plan_json: dict[str, Any], uav_id: int, origin: tuple[float, float], scenario: Scenario,
-                   firmware: str, fmt: str) -> str:
+def export_mission(
+    *,
+    plan_json: dict[str, Any],
+    uav_id: int,
+    origin: tuple[float, float],
+    scenario: Scenario,
+    firmware: str,
+    fmt: str,
+) -> str:
     """One UAV's mission as a QGroundControl ``.plan`` (``fmt="plan"``) or Mission Planner
     ``.waypoints`` text."""
     from mavlink_bridge.formats import to_qgc_plan, to_waypoints
 
-    items = mission_items(plan_json=plan_json, uav_id=uav_id, origin=origin, scenario=scenario, firmware=firmware)
+    items = mission_items(
+        plan_json=plan_json, uav_id=uav_id, origin=origin, scenario=scenario, firmware=firmware
+    )
     if fmt == "plan":
-        return json.dumps(to_qgc_plan(items, firmware=firmware, cruise_speed_m_s=scenario.uav.speed_m_s), indent=2)
+        return json.dumps(
+            to_qgc_plan(items, firmware=firmware, cruise_speed_m_s=scenario.uav.speed_m_s), indent=2
+        )
     return to_waypoints(items, firmware=firmware)
 
 
@@ -79,14 +101,21 @@ class BridgeFleet:
         if key is not None:
             ts = Path(str(self.settings.signing_key_file) + ".timestamp")
             signing = SigningConfig(key=key, timestamp_path=ts)
-        self.gs = GroundStation(self.settings.mavlink_url, heartbeat_timeout_s=self.settings.heartbeat_timeout_s,
-                                signing=signing)
+        self.gs = GroundStation(
+            self.settings.mavlink_url,
+            heartbeat_timeout_s=self.settings.heartbeat_timeout_s,
+            signing=signing,
+        )
         await self.gs.start()
         self._unsubscribe = self.gs.on_event(self._on_event)
         addr = self.gs.local_address
         if addr:
             self.description = f"{self.settings.mavlink_url.split('://')[0]}://{addr[0]}:{addr[1]}"
-        log.info("ground station listening on %s (signing %s)", self.description, "on" if signing else "off")
+        log.info(
+            "ground station listening on %s (signing %s)",
+            self.description,
+            "on" if signing else "off",
+        )
 
     async def close(self) -> None:
         if self._unsubscribe is not None:
@@ -105,7 +134,9 @@ class BridgeFleet:
         }[ev.kind]
         reason = ev.reason.value if ev.reason is not None else ""
         try:
-            self._events.put_nowait(FleetEvent(kind=kind, sysid=int(ev.sysid), reason=reason, data=dict(ev.detail)))
+            self._events.put_nowait(
+                FleetEvent(kind=kind, sysid=int(ev.sysid), reason=reason, data=dict(ev.detail))
+            )
         except asyncio.QueueFull:
             log.error("fleet event queue full; dropped %s", ev)
 
@@ -119,12 +150,25 @@ class BridgeFleet:
         for sysid in self.gs.vehicles():
             st = self.gs.vehicle_state(sysid)
             alt = st.relative_altitude_m
+            est = st.position_estimated
             out[sysid] = VehicleView(
-                sysid=sysid, lat_deg=st.lat_deg, lon_deg=st.lon_deg, relative_alt_m=alt,
-                battery_fraction=st.battery_fraction, mode=st.mode.value, armed=st.armed,
-                in_air=bool(st.armed and alt is not None and alt > 1.0), last_heartbeat_s=st.link.heartbeat_age_s,
-                healthy=bool(st.in_swarm), mission_current=st.mission_current_seq, mission_finished=st.mission_finished,
-                msgs_received=st.link.msgs_received, msgs_lost=st.link.msgs_lost,
+                sysid=sysid,
+                lat_deg=st.lat_deg if est else None,
+                lon_deg=st.lon_deg if est else None,
+                relative_alt_m=alt,
+                battery_fraction=st.battery_fraction,
+                mode=st.mode.value,
+                armed=st.armed,
+                in_air=bool(st.armed and alt is not None and alt > 1.0),
+                last_heartbeat_s=st.link.heartbeat_age_s,
+                healthy=bool(st.in_swarm),
+                mission_current=st.mission_current_seq,
+                mission_finished=st.mission_finished,
+                msgs_received=st.link.msgs_received,
+                msgs_lost=st.link.msgs_lost,
+                ready=st.ready,
+                not_ready_reason=st.not_ready_reason,
+                position_estimated=est,
             )
         return out
 
@@ -132,25 +176,48 @@ class BridgeFleet:
         st = self.gs.vehicle_state(sysid)
         return st.firmware.value if st.firmware is not None else self.settings.firmware.value
 
-    async def upload(self, sysid: int, *, plan_json: dict[str, Any], uav_id: int, origin: tuple[float, float],
-                     scenario: Scenario, airborne: bool) -> int:
-        items = mission_items(plan_json=plan_json, uav_id=uav_id, origin=origin, scenario=scenario,
-                              firmware=self._firmware(sysid), airborne=airborne)
-        await self.gs.upload_mission(sysid, items)
+    async def upload(
+        self,
+        sysid: int,
+        *,
+        plan_json: dict[str, Any],
+        uav_id: int,
+        origin: tuple[float, float],
+        scenario: Scenario,
+        airborne: bool,
+    ) -> int:
+        items = mission_items(
+            plan_json=plan_json,
+            uav_id=uav_id,
+            origin=origin,
+            scenario=scenario,
+            firmware=self._firmware(sysid),
+            airborne=airborne,
+        )
+        if airborne:
+            await self.gs.upload_replan(sysid, items)  # held first: no item numbers acted on
+        else:
+            await self.gs.upload_mission(sysid, items)
         return len(items)
 
     async def fly(self, sysid: int, *, airborne: bool) -> None:
         if airborne:
-            await self.gs.start_mission(sysid)
+            await self.gs.fly_replanned(
+                sysid
+            )  # MISSION_START alone: ArduCopter goes on from its old item
         else:
-            await self.gs.fly_mission(sysid)
+            await self.gs.fly_mission(sysid, ready_timeout_s=ARM_READY_TIMEOUT_S)
 
     async def return_to_launch(self, sysid: int) -> None:
         await self.gs.return_to_launch(sysid)
 
     async def download(self, sysid: int) -> list[tuple[float, float, float]]:
         items = await self.gs.download_mission(sysid)
-        return [(it.lat_deg, it.lon_deg, float(it.z)) for it in items if it.has_position and int(it.frame) != 0]
+        return [
+            (it.lat_deg, it.lon_deg, float(it.z))
+            for it in items
+            if it.has_position and int(it.frame) != 0
+        ]
 
 
 async def start_emulator(settings: Settings, *, gcs_port: int) -> Any:
@@ -173,8 +240,14 @@ async def start_emulator(settings: Settings, *, gcs_port: int) -> Any:
         signing_key=key,
         telemetry_hz=settings.emulator_telemetry_hz,
         recharge_s=settings.emulator_recharge_s,
+        firmware=settings.firmware.value,
+        estimator_ready_s=EMULATOR_ESTIMATOR_READY_S,
     )
     await asyncio.to_thread(emu.start)
-    log.info("built-in emulator: %d vehicles, speedup %g, ports %s", settings.emulate, settings.emulator_speedup,
-             list(getattr(emu, "ports", [])))
+    log.info(
+        "built-in emulator: %d vehicles, speedup %g, ports %s",
+        settings.emulate,
+        settings.emulator_speedup,
+        list(getattr(emu, "ports", [])),
+    )
     return emu

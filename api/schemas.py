@@ -53,10 +53,14 @@ class GeoJSONPolygon(_In):
         if len(ring) < 4:
             raise ValueError("the outer ring needs at least 4 positions (a closed triangle)")
         if ring[0] != ring[-1]:
-            raise ValueError("the outer ring must be closed: its first and last positions must be equal")
+            raise ValueError(
+                "the outer ring must be closed: its first and last positions must be equal"
+            )
         for k, (lon, lat) in enumerate(ring):
             if not (-180 <= lon <= 180 and -90 <= lat <= 90):
-                raise ValueError(f"position {k} [{lon}, {lat}] is not [lon, lat] with lon in -180..180 and lat in -90..90")
+                raise ValueError(
+                    f"position {k} [{lon}, {lat}] is not [lon, lat] with lon in -180..180 and lat in -90..90"
+                )
         area = 0.0
         for (x0, y0), (x1, y1) in zip(ring, ring[1:], strict=False):
             area += x0 * y1 - x1 * y0
@@ -78,7 +82,9 @@ class AreaIn(_In):
     origin: LatLon | None = Field(None, description="south-west corner of the area")
     width_m: float | None = Field(None, gt=0, le=100_000, description="east-west size (m)")
     height_m: float | None = Field(None, gt=0, le=100_000, description="north-south size (m)")
-    polygon: GeoJSONPolygon | None = Field(None, description="GeoJSON Polygon ([lon, lat] positions)")
+    polygon: GeoJSONPolygon | None = Field(
+        None, description="GeoJSON Polygon ([lon, lat] positions)"
+    )
 
     @model_validator(mode="after")
     def _one_form(self) -> AreaIn:
@@ -87,7 +93,9 @@ class AreaIn(_In):
                 raise ValueError("give either origin with width_m/height_m or polygon, not both")
             return self
         if self.origin is None:
-            raise ValueError("the area is empty: give origin with width_m and height_m, or a polygon")
+            raise ValueError(
+                "the area is empty: give origin with width_m and height_m, or a polygon"
+            )
         return self
 
     def resolved(self) -> tuple[float, float, float, float]:
@@ -125,15 +133,26 @@ class MissionCreate(_In):
     three strategic cells, T_max = 200 s)."""
 
     name: str = Field("", max_length=120)
-    area: AreaIn | None = Field(None, description="default: 440 m x 440 m at the service's home position")
+    area: AreaIn | None = Field(
+        None, description="default: 440 m x 440 m at the service's home position"
+    )
     grid: GridIn = GridIn()
     strategic: list[StrategicIn] = Field(default_factory=_paper_strategic, max_length=256)
     vehicles: list[int] | None = Field(
-        None, min_length=1, max_length=64, description="MAVLink sysids to fly (default: every vehicle on the link)"
+        None,
+        min_length=1,
+        max_length=64,
+        description="MAVLink sysids to fly (default: every vehicle on the link)",
     )
-    n_vehicles: int | None = Field(None, ge=1, le=64, description="fly the first N vehicles on the link")
-    planner: str | None = Field(None, description="planner name (default: the service's; see GET /health)")
-    t_max_s: float = Field(200.0, gt=0, le=1e6, description="completion-time budget T_max per UAV (s)")
+    n_vehicles: int | None = Field(
+        None, ge=1, le=64, description="fly the first N vehicles on the link"
+    )
+    planner: str | None = Field(
+        None, description="planner name (default: the service's; see GET /health)"
+    )
+    t_max_s: float = Field(
+        200.0, gt=0, le=1e6, description="completion-time budget T_max per UAV (s)"
+    )
     slots: int = Field(24, ge=1, le=10_000, description="time slots M of the frame")
     start: bool = Field(True, description="upload and fly at once (false: only plan)")
 
@@ -251,7 +270,17 @@ class VehiclePublic(BaseModel):
     last_heartbeat_s: float | None = Field(description="seconds since the last heartbeat")
     mission_id: str | None
     msgs_received: int = Field(0, description="messages received from the vehicle")
-    msgs_lost: int = Field(0, description="messages lost on the link (gaps in its sequence numbers)")
+    msgs_lost: int = Field(
+        0, description="messages lost on the link (gaps in its sequence numbers)"
+    )
+    ready: bool = Field(True, description="ready to arm, from the vehicle's own reports")
+    not_ready_reason: str | None = Field(
+        None, description="why not (pre-arm checks, GPS fix, position estimate)"
+    )
+    position_estimated: bool = Field(
+        True,
+        description="lat/lon are the vehicle's position estimate; false: it has none yet (lat/lon null)",
+    )
 
 
 class VehiclesPublic(BaseModel):

@@ -638,17 +638,26 @@ class GroundStation:
             await self.arm_when_ready(sysid, timeout_s=ready_timeout_s)
         await self.start_mission(sysid)
 
+    async def upload_replan(self, sysid: int, items: Sequence[MissionItem]) -> None:
+        """Upload a new mission to an airborne vehicle without letting it act on item numbers:
+        a vehicle flying its mission is put in HOLD (PX4 AUTO.LOITER, ArduCopter LOITER) first,
+        since ArduCopter in AUTO would at once re-read the command at its *current index* of the
+        new mission (the new mission's RTL, if the index falls on it). Then :meth:`fly_replanned`."""
+        if self._vehicle(sysid).mode is FlightMode.MISSION:
+            await self.set_mode(sysid, FlightMode.HOLD)
+        await self.upload_mission(sysid, items)
+
     async def fly_replanned(self, sysid: int) -> None:
         """Fly a mission just uploaded to an airborne vehicle from its first item.
 
         Neither firmware can be trusted to do so by itself: ArduCopter, in AUTO, re-reads the
         command at its *current index* of the new mission and ignores MISSION_START while a
-        mission runs; a vehicle hovering at the end of its last mission stays there. So: mission
-        mode if it is not in it, then the current item set to the first flown item (seq 1 on
-        ArduPilot, 0 on PX4) and confirmed by MISSION_CURRENT -- whatever item numbers the old
-        mission had."""
+        mission runs; a vehicle hovering at the end of its last mission stays there. So: the
+        current item set to the first flown item (seq 1 on ArduPilot, 0 on PX4) and confirmed by
+        MISSION_CURRENT, then mission mode -- whatever item numbers the old mission had."""
         v = self._vehicle(sysid)
         self._membership.new_flight(v)
-        if v.mode is not FlightMode.MISSION:
-            await self.set_mode(sysid, FlightMode.MISSION)
         await self.set_current(sysid, first_flight_seq(v.firmware or Firmware.PX4))
+        await self.set_mode(
+            sysid, FlightMode.MISSION
+        )  # always: the heartbeat's mode may be a second old

@@ -45,3 +45,47 @@ def test_model_outside_emulator_never_imports_it():
             if isinstance(node, ast.Import) and any(a.name.startswith(("sim.emulator", "pymavlink")) for a in node.names):
                 bad.append(str(f))
     assert not bad, bad
+
+
+# The pure parts of the ground station and of the emulated vehicle: rules and codecs that a test
+# drives without sockets. They must not reach for the transport, the event loop's sockets, or
+# the front that wires them (issue 14: one job per part, a thin front).
+PURE_PARTS = {
+    "mavlink_bridge/codec.py": {"mavlink_bridge.transport", "mavlink_bridge.link", "socket"},
+    "mavlink_bridge/membership.py": {"mavlink_bridge.transport", "mavlink_bridge.link", "socket"},
+    "mavlink_bridge/readiness.py": {"mavlink_bridge.transport", "mavlink_bridge.link", "socket"},
+    "mavlink_bridge/telemetry.py": {"mavlink_bridge.transport", "mavlink_bridge.link", "socket"},
+    "mavlink_bridge/commands.py": {"mavlink_bridge.transport", "mavlink_bridge.link", "socket"},
+    "sim/emulator/firmware.py": {"sim.emulator.vehicle", "sim.emulator.swarm", "socket"},
+    "sim/emulator/telemetry.py": {"sim.emulator.swarm", "socket"},
+    "sim/emulator/commands.py": {"sim.emulator.swarm", "socket"},
+    "api/homing.py": {"mavlink_bridge", "api.control", "api.link", "sqlmodel", "fastapi"},
+}
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """Every module a file imports at run time (imports under ``if TYPE_CHECKING:`` excluded)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    typing_only: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and getattr(node.test, "id", None) == "TYPE_CHECKING":
+            typing_only |= {id(n) for sub in node.body for n in ast.walk(sub)}
+    out = set()
+    for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+    return out
+
+
+def test_pure_parts_stay_pure():
+    bad = []
+    for rel, forbidden in PURE_PARTS.items():
+        mods = _imported_modules(ROOT / rel)
+        hits = sorted(m for m in mods if any(m == f or m.startswith(f + ".") for f in forbidden))
+        if hits:
+            bad.append(f"{rel} imports {hits}")
+    assert not bad, bad

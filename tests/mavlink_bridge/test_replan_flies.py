@@ -82,7 +82,7 @@ def test_a_replan_uploaded_in_flight_is_flown_from_its_first_item(firmware, scen
                     timeout_s=40,
                     what="item 6 of the first mission",
                 )
-                await gs.upload_mission(1, replan)
+                await gs.upload_replan(1, replan)
                 await gs.fly_replanned(1)
                 st = await _until(
                     lambda: (s := gs.vehicle_state(1)).mission_finished and s,

@@ -1,0 +1,131 @@
+"""Flying real autopilots safely, through the real app and the built-in emulator over loopback,
+against both firmware personalities: arming waits for readiness, every vehicle ends on the
+ground before a mission is completed, and a swarm that changes mid-flight serves the same
+demand on ArduPilot-like vehicles as on PX4-like ones."""
+
+from __future__ import annotations
+
+import pytest
+from fastapi.testclient import TestClient
+
+from api.main import create_app
+
+FIRMWARES = ["px4", "ardupilot"]
+
+
+def _mission(client, mid):
+    return client.get(f"/missions/{mid}").json()
+
+
+def _ended(client, mid):
+    m = _mission(client, mid)
+    return m if m["state"] in ("completed", "failed", "aborted") else None
+
+
+@pytest.mark.parametrize("firmware", FIRMWARES)
+def test_a_mission_posted_before_the_vehicles_are_ready_waits_for_them(
+    settings_factory, auth, wait_for, firmware, monkeypatch
+):
+    # 40 simulated seconds at speedup 10: the estimator is ready about 4 s after boot
+    monkeypatch.setattr("api.link.EMULATOR_ESTIMATOR_READY_S", 40.0)
+    settings = settings_factory(
+        emulate=2,
+        emulator_speedup=10.0,
+        firmware=firmware,
+        emulator_recharge_s=None,
+        mission_timeout_s=120.0,
+    )
+    with TestClient(create_app(settings)) as client:
+        vs = wait_for(
+            "2 vehicles",
+            lambda: (d := client.get("/vehicles").json())["count"] >= 2 and d["data"],
+            timeout_s=10,
+        )
+        assert all(not v["ready"] and v["not_ready_reason"] for v in vs), vs
+        assert all(not v["position_estimated"] and v["lat"] is None for v in vs), vs
+        r = client.post("/missions", json={"planner": "greedy", "n_vehicles": 2}, headers=auth)
+        assert r.status_code == 201, r.text
+        mid = r.json()["id"]
+        m = wait_for(
+            "flying",
+            lambda: (x := _mission(client, mid))["state"] in ("flying", "failed") and x,
+            timeout_s=40,
+        )
+        assert m["state"] == "flying", m["reason"]
+        assert not any(e["kind"] == "upload_failed" for e in m["events"]), m["events"]
+        vs = client.get("/vehicles").json()["data"]
+        assert all(v["ready"] and v["position_estimated"] and v["lat"] is not None for v in vs), vs
+        client.post(f"/missions/{mid}/abort", headers=auth)
+
+
+@pytest.mark.parametrize("firmware", FIRMWARES)
+def test_completed_only_once_every_vehicle_is_on_the_ground(
+    settings_factory, auth, wait_for, firmware
+):
+    settings = settings_factory(
+        emulate=3,
+        emulator_speedup=10.0,
+        firmware=firmware,
+        heartbeat_timeout_s=2.0,
+        emulator_recharge_s=None,
+        mission_timeout_s=120.0,
+    )
+    with TestClient(create_app(settings)) as client:
+        wait_for("3 vehicles", lambda: client.get("/vehicles").json()["count"] >= 3, timeout_s=10)
+        emu = client.app.state.control.emulator
+        mid = client.post(
+            "/missions", json={"planner": "greedy", "n_vehicles": 3}, headers=auth
+        ).json()["id"]
+        m = wait_for("the mission to end", lambda: _ended(client, mid), timeout_s=110)
+        states = emu.states()
+        assert m["state"] == "completed", m["reason"]
+        for s in states.values():
+            assert not s.armed and s.relative_alt_m < 0.5, s
+        kinds = [e["kind"] for e in m["events"]]
+        assert "sent_home" in kinds and "landed" in kinds, kinds
+        assert kinds.index("completed") > max(k for k, e in enumerate(kinds) if e == "landed")
+
+
+def _fly_with_a_leave(settings_factory, auth, wait_for, firmware):
+    settings = settings_factory(
+        emulate=3,
+        emulator_speedup=10.0,
+        firmware=firmware,
+        heartbeat_timeout_s=2.0,
+        emulator_recharge_s=None,
+        mission_timeout_s=150.0,
+    )
+    with TestClient(create_app(settings)) as client:
+        wait_for("3 vehicles", lambda: client.get("/vehicles").json()["count"] >= 3, timeout_s=10)
+        emu = client.app.state.control.emulator
+        mid = client.post(
+            "/missions", json={"planner": "greedy", "n_vehicles": 3}, headers=auth
+        ).json()["id"]
+        wait_for(
+            "visits",
+            lambda: sum(u["visits"] for u in _mission(client, mid)["uavs"]) >= 4,
+            timeout_s=40,
+        )
+        m = _mission(client, mid)
+        busy = sorted(
+            (u for u in m["uavs"] if u["state"] == "flying"),
+            key=lambda u: u["plan_index"] - u["plan_len"],
+        )
+        emu.kill(busy[0]["sysid"])
+        m = wait_for("the mission to end", lambda: _ended(client, mid), timeout_s=140)
+        return m, emu.states()
+
+
+def test_a_swarm_change_mid_flight_serves_the_same_demand_on_both_firmwares(
+    settings_factory, auth, wait_for
+):
+    results = {fw: _fly_with_a_leave(settings_factory, auth, wait_for, fw) for fw in FIRMWARES}
+    for fw, (m, states) in results.items():
+        assert m["state"] == "completed", (fw, m["reason"])
+        assert m["replans"] >= 2, fw  # the initial plan and the leave
+        for s in states.values():
+            assert s.phase.value == "killed" or (not s.armed and s.relative_alt_m < 0.5), (fw, s)
+    (px4, _), (ap, _) = results["px4"], results["ardupilot"]
+    assert px4["demand_satisfaction"] > 0.5
+    assert ap["demand_satisfaction"] == pytest.approx(px4["demand_satisfaction"], abs=0.1)
+    assert ap["coverage"] == pytest.approx(px4["coverage"], abs=0.15)
