@@ -23,6 +23,7 @@ BENCH_MODULES = (
     "benchmarks.bench_emulator",
     "benchmarks.bench_bridge",
     "benchmarks.bench_api",
+    "benchmarks.exact",
 )
 
 

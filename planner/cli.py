@@ -60,6 +60,10 @@ def _plan(args: argparse.Namespace) -> int:
     kwargs = {}
     if args.policy:
         kwargs["policy_path"] = args.policy
+    if not args.time_limit_s > 0:
+        raise ScenarioError([f"--time-limit-s: {args.time_limit_s} must be > 0 (seconds)"])
+    if args.algo == "exact":  # the only planner with a search to bound
+        kwargs["time_limit_s"] = args.time_limit_s
     planner = get_planner(args.algo, sc, **kwargs)
     plan = planner.plan(SwarmState.initial(sc))
     if args.json:
@@ -194,6 +198,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--policy", default=None, help="policy.pt of a training run (default: the shipped one)"
     )
     pl.add_argument("--json", action="store_true", help="print the plan as JSON")
+    pl.add_argument(
+        "--time-limit-s",
+        type=float,
+        default=60.0,
+        help="search time limit of the exact planner, seconds (default 60; others ignore it)",
+    )
     pl.set_defaults(func=_plan)
 
     ex = sub.add_parser("experiment", help="reproduce the paper's experiments")
