@@ -2,10 +2,10 @@
 
 Why CP-SAT (OR-Tools) and not HiGHS: the program is a pure 0-1 program with many small logical
 constraints (at most one UAV per cell, the index-order entry rule, the launch cell of a joining
-UAV, the early end of the frame) that CP-SAT propagates as clauses and at-most-ones, and it
-reports a proven bound at any time; OR-Tools is already a dependency, so nothing is added. On
-the paper's cases CP-SAT with one worker closes the gap within seconds (see
-``swarmplan bench exact``).
+UAV, the early end of the frame) that CP-SAT propagates as clauses and at-most-ones; it reports
+a proven bound at any time, runs a portfolio (LNS, core-based bounds, LP with cuts) on one core
+with ``interleave_search``, and OR-Tools is already a dependency, so nothing is added. How far
+it gets in 60 s on one core is measured by ``swarmplan bench exact``.
 
 **The program** (:func:`solve_cpsat`). From the state of env ``b`` at slot s0 the frame has
 H = M - s0 slots, and the times tau = 0..H are the slot boundaries. Joins and leaves of
@@ -66,8 +66,17 @@ reported as proven (this never happened in the tests). Random joins and leaves (
 ``leave_prob`` > 0) cannot be planned exactly: the program plans the scheduled part and says
 ``optimal_proven: false`` with ``bound_j: null``.
 
-**Warm start**: the better (by replayed J) of the greedy and lawnmower plans is completed into a
-full assignment (a CP-SAT solve with its moves fixed) and given as the hint.
+**A second bound, the walk relaxation** (:class:`_WalkRelaxation`, used when the frame cannot
+end early before an event): each UAV's moves as edge multiplicities of a connected walk from its
+start (Euler), without the slot-by-slot schedule and the collision rule. Its optimum bounds J
+from above and is much smaller than the time-expanded program (no time symmetry); on the paper's
+scenario its bound is far tighter than the program's LP bound. ``bound_j`` is the smaller of the
+two bounds. Its walks are also scheduled (waiting a slot where a cell is held) and, with the
+exact move counts of the relaxation, realised by a short CP-SAT feasibility solve: a plan that
+meets the relaxation's bound is optimal, with no further search.
+
+**Warm start**: the best (by replayed J) of the greedy, lawnmower and scheduled-walk plans is
+completed into a full assignment (a CP-SAT solve with its moves fixed) and given as the hint.
 
 **Bounds**: ``max_size`` caps cells x slots x UAVs (default 30 000: 10x10, U = 10, M = 24 is
 24 000) and ``max_memory_mb`` the memory estimated from the number of arcs; both are checked
@@ -111,7 +120,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_MAX_SIZE = 30_000  # cells x slots x UAVs
 DEFAULT_MAX_MEMORY_MB = 4096
-_BYTES_PER_ARC = 6_000  # measured: CP-SAT peak RSS / arcs on the 8x8 and 10x10 cases, x2 margin
+_BYTES_PER_ARC = 6_000  # measured: 10x10, U=10 (74 760 arcs) peaks at 506 MB RSS
 _TIME_UNITS_PER_S = 1_000_000
 
 
@@ -831,6 +840,33 @@ class _Program:
             return None
         return self.seq_from(lambda v: s.BooleanValue(v))
 
+    def search_near(
+        self, counts: dict[tuple[int, int, int], int], time_s: float
+    ) -> list[NDArray[np.int64]] | None:
+        """The best plan found in ``time_s`` whose UAVs stay on the cells of their relaxed
+        walks and the cells next to them (a neighbourhood of the relaxation), or None."""
+        cp = self.cp
+        tgt = self.model.move_target
+        near: dict[int, set[int]] = {}
+        for (u, i, a), k in counts.items():
+            if k:
+                near.setdefault(u, set()).update((i, int(tgt[i, a])))
+        for cells in near.values():
+            cells.update({int(t) for c in list(cells) for t in tgt[c, 1:] if t >= 0})
+        sub = self.m.clone()
+        for (u, _tau, c), v in self.x.items():
+            if u in near and c not in near[u] and self.fs.start.get(u, -1) >= 0:
+                sub.Add(sub.GetBoolVarFromProtoIndex(v.index) == 0)
+        s = cp.CpSolver()
+        s.parameters.max_time_in_seconds = max(time_s, 0.2)
+        s.parameters.num_workers = 1
+        s.parameters.interleave_search = True
+        s.parameters.linearization_level = 2
+        s.parameters.random_seed = 0
+        if s.Solve(sub) not in (cp.OPTIMAL, cp.FEASIBLE):
+            return None
+        return self.seq_from(lambda v: s.BooleanValue(v))
+
     def complete_hint(self, fixed: dict[Any, int], time_s: float) -> dict[Any, int] | None:
         """A full assignment extending ``fixed`` (a short CP-SAT solve), or None."""
         cp = self.cp
@@ -985,10 +1021,11 @@ class _WalkRelaxation:
         walks: dict[int, list[int]] = {}
         self.proven = st == self.cp.OPTIMAL
         self.counts: dict[tuple[int, int, int], int] = {}
-        if st not in (self.cp.OPTIMAL, self.cp.FEASIBLE):
-            return None, walks
-        self.counts = {k: int(s.Value(v)) for k, v in self.n.items()}
         bound = self.const + s.BestObjectiveBound() / self.prog.scale + self.err
+        if st not in (self.cp.OPTIMAL, self.cp.FEASIBLE):
+            # no walk found in time: the search's bound still holds (infinite if none)
+            return (bound if math.isfinite(bound) and st != self.cp.INFEASIBLE else None), walks
+        self.counts = {k: int(s.Value(v)) for k, v in self.n.items()}
         tgt = self.prog.model.move_target
         for u in self.prog.fs.uavs:
             adj: dict[int, list[int]] = {}
@@ -1059,6 +1096,7 @@ def solve_cpsat(
     use_heuristic_hints: bool = True,
     use_walk_bound: bool = True,
     walk_time_share: float = 0.4,
+    near_time_share: float = 0.3,
 ) -> ExactResult:
     """Solve env ``b``'s frame exactly (see the module docstring); raises
     :class:`ExactTooLargeError` before building anything when the program is over a cap.
@@ -1099,6 +1137,11 @@ def solve_cpsat(
             sched = prog.realise(relax.counts, min(10.0, 0.3 * left))
             if sched is not None:
                 cands["walks-scheduled"] = sched
+            else:
+                left = time_limit_s - (time.perf_counter() - t_start)
+                sched = prog.search_near(relax.counts, min(near_time_share * left, 30.0))
+                if sched is not None:
+                    cands["walks-neighbourhood"] = sched
     hint_j = None
     hint_from = ""
     scored = sorted(
@@ -1127,11 +1170,14 @@ def solve_cpsat(
         if fixed is None:
             continue
         left = time_limit_s - (time.perf_counter() - t_start)
-        full = prog.complete_hint(fixed, min(5.0, 0.2 * left))
-        if full is None:
-            continue
-        for i, v in full.items():
-            prog.m.AddHint(prog.m.GetIntVarFromProtoIndex(i), v)
+        full = prog.complete_hint(fixed, min(10.0, 0.2 * left))
+        if full is not None:
+            for i, v in full.items():
+                prog.m.AddHint(prog.m.GetIntVarFromProtoIndex(i), v)
+        else:  # not completed in time: hint the positions and moves only
+            for v, k in fixed.items():
+                prog.m.AddHint(v, k)
+            notes.append(f"the {name} hint covers the moves only")
         hint_j, hint_from = j, name
         break
     solver = cp_model.CpSolver()
@@ -1149,7 +1195,13 @@ def solve_cpsat(
         if scored:
             j, hname, s = scored[0]
             notes.append(f"CP-SAT found no solution ({name}); returning the {hname} plan")
-            return ExactResult(s, j, None, False, name, solve_s, float("nan"), 0.0, j, hname, notes)
+            bnd = prog.const + solver.BestObjectiveBound() / objective_scale + prog.err
+            bnd = min(bnd, walk_bound) if walk_bound is not None else bnd
+            if not math.isfinite(bnd) or prog.fs.random_events:
+                bnd = None
+            return ExactResult(
+                s, j, bnd, False, name, solve_s, float("nan"), 2 * prog.err, j, hname, notes
+            )
         raise SwarmplanError(f"exact: CP-SAT found no plan ({name}) within {time_limit_s} s")
     seq = prog.seq_from(lambda v: solver.BooleanValue(v))
     model_j = prog.j_of(lambda v: solver.Value(v))
