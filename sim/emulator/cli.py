@@ -49,6 +49,7 @@ def _emulate(args: argparse.Namespace) -> int:
         else MissionEndAction(args.mission_end),
         firmware=args.firmware,
         estimator_ready_s=args.estimator_ready_s,
+        kinematics=args.kinematics,
     )
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -147,6 +148,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=["px4", "ardupilot"],
         default="px4",
         help="autopilot personality: heartbeat, modes, mission semantics (sim/emulator/firmware.py)",
+    )
+    p.add_argument(
+        "--kinematics",
+        choices=["point", "firmware"],
+        default="point",
+        help="point: the paper's constant speeds; firmware: the autopilot's default speed, "
+        "acceleration, climb rate and acceptance radius, stopping at every waypoint",
     )
     p.add_argument(
         "--estimator-ready-s",

@@ -91,6 +91,13 @@ class Personality:
     :param not_ready_text: its STATUSTEXT.
     :param position_before_ready: GLOBAL_POSITION_INT is sent (at lat 0, lon 0) before the
         estimator is ready; else it is not sent at all.
+    :param cruise_m_s: :param accel_m_s2: :param climb_m_s: :param acceptance_radius_m: the
+        firmware's default waypoint speed, horizontal acceleration, climb rate and waypoint
+        acceptance radius (``kinematics="firmware"``). ArduCopter: WPNAV_SPEED 1000 cm/s,
+        WPNAV_ACCEL 250 cm/s/s, WPNAV_SPEED_UP 250 cm/s, WPNAV_RADIUS 200 cm
+        (``libraries/AC_WPNav/AC_WPNav.cpp``, ``AC_WPNav.h``); PX4: MPC_XY_CRUISE 5 m/s,
+        MPC_ACC_HOR 3 m/s/s, MPC_Z_VEL_MAX_UP 3 m/s, NAV_ACC_RAD 10 m (``mc_pos_control`` and
+        ``navigator`` parameter files).
     """
 
     name: str
@@ -104,6 +111,10 @@ class Personality:
     not_ready_result: int
     not_ready_text: str
     position_before_ready: bool
+    cruise_m_s: float
+    accel_m_s2: float
+    climb_m_s: float
+    acceptance_radius_m: float
 
     def custom_mode(self, mode: FlightMode) -> int:
         """HEARTBEAT.custom_mode of ``mode``."""
@@ -133,6 +144,10 @@ PX4 = Personality(
     not_ready_result=M.MAV_RESULT_DENIED,
     not_ready_text="Preflight Fail: no global position estimate",
     position_before_ready=False,
+    cruise_m_s=5.0,
+    accel_m_s2=3.0,
+    climb_m_s=3.0,
+    acceptance_radius_m=10.0,
 )
 ARDUPILOT = Personality(
     name="ardupilot",
@@ -146,6 +161,10 @@ ARDUPILOT = Personality(
     not_ready_result=M.MAV_RESULT_FAILED,
     not_ready_text="PreArm: Need Position Estimate",
     position_before_ready=True,
+    cruise_m_s=10.0,
+    accel_m_s2=2.5,
+    climb_m_s=2.5,
+    acceptance_radius_m=2.0,
 )
 PERSONALITIES: dict[str, Personality] = {p.name: p for p in (PX4, ARDUPILOT)}
 

@@ -5,8 +5,11 @@ Local frame as in :mod:`sim.grid`: x east, y north, z up (metres), origin at the
 
 Departures from a real multicopter, on purpose:
 
-* point-mass kinematics, no acceleration limits: a vehicle moves toward its target at a constant
-  horizontal speed (the paper's V) and a separate vertical speed, and stops exactly on the target;
+* by default point-mass kinematics, no acceleration limits: a vehicle moves toward its target at a
+  constant horizontal speed (the paper's V) and a separate vertical speed, and stops exactly on
+  the target (:func:`step_toward`); with the firmware's kinematics (``kinematics="firmware"``)
+  it accelerates, cruises and brakes to a stop at every target with a trapezoidal speed profile
+  (:func:`step_with_accel`) -- no jerk limit, no corner cutting, no wind;
 * flat-earth (equirectangular) geodesy around the origin: below 0.1 m error over a few km,
   which is far below GPS noise and keeps the maths invertible and cheap.
 """
@@ -25,6 +28,7 @@ __all__ = [
     "local_to_geodetic",
     "geodetic_to_local",
     "step_toward",
+    "step_with_accel",
     "battery_drain_j",
 ]
 
@@ -92,6 +96,56 @@ def step_toward(
     new_pos = np.where(active[:, None], moved, pos_m)
     left = target_m - new_pos
     return new_pos, np.hypot(left[:, 0], left[:, 1]), left[:, 2]
+
+
+def step_with_accel(
+    pos_m: NDArray[np.float64],
+    target_m: NDArray[np.float64],
+    *,
+    speed_h_m_s: NDArray[np.float64],
+    max_h_speed_m_s: NDArray[np.float64],
+    accel_m_s2: NDArray[np.float64],
+    v_speed_m_s: NDArray[np.float64],
+    dt_s: float,
+    active: NDArray[np.bool_],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Move every active vehicle toward its target for ``dt_s`` seconds, with a horizontal
+    acceleration limit and a stop at the target (a copter's waypoint navigation, simplified).
+
+    Horizontally each vehicle accelerates at ``accel_m_s2`` up to ``max_h_speed_m_s`` and brakes
+    at the same rate so that it arrives at its target with zero speed: the speed after the step
+    is ``min(v + a dt, v_max, sqrt(2 a d))`` for ``d`` the distance left (the trapezoidal
+    profile of a straight leg, without the jerk limit of ArduCopter's S-curves or PX4's
+    trajectories). Vertically it climbs and descends at the constant ``v_speed_m_s``. An
+    infinite ``accel_m_s2`` gives :func:`step_toward`'s point mass.
+
+    :param pos_m: positions ``(n, 3)`` [east, north, up]. :param target_m: targets ``(n, 3)``.
+    :param speed_h_m_s: horizontal speed of each vehicle now ``(n,)``.
+    :param max_h_speed_m_s: cruise speed ``(n,)``. :param accel_m_s2: acceleration ``(n,)``.
+    :param v_speed_m_s: climb/descent rate ``(n,)``. :param active: ``(n,)``; others stay put.
+    :returns: (new positions ``(n, 3)``, new horizontal speeds ``(n,)``, horizontal distance
+        left ``(n,)``, vertical distance left ``(n,)``, signed: target minus position).
+    """
+    delta = target_m - pos_m
+    dist_h = np.hypot(delta[:, 0], delta[:, 1])
+    with np.errstate(invalid="ignore"):
+        brake = np.sqrt(2.0 * accel_m_s2 * dist_h)
+    brake = np.where(np.isfinite(brake), brake, np.inf)
+    speed = np.minimum(np.minimum(speed_h_m_s + accel_m_s2 * dt_s, max_h_speed_m_s), brake)
+    # the distance covered at the mean of the old and new speed, never past the target
+    step_h = np.minimum(0.5 * (np.minimum(speed_h_m_s, max_h_speed_m_s) + speed) * dt_s, dist_h)
+    step_h = np.where(np.isfinite(accel_m_s2), step_h, np.minimum(max_h_speed_m_s * dt_s, dist_h))
+    scale = np.divide(step_h, dist_h, out=np.zeros_like(dist_h), where=dist_h > 1e-9)
+    dz = delta[:, 2]
+    step_z = np.clip(dz, -v_speed_m_s * dt_s, v_speed_m_s * dt_s)
+    moved = np.empty_like(pos_m)
+    moved[:, 0] = pos_m[:, 0] + delta[:, 0] * scale
+    moved[:, 1] = pos_m[:, 1] + delta[:, 1] * scale
+    moved[:, 2] = pos_m[:, 2] + step_z
+    new_pos = np.where(active[:, None], moved, pos_m)
+    new_speed = np.where(active & (dist_h - step_h > 1e-6), speed, 0.0)
+    left = target_m - new_pos
+    return new_pos, new_speed, np.hypot(left[:, 0], left[:, 1]), left[:, 2]
 
 
 def battery_drain_j(

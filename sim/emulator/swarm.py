@@ -24,7 +24,7 @@ import numpy as np
 
 from sim.config import Scenario, load_scenario
 from sim.emulator.firmware import PERSONALITIES
-from sim.emulator.kinematics import battery_drain_j, step_toward
+from sim.emulator.kinematics import battery_drain_j, step_with_accel
 from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ, STREAM_NAMES
 from sim.emulator.types import (
     EmulatorError,
@@ -92,6 +92,9 @@ class EmulatorSwarm:
         (:mod:`sim.emulator.firmware`).
     :param estimator_ready_s: simulated seconds after boot before a vehicle has a position
         estimate and may arm.
+    :param kinematics: ``point`` (constant speeds from the scenario, the paper's model) or
+        ``firmware`` (the personality's default speed, acceleration, climb and acceptance radius,
+        stopping at every waypoint).
     :param vehicle_options: any other :class:`VehicleConfig` field by name.
     """
 
@@ -117,6 +120,7 @@ class EmulatorSwarm:
         mission_end_action: MissionEndAction | None = None,
         firmware: str = "px4",
         estimator_ready_s: float = 0.0,
+        kinematics: str = "point",
         vehicle_options: Mapping[str, Any] | None = None,
     ) -> None:
         problems = []
@@ -145,6 +149,8 @@ class EmulatorSwarm:
             problems.append(f"recharge_s: {recharge_s} must be >= 0 or None")
         if firmware not in PERSONALITIES:
             problems.append(f"firmware: {firmware!r} is not one of {sorted(PERSONALITIES)}")
+        if kinematics not in ("point", "firmware"):
+            problems.append(f"kinematics: {kinematics!r} is not 'point' or 'firmware'")
         if not (math.isfinite(estimator_ready_s) and estimator_ready_s >= 0):
             problems.append(f"estimator_ready_s: {estimator_ready_s} must be >= 0 s")
         rates = dict(DEFAULT_STREAM_RATES_HZ)
@@ -174,6 +180,7 @@ class EmulatorSwarm:
             mission_end_action=mission_end_action,
             firmware=firmware,
             estimator_ready_s=float(estimator_ready_s),
+            kinematics=kinematics,
             stream_rates_hz=rates,
         )
         if vehicle_options:
@@ -655,15 +662,18 @@ class EmulatorSwarm:
             n_steps = min(MAX_STEPS_PER_TICK, max(1, math.ceil(sim_dt / MAX_STEP_S)))
             step = sim_dt / n_steps
             for _ in range(n_steps):
-                pos, dist_h, dz = step_toward(
+                pos, speed, dist_h, dz = step_with_accel(
                     f.pos_m,
                     f.target_m,
-                    h_speed_m_s=f.h_speed_m_s,
+                    speed_h_m_s=f.speed_h_m_s,
+                    max_h_speed_m_s=f.h_speed_m_s,
+                    accel_m_s2=f.accel_m_s2,
                     v_speed_m_s=f.v_speed_m_s,
                     dt_s=step,
                     active=f.moving,
                 )
                 f.pos_m[:] = pos
+                f.speed_h_m_s[:] = speed
                 f.used_j += battery_drain_j(
                     p_oper_w=cfg.p_oper_w,
                     p_comm_w=cfg.p_comm_w,

@@ -107,7 +107,10 @@ def _velocity_ned_m_s(v: Vehicle) -> tuple[float, float, float]:
         return 0.0, 0.0, 0.0
     d = f.target_m[s] - f.pos_m[s]
     dh = math.hypot(d[0], d[1])
-    vh = min(float(f.h_speed_m_s[s]), dh * 5.0)
+    if math.isfinite(f.accel_m_s2[s]):
+        vh = float(f.speed_h_m_s[s])
+    else:
+        vh = min(float(f.h_speed_m_s[s]), dh * 5.0)
     ve, vn = (d[0] / dh * vh, d[1] / dh * vh) if dh > 1e-6 else (0.0, 0.0)
     vu = float(np.clip(d[2] * 5.0, -f.v_speed_m_s[s], f.v_speed_m_s[s]))
     return vn, ve, -vu

@@ -14,6 +14,7 @@ rates and every protocol timer (mission transfers, GCS-loss failsafe, link fault
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import struct
@@ -76,6 +77,10 @@ class VehicleConfig:
     :param mission_end_action: what to do after the last mission item; ``None``: what the
         firmware does (PX4 loiters, ArduCopter hovers in AUTO).
     :param firmware: the personality, ``px4`` or ``ardupilot`` (:mod:`sim.emulator.firmware`).
+    :param kinematics: ``point`` (the paper's model: constant speeds, no acceleration) or
+        ``firmware``: the personality's default cruise speed, acceleration, climb rate and
+        acceptance radius, accelerating and stopping at every waypoint
+        (:func:`sim.emulator.kinematics.step_with_accel`).
     :param estimator_ready_s: simulated seconds after boot before the position estimate is
         ready: arming is refused, SYS_STATUS reports the pre-arm check failing and GPS_RAW_INT
         no fix until then (0: ready at once).
@@ -101,6 +106,7 @@ class VehicleConfig:
     mission_end_action: MissionEndAction | None = None
     firmware: str = "px4"
     estimator_ready_s: float = 0.0
+    kinematics: str = "point"
     home_amsl_m: float = 0.0
     stream_rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_STREAM_RATES_HZ))
     mission_item_timeout_s: float = 0.5
@@ -112,7 +118,8 @@ class Fleet:
     """Numpy state of all vehicle slots; rows grow when vehicles join.
 
     ``pos_m``/``target_m`` ``(n, 3)`` [east, north, up] in the swarm's local frame;
-    ``h_speed_m_s``/``v_speed_m_s`` ``(n,)``; ``moving``, ``airborne``, ``collecting`` ``(n,)``
+    ``h_speed_m_s``/``v_speed_m_s`` ``(n,)`` cruise and climb speeds; ``speed_h_m_s`` ``(n,)``
+    the horizontal speed now and ``accel_m_s2`` ``(n,)`` the acceleration limit (inf: none); ``moving``, ``airborne``, ``collecting`` ``(n,)``
     masks; ``used_j`` ``(n,)`` energy spent from the current battery.
     """
 
@@ -121,6 +128,8 @@ class Fleet:
         self.target_m = np.zeros((capacity, 3))
         self.h_speed_m_s = np.zeros(capacity)
         self.v_speed_m_s = np.zeros(capacity)
+        self.speed_h_m_s = np.zeros(capacity)
+        self.accel_m_s2 = np.full(capacity, np.inf)
         self.moving = np.zeros(capacity, dtype=bool)
         self.airborne = np.zeros(capacity, dtype=bool)
         self.collecting = np.zeros(capacity, dtype=bool)
@@ -139,6 +148,8 @@ class Fleet:
             "target_m",
             "h_speed_m_s",
             "v_speed_m_s",
+            "speed_h_m_s",
+            "accel_m_s2",
             "moving",
             "airborne",
             "collecting",
@@ -221,6 +232,15 @@ class Vehicle:
             self.enc.signing.timestamp = signing_timestamp_now()
 
         self.fw: Personality = personality(config.firmware)
+        if config.kinematics == "firmware":
+            config = dataclasses.replace(
+                config,
+                speed_m_s=self.fw.cruise_m_s,
+                vertical_speed_m_s=self.fw.climb_m_s,
+                acceptance_radius_m=self.fw.acceptance_radius_m,
+            )
+            self.cfg = config
+        self.accel_m_s2 = self.fw.accel_m_s2 if config.kinematics == "firmware" else math.inf
         self.mission = MissionProtocol(
             send=self.send,
             encoder=self.enc,
@@ -268,6 +288,8 @@ class Vehicle:
         f = self.fleet
         f.h_speed_m_s[self.slot] = self.cruise_m_s
         f.v_speed_m_s[self.slot] = self.cfg.vertical_speed_m_s
+        f.speed_h_m_s[self.slot] = 0.0
+        f.accel_m_s2[self.slot] = self.accel_m_s2
         f.moving[self.slot] = False
         f.airborne[self.slot] = False
         f.collecting[self.slot] = False
