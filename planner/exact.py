@@ -1021,10 +1021,9 @@ class _WalkRelaxation:
         walks: dict[int, list[int]] = {}
         self.proven = st == self.cp.OPTIMAL
         self.counts: dict[tuple[int, int, int], int] = {}
-        bound = self.const + s.BestObjectiveBound() / self.prog.scale + self.err
         if st not in (self.cp.OPTIMAL, self.cp.FEASIBLE):
-            # no walk found in time: the search's bound still holds (infinite if none)
-            return (bound if math.isfinite(bound) and st != self.cp.INFEASIBLE else None), walks
+            return None, walks  # CP-SAT's bound is not meaningful without a solution
+        bound = self.const + s.BestObjectiveBound() / self.prog.scale + self.err
         self.counts = {k: int(s.Value(v)) for k, v in self.n.items()}
         tgt = self.prog.model.move_target
         for u in self.prog.fs.uavs:
@@ -1195,10 +1194,8 @@ def solve_cpsat(
         if scored:
             j, hname, s = scored[0]
             notes.append(f"CP-SAT found no solution ({name}); returning the {hname} plan")
-            bnd = prog.const + solver.BestObjectiveBound() / objective_scale + prog.err
-            bnd = min(bnd, walk_bound) if walk_bound is not None else bnd
-            if not math.isfinite(bnd) or prog.fs.random_events:
-                bnd = None
+            # CP-SAT's bound is not meaningful without a solution: the relaxation's only
+            bnd = None if prog.fs.random_events else walk_bound
             return ExactResult(
                 s, j, bnd, False, name, solve_s, float("nan"), 2 * prog.err, j, hname, notes
             )
@@ -1224,8 +1221,12 @@ def solve_cpsat(
         notes.append("random joins/leaves are not planned: the scheduled part only")
         proven = False
         bound = None
+    if bound is not None and bound < j - 1e-6:
+        notes.append(f"bound {bound:.9f} below the plan's J {j:.9f}: dropped")
+        log.warning("exact: %s", notes[-1])
+        bound, proven = None, False
     if bound is not None:
-        bound = max(bound, j)
+        bound = max(bound, j)  # rounding noise only
     return ExactResult(
         seq=seq,
         objective_j=j,

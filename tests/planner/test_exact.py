@@ -249,3 +249,14 @@ def test_cli_plan_exact_json_and_one_line_error(tmp_path, capsys):
     assert err.startswith("swarmplan: error: exact: cells x slots x UAVs") and "\n" not in err
     assert main(["plan", "--algo", "greedy", "--time-limit-s", "0", "--json"]) == 2
     assert "--time-limit-s" in capsys.readouterr().err
+
+
+def test_short_time_limit_still_plans_with_a_valid_bound():
+    from sim.config import Scenario
+
+    sc = Scenario()
+    core = core_of(sc)
+    res = solve_cpsat(core, time_limit_s=0.5)
+    j, blocked, _ = replay(core, 0, res.seq)
+    assert blocked == 0 and j == pytest.approx(res.objective_j, abs=1e-6)
+    assert res.bound_j is None or res.bound_j >= res.objective_j - 1e-9
