@@ -73,6 +73,19 @@ _MODE_TO_AP = {
 }
 
 
+#: PX4 parameter -> (ArduCopter parameter, factor from PX4's unit to ArduCopter's)
+_AP_PARAMS: dict[str, tuple[str | None, float]] = {
+    "MAV_SYS_ID": ("MAV_SYSID", 1.0),  # SYSID_THISMAV before ArduPilot 4.7
+    "MIS_TAKEOFF_ALT": ("PILOT_TKOFF_ALT", 100.0),  # cm
+    "NAV_ACC_RAD": ("WPNAV_RADIUS", 100.0),  # cm
+    "MPC_XY_CRUISE": ("WPNAV_SPEED", 100.0),  # cm/s
+    "MPC_Z_VEL_MAX_UP": ("WPNAV_SPEED_UP", 100.0),  # cm/s
+    "MPC_ACC_HOR": ("WPNAV_ACCEL", 100.0),  # cm/s/s
+    "RTL_RETURN_ALT": ("RTL_ALT", 100.0),  # cm
+    "COM_DL_LOSS_T": ("FS_GCS_TIMEOUT", 1.0),  # s
+}
+
+
 @dataclass(frozen=True)
 class Personality:
     """What one firmware does where the autopilots differ (see the module docstring).
@@ -115,6 +128,13 @@ class Personality:
     accel_m_s2: float
     climb_m_s: float
     acceptance_radius_m: float
+
+    def wire_param(self, name: str) -> tuple[str | None, float]:
+        """The firmware's name of the emulator's parameter ``name`` (PX4's) and the factor from
+        PX4's unit to the firmware's; ``(None, 1)``: the firmware has no such parameter."""
+        if self.autopilot != M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            return name, 1.0
+        return _AP_PARAMS.get(name, (None, 1.0))
 
     def custom_mode(self, mode: FlightMode) -> int:
         """HEARTBEAT.custom_mode of ``mode``."""

@@ -252,7 +252,7 @@ class Vehicle:
         )
         self.peers: dict[Addr, float] = {}
         self.phase = VehiclePhase.ACTIVE
-        self.params = _default_params(config, sysid)
+        self.params = _default_params(config, sysid, self.accel_m_s2)
         self._boot(wall_s=wall_s, sim_s=sim_s)
         f = fleet
         f.pos_m[slot] = self.home_m
@@ -422,13 +422,24 @@ class Vehicle:
         if mode is not None:
             self.request_mode(mode)
 
+    # Parameters are stored under PX4's names in PX4's units (``self.params``); on the wire
+    # each personality shows its own names and units (:attr:`Personality.param_names`).
+    def _wire_names(self) -> list[str]:
+        return [self.fw.wire_param(k)[0] for k in self.params if self.fw.wire_param(k)[0]]
+
+    def _internal_name(self, wire: str) -> str | None:
+        for k in self.params:
+            if self.fw.wire_param(k)[0] == wire:
+                return k
+        return None
+
     def _on_param_request_list(self, msg: mavlink.MAVLink_message, wall_s: float) -> None:
-        names = list(self.params)
+        names = self._wire_names()
         for i, name in enumerate(names):
             self._send_param(name, i, len(names))
 
     def _on_param_request_read(self, msg: mavlink.MAVLink_message, wall_s: float) -> None:
-        names = list(self.params)
+        names = self._wire_names()
         pid = (
             msg.param_id.decode("ascii", "replace")
             if isinstance(msg.param_id, bytes)
@@ -437,7 +448,7 @@ class Vehicle:
         if msg.param_index >= 0:
             if msg.param_index < len(names):
                 self._send_param(names[msg.param_index], msg.param_index, len(names))
-        elif pid in self.params:
+        elif pid in names:
             self._send_param(pid, names.index(pid), len(names))
 
     def _on_param_set(self, msg: mavlink.MAVLink_message, wall_s: float) -> None:
@@ -446,19 +457,24 @@ class Vehicle:
             if isinstance(msg.param_id, bytes)
             else str(msg.param_id)
         )
-        if pid in self.params and math.isfinite(msg.param_value):
-            self.params[pid] = float(msg.param_value)
-            if pid == "MPC_XY_CRUISE" and msg.param_value > 0:
-                self.cruise_m_s = float(msg.param_value)
+        key = self._internal_name(pid)
+        if key is not None and math.isfinite(msg.param_value):
+            value = float(msg.param_value) / self.fw.wire_param(key)[1]
+            self.params[key] = value
+            if key == "MPC_XY_CRUISE" and value > 0:
+                self.cruise_m_s = value
                 if self.landed_state is not LandedState.TAKEOFF:
                     self.fleet.h_speed_m_s[self.slot] = self.cruise_m_s
-            names = list(self.params)
+            names = self._wire_names()
             self._send_param(pid, names.index(pid), len(names))
 
-    def _send_param(self, name: str, index: int, count: int) -> None:
+    def _send_param(self, wire: str, index: int, count: int) -> None:
+        key = self._internal_name(wire)
+        assert key is not None
+        value = self.params[key] * self.fw.wire_param(key)[1]
         self.send(
             self.enc.param_value_encode(
-                name.encode("ascii"), self.params[name], M.MAV_PARAM_TYPE_REAL32, count, index
+                wire.encode("ascii"), value, M.MAV_PARAM_TYPE_REAL32, count, index
             )
         )
 
@@ -947,11 +963,12 @@ _HANDLERS: dict[int, Callable[[Vehicle, mavlink.MAVLink_message, float], None]] 
 }
 
 
-def _default_params(cfg: VehicleConfig, sysid: int) -> dict[str, float]:
+def _default_params(cfg: VehicleConfig, sysid: int, accel_m_s2: float) -> dict[str, float]:
     """The few PX4 parameters a ground station may read and set (all REAL32 on the wire).
     They are live: MIS_TAKEOFF_ALT, NAV_ACC_RAD, MPC_XY_CRUISE, RTL_RETURN_ALT and COM_DL_LOSS_T
     (0 disables the GCS-loss failsafe) change how the vehicle flies; the rest are read-only
-    information. They survive a battery-swap reboot, as PX4's do."""
+    information. They survive a battery-swap reboot, as PX4's do. The ArduPilot personality shows
+    them under ArduCopter's names and units (WPNAV_SPEED cm/s, ...; ``Personality.wire_param``)."""
     return {
         "MAV_SYS_ID": float(sysid),
         "MIS_TAKEOFF_ALT": cfg.takeoff_alt_m,
@@ -961,4 +978,5 @@ def _default_params(cfg: VehicleConfig, sysid: int) -> dict[str, float]:
         "RTL_RETURN_ALT": cfg.rtl_alt_m,
         "COM_DL_LOSS_T": cfg.gcs_timeout_s if cfg.gcs_timeout_s is not None else 0.0,
         "BAT_LOW_THR": cfg.low_battery_fraction,
+        "MPC_ACC_HOR": accel_m_s2 if math.isfinite(accel_m_s2) else 0.0,  # 0: no limit (point mass)
     }

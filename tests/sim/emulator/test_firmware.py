@@ -141,3 +141,30 @@ def test_arming_refused_until_the_estimator_is_ready(gcs, make_swarm, firmware) 
     pos = gcs.recv("GLOBAL_POSITION_INT", sysid=1, cond=lambda m: m.lat != 0)
     assert pos is not None
     assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+
+
+def _param(gcs, name: str) -> float | None:
+    gcs.send(1, gcs.mav.param_request_read_encode(1, 1, name.encode(), -1))
+    pv = gcs.recv("PARAM_VALUE", sysid=1, timeout_s=1.5, cond=lambda m: m.param_id == name)
+    return None if pv is None else pv.param_value
+
+
+def test_parameters_in_each_firmware_s_names_and_units(gcs, make_swarm) -> None:
+    make_swarm(1, firmware="ardupilot", kinematics="firmware", gcs_timeout_s=None)
+    assert _param(gcs, "WPNAV_SPEED") == pytest.approx(1000.0)  # cm/s
+    assert _param(gcs, "WPNAV_ACCEL") == pytest.approx(250.0)  # cm/s/s
+    assert _param(gcs, "WPNAV_SPEED_UP") == pytest.approx(250.0)
+    assert _param(gcs, "WPNAV_RADIUS") == pytest.approx(200.0)  # cm
+    assert _param(gcs, "MAV_SYSID") == 1.0
+    assert _param(gcs, "MPC_XY_CRUISE") is None  # not an ArduCopter parameter
+    gcs.send(1, gcs.mav.param_set_encode(1, 1, b"WPNAV_SPEED", 500.0, M.MAV_PARAM_TYPE_REAL32))
+    assert gcs.recv("PARAM_VALUE", sysid=1, cond=lambda m: m.param_id == "WPNAV_SPEED") is not None
+    assert _param(gcs, "WPNAV_SPEED") == pytest.approx(500.0)
+
+
+def test_px4_kinematics_parameters(gcs, make_swarm) -> None:
+    make_swarm(1, firmware="px4", kinematics="firmware", gcs_timeout_s=None)
+    assert _param(gcs, "MPC_XY_CRUISE") == pytest.approx(5.0)
+    assert _param(gcs, "MPC_ACC_HOR") == pytest.approx(3.0)
+    assert _param(gcs, "NAV_ACC_RAD") == pytest.approx(10.0)
+    assert _param(gcs, "WPNAV_SPEED") is None
