@@ -35,14 +35,14 @@ def mission_items(
     from dataclasses import replace
 
     from mavlink_bridge.geodesy import GeoOrigin
-    from mavlink_bridge.mission import build_mission, first_flight_seq
+    from mavlink_bridge.mission import MavCmd, build_mission, first_flight_seq
 
     items = build_mission(
         plan_json, uav_id, origin=GeoOrigin(*origin), scenario=scenario, firmware=firmware
     )
     if airborne:
         k = first_flight_seq(firmware)
-        items = items[:k] + [it for it in items[k:] if int(it.command) != 22]
+        items = items[:k] + [it for it in items[k:] if int(it.command) != MavCmd.NAV_TAKEOFF]
         items = [replace(it, seq=j, current=1 if j == 0 else 0) for j, it in enumerate(items)]
     return items
 
@@ -212,11 +212,13 @@ class BridgeFleet:
         await self.gs.return_to_launch(sysid)
 
     async def download(self, sysid: int) -> list[tuple[float, float, float]]:
+        from mavlink_bridge.mission import MavFrame
+
         items = await self.gs.download_mission(sysid)
         return [
             (it.lat_deg, it.lon_deg, float(it.z))
             for it in items
-            if it.has_position and int(it.frame) != 0
+            if it.has_position and int(it.frame) != MavFrame.GLOBAL  # not home (AMSL)
         ]
 
 

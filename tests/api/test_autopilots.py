@@ -17,6 +17,11 @@ def _mission(client, mid):
     return client.get(f"/missions/{mid}").json()
 
 
+def _with_event(client, mid, kind):
+    m = _mission(client, mid)
+    return m if any(e["kind"] == kind for e in m["events"]) else None
+
+
 def _ended(client, mid):
     m = _mission(client, mid)
     return m if m["state"] in ("completed", "failed", "aborted") else None
@@ -81,6 +86,10 @@ def test_completed_only_once_every_vehicle_is_on_the_ground(
         assert m["state"] == "completed", m["reason"]
         for s in states.values():
             assert not s.armed and s.relative_alt_m < 0.5, s
+        # the state is stored before its event (both in order on the writer thread)
+        m = wait_for(
+            "the completed event", lambda: _with_event(client, mid, "completed"), timeout_s=10
+        )
         kinds = [e["kind"] for e in m["events"]]
         assert "sent_home" in kinds and "landed" in kinds, kinds
         assert kinds.index("completed") > max(k for k, e in enumerate(kinds) if e == "landed")
