@@ -2,14 +2,19 @@
 the planning decision time for 7 UAVs, and the time of a whole plan of the searching planners.
 
 Prints ``{"samples_per_s": {algo: ...}, "meta_vs_ppo": x, "decision_ms_7_uav": {planner: ...},
-"plan_ms": {case: {planner: ...}}, "targets": ...}``. A *sample* is one UAV decision that the learner trains on: a Gymnasium
-``step`` for the Stable-Baselines3 learners, one UAV's move in one env of the batched
-:class:`~sim.core.SwarmBatch` for meta and shared (the same MDP, same scenario). Each learner
-trains for about ``seconds`` on one torch thread. The decision time is the median time of one
-``Planner.actions`` call (every UAV's next move) on one env with 7 UAVs, after warm-up.
+"plan_ms": {case: {planner: ...}}, "plan_cpu_ms": {...}, "targets": ...}``. A *sample* is one
+UAV decision that the learner trains on: a Gymnasium ``step`` for the Stable-Baselines3
+learners, one UAV's move in one env of the batched :class:`~sim.core.SwarmBatch` for meta and
+shared (the same MDP, same scenario). Each learner trains for about ``seconds`` on one torch
+thread. The decision time is the median time of one ``Planner.actions`` call (every UAV's next
+move) on one env with 7 UAVs, after warm-up.
+
 ``plan_ms`` is the median wall time of one whole ``Planner.plan()`` call from the start of the
-frame (decision-time search included) on one torch thread, after one warm-up call, for two
-cases: ``7_uav_5x5`` (the paper's scenario with 7 UAVs) and ``12_uav_12x12`` (:func:`case_12x12`).
+frame (decision-time search included) on one torch thread, after one warm-up call, and
+``plan_cpu_ms`` the process's CPU time of the same calls (on a shared machine the wall time also
+counts the other processes' turns), for two cases: ``7_uav_5x5`` (the paper's scenario with 7
+UAVs) and ``12_uav_12x12`` (:func:`case_12x12`).
+
 Targets: meta >= 20x PPO's samples/s; decision <= 5 ms; pomo's plan <= 50 ms on 5x5 with 7
 UAVs and <= 500 ms on 12x12 with 12 UAVs (issue 10).
 """
@@ -93,7 +98,7 @@ def case_12x12():
     return parse_scenario(d)
 
 
-def _plan_ms(name: str, scenario, repeats: int = 5) -> float:
+def _plan_ms(name: str, scenario, repeats: int = 5) -> tuple[float, float]:
     import numpy as np
 
     from planner.base import SwarmState, get_planner
@@ -101,28 +106,32 @@ def _plan_ms(name: str, scenario, repeats: int = 5) -> float:
     p = get_planner(name, scenario)
     state = SwarmState.initial(scenario)
     p.plan(state)  # warm-up: kernels compiled, policy loaded
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         p.plan(state)
         times.append(time.perf_counter() - t0)
-    return float(1000 * np.median(times))
+        cpu.append(time.process_time() - c0)
+    return float(1000 * np.median(times)), float(1000 * np.median(cpu))
 
 
-def plan_times(planners: tuple[str, ...] = ("pomo", "greedy")) -> dict[str, dict]:
-    """``{case: {planner: ms}}`` of whole plans (module docstring)."""
+def plan_times(planners: tuple[str, ...] = ("pomo", "greedy")) -> tuple[dict, dict]:
+    """``{case: {planner: ms}}`` of whole plans, wall time and this process's CPU time (on a
+    shared machine the wall time also counts the other processes' turns)."""
     from sim.config import Scenario
 
     cases = {"7_uav_5x5": Scenario().with_uavs(7), "12_uav_12x12": case_12x12()}
-    out: dict[str, dict] = {}
+    wall: dict[str, dict] = {}
+    cpu: dict[str, dict] = {}
     for case, sc in cases.items():
-        out[case] = {}
+        wall[case], cpu[case] = {}, {}
         for name in planners:
             try:
-                out[case][name] = round(_plan_ms(name, sc), 2)
+                w, c = _plan_ms(name, sc)
+                wall[case][name], cpu[case][name] = round(w, 2), round(c, 2)
             except Exception as err:  # noqa: BLE001 - a missing policy must not hide the others
-                out[case][name] = f"unavailable: {err}"
-    return out
+                wall[case][name] = cpu[case][name] = f"unavailable: {err}"
+    return wall, cpu
 
 
 def run(
@@ -144,11 +153,13 @@ def run(
             decision[name] = round(_decision_ms(name), 3)
         except Exception as err:  # noqa: BLE001 - a missing shipped policy must not hide the others
             decision[name] = f"unavailable: {err}"
+    plan_wall, plan_cpu = plan_times()
     return {
         "samples_per_s": sps,
         "meta_vs_ppo": round(sps["meta"] / sps["ppo"], 1),
         "decision_ms_7_uav": decision,
-        "plan_ms": plan_times(),
+        "plan_ms": plan_wall,
+        "plan_cpu_ms": plan_cpu,
         "threads": 1,
         "targets": {
             "meta_vs_ppo": 20,
