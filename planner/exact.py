@@ -685,7 +685,12 @@ class _Program:
             sum(max((abs(round(c * scale) - c * scale) for c in g), default=0.0) for g in groups)
             / scale
         )
-        md.Maximize(sum(int(round(c * scale)) * v for v, c in obj))
+        self.obj_expr = sum(int(round(c * scale)) * v for v, c in obj)
+        md.Maximize(self.obj_expr)
+
+    def cap_objective(self, bound_j: float) -> None:
+        """Add the valid cut "scaled objective <= that of J = ``bound_j``" (a proven bound)."""
+        self.m.Add(self.obj_expr <= int(math.floor((bound_j - self.const + self.err) * self.scale)))
 
     def _add_end(self, tau_end, complete_possible, tau_complete, tau_noact, obj, groups, z):
         """End literals d[tau] (the frame has ended at or before boundary tau)."""
@@ -1095,7 +1100,7 @@ def solve_cpsat(
     use_heuristic_hints: bool = True,
     use_walk_bound: bool = True,
     walk_time_share: float = 0.4,
-    near_time_share: float = 0.3,
+    near_time_share: float = 0.6,
 ) -> ExactResult:
     """Solve env ``b``'s frame exactly (see the module docstring); raises
     :class:`ExactTooLargeError` before building anything when the program is over a cap.
@@ -1129,16 +1134,18 @@ def solve_cpsat(
             cands["walks"] = _walks_to_seq(prog, walks)
         if walk_bound is not None:
             notes.append(f"walk relaxation bound {walk_bound:.6f}")
+            # a valid cut: the program stops as soon as a plan reaches the relaxation's bound
+            prog.cap_objective(walk_bound)
         if relax.counts:
             # schedule exactly the relaxation's moves: when that is possible the plan has the
             # relaxation's value (its bound, when the relaxation was solved to optimality)
             left = time_limit_s - (time.perf_counter() - t_start)
-            sched = prog.realise(relax.counts, min(10.0, 0.3 * left))
+            sched = prog.realise(relax.counts, min(5.0, 0.2 * left))
             if sched is not None:
                 cands["walks-scheduled"] = sched
             else:
                 left = time_limit_s - (time.perf_counter() - t_start)
-                sched = prog.search_near(relax.counts, min(near_time_share * left, 30.0))
+                sched = prog.search_near(relax.counts, near_time_share * left)
                 if sched is not None:
                     cands["walks-neighbourhood"] = sched
     hint_j = None
