@@ -11,8 +11,10 @@ frame, or a mid-frame state after a join or a leave), one :class:`~sim.core.Swar
 ``G * (S + 1)`` copies is flown to the end of the frame: for each of the G symmetries one greedy
 (argmax) decode and S sampled rollouts. The plan is the rollout with the highest J
 (docs/objective.md) from that state; ties go to the lowest env index (the identity's greedy
-decode first). S is fixed by the problem size (:func:`samples_per_view`), never by a clock, so
-the same seed, policy and state give the same plan. No heuristic plan is a candidate.
+decode first). A rollout that even an upper bound of the return still to come cannot lift
+above the best finished one is stopped early (:func:`planner.pomo_net.return_bound`): the
+chosen plan is the same. S is fixed by the problem size (:func:`samples_per_view`), never by a
+clock, so the same seed, policy and state give the same plan. No heuristic plan is a candidate.
 
 **Size bound**: grids up to :data:`MAX_SIDE` x :data:`MAX_SIDE` and :data:`MAX_UAV_SLOTS`
 agent slots; beyond, :class:`PlanSizeError` names the field. The work per plan is bounded by the
@@ -159,7 +161,7 @@ def search(
     greedy = np.zeros(G * per, dtype=bool)
     greedy[::per] = True
     rng = np.random.default_rng([int(seed), int(core.slot[b])])
-    r = fly(net, batch, tables, views=views_of(groups), rng=rng, greedy=greedy)
+    r = fly(net, batch, tables, views=views_of(groups), rng=rng, greedy=greedy, prune=True)
     best = int(np.argmax(r.returns))
     return r.actions[:, best].copy(), float(r.returns[best]), G * per
 

@@ -53,6 +53,7 @@ __all__ = [
     "Rollouts",
     "fly",
     "log_probs",
+    "return_bound",
 ]
 
 PLANES = (
@@ -346,6 +347,7 @@ def fly(
     rng: np.random.Generator | None,
     greedy: NDArray[np.bool_] | None = None,
     record: bool = False,
+    prune: bool = False,
 ) -> Rollouts:
     """Fly every env of ``core`` to the end of its frame with the policy.
 
@@ -353,13 +355,17 @@ def fly(
     :param rng: source of the Gumbel noise (sampling); ``None`` decodes every env greedily.
     :param greedy: ``(N,)`` envs that take the argmax move even when ``rng`` is given.
     :param record: keep each slot's inputs, masks and actions (for the policy gradient).
+    :param prune: stop an env once even :func:`return_bound` cannot lift it above the best
+        finished env (its return is then ``-inf``): the best env and its return are unchanged.
     """
     N = core.B
     ret = np.zeros(N)
+    pruned = np.zeros(N, dtype=bool)
     acts: list[NDArray[np.int64]] = []
     rews: list[NDArray[np.float64]] = []
     rec: list[tuple] = []
-    with torch.no_grad():
+    # inference tensors cannot be saved for backward: the recorded inputs need no_grad
+    with torch.no_grad() if record else torch.inference_mode():
         while not core.done.all():
             x, pos, uav_f, act_f = tables.features(core)
             tgt = tables.target[pos]
@@ -386,12 +392,41 @@ def fly(
             ret += r.sum(axis=1)
             acts.append(a)
             rews.append(r.sum(axis=1))
+            if prune:
+                finished = core.done & ~pruned
+                live = ~core.done
+                if finished.any() and live.any():
+                    cut = live & (ret + return_bound(core) < ret[finished].max() - 1e-9)
+                    pruned |= cut
+                    core.done |= cut  # the core leaves a done env untouched
+    ret = np.where(pruned, -np.inf, ret)
     T = len(acts)
     stacked = np.stack(acts) if T else np.zeros((0, N, core.U), dtype=np.int64)
     rew = np.stack(rews) if T else np.zeros((0, N))
     return Rollouts(
         returns=ret, actions=stacked, metrics=core.metrics(), slot_rewards=rew, record=rec
     )
+
+
+def return_bound(core: SwarmBatch) -> NDArray[np.float64]:
+    """An upper bound ``(B,)`` of the return still to come in each env (docs/objective.md):
+    every UAV that flies a slot (the active ones and the scheduled joins) earns at most
+    ``w_valid`` in it, each uncovered non-strategic cell ``w_coverage`` once, and the unmet
+    demand R at most ``w_strategic H(R)``; energy, blocked moves and unmet demand only cost."""
+    w = core.w
+    sc = core.model.scenario
+    left = np.maximum(core.M - core.slot, 0)
+    if sc.swarm.join_prob > 0:
+        uavs = np.full(core.B, core.U)
+    else:
+        joins = np.array(
+            [sum(e.join for e in sc.swarm.schedule if e.slot > s) for s in core.slot.tolist()]
+        )
+        uavs = np.minimum(core.active.sum(1) + joins, core.U)
+    uncovered = (~core.covered & ~core.strategic).sum(1)
+    r = core.remaining_total
+    harmonic = np.cumsum(np.concatenate([[0.0], 1.0 / np.arange(1, max(int(r.max()), 0) + 1)]))
+    return uavs * left * w.valid + w.coverage * uncovered + w.strategic * harmonic[r]
 
 
 def log_probs(

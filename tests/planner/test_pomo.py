@@ -204,3 +204,29 @@ def test_trunk_sym_is_the_trunk_on_the_rotated_map():
         for i, k in enumerate(range(8)):
             want = _invert(net.trunk(_apply(x[i : i + 1], k)), k)
             assert torch.allclose(got[i : i + 1], want, atol=1e-6)
+
+
+@pytest.mark.parametrize("case", ["paper7", "gen3", "gen11"])
+def test_pruning_keeps_the_best_rollout(case):
+    """The shipped policy's search with and without the bound: same best return."""
+    from planner.pomo import load_pomo, replicate
+
+    sc = Scenario().with_uavs(7) if case == "paper7" else generate_scenario(int(case[3:]))
+    net, _ = load_pomo(shipped_policy_path("pomo"))
+    model = SystemModel.from_scenario(sc)
+    tables = CellTables(model)
+    core = state_to_core(model, SwarmState.initial(sc))
+    views = transforms_for(model.rows, model.cols)
+    groups = [(i * 3, (i + 1) * 3, k) for i, k in enumerate(views)]
+    out = []
+    for prune in (False, True):
+        batch = replicate(core, 0, 3 * len(views))
+        r = fly(
+            net, batch, tables, views=views_of(groups), rng=np.random.default_rng(1), prune=prune
+        )
+        out.append(r.returns)
+    assert out[1].max() == pytest.approx(out[0].max())
+    assert int(np.argmax(out[1])) == int(np.argmax(out[0]))
+    kept = np.isfinite(out[1])
+    assert np.allclose(out[1][kept], out[0][kept])
+    assert np.all(out[0][~kept] < out[0].max())
