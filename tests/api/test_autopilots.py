@@ -131,7 +131,15 @@ def test_a_swarm_change_mid_flight_serves_the_same_demand_on_both_firmwares(
     results = {fw: _fly_with_a_leave(settings_factory, auth, wait_for, fw) for fw in FIRMWARES}
     for fw, (m, states) in results.items():
         assert m["state"] == "completed", (fw, m["reason"])
-        assert m["replans"] >= 2, fw  # the initial plan and the leave
+        evs = m["events"]
+        assert any(e["kind"] == "replanned" and "left" in e["reason"] for e in evs), (
+            fw,
+            evs,
+        )  # the leave
+        assert any(e["kind"] == "handed_over" for e in evs), (
+            fw,
+            evs,
+        )  # the killed one: its link is gone
         for s in states.values():
             assert s.phase.value == "killed" or (not s.armed and s.relative_alt_m < 0.5), (fw, s)
     (px4, _), (ap, _) = results["px4"], results["ardupilot"]
