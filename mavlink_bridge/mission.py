@@ -189,7 +189,9 @@ class MissionItem:
     def params(self) -> tuple[float, float, float, float]:
         return (self.param1, self.param2, self.param3, self.param4)
 
-    def same_as(self, other: MissionItem, *, ignore_current: bool = True, nan_as_zero: bool = False) -> bool:
+    def same_as(
+        self, other: MissionItem, *, ignore_current: bool = True, nan_as_zero: bool = False
+    ) -> bool:
         """Equal field by field, NaN equal to NaN (and to 0.0 with ``nan_as_zero``, as ArduPilot
         downloads it); float fields compared at float32 precision."""
 
@@ -214,11 +216,17 @@ class MissionItem:
         )
 
 
-def missions_equal(a: Sequence[MissionItem], b: Sequence[MissionItem], *, ignore_current: bool = True,
-                   nan_as_zero: bool = False) -> bool:
+def missions_equal(
+    a: Sequence[MissionItem],
+    b: Sequence[MissionItem],
+    *,
+    ignore_current: bool = True,
+    nan_as_zero: bool = False,
+) -> bool:
     """Whether two missions are the same item for item (see :meth:`MissionItem.same_as`)."""
     return len(a) == len(b) and all(
-        x.same_as(y, ignore_current=ignore_current, nan_as_zero=nan_as_zero) for x, y in zip(a, b, strict=True)
+        x.same_as(y, ignore_current=ignore_current, nan_as_zero=nan_as_zero)
+        for x, y in zip(a, b, strict=True)
     )
 
 
@@ -243,11 +251,15 @@ def _plan_dict(plan: Mapping[str, Any] | Any) -> Mapping[str, Any]:
     if hasattr(plan, "to_json") and not isinstance(plan, Mapping):
         plan = plan.to_json()
     if not isinstance(plan, Mapping):
-        raise PlanJsonError(f"plan: expected the JSON object of `swarmplan plan --json`, got {type(plan).__name__}")
+        raise PlanJsonError(
+            f"plan: expected the JSON object of `swarmplan plan --json`, got {type(plan).__name__}"
+        )
     return plan
 
 
-def plan_uav_cells(plan: Mapping[str, Any] | Any, *, scenario: Scenario) -> dict[int, list[tuple[int, int]]]:
+def plan_uav_cells(
+    plan: Mapping[str, Any] | Any, *, scenario: Scenario
+) -> dict[int, list[tuple[int, int]]]:
     """UAV id -> cell sequence of a plan, checked against the scenario's grid."""
     p = _plan_dict(plan)
     rows, cols = scenario.grid.rows, scenario.grid.cols
@@ -262,7 +274,9 @@ def plan_uav_cells(plan: Mapping[str, Any] | Any, *, scenario: Scenario) -> dict
             )
     uavs = p.get("uavs")
     if not isinstance(uavs, Sequence) or isinstance(uavs, str) or not uavs:
-        raise PlanJsonError("plan.uavs: missing or empty; give the output of `swarmplan plan --json`")
+        raise PlanJsonError(
+            "plan.uavs: missing or empty; give the output of `swarmplan plan --json`"
+        )
     out: dict[int, list[tuple[int, int]]] = {}
     for k, u in enumerate(uavs):
         if not isinstance(u, Mapping) or "id" not in u or "cells" not in u:
@@ -271,7 +285,9 @@ def plan_uav_cells(plan: Mapping[str, Any] | Any, *, scenario: Scenario) -> dict
             uid = int(u["id"])
             cells = [(int(c[0]), int(c[1])) for c in u["cells"]]
         except (TypeError, ValueError, IndexError, KeyError):
-            raise PlanJsonError(f"plan.uavs.{k}.cells: each cell must be [row, col] integers") from None
+            raise PlanJsonError(
+                f"plan.uavs.{k}.cells: each cell must be [row, col] integers"
+            ) from None
         if not cells:
             raise PlanJsonError(f"plan.uavs.{k}.cells: empty; cells[0] must be the start cell")
         for j, (r, c) in enumerate(cells):
@@ -286,7 +302,9 @@ def plan_uav_cells(plan: Mapping[str, Any] | Any, *, scenario: Scenario) -> dict
     return out
 
 
-def _cell_latlon_e7(cells: Sequence[tuple[int, int]], *, origin: GeoOrigin, scenario: Scenario) -> np.ndarray:
+def _cell_latlon_e7(
+    cells: Sequence[tuple[int, int]], *, origin: GeoOrigin, scenario: Scenario
+) -> np.ndarray:
     arr = np.asarray(cells, dtype=float).reshape(-1, 2)
     lat, lon = cell_center_wgs84(arr[:, 0], arr[:, 1], origin=origin, scenario=scenario)
     return np.stack([deg_to_e7(lat), deg_to_e7(lon)], axis=1)
@@ -335,16 +353,25 @@ def build_mission(
         # the hold times (eq. 8) assume the scenario's altitude; eq. (7) bounds it from above
         from sim.model import link_budget
 
-        h_max = float(link_budget(horizontal_m=0.0, altitude_m=alt, scenario=scenario)["max_altitude_m"])
+        h_max = float(
+            link_budget(horizontal_m=0.0, altitude_m=alt, scenario=scenario)["max_altitude_m"]
+        )
         if alt > h_max:
-            raise PlanJsonError(f"altitude_m: {alt} m is above the model's maximum {h_max:.1f} m (eq. 7);"
-                                " fly lower or change the scenario")
-        log.warning("altitude %.1f m differs from the scenario's %.1f m: hold times assume the scenario's",
-                    alt, scenario.uav.altitude_m)
+            raise PlanJsonError(
+                f"altitude_m: {alt} m is above the model's maximum {h_max:.1f} m (eq. 7);"
+                " fly lower or change the scenario"
+            )
+        log.warning(
+            "altitude %.1f m differs from the scenario's %.1f m: hold times assume the scenario's",
+            alt,
+            scenario.uav.altitude_m,
+        )
     if d_data.shape != (scenario.n_cells,):
         raise PlanJsonError(f"cell_data_s: shape {d_data.shape}, expected ({scenario.n_cells},)")
     ch, cw = scenario.cell_size_m
-    accept = min(5.0, 0.1 * min(ch, cw)) if acceptance_radius_m is None else float(acceptance_radius_m)
+    accept = (
+        min(5.0, 0.1 * min(ch, cw)) if acceptance_radius_m is None else float(acceptance_radius_m)
+    )
     hover_s = scenario.uav.hover_s
     cols = scenario.grid.cols
     yaw = math.nan if fw is Firmware.PX4 else 0.0
@@ -366,22 +393,48 @@ def build_mission(
         items.append(MissionItem(seq=len(items), current=1 if not items else 0, **kw))
 
     if fw is Firmware.ARDUPILOT:
-        add(command=MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL, x=int(pos[0, 0]), y=int(pos[0, 1]),
-            z=_f32(origin.alt_amsl_m))
-    add(command=MavCmd.NAV_TAKEOFF, frame=MavFrame.GLOBAL_RELATIVE_ALT_INT, param4=yaw,
-        x=int(pos[0, 0]), y=int(pos[0, 1]), z=_f32(alt))
+        add(
+            command=MavCmd.NAV_WAYPOINT,
+            frame=MavFrame.GLOBAL,
+            x=int(pos[0, 0]),
+            y=int(pos[0, 1]),
+            z=_f32(origin.alt_amsl_m),
+        )
+    add(
+        command=MavCmd.NAV_TAKEOFF,
+        frame=MavFrame.GLOBAL_RELATIVE_ALT_INT,
+        param4=yaw,
+        x=int(pos[0, 0]),
+        y=int(pos[0, 1]),
+        z=_f32(alt),
+    )
     for k, (_, hold) in enumerate(runs):
         if k == 0 and hold <= 0.0:
             continue  # nothing to do over the start cell: the takeoff is there
         if fw is Firmware.ARDUPILOT:
             hold = float(math.ceil(hold - 1e-9))
-        add(command=MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL_RELATIVE_ALT_INT, param1=_f32(hold),
-            param2=_f32(accept), param3=0.0, param4=yaw, x=int(pos[k, 0]), y=int(pos[k, 1]), z=_f32(alt))
+        add(
+            command=MavCmd.NAV_WAYPOINT,
+            frame=MavFrame.GLOBAL_RELATIVE_ALT_INT,
+            param1=_f32(hold),
+            param2=_f32(accept),
+            param3=0.0,
+            param4=yaw,
+            x=int(pos[k, 0]),
+            y=int(pos[k, 1]),
+            z=_f32(alt),
+        )
     if end is MissionEnd.RTL:
         add(command=MavCmd.NAV_RETURN_TO_LAUNCH, frame=MavFrame.MISSION)
     else:
-        add(command=MavCmd.NAV_LAND, frame=MavFrame.GLOBAL_RELATIVE_ALT_INT, param4=yaw,
-            x=int(pos[-1, 0]), y=int(pos[-1, 1]), z=0.0)
+        add(
+            command=MavCmd.NAV_LAND,
+            frame=MavFrame.GLOBAL_RELATIVE_ALT_INT,
+            param4=yaw,
+            x=int(pos[-1, 0]),
+            y=int(pos[-1, 1]),
+            z=0.0,
+        )
     items = [replace(it, command=int(it.command), frame=int(it.frame)) for it in items]
     validate_mission(items, firmware=fw)
     return items
@@ -401,8 +454,16 @@ def build_missions(
 
     d_data = SystemModel.from_scenario(scenario).cell_data_s
     return {
-        uid: build_mission(plan, uid, origin=origin, scenario=scenario, firmware=firmware, end=end,
-                           acceptance_radius_m=acceptance_radius_m, cell_data_s=d_data)
+        uid: build_mission(
+            plan,
+            uid,
+            origin=origin,
+            scenario=scenario,
+            firmware=firmware,
+            end=end,
+            acceptance_radius_m=acceptance_radius_m,
+            cell_data_s=d_data,
+        )
         for uid in plan_uav_cells(plan, scenario=scenario)
     }
 
@@ -410,8 +471,12 @@ def build_missions(
 # ---- validation ------------------------------------------------------------------------------
 
 
-def mission_problems(items: Sequence[MissionItem], *, firmware: Firmware | str | None = None,
-                     require_current: bool = True) -> list[str]:
+def mission_problems(
+    items: Sequence[MissionItem],
+    *,
+    firmware: Firmware | str | None = None,
+    require_current: bool = True,
+) -> list[str]:
     """Every problem of a mission, one line each naming the item and field (empty: valid)."""
     out: list[str] = []
     n = len(items)
@@ -421,9 +486,13 @@ def mission_problems(items: Sequence[MissionItem], *, firmware: Firmware | str |
         out.append(f"mission: {n} items; MISSION_COUNT allows at most 65535")
     currents = [it.seq for it in items if it.current == 1]
     if require_current and len(currents) != 1:
-        out.append(f"mission: {len(currents)} items marked current ({currents}); exactly one must be")
+        out.append(
+            f"mission: {len(currents)} items marked current ({currents}); exactly one must be"
+        )
     elif len(currents) > 1:
-        out.append(f"mission: {len(currents)} items marked current ({currents}); at most one may be")
+        out.append(
+            f"mission: {len(currents)} items marked current ({currents}); at most one may be"
+        )
     mtypes = {it.mission_type for it in items}
     if len(mtypes) > 1:
         out.append(f"mission: mixed mission_type {sorted(mtypes)}; upload one type at a time")
@@ -432,7 +501,9 @@ def mission_problems(items: Sequence[MissionItem], *, firmware: Firmware | str |
         if it.seq != k:
             out.append(f"{w}: seq {it.seq}, expected {k} (seq must count from 0 without gaps)")
         if it.mission_type not in (0, 1, 2):
-            out.append(f"{w}: mission_type {it.mission_type} is not 0 (mission), 1 (fence) or 2 (rally)")
+            out.append(
+                f"{w}: mission_type {it.mission_type} is not 0 (mission), 1 (fence) or 2 (rally)"
+            )
         if it.current not in (0, 1):
             out.append(f"{w}: current {it.current} must be 0 or 1")
         if it.autocontinue not in (0, 1):
@@ -442,7 +513,9 @@ def mission_problems(items: Sequence[MissionItem], *, firmware: Firmware | str |
         if it.frame not in MavFrame.__members__.values() and it.frame not in {1, 4, 7, 8, 9}:
             out.append(f"{w}: frame {it.frame} is not a MAV_FRAME")
         if it.command in POSITION_COMMANDS and it.frame not in GLOBAL_FRAMES:
-            out.append(f"{w}: command {it.command} carries a position but frame {it.frame} is not global; use frame 6")
+            out.append(
+                f"{w}: command {it.command} carries a position but frame {it.frame} is not global; use frame 6"
+            )
         if it.frame in GLOBAL_FRAMES and it.command in POSITION_COMMANDS:
             if not -900_000_000 <= it.x <= 900_000_000:
                 out.append(f"{w}: latitude {it.x / 1e7} is outside -90..90")
@@ -450,7 +523,11 @@ def mission_problems(items: Sequence[MissionItem], *, firmware: Firmware | str |
                 out.append(f"{w}: longitude {it.y / 1e7} is outside -180..180")
         if not math.isfinite(it.z):
             out.append(f"{w}: altitude z is {it.z}; give a finite value in metres")
-        elif it.command in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_TAKEOFF) and it.frame in (3, 6) and not 0 < it.z <= 10_000:
+        elif (
+            it.command in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_TAKEOFF)
+            and it.frame in (3, 6)
+            and not 0 < it.z <= 10_000
+        ):
             out.append(f"{w}: relative altitude {it.z} m must be in (0, 10000]")
         if it.command == MavCmd.NAV_WAYPOINT and it.frame not in (0, 5):
             if not (math.isnan(it.param1) or it.param1 >= 0):
@@ -464,22 +541,37 @@ def mission_problems(items: Sequence[MissionItem], *, firmware: Firmware | str |
         first = items[0]
         if fw is Firmware.ARDUPILOT:
             if first.command != MavCmd.NAV_WAYPOINT or first.frame not in (0, 5):
-                out.append("item 0: ArduPilot reads seq 0 as home; it must be NAV_WAYPOINT (16) in frame 0")
-        elif first.command == MavCmd.NAV_WAYPOINT and first.frame in (0, 5) and n > 1 and \
-                items[1].command == MavCmd.NAV_TAKEOFF:
-            out.append("item 0: looks like an ArduPilot home item, but PX4 flies seq 0; drop it or use firmware ardupilot")
+                out.append(
+                    "item 0: ArduPilot reads seq 0 as home; it must be NAV_WAYPOINT (16) in frame 0"
+                )
+        elif (
+            first.command == MavCmd.NAV_WAYPOINT
+            and first.frame in (0, 5)
+            and n > 1
+            and items[1].command == MavCmd.NAV_TAKEOFF
+        ):
+            out.append(
+                "item 0: looks like an ArduPilot home item, but PX4 flies seq 0; drop it or use firmware ardupilot"
+            )
     return out
 
 
-def validate_mission(items: Sequence[MissionItem], *, firmware: Firmware | str | None = None,
-                     require_current: bool = True, sysid: int | None = None) -> None:
+def validate_mission(
+    items: Sequence[MissionItem],
+    *,
+    firmware: Firmware | str | None = None,
+    require_current: bool = True,
+    sysid: int | None = None,
+) -> None:
     """Raise :class:`MissionValidationError` listing every problem (see :func:`mission_problems`)."""
     problems = mission_problems(items, firmware=firmware, require_current=require_current)
     if problems:
         raise MissionValidationError(problems, sysid=sysid)
 
 
-def waypoint_cells(items: Sequence[MissionItem], *, origin: GeoOrigin, scenario: Scenario) -> dict[int, tuple[int, int]]:
+def waypoint_cells(
+    items: Sequence[MissionItem], *, origin: GeoOrigin, scenario: Scenario
+) -> dict[int, tuple[int, int]]:
     """seq -> (row, col) of every NAV_WAYPOINT inside the area (ArduPilot's home excluded):
     reaching such an item means its cell's data was collected."""
     seqs, lats, lons = [], [], []
@@ -494,8 +586,16 @@ def waypoint_cells(items: Sequence[MissionItem], *, origin: GeoOrigin, scenario:
     return {s: (int(a), int(b)) for s, a, b in zip(seqs, r, c, strict=True) if a >= 0}
 
 
-_FORMAT_NAMES = ("to_qgc_plan", "from_qgc_plan", "to_waypoints", "from_waypoints", "write_mission_file",
-                 "read_mission_file", "MissionFile", "convert_convention")
+_FORMAT_NAMES = (
+    "to_qgc_plan",
+    "from_qgc_plan",
+    "to_waypoints",
+    "from_waypoints",
+    "write_mission_file",
+    "read_mission_file",
+    "MissionFile",
+    "convert_convention",
+)
 
 
 def __getattr__(name: str) -> Any:
