@@ -62,7 +62,8 @@ judged on the wrong side (the replay check below would show it).
 
 Every solution is checked by replaying it through :class:`SwarmBatch`: ``objective_j`` is that
 replayed J, and when it differs from the program's value by more than 1e-6 the result is not
-reported as proven (this never happened in the tests). Random joins and leaves (``join_prob`` or
+reported as proven (it happens only for a non-optimal solution that keeps moving after the
+mission is complete, which the core never flies; never for a solved test case). Random joins and leaves (``join_prob`` or
 ``leave_prob`` > 0) cannot be planned exactly: the program plans the scheduled part and says
 ``optimal_proven: false`` with ``bound_j: null``.
 
@@ -71,12 +72,17 @@ end early before an event): each UAV's moves as edge multiplicities of a connect
 start (Euler), without the slot-by-slot schedule and the collision rule. Its optimum bounds J
 from above and is much smaller than the time-expanded program (no time symmetry); on the paper's
 scenario its bound is far tighter than the program's LP bound. ``bound_j`` is the smaller of the
-two bounds. Its walks are also scheduled (waiting a slot where a cell is held) and, with the
-exact move counts of the relaxation, realised by a short CP-SAT feasibility solve: a plan that
-meets the relaxation's bound is optimal, with no further search.
+two bounds, and the relaxation's bound is added to the program as a valid cut (so its
+searches stop once a plan reaches it). The relaxed walks are also turned into plans: flown one
+move per slot (waiting where a cell is held), realised with exactly the relaxation's move
+counts by a short feasibility solve, or, when that is impossible (a UAV parks where another
+must pass), searched for in the neighbourhood of the walks (each UAV on its walk's cells and
+their neighbours; the largest share of the time). A plan that meets the relaxation's bound is
+optimal, with no further search.
 
-**Warm start**: the best (by replayed J) of the greedy, lawnmower and scheduled-walk plans is
-completed into a full assignment (a CP-SAT solve with its moves fixed) and given as the hint.
+**Warm start**: the best (by replayed J) of the greedy, lawnmower and walk plans is completed
+into a full assignment (a CP-SAT solve with its moves fixed) and given as the hint of the full
+search, which gets the time left.
 
 **Bounds**: ``max_size`` caps cells x slots x UAVs (default 30 000: 10x10, U = 10, M = 24 is
 24 000) and ``max_memory_mb`` the memory estimated from the number of arcs; both are checked
@@ -1128,6 +1134,18 @@ def solve_cpsat(
     walk_bound = None
     if not prog.d and not prog.fs.random_events and use_walk_bound:
         relax = _WalkRelaxation(prog)
+        # warm start: the move counts of the best heuristic plan (a feasible set of walks)
+        best = max(cands.items(), key=lambda kv: replay(core, b, kv[1])[0], default=None)
+        fixed = prog.hint_from_seq(best[1]) if best is not None else None
+        if fixed is not None:
+            key_of = {v.index: k for k, v in prog.y.items()}
+            counts: dict[tuple[int, int, int], int] = {}
+            for v in fixed:
+                k = key_of.get(v.index)
+                if k is not None and k[3]:
+                    counts[(k[0], k[2], k[3])] = counts.get((k[0], k[2], k[3]), 0) + 1
+            for k, v in relax.n.items():
+                relax.md.AddHint(v, counts.get(k, 0))
         left = time_limit_s - (time.perf_counter() - t_start)
         walk_bound, walks = relax.solve(min(walk_time_share * left, left - 0.5), workers)
         if walks:
