@@ -26,9 +26,9 @@ SHIPPED: dict[str, MetaConfig | SB3Config | PomoConfig] = {
         seed=0, episodes=400, tasks_per_batch=16, envs_per_task=4, adapt_steps=1, outer_lr=3e-3
     ),
     "shared": MetaConfig(seed=0, episodes=1000, tasks_per_batch=16, envs_per_task=4),
-    "ppo": SB3Config(seed=0, episodes=1000),
-    "a2c": SB3Config(seed=0, episodes=1000),
-    "dqn": SB3Config(seed=0, episodes=1000),
+    "ppo": SB3Config(seed=0, episodes=10**6, samples=1_000_000),
+    "a2c": SB3Config(seed=0, episodes=10**6, samples=1_000_000),
+    "dqn": SB3Config(seed=0, episodes=10**6, samples=1_000_000),
     # generated layouts 4x4..12x12 (sim.generator training seeds) and the paper's scenario
     "pomo": PomoConfig(seed=0, episodes=600),
 }
