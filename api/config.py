@@ -47,7 +47,7 @@ class Settings(BaseSettings):
         description="comma-separated keys accepted as 'Authorization: Bearer KEY' on mutating routes; "
         "empty: one random key is made at start and logged",
     )
-    planner: str = Field("meta", description="default planner of new missions (swarmplan plan --algo names)")
+    planner: str = Field("pomo", description="default planner of new missions (swarmplan plan --algo names)")
     fallback_planner: str = Field(
         "greedy", description="planner used when the default one cannot be loaded (missing checkpoint)"
     )

@@ -187,8 +187,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     pl = sub.add_parser("plan", help="plan one time frame with a planner")
     pl.add_argument(
         "--algo",
-        required=True,
-        help="planner name (meta, shared, ppo, a2c, dqn, greedy, lawnmower, exact)",
+        default="pomo",
+        help="planner name (pomo, meta, shared, ppo, a2c, dqn, greedy, lawnmower, exact; default pomo)",
     )
     pl.add_argument(
         "--uavs", type=int, default=None, help="number of UAVs (default: the scenario's)"
