@@ -146,3 +146,64 @@ def test_a_swarm_change_mid_flight_serves_the_same_demand_on_both_firmwares(
     assert px4["demand_satisfaction"] > 0.5
     assert ap["demand_satisfaction"] == pytest.approx(px4["demand_satisfaction"], abs=0.1)
     assert ap["coverage"] == pytest.approx(px4["coverage"], abs=0.15)
+
+
+@pytest.mark.parametrize("firmware", FIRMWARES)
+def test_low_battery_commands_rtl_even_when_the_autopilot_would_not(
+    settings_factory, auth, wait_for, firmware
+):
+    """The vehicle's own battery failsafe is set far below the service's 20 % (5 %): the service
+    must command RTL itself, follow the vehicle down, and only then complete the mission."""
+    from sim.config import Scenario
+    from sim.emulator import EmulatorSwarm, Fault
+
+    settings = settings_factory(
+        emulate=0, firmware=firmware, heartbeat_timeout_s=2.0, mission_timeout_s=150.0
+    )
+    with TestClient(create_app(settings)) as client:
+        port = client.app.state.control.fleet.port
+        with EmulatorSwarm(
+            2,
+            base_port=0,
+            gcs_port=port,
+            home_lat_lon=(settings.home_lat, settings.home_lon),
+            speedup=10.0,
+            scenario=Scenario(),
+            recharge_s=None,
+            firmware=firmware,
+            estimator_ready_s=3.0,
+            vehicle_options={"low_battery_fraction": 0.05},
+        ) as emu:
+            wait_for(
+                "2 vehicles", lambda: client.get("/vehicles").json()["count"] >= 2, timeout_s=10
+            )
+            mid = client.post(
+                "/missions", json={"planner": "greedy", "n_vehicles": 2}, headers=auth
+            ).json()["id"]
+            wait_for(
+                "visits",
+                lambda: sum(u["visits"] for u in _mission(client, mid)["uavs"]) >= 2,
+                timeout_s=40,
+            )
+            m = _mission(client, mid)
+            sysid = next(u["sysid"] for u in m["uavs"] if u["state"] == "flying")
+            # below the service's 20 %, above the vehicle's own 5 %: at 300 W of 360 kJ and
+            # speedup 10 its own failsafe would act only ~16 s (wall) later
+            emu.inject(sysid, Fault(battery_fraction=0.18))
+            rtl = wait_for(
+                "RTL", lambda: (x := emu.vehicle_state(sysid)).mode.name == "RTL" and x, timeout_s=8
+            )
+            # the service's RTL: the vehicle's own failsafe (5 %) has not acted, and it was still
+            # short of its mission's own RTL (the last item)
+            assert rtl.battery_fraction > 0.06, rtl.battery_fraction
+            assert rtl.current_seq < len(rtl.mission_items) - 1, rtl.current_seq
+            m = wait_for("the mission to end", lambda: _ended(client, mid), timeout_s=140)
+            assert m["state"] == "completed", m["reason"]
+            s = emu.vehicle_state(sysid)
+            assert not s.armed and s.relative_alt_m < 0.5, s
+            m = wait_for(
+                "the completed event", lambda: _with_event(client, mid, "completed"), timeout_s=10
+            )
+            evs = [e for e in m["events"] if e["sysid"] == sysid]
+            assert any(e["kind"] == "sent_home" and "low battery" in e["reason"] for e in evs), evs
+            assert any(e["kind"] == "landed" for e in evs), evs
