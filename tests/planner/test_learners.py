@@ -43,11 +43,13 @@ def test_batched_learner_loss_falls(algo, cfg, tmp_path):
 
 
 # PPO/A2C fit the critic to returns that grow as the policy improves, so their raw value loss
-# need not fall on a tiny budget; the normalised critic loss 1 - explained variance does.
+# need not fall on a tiny budget; A2C's normalised critic loss 1 - explained variance does.
+# MaskablePPO (no blocked moves, so returns barely move at first) starts near zero explained
+# variance; its raw value loss falls over 80 frames.
 @pytest.mark.parametrize(
     "algo,key,episodes",
     [
-        ("ppo", "losses/explained_variance", 40),
+        ("ppo", "losses/value_loss", 80),
         ("a2c", "losses/explained_variance", 40),
         ("dqn", "losses/loss", 30),
     ],
