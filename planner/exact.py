@@ -67,6 +67,10 @@ mission is complete, which the core never flies; never for a solved test case). 
 ``leave_prob`` > 0) cannot be planned exactly: the program plans the scheduled part and says
 ``optimal_proven: false`` with ``bound_j: null``.
 
+**Proven** (``optimal_proven: true``) means the plan's replayed J is within
+:data:`PROOF_REL_GAP` (1e-6, relative) of a valid upper bound: the convention of MIP solvers,
+whose "optimal" is "within the relative gap tolerance" (1e-4 by default in HiGHS and CPLEX).
+
 **A second bound, the walk relaxation** (:class:`_WalkRelaxation`, used when the frame cannot
 end early before an event): each UAV's moves as edge multiplicities of a connected walk from its
 start (Euler), without the slot-by-slot schedule and the collision rule. Its optimum bounds J
@@ -80,7 +84,8 @@ must pass), searched for in the neighbourhood of the walks (each UAV on its walk
 their neighbours; the largest share of the time). A plan that meets the relaxation's bound is
 optimal, with no further search.
 
-**Warm start**: the best (by replayed J) of the greedy, lawnmower and walk plans is completed
+**Warm start**: the best (by replayed J) of the greedy, lawnmower, pomo (the learned planner
+with a wide sampling search, :data:`POMO_HINT_SAMPLES`) and walk plans is completed
 into a full assignment (a CP-SAT solve with its moves fixed) and given as the hint of the full
 search, which gets the time left.
 
@@ -228,6 +233,33 @@ def _rollout(core: SwarmBatch, b: int, planner: Planner) -> list[NDArray[np.int6
         seq.append(np.asarray(a[0], dtype=np.int64).copy())
         c.step(a)
     return seq
+
+
+#: ``optimal_proven`` means bound - J <= PROOF_REL_GAP |J|: MIP solvers' definition of an optimal
+#: solution (HiGHS' and CPLEX's default relative gap is 1e-4; this is 100 x stricter)
+PROOF_REL_GAP = 1e-6
+
+#: pomo's sampled rollouts per symmetry for the warm start, by problem size (cells x UAV
+#: slots): a wide search where it is cheap (about 2 s on the paper's 5 x 5 with 7 UAVs)
+POMO_HINT_SAMPLES = ((200, 256), (800, 64))
+
+
+def _pomo_plan(core: SwarmBatch, b: int) -> list[NDArray[np.int64]] | None:
+    """The learned planner's best sampled plan from env ``b``'s state, as a warm start (a
+    primal only: optimality is never taken from it, only from a bound that it meets). ``None``
+    when the shipped policy cannot be loaded."""
+    from planner.learned import PolicyError
+
+    size = core.n_cells * core.U
+    samples = next((s for cap, s in POMO_HINT_SAMPLES if size <= cap), None)
+    try:
+        from planner.pomo import PomoPlanner
+
+        planner = PomoPlanner(core.model.scenario, samples=samples)
+    except (PolicyError, SwarmplanError, OSError) as err:
+        log.info("exact: no pomo warm start (%s)", err)
+        return None
+    return _rollout(core, b, planner)
 
 
 # ---------------------------------------------------------------------------- the frame
@@ -1131,6 +1163,9 @@ def solve_cpsat(
         sc = core.model.scenario
         for name, cls in (("greedy", GreedyPlanner), ("lawnmower", LawnmowerPlanner)):
             cands[name] = _rollout(core, b, cls(sc))
+        pomo = _pomo_plan(core, b)
+        if pomo is not None:
+            cands["pomo"] = pomo
     walk_bound = None
     if not prog.d and not prog.fs.random_events and use_walk_bound:
         relax = _WalkRelaxation(prog)
@@ -1171,7 +1206,14 @@ def solve_cpsat(
     scored = sorted(
         ((replay(core, b, s)[0], name, s) for name, s in cands.items()), key=lambda t: -t[0]
     )
-    if walk_bound is not None and scored and scored[0][0] >= walk_bound - 2 * prog.err - 1e-9:
+    if (
+        walk_bound is not None
+        and scored
+        and (
+            scored[0][0] >= walk_bound - 2 * prog.err - 1e-9
+            or walk_bound - scored[0][0] <= PROOF_REL_GAP * abs(scored[0][0])
+        )
+    ):
         # a plan meets the relaxation's bound: optimal, no search needed
         j, name, s = scored[0]
         _, blocked, _ = replay(core, b, s)
@@ -1252,6 +1294,11 @@ def solve_cpsat(
         bound, proven = None, False
     if bound is not None:
         bound = max(bound, j)  # rounding noise only
+        # proven within the relative gap tolerance, as MIP solvers define "optimal"
+        if not blocked and prog.battery_safe and bound - j <= PROOF_REL_GAP * abs(j):
+            if not proven:
+                notes.append(f"proven within the relative gap tolerance {PROOF_REL_GAP:g}")
+            proven = True
     return ExactResult(
         seq=seq,
         objective_j=j,

@@ -8,6 +8,7 @@ import pytest
 
 from planner.base import SwarmState, get_planner, state_to_core
 from planner.exact import (
+    PROOF_REL_GAP,
     ExactTooLargeError,
     frame_schedule,
     replay,
@@ -73,7 +74,10 @@ def check_against_dp(core, *, brute=False, time_limit_s=20.0):
     assert j == pytest.approx(res.objective_j, abs=1e-6)
     assert res.model_j == pytest.approx(res.objective_j, abs=1e-6)
     assert res.bound_j >= res.objective_j - 1e-9
-    assert res.bound_j - res.objective_j <= res.rounding_j + 1e-9
+    assert (
+        res.bound_j - res.objective_j
+        <= max(res.rounding_j, PROOF_REL_GAP * abs(res.objective_j)) + 1e-9
+    )
     return res
 
 
