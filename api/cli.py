@@ -39,7 +39,7 @@ def _optional(modname: str):
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarmplan",
-        description="Plan and fly data-collection missions for UAV swarms (meta-RL over MAVLink).",
+        description="Plan and fly data-collection missions for UAV swarms (learned planners over MAVLink).",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)

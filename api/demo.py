@@ -212,7 +212,8 @@ def run_demo(*, as_json: bool, speedup: float = 10.0, timeout_s: float = 60.0, p
         log.debug("demo failed", exc_info=True)
         raise DemoError(f"demo: {type(err).__name__}: {err}") from None
     if as_json:
-        keys = ("demand_satisfaction", "coverage", "energy_j", "replans", "uploads", "events", "wall_s")
+        keys = ("mission_id", "state", "planner", "demand_satisfaction", "coverage", "energy_j", "replans",
+                "uploads", "events", "wall_s")
         print(json.dumps({k: out[k] for k in keys}))
     else:
         print(f"mission {out['mission_id']} {out['state']} with planner {out['planner']} in {out['wall_s']} s")
