@@ -13,7 +13,9 @@ PLANNED = {"start": False, "n_vehicles": 4, "planner": "greedy"}
 
 
 def _create(client, body=None, headers=None):
-    return client.post("/missions", json={**PLANNED, **(body or {})}, headers={**AUTH, **(headers or {})})
+    return client.post(
+        "/missions", json={**PLANNED, **(body or {})}, headers={**AUTH, **(headers or {})}
+    )
 
 
 def test_health_and_openapi(client):
@@ -22,8 +24,14 @@ def test_health_and_openapi(client):
     h = r.json()
     assert h["status"] == "ok" and h["database"] and "greedy" in h["planners"]
     spec = client.get("/openapi.json").json()
-    for path in ("/missions", "/missions/{mission_id}", "/missions/{mission_id}/abort", "/missions/{mission_id}/plan",
-                 "/vehicles", "/health"):
+    for path in (
+        "/missions",
+        "/missions/{mission_id}",
+        "/missions/{mission_id}/abort",
+        "/missions/{mission_id}/plan",
+        "/vehicles",
+        "/health",
+    ):
         assert path in spec["paths"], path
 
 
@@ -55,11 +63,26 @@ def test_every_mutating_route_is_covered(client):
 
 
 BAD_BODIES = [
-    ({"area": {"origin": {"lat": 91.0, "lon": 10.0}, "width_m": 400, "height_m": 400}}, "area.origin.lat"),
-    ({"area": {"origin": {"lat": 45.0, "lon": 10.0}, "width_m": 0, "height_m": 400}}, "area.width_m"),
+    (
+        {"area": {"origin": {"lat": 91.0, "lon": 10.0}, "width_m": 400, "height_m": 400}},
+        "area.origin.lat",
+    ),
+    (
+        {"area": {"origin": {"lat": 45.0, "lon": 10.0}, "width_m": 0, "height_m": 400}},
+        "area.width_m",
+    ),
     ({"area": {}}, "area"),
-    ({"area": {"polygon": {"type": "Polygon", "coordinates": [[[10, 45], [10, 45], [10, 45], [10, 45]]]}}},
-     "area.polygon.coordinates"),
+    (
+        {
+            "area": {
+                "polygon": {
+                    "type": "Polygon",
+                    "coordinates": [[[10, 45], [10, 45], [10, 45], [10, 45]]],
+                }
+            }
+        },
+        "area.polygon.coordinates",
+    ),
     ({"strategic": [{"cell": [7, 1], "demand": 2}]}, "strategic"),
     ({"grid": {"rows": 3, "cols": 3}, "strategic": [{"cell": [1, 3], "demand": 2}]}, "strategic"),
     ({"planner": "no-such-planner"}, "planner"),
@@ -101,12 +124,18 @@ def test_create_list_read_plan(client):
     bad = client.get(f"/missions/{m['id']}/plan", params={"format": "plan", "uav": 99})
     assert bad.status_code == 422
     assert client.get("/missions/nope").status_code == 404
-    assert client.get("/missions/nope").headers["content-type"].startswith("application/problem+json")
+    assert (
+        client.get("/missions/nope").headers["content-type"].startswith("application/problem+json")
+    )
 
 
 def test_polygon_area(client):
-    poly = {"type": "Polygon", "coordinates": [[[51.48, 25.37], [51.485, 25.37], [51.485, 25.374], [51.48, 25.374],
-                                                 [51.48, 25.37]]]}
+    poly = {
+        "type": "Polygon",
+        "coordinates": [
+            [[51.48, 25.37], [51.485, 25.37], [51.485, 25.374], [51.48, 25.374], [51.48, 25.37]]
+        ],
+    }
     r = _create(client, {"area": {"polygon": poly}})
     assert r.status_code == 201, r.text
     m = r.json()
@@ -157,6 +186,42 @@ def test_websocket_streams_events(client):
             msg = ws.receive_json()
             kinds.append(msg["type"])
             if msg["type"] == "event":
-                assert msg["event"]["kind"] == "planned" and msg["event"]["mission_id"] == r.json()["id"]
+                assert (
+                    msg["event"]["kind"] == "planned"
+                    and msg["event"]["mission_id"] == r.json()["id"]
+                )
                 break
         assert "event" in kinds
+
+
+@pytest.mark.parametrize("rows,cols,n", [(4, 4, 3), (7, 9, 6), (12, 12, 12)])
+def test_the_default_planner_plans_every_grid(settings_factory, rows, cols, n):
+    """The service's default planner (pomo) plans grids 4x4..12x12 and 3..12 UAVs: no 5x5-only
+    policy behind the default."""
+    from fastapi.testclient import TestClient
+
+    from api.config import Settings
+    from api.fleet import NullFleet
+    from api.main import create_app
+
+    assert Settings.model_fields["planner"].default == "pomo"
+    s = settings_factory(planner=Settings.model_fields["planner"].default)
+    with TestClient(create_app(s, fleet_factory=lambda _: NullFleet())) as c:
+        body = {
+            "start": False,
+            "n_vehicles": n,
+            "area": {
+                "origin": {"lat": 25.3, "lon": 51.5},
+                "width_m": 88.0 * cols,
+                "height_m": 88.0 * rows,
+            },
+            "grid": {"rows": rows, "cols": cols},
+            "strategic": [
+                {"cell": [1, 1], "demand": 2},
+                {"cell": [rows - 2, cols - 2], "demand": 1},
+            ],
+        }
+        r = c.post("/missions", json=body, headers=AUTH)
+        assert r.status_code == 201, r.text
+        m = r.json()
+        assert m["planner"] == "pomo" and m["grid"] == [rows, cols] and len(m["uavs"]) == n
