@@ -26,6 +26,7 @@ __all__ = [
     "SwarmState",
     "Plan",
     "Planner",
+    "FramePlanner",
     "register_planner",
     "get_planner",
     "planner_names",
@@ -148,6 +149,27 @@ class Planner(ABC):
             tracks=tracks,
             decision_ms=1000.0 * decide_s / max(n_decisions, 1),
         )
+
+
+class FramePlanner(Planner):
+    """A planner that solves the whole frame in :meth:`begin_frame` and then flies the stored
+    moves: ``self._seq[b][k]`` is env b's joint action ``(U',)`` k slots after
+    ``self._start_slot[b]`` (``exact``'s program, ``pomo``'s search)."""
+
+    _seq: list
+    _start_slot: NDArray[np.int64]
+
+    def actions(self, core: SwarmBatch) -> NDArray[np.int64]:
+        if getattr(self, "_seq", None) is None or len(self._seq) != core.B:
+            self.begin_frame(core)
+        out = np.zeros((core.B, core.U), dtype=np.int64)
+        for b in range(core.B):
+            k = int(core.slot[b] - self._start_slot[b])
+            seq = self._seq[b]
+            if 0 <= k < len(seq):
+                row = np.asarray(seq[k], dtype=np.int64)[: core.U]
+                out[b, : len(row)] = row
+        return out
 
 
 def state_to_core(model: SystemModel, state: SwarmState) -> SwarmBatch:

@@ -111,7 +111,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.base import Plan, Planner, SwarmState, register_planner
+from planner.base import FramePlanner, Plan, Planner, SwarmState, register_planner
 from sim.core import SwarmBatch
 from sim.errors import SwarmplanError
 
@@ -1316,7 +1316,7 @@ def solve_cpsat(
 
 # ---------------------------------------------------------------------------- the planner
 @register_planner("exact")
-class ExactPlanner(Planner):
+class ExactPlanner(FramePlanner):
     """The proven-optimal plan of the frame by CP-SAT (:func:`solve_cpsat`), per env.
 
     :param time_limit_s: wall-clock limit per env, seconds (default 60).
@@ -1369,16 +1369,6 @@ class ExactPlanner(Planner):
         self._seq = [r.seq for r in self.results]
         self.value = [r.objective_j for r in self.results]
         self.optimal_proven = all(r.optimal_proven for r in self.results)
-
-    def actions(self, core: SwarmBatch) -> NDArray[np.int64]:
-        if not hasattr(self, "_seq") or len(self._seq) != core.B:
-            self.begin_frame(core)
-        out = np.zeros((core.B, core.U), dtype=np.int64)
-        for b in range(core.B):
-            k = int(core.slot[b] - self._start_slot[b])
-            if k < len(self._seq[b]):
-                out[b] = self._seq[b][k]
-        return out
 
     def plan(self, state: SwarmState | None = None) -> Plan:
         plan = super().plan(state)

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from planner.base import Plan, Planner, SwarmState, register_planner
+from planner.base import FramePlanner, Plan, SwarmState, register_planner
 from planner.pomo_net import CellTables, PomoNet, fly, transforms_for, views_of
 from sim.core import SwarmBatch
 from sim.errors import SwarmplanError
@@ -167,7 +167,7 @@ def search(
 
 
 @register_planner("pomo")
-class PomoPlanner(Planner):
+class PomoPlanner(FramePlanner):
     """POMO-trained conv policy with symmetry-augmented sampling search (module docstring).
 
     :param scenario: the scenario to plan (any grid up to 16 x 16).
@@ -228,17 +228,6 @@ class PomoPlanner(Planner):
             self._seq.append(seq)
             self.value.append(j)
             self.n_rollouts = n
-
-    def actions(self, core: SwarmBatch) -> NDArray[np.int64]:
-        if not hasattr(self, "_seq") or len(self._seq) != core.B:
-            self.begin_frame(core)
-        out = np.zeros((core.B, core.U), dtype=np.int64)
-        for b in range(core.B):
-            k = int(core.slot[b] - self._start_slot[b])
-            seq = self._seq[b]
-            if 0 <= k < len(seq):
-                out[b, : seq.shape[1]] = seq[k, : core.U]
-        return out
 
     def plan(self, state: SwarmState | None = None) -> Plan:
         plan = super().plan(state)
