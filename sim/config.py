@@ -39,6 +39,7 @@ __all__ = [
     "GridConfig",
     "StrategicCell",
     "DeviceConfig",
+    "KinematicsConfig",
     "UavConfig",
     "ChannelConfig",
     "MissionConfig",
@@ -92,6 +93,22 @@ class DeviceConfig(_Strict):
     packet_bits: float = Field(1e6, gt=0, le=1e12, description="data per device per visit K_i (bit), Table I")
 
 
+class KinematicsConfig(_Strict):
+    """How the completion time of a move is counted (eqs. 8-11; docs/model.md).
+
+    ``paper``: the paper's point mass, a move takes d / V and the climb is not counted.
+    ``copter``: a multicopter's waypoint flight -- the climb to the altitude at ``climb_m_s``
+    before the first slot, and every leg accelerated at ``accel_m_s2`` up to V and braked to a
+    stop at the next waypoint, reached at ``acceptance_radius_m`` from its centre. The defaults
+    are ArduCopter's (WPNAV_ACCEL 2.5 m/s/s, WPNAV_SPEED_UP 2.5 m/s, WPNAV_RADIUS 2 m).
+    """
+
+    model: Literal["paper", "copter"] = Field("paper", description="'paper' (point mass) or 'copter'")
+    accel_m_s2: float = Field(2.5, gt=0, le=100, description="horizontal acceleration (copter)")
+    climb_m_s: float = Field(2.5, gt=0, le=100, description="climb rate to the altitude (copter)")
+    acceptance_radius_m: float = Field(2.0, ge=0, le=1000, description="waypoint acceptance radius (copter)")
+
+
 class UavConfig(_Strict):
     count: int = Field(4, ge=1, le=64, description="UAVs active at the start (U)")
     max_count: int = Field(8, ge=1, le=64, description="largest swarm the scenario allows (agent slots)")
@@ -109,6 +126,9 @@ class UavConfig(_Strict):
     )
     hover_s: float = Field(
         0.0, ge=0, le=3600, description="airborne time a hover slot adds to D_com (paper: 0, travel only)"
+    )
+    kinematics: KinematicsConfig = Field(
+        KinematicsConfig(), description="completion-time model of a move: the paper's or a copter's"
     )
 
 
