@@ -45,6 +45,24 @@ def _signing(args: argparse.Namespace):
     return SigningConfig.from_passphrase(text.decode("utf-8", "replace"))
 
 
+def _os_reason(err: OSError) -> str:
+    """``[Errno 2] No such file or directory: '/x'`` -> ``no such file or directory``."""
+    return (err.strerror or str(err)).lower()
+
+
+def _check_url(url: str) -> None:
+    """Parse ``--connect`` before any backend opens it: a bad URL is one line, said once."""
+    from mavlink_bridge.transport import parse_url
+
+    parse_url(url)
+
+
+def _check_timeout(args: argparse.Namespace) -> None:
+    t = getattr(args, "timeout_s", None)
+    if t is not None and not 0 < t <= 600:
+        raise _config_error(f"--timeout-s: {t} must be in (0, 600] seconds")
+
+
 def _check_sysid(sysid: int) -> None:
     if not 1 <= sysid <= 255:
         raise _config_error(f"--sysid: {sysid} is outside 1..255; vehicles count up from 1")
@@ -84,12 +102,16 @@ def _build(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise _config_error(f"--out: {out} is a file; give a directory (it is created if missing)")
-    out.mkdir(parents=True, exist_ok=True)
     written = []
-    for uid, items in sorted(missions.items()):
-        path = write_mission_file(out / f"uav-{uid}.{args.format}", items, firmware=args.firmware,
-                                  cruise_speed_m_s=scenario.uav.speed_m_s, home_alt_amsl_m=origin.alt_amsl_m)
-        written.append({"uav": uid, "path": str(path), "items": len(items)})
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for uid, items in sorted(missions.items()):
+            path = write_mission_file(out / f"uav-{uid}.{args.format}", items, firmware=args.firmware,
+                                      cruise_speed_m_s=scenario.uav.speed_m_s, home_alt_amsl_m=origin.alt_amsl_m)
+            written.append({"uav": uid, "path": str(path), "items": len(items)})
+    except OSError as err:
+        raise _config_error(f"--out: cannot write to {out} ({_os_reason(err)}); give a directory you may "
+                            "write to (it is created if missing)") from None
     if args.json:
         print(json.dumps({"origin": [origin.lat_deg, origin.lon_deg, origin.alt_amsl_m], "firmware": args.firmware,
                           "files": written}, indent=2))
@@ -123,6 +145,8 @@ async def _connected(args: argparse.Namespace):
 
 def _upload(args: argparse.Namespace) -> int:
     _check_sysid(args.sysid)
+    _check_timeout(args)
+    _check_url(args.connect)
     from mavlink_bridge.formats import read_mission_file
     from mavlink_bridge.mission import Firmware
 
@@ -160,6 +184,8 @@ def _upload(args: argparse.Namespace) -> int:
 
 def _download(args: argparse.Namespace) -> int:
     _check_sysid(args.sysid)
+    _check_timeout(args)
+    _check_url(args.connect)
     out = Path(args.out)
     if out.suffix not in (".plan", ".waypoints"):
         raise _config_error(f"--out: {out} must end in .plan (QGroundControl) or .waypoints (Mission Planner)")
@@ -184,7 +210,11 @@ def _download(args: argparse.Namespace) -> int:
 
     # vehicles report current = 0 (ArduPilot) or their own progress: a file starts at item 0
     items = [replace(it, current=1 if k == 0 else 0) for k, it in enumerate(items)]
-    write_mission_file(out, items, firmware=fw)
+    try:
+        write_mission_file(out, items, firmware=fw)
+    except OSError as err:
+        raise _config_error(f"--out: cannot write {out} ({_os_reason(err)}); give a file in a folder you may "
+                            "write to") from None
     print(f"vehicle {args.sysid}: {len(items)} items ({fw.value}) -> {out}")
     return 0
 
@@ -192,6 +222,7 @@ def _download(args: argparse.Namespace) -> int:
 def _vehicles(args: argparse.Namespace) -> int:
     if args.listen_s <= 0 or args.listen_s > 600:
         raise _config_error(f"--listen-s: {args.listen_s} must be in (0, 600] seconds")
+    _check_url(args.connect)
     if args.backend == "mavsdk":
         from mavlink_bridge.interop import mavsdk_list_systems
 

@@ -69,6 +69,26 @@ def test_bad_input_gives_one_line_naming_the_flag(plan_file, tmp_path, capsys):
     assert "--listen-s" in _error(capsys, ["vehicles", "--connect", "udpin://127.0.0.1:0", "--listen-s", "0"])
 
 
+def test_unwritable_out_is_one_line(plan_file, tmp_path, capsys):
+    # issue 13: `mission build --out /proc/forbidden` was a 21-line traceback
+    line = _error(capsys, ["mission", "build", "--plan-json", str(plan_file), "--out", "/proc/forbidden"])
+    assert "--out" in line and "/proc/forbidden" in line and "write" in line
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    line = _error(capsys, ["mission", "build", "--plan-json", str(plan_file), "--out", str(blocker / "sub")])
+    assert "--out" in line
+
+
+def test_bad_connect_url_is_said_once(capsys):
+    # issue 13: `vehicles --backend mavsdk --connect bogus://x` printed its message twice
+    for backend in ("mavsdk", "pymavlink"):
+        line = _error(capsys, ["vehicles", "--backend", backend, "--connect", "bogus://x", "--listen-s", "0.1"])
+        assert line.count("--connect") == 1 and line.count("no known scheme") == 1, line
+    line = _error(capsys, ["mission", "upload", "--connect", "udpin://127.0.0.1:0", "--sysid", "1",
+                           "--plan", "x.plan", "--timeout-s", "0"])
+    assert "--timeout-s" in line
+
+
 def test_missing_vehicle_times_out_cleanly(tmp_path, capsys, plan_file):
     main(["mission", "build", "--plan-json", str(plan_file), "--out", str(tmp_path)])
     capsys.readouterr()
