@@ -68,6 +68,11 @@ class Settings(BaseSettings):
     reconcile_timeout_s: float = Field(5.0, gt=0, le=120, description="how long a restart waits for vehicles to reappear")
     mission_timeout_s: float = Field(600.0, gt=0, le=86_400, description="wall-time bound of one mission before it fails")
     telemetry_ws_hz: float = Field(5.0, gt=0, le=50, description="rate of telemetry frames on the /ws WebSocket")
+    tiles_url: str | None = Field(
+        None,
+        description="map tiles of the dashboard, an XYZ template such as https://tiles.example/{z}/{x}/{y}.png "
+        "(unset: no tiles, a plain background with a scale bar and the cursor's coordinates; offline use)",
+    )
 
     @field_validator("api_keys", mode="before")
     @classmethod
@@ -82,6 +87,25 @@ class Settings(BaseSettings):
         for k in v:
             if len(k) < 8:
                 raise ValueError("SWARMPLAN_API_KEYS: every key needs at least 8 characters")
+        return v
+
+    @field_validator("tiles_url", mode="before")
+    @classmethod
+    def _tiles(cls, v: object) -> object:
+        if isinstance(v, str):
+            v = v.strip() or None
+        if isinstance(v, str):
+            if not (v.startswith(("http://", "https://", "/"))):
+                raise ValueError(
+                    "SWARMPLAN_TILES_URL: give an http(s):// URL or a path on this server, e.g. "
+                    "https://tiles.example/{z}/{x}/{y}.png"
+                )
+            missing = [k for k in ("{z}", "{x}", "{y}") if k not in v]
+            if missing:
+                raise ValueError(
+                    f"SWARMPLAN_TILES_URL: the template lacks {', '.join(missing)}; write it as "
+                    "https://tiles.example/{z}/{x}/{y}.png"
+                )
         return v
 
     def signing_key(self) -> bytes | None:

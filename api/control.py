@@ -17,6 +17,7 @@ import contextlib
 import logging
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy.engine import Engine
@@ -35,13 +36,26 @@ from mavlink_bridge.geodesy import GeoOrigin
 from sim.config import Scenario, parse_scenario
 from sim.errors import SwarmplanError
 
-__all__ = ["ControlCenter"]
+__all__ = ["ControlCenter", "Preview"]
 
 log = logging.getLogger(__name__)
 
 _TICK_S = 0.1
 _UPLOAD_TIMEOUT_S = 8.0
 _COMMAND_TIMEOUT_S = 8.0
+
+
+@dataclass(frozen=True)
+class Preview:
+    """A plan made by :meth:`ControlCenter.preview`: nothing stored, nothing flown."""
+
+    planner: str
+    scenario: Scenario
+    origin: tuple[float, float]  #: (lat, lon) of the area's south-west corner
+    roster: dict[int, int]  #: sysid -> the planner's slot
+    on_link: list[int]  #: the roster's vehicles that are on the link now
+    plan: dict[str, Any]  #: the planner's plan JSON (cells per slot, ``predicted``)
+    plan_s: float  #: wall time of the planning
 
 
 # ---------------------------------------------------------------------------------- the center
@@ -72,6 +86,9 @@ class ControlCenter:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._area: MissionRun | None = None
         self._homes_of: dict[str, HomeKeeper] = {}
+        #: mission id -> {sysid: action} of the vehicles an operator took out of the swarm
+        self._operated: dict[str, dict[int, str]] = {}
+        self._preview_lock = asyncio.Lock()
 
     # -- lifecycle
     def load_planner(self) -> str:
@@ -448,6 +465,151 @@ class ControlCenter:
         self._bump(run, uploads=uploaded)
         return uploaded > 0
 
+    # -- preview
+    async def preview(self, body: MissionCreate) -> Preview:
+        """Plan ``body`` as :meth:`create_mission` would, with the same planner cache, but store
+        nothing and fly nothing. One preview plans at a time (a second is a 429)."""
+        if self._preview_lock.locked():
+            raise Problem(
+                429,
+                "a preview is being planned; retry when it is done",
+                slug="preview-busy",
+                headers={"Retry-After": "1"},
+            )
+        async with self._preview_lock:
+            views = self.fleet.vehicles()
+            on_link = sorted(s for s, v in views.items() if v.healthy)
+            if body.vehicles is not None:
+                sysids = list(body.vehicles)
+            else:
+                sysids = on_link[: body.n_vehicles] if body.n_vehicles else on_link
+                if not sysids:
+                    sysids = list(range(1, (body.n_vehicles or 4) + 1))
+            planner_name = body.planner or self.default_planner
+            scenario, lat, lon = scenario_from_request(
+                body, n_uav=len(sysids), settings=self.settings
+            )
+            run = MissionRun(
+                mission_id="",
+                scenario=scenario,
+                origin=GeoOrigin(lat, lon),
+                planner_name=planner_name,
+            )
+            for k, sysid in enumerate(sysids):
+                run.uavs[sysid] = UavTrack(sysid=sysid, slot=k)
+            state, roster = run.swarm_state({s: v for s, v in views.items() if s in run.uavs})
+            planner = self._planner(planner_name, scenario)
+            t0 = time.perf_counter()
+            plan = await asyncio.to_thread(planner.plan, state)
+            plan_s = time.perf_counter() - t0
+            return Preview(
+                planner=planner_name,
+                scenario=scenario,
+                origin=(lat, lon),
+                roster=roster,
+                on_link=[s for s in sysids if s in on_link],
+                plan=plan.to_json(),
+                plan_s=plan_s,
+            )
+
+    # -- operator commands to one vehicle
+    async def command_vehicle(self, sysid: int, action: str) -> dict[str, Any]:
+        """Send ``action`` (rtl, land, hold) to vehicle ``sysid`` and answer its COMMAND_ACK.
+
+        A vehicle of the flying mission whose command is accepted leaves the swarm (its targets
+        are replanned for the others) and is the operator's: after ``rtl`` or ``land`` the home
+        keeper follows it until it has landed but never commands it; after ``hold`` it is handed
+        to the operator (the keeper leaves it alone; abort still brings it home). The same
+        applies to a vehicle the keeper was bringing home."""
+        from mavlink_bridge.errors import CommandDeniedError, CommandResult
+
+        views = self.fleet.vehicles()
+        if sysid not in views:
+            raise Problem(
+                404,
+                f"no vehicle {sysid} on the link (on the link: {sorted(views) or 'none'})",
+                slug="not-found",
+            )
+        send = getattr(self.fleet, "command", None)
+        if send is None:
+            raise Problem(
+                501, f"the link {self.fleet.description} takes no vehicle commands", slug="unsupported"
+            )
+        try:
+            await asyncio.wait_for(send(sysid, action), 2 * _COMMAND_TIMEOUT_S)
+        except CommandDeniedError as err:
+            result = (
+                err.result.name if isinstance(err.result, CommandResult) else f"CODE_{err.result}"
+            )
+            self.event(
+                "operator_command",
+                f"vehicle {sysid} refused {action}: MAV_RESULT_{result}",
+                mission_id=self._mission_of(sysid),
+                sysid=sysid,
+                action=action,
+                result=result,
+            )
+            return {"sysid": sysid, "action": action, "accepted": False, "result": result,
+                    "detail": str(err), "mission_id": self._mission_of(sysid)}
+        except TimeoutError as err:
+            raise Problem(
+                504,
+                f"vehicle {sysid} did not acknowledge {action}: {err or 'no COMMAND_ACK'}",
+                slug="command-timeout",
+            ) from None
+        except LookupError:
+            raise Problem(404, f"no vehicle {sysid} on the link", slug="not-found") from None
+        mission_id = self._mission_of(sysid)
+        effect = await self._operator_took(sysid, action)
+        self.event(
+            "operator_command",
+            f"vehicle {sysid} accepted {action}" + (f"; {effect}" if effect else ""),
+            mission_id=mission_id,
+            sysid=sysid,
+            action=action,
+            result="ACCEPTED",
+        )
+        return {"sysid": sysid, "action": action, "accepted": True, "result": "ACCEPTED",
+                "detail": effect or f"vehicle {sysid}: {action} accepted", "mission_id": mission_id}
+
+    def _mission_of(self, sysid: int) -> str | None:
+        run = self.active_run()
+        return run.mission_id if run is not None and sysid in run.uavs else None
+
+    async def _operator_took(self, sysid: int, action: str) -> str:
+        """The mission's side of an accepted operator command (see :meth:`command_vehicle`)."""
+        run = self.active_run()
+        if run is None or sysid not in run.uavs:
+            return ""
+        mid = run.mission_id
+        t = run.uavs[sysid]
+        self._operated.setdefault(mid, {})[sysid] = action
+        homes = self._homes(run)
+        what = {"rtl": "returns to launch", "land": "lands", "hold": "holds"}[action]
+        if action == "hold":
+            homes.hand_over(sysid, "the operator holds it")
+        else:
+            homes.follow(sysid, f"the operator commanded {action.upper()}")
+        if t.state not in ("flying", "waiting"):
+            return f"it {what} on the operator's command"
+        t.state = "left"
+        self._save(run)
+        self.event(
+            "left",
+            f"vehicle {sysid} left the swarm: the operator commanded {action}; replan its targets",
+            mission_id=mid,
+            sysid=sysid,
+            action=action,
+        )
+        if run.active():
+            self._spawn(
+                self.replan(run, f"vehicle {sysid} left (operator {action})"),
+                name=f"replan-{mid}",
+            )
+        else:
+            self._check_done(run)
+        return f"it left the swarm and {what}; its targets are replanned"
+
     # -- replanning
     async def replan(self, run: MissionRun, reason: str, *, t_event: float | None = None) -> None:
         t0 = t_event or time.monotonic()
@@ -537,6 +699,8 @@ class ControlCenter:
         if run is None:
             run = self._run_from_row(m)
         sysids = [t.sysid for t in run.uavs.values() if t.state in ("flying", "waiting")]
+        held = self._operated.get(mission_id, {})
+        sysids += [s for s, a in held.items() if a == "hold" and s not in sysids]  # home too
         results = await asyncio.gather(
             *(asyncio.wait_for(self.fleet.return_to_launch(s), _COMMAND_TIMEOUT_S) for s in sysids),
             return_exceptions=True,
@@ -551,6 +715,7 @@ class ControlCenter:
     def _finish(self, run: MissionRun, state: MissionState, reason: str, **data: Any) -> None:
         self.runs.pop(run.mission_id, None)
         self._homes_of.pop(run.mission_id, None)
+        self._operated.pop(run.mission_id, None)
         self._save(run, state=state.value, reason=reason, finished_at=utcnow())
         met = run.metrics()
         self.event(
@@ -616,6 +781,15 @@ class ControlCenter:
                 self.event(
                     ev.kind.value,
                     f"vehicle {ev.sysid} is back on the link; it keeps its mission",
+                    mission_id=mid,
+                    sysid=ev.sysid,
+                )
+                return
+            if ev.sysid in self._operated.get(run.mission_id, {}):
+                self.event(
+                    ev.kind.value,
+                    f"vehicle {ev.sysid} is back on the link; the operator has it "
+                    "(not part of this mission any more)",
                     mission_id=mid,
                     sysid=ev.sysid,
                 )
@@ -824,8 +998,12 @@ class ControlCenter:
             x, y = area.local(v.lat_deg, v.lon_deg)
             if 0 <= x <= area.scenario.area.width_m and 0 <= y <= area.scenario.area.height_m:
                 cell = list(area.rc(area.cell_at(x, y)))
+        heading = getattr(v, "heading_deg", None)
+        if heading is None and hasattr(self.fleet, "heading_of"):
+            heading = self.fleet.heading_of(v.sysid)
         return {
             "sysid": v.sysid,
+            "heading_deg": heading,
             "lat": v.lat_deg,
             "lon": v.lon_deg,
             "relative_alt_m": v.relative_alt_m,

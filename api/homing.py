@@ -8,6 +8,11 @@ followed -- its link is gone, or it did not land within ``timeout_s`` -- is *han
 operator*, with an event saying so. A mission is complete only when none is still on its way
 (:meth:`HomeKeeper.pending`).
 
+An operator's own command wins over the keeper: a vehicle the operator put in HOLD is handed
+over (:meth:`HomeKeeper.hand_over`: never commanded again), and one the operator told to LAND
+(or RTL) is only *followed* (:meth:`HomeKeeper.follow`: watched until it has landed, never
+re-commanded, whatever mode it is given next).
+
 The keeper knows nothing of missions or HTTP: it is told whom to bring home and why, it is
 stepped with the vehicles' views, and it reports what happened through ``event``.
 """
@@ -48,6 +53,7 @@ class Homing:
     commands: int = 0
     last_command_s: float = -1e9
     seen_airborne: bool = False
+    command: bool = True  #: False: only followed (the operator commanded it), never commanded
 
 
 class HomeKeeper:
@@ -89,6 +95,22 @@ class HomeKeeper:
             sysid=sysid, reason=reason, since_s=time.monotonic() if now_s is None else now_s
         )
         self.event("sent_home", f"vehicle {sysid}: {reason}; bringing it home", sysid=sysid)
+
+    def follow(self, sysid: int, reason: str, *, now_s: float | None = None) -> None:
+        """Watch ``sysid`` until it has landed without ever commanding it (the operator told it
+        to land or return); a vehicle already on its way home stops being commanded."""
+        h = self.homing.get(sysid)
+        if h is not None and h.state is HomeState.GOING:
+            h.command = False
+            h.reason = reason
+            return
+        self.homing[sysid] = Homing(
+            sysid=sysid,
+            reason=reason,
+            since_s=time.monotonic() if now_s is None else now_s,
+            command=False,
+        )
+        self.event("followed", f"vehicle {sysid}: {reason}; following it down", sysid=sysid)
 
     def forget(self, sysid: int) -> None:
         """``sysid`` has work again (re-tasked): it is no longer on its way home."""
@@ -149,7 +171,7 @@ class HomeKeeper:
                 self.hand_over(s, f"not landed {self.timeout_s:.0f} s after it was sent home")
                 changed = True
                 continue
-            if v.mode in _HOME_MODES or s in self._busy:
+            if not h.command or v.mode in _HOME_MODES or s in self._busy:
                 continue
             if now - h.last_command_s < self.retry_s:
                 continue

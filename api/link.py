@@ -13,7 +13,10 @@ from api.config import Settings
 from api.fleet import ARM_READY_TIMEOUT_S, FleetEvent, FleetEventKind, VehicleView
 from sim.config import Scenario
 
-__all__ = ["export_mission", "mission_items", "BridgeFleet", "start_emulator"]
+__all__ = ["export_mission", "mission_items", "BridgeFleet", "start_emulator", "VEHICLE_ACTIONS"]
+
+#: operator commands to one vehicle (``POST /vehicles/{sysid}/command``)
+VEHICLE_ACTIONS = ("rtl", "land", "hold")
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +87,7 @@ class BridgeFleet:
         self.gs: Any = None
         self._events: asyncio.Queue[FleetEvent] = asyncio.Queue(maxsize=10_000)
         self._unsubscribe: Any = None
+        self._headings: dict[int, float | None] = {}
 
     @property
     def port(self) -> int:
@@ -151,6 +155,7 @@ class BridgeFleet:
             st = self.gs.vehicle_state(sysid)
             alt = st.relative_altitude_m
             est = st.position_estimated
+            self._headings[sysid] = st.heading_deg
             out[sysid] = VehicleView(
                 sysid=sysid,
                 lat_deg=st.lat_deg if est else None,
@@ -210,6 +215,28 @@ class BridgeFleet:
 
     async def return_to_launch(self, sysid: int) -> None:
         await self.gs.return_to_launch(sysid)
+
+    def heading_of(self, sysid: int) -> float | None:
+        """The vehicle's heading (degrees from north, GLOBAL_POSITION_INT.hdg) as of the last
+        :meth:`vehicles` snapshot; None when it reports none."""
+        return self._headings.get(sysid)
+
+    async def command(self, sysid: int, action: str) -> None:
+        """An operator's command through the ground station's command functions: ``rtl``
+        (NAV_RETURN_TO_LAUNCH), ``land`` (NAV_LAND) or ``hold`` (DO_SET_MODE to PX4 AUTO.LOITER /
+        ArduCopter LOITER). Returns once the vehicle's COMMAND_ACK says ACCEPTED; raises
+        :class:`~mavlink_bridge.errors.CommandDeniedError` for any other result and
+        :class:`~mavlink_bridge.errors.CommandTimeoutError` when no ack comes."""
+        from mavlink_bridge.modes import FlightMode
+
+        if action == "rtl":
+            await self.gs.return_to_launch(sysid)
+        elif action == "land":
+            await self.gs.land(sysid)
+        elif action == "hold":
+            await self.gs.set_mode(sysid, FlightMode.HOLD)
+        else:
+            raise ValueError(f"action: {action!r} is not one of {', '.join(VEHICLE_ACTIONS)}")
 
     async def download(self, sysid: int) -> list[tuple[float, float, float]]:
         from mavlink_bridge.mission import MavFrame

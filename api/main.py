@@ -22,7 +22,7 @@ from api.control import ControlCenter
 from api.db import init_db, make_engine
 from api.fleet import Fleet
 from api.problems import install_problem_handlers
-from api.routes import dashboard, health, missions, vehicles, ws
+from api.routes import dashboard, health, missions, preview, vehicles, ws
 from sim.errors import SwarmplanError
 
 __all__ = ["create_app", "quiet_startup_errors"]
@@ -119,9 +119,11 @@ def create_app(
     app.state.generated_api_key = generated
     install_problem_handlers(app)
     app.include_router(health.router)
+    app.include_router(preview.router)  # POST /missions/preview, before /missions/{id}
     app.include_router(missions.router)
     app.include_router(vehicles.router)
     app.include_router(ws.router)
     app.include_router(dashboard.router)
+    app.include_router(dashboard.config_router)
     app.mount("/static", StaticFiles(directory=dashboard.STATIC_DIR), name="static")
     return app

@@ -1,13 +1,42 @@
-"""``GET /vehicles``: every vehicle on the link with position, cell, battery, mode, link health."""
+"""``/vehicles``: every vehicle on the link with position, cell, battery, mode, link health; and
+``POST /vehicles/{sysid}/command``: an operator's RTL, land or hold for one vehicle."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Annotated, Literal
 
-from api.deps import ControlDep
+from fastapi import APIRouter, Path
+from pydantic import BaseModel, ConfigDict, Field
+
+from api.deps import ApiKeyDep, ControlDep
+from api.problems import PROBLEM_RESPONSES
 from api.schemas import VehiclePublic, VehiclesPublic
 
 router = APIRouter(prefix="/vehicles", tags=["vehicles"])
+
+
+class VehicleCommand(BaseModel):
+    """One operator command."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    action: Literal["rtl", "land", "hold"] = Field(
+        description="rtl: return to launch; land: land where it is; hold: stop and hover "
+        "(PX4 AUTO.LOITER, ArduCopter LOITER)"
+    )
+
+
+class VehicleCommandPublic(BaseModel):
+    """The vehicle's answer (its COMMAND_ACK)."""
+
+    sysid: int
+    action: str
+    accepted: bool = Field(description="the COMMAND_ACK said ACCEPTED")
+    result: str = Field(description="MAV_RESULT name of the COMMAND_ACK: ACCEPTED, DENIED, ...")
+    detail: str = Field(description="what happened, for a person")
+    mission_id: str | None = Field(
+        description="the flying mission the vehicle belonged to (it leaves its swarm once accepted)"
+    )
 
 
 @router.get("", response_model=VehiclesPublic)
@@ -15,3 +44,26 @@ async def list_vehicles(control: ControlDep) -> VehiclesPublic:
     views = sorted(control.fleet.vehicles().values(), key=lambda v: v.sysid)
     data = [VehiclePublic(**control.vehicle_public(v)) for v in views]
     return VehiclesPublic(data=data, count=len(data))
+
+
+@router.post(
+    "/{sysid}/command",
+    response_model=VehicleCommandPublic,
+    responses={
+        **PROBLEM_RESPONSES,
+        504: {"description": "the vehicle did not acknowledge the command"},
+    },
+)
+async def command_vehicle(
+    control: ControlDep,
+    body: VehicleCommand,
+    sysid: Annotated[int, Path(ge=1, le=255, description="the vehicle's MAVLink sysid")],
+    _key: ApiKeyDep,
+) -> VehicleCommandPublic:
+    """Send RTL, land or hold to one vehicle and answer its COMMAND_ACK (``accepted`` false
+    with the MAV_RESULT when it refused; 504 when it did not answer). A vehicle of the flying
+    mission that accepts leaves the swarm: its targets are replanned for the others, and the
+    service no longer commands it (it is followed down after rtl/land, left to the operator
+    after hold; aborting the mission still brings a held vehicle home)."""
+    out = await control.command_vehicle(sysid, body.action)
+    return VehicleCommandPublic(**out)
