@@ -49,3 +49,30 @@ def test_scenario_show_and_validate(tmp_path, capsys):
     good = tmp_path / "good.yaml"
     good.write_text("grid: {rows: 3, cols: 3}\nstrategic: [{cell: [2, 0], demand: 2}]\nuav: {count: 2, max_count: 4}\n")
     assert main(["scenario", "validate", str(good)]) == 0
+
+
+def _cli_error(*argv: str, timeout_s: float = 120.0) -> str:
+    """Run the real ``swarmplan`` command; it must fail with one line on stderr, no traceback.
+    A subprocess with a timeout: the old ``emulate --vehicles 0`` ran until Ctrl-C."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("swarmplan")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "api.cli"]
+    p = subprocess.run(cmd + list(argv), capture_output=True, text=True, timeout=timeout_s)
+    assert p.returncode != 0, p.stderr
+    assert "Traceback" not in p.stderr + p.stdout
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("swarmplan: error: "), p.stderr
+    return lines[0]
+
+
+def test_emulate_rejects_out_of_range_flags():
+    # issue 13: `emulate --vehicles 0` ran "0 vehicles (sysid 1..0)"
+    line = _cli_error("emulate", "--vehicles", "0")
+    assert "--vehicles" in line and "1..255" in line
+    line = _cli_error("emulate", "--vehicles", "2", "--speedup", "-1", "--telemetry-hz", "0", "--seed", "-3",
+                      "--gcs-port", "70000", "--base-port", "65535", "--estimator-ready-s", "-1")
+    for flag in ("--speedup", "--telemetry-hz", "--seed", "--gcs-port", "--base-port", "--estimator-ready-s"):
+        assert flag in line, flag
