@@ -329,7 +329,8 @@ def build_mission(
     :param scenario: the scenario the plan was made for (grid, area, altitude, hover time).
     :param firmware: ``px4`` (items from seq 0) or ``ardupilot`` (seq 0 is home).
     :param end: ``rtl`` or ``land`` after the last waypoint.
-    :param acceptance_radius_m: waypoint p2; default a tenth of the smaller cell side, at most 5 m.
+    :param acceptance_radius_m: waypoint p2; default the scenario's ``uav.kinematics.acceptance_radius_m``
+        with the copter timing, else a tenth of the smaller cell side, at most 5 m.
     :param altitude_m: flight altitude relative to home; default ``scenario.uav.altitude_m``.
     :param cell_data_s: D_data per cell index, shape ``(n_cells,)``; default from
         :class:`sim.model.SystemModel` (pass it when building many missions).
@@ -369,9 +370,12 @@ def build_mission(
     if d_data.shape != (scenario.n_cells,):
         raise PlanJsonError(f"cell_data_s: shape {d_data.shape}, expected ({scenario.n_cells},)")
     ch, cw = scenario.cell_size_m
-    accept = (
-        min(5.0, 0.1 * min(ch, cw)) if acceptance_radius_m is None else float(acceptance_radius_m)
-    )
+    if acceptance_radius_m is not None:
+        accept = float(acceptance_radius_m)
+    elif scenario.uav.kinematics.model == "copter":
+        accept = scenario.uav.kinematics.acceptance_radius_m  # the radius its timing assumes
+    else:
+        accept = min(5.0, 0.1 * min(ch, cw))
     hover_s = scenario.uav.hover_s
     cols = scenario.grid.cols
     yaw = math.nan if fw is Firmware.PX4 else 0.0

@@ -84,7 +84,8 @@ class SwarmBatch:
         self.U = int(n_slots or sc.uav.max_count)
         self.n_cells = model.n_cells
         self.M = sc.mission.slots
-        self.t_max_s = sc.mission.t_max_s
+        # the slots' budget: T_max less the climb before the first slot (0 in the paper's model)
+        self.t_max_s = sc.mission.t_max_s - model.launch_s
         self.w = sc.reward
         self._hover_e = sc.uav.p_oper_w * sc.uav.hover_s
         self._hover_s = sc.uav.hover_s
@@ -410,7 +411,8 @@ class SwarmBatch:
             "energy_j": self.energy_j.sum(axis=1),
             "energy_strategic_j": self.energy_strategic_j.sum(axis=1),
             "energy_non_strategic_j": self.energy_non_strategic_j.sum(axis=1),
-            "completion_time_s": self.time_used_s.max(axis=1),
+            "completion_time_s": self.time_used_s.max(axis=1)
+            + np.where(self.ever_active.any(axis=1), self.model.launch_s, 0.0),
             "unmet_demand": self.remaining_total.astype(float),
             "blocked_moves": self.blocked_count.sum(axis=1).astype(float),
         }

@@ -8,6 +8,8 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = [
     "data_time_s",
     "travel_time_s",
+    "copter_leg_time_s",
+    "climb_time_s",
     "mission_time_s",
     "completion_time_s",
     "within_time_budget",
@@ -28,6 +30,42 @@ def data_time_s(packet_bits: ArrayLike, rate_bps: ArrayLike, axis: int | None = 
 def travel_time_s(distance_m: ArrayLike, speed_m_s: float) -> Float:
     """Eq. (10): tau_{u,m} = ||Q_u[m+1] - Q_u[m]|| / V."""
     return np.asarray(distance_m, dtype=float) / speed_m_s
+
+
+def copter_leg_time_s(
+    distance_m: ArrayLike, *, speed_m_s: float, accel_m_s2: float, acceptance_radius_m: float = 0.0
+) -> Float:
+    """Eq. (10) for a multicopter flying waypoint to waypoint (a departure from the paper's
+    point mass, docs/model.md): from rest it accelerates at ``a`` up to ``V``, cruises, and
+    brakes at ``a`` to stop on the next waypoint, which counts as reached once it is within the
+    acceptance radius ``r`` of it (the braking goes on during the hold there).
+
+    Rest to rest over ``d`` takes ``d / V + V / a`` when ``d >= V^2 / a``, else ``2 sqrt(d / a)``
+    (it never reaches ``V``); the leg's time is when that profile first comes within ``r`` of
+    the end: ``r`` inside the braking (``r <= d_b``, ``d_b`` the braking distance) saves
+    ``sqrt(2 r / a)``, a longer ``r`` ends the leg in the cruise or the acceleration. ``d = 0``
+    (a hover) takes 0 s. Any shape.
+    """
+    d = np.maximum(np.asarray(distance_m, dtype=float), 0.0)
+    v, a = float(speed_m_s), float(accel_m_s2)
+    cruise = d >= v * v / a
+    v_top = np.where(cruise, v, np.sqrt(a * d))  # the top speed of the profile
+    t_acc = v_top / a
+    d_acc = 0.5 * a * t_acc**2  # also the braking distance d_b
+    rest_to_rest = np.where(cruise, d / v + v / a, 2.0 * t_acc)
+    r = np.minimum(float(acceptance_radius_m), d)
+    x = d - r  # where the leg ends
+    t_brake = rest_to_rest - np.sqrt(2.0 * np.minimum(r, d_acc) / a)  # x inside the braking
+    t_cruise = t_acc + (x - d_acc) / v  # x inside the cruise (only when cruise)
+    t_accel = np.sqrt(2.0 * x / a)  # x inside the acceleration
+    t = np.where(r <= d_acc, t_brake, np.where(x >= d_acc, t_cruise, t_accel))
+    return np.where(d > 0, t, 0.0)
+
+
+def climb_time_s(altitude_m: ArrayLike, climb_m_s: float) -> Float:
+    """Time of the vertical takeoff to the mission altitude at a constant climb rate (the paper
+    counts none; docs/model.md)."""
+    return np.asarray(altitude_m, dtype=float) / float(climb_m_s)
 
 
 def mission_time_s(travel_times_s: ArrayLike, axis: int = -1) -> Float:

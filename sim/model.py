@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from sim import channel as ch
 from sim import energy as en
 from sim.config import Scenario
+from sim.errors import ScenarioError
 from sim.grid import (
     action_distance_m,
     cell_centers_m,
@@ -102,6 +103,9 @@ class SystemModel:
     start_cells: NDArray[np.int64]  # (max_count,)
     energy_ref_j: float  # energy of one average cell move, the reward's unit of energy
     extra: dict[str, Any] = field(default_factory=dict)
+    #: time before the first slot, the climb to the altitude (0 in the paper's model); the
+    #: core gives each UAV ``T_max - launch_s`` for its slots
+    launch_s: float = 0.0
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> SystemModel:
@@ -118,8 +122,30 @@ class SystemModel:
         cell_data_s = np.bincount(dev_cell, weights=per_dev_s, minlength=n_cells).astype(float)
         dev_ok = np.asarray(lb["meets_min_rate"], dtype=bool)
         bad_per_cell = np.bincount(dev_cell, weights=(~dev_ok).astype(float), minlength=n_cells)
-        travel = en.travel_time_s(action_distance_m(scenario), u.speed_m_s)
+        kin = u.kinematics
+        if kin.model == "copter":
+            travel = np.asarray(
+                en.copter_leg_time_s(
+                    action_distance_m(scenario),
+                    speed_m_s=u.speed_m_s,
+                    accel_m_s2=kin.accel_m_s2,
+                    acceptance_radius_m=kin.acceptance_radius_m,
+                ),
+                dtype=float,
+            )
+            launch_s = float(en.climb_time_s(u.altitude_m, kin.climb_m_s))
+        else:
+            travel = en.travel_time_s(action_distance_m(scenario), u.speed_m_s)
+            launch_s = 0.0
         travel[0] = u.hover_s
+        if launch_s >= scenario.mission.t_max_s:
+            raise ScenarioError(
+                [
+                    f"mission.t_max_s: {scenario.mission.t_max_s:g} s is used up by the climb to "
+                    f"{u.altitude_m:g} m ({launch_s:.1f} s at uav.kinematics.climb_m_s "
+                    f"{kin.climb_m_s:g}); raise t_max_s or the climb rate, or lower the altitude"
+                ]
+            )
         strategic = np.zeros(n_cells, dtype=bool)
         demand = np.zeros(n_cells, dtype=np.int64)
         for sc in scenario.strategic:
@@ -155,6 +181,7 @@ class SystemModel:
             strategic_cells=np.flatnonzero(strategic),
             start_cells=starts,
             energy_ref_j=max(e_ref, 1e-9),
+            launch_s=launch_s,
         )
 
     @property

@@ -32,9 +32,18 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sim.config import Scenario
 from sim.emulator.types import FlightMode, MissionEndAction
 
-__all__ = ["Personality", "PX4", "ARDUPILOT", "PERSONALITIES", "personality", "ArduCopterMode"]
+__all__ = [
+    "Personality",
+    "PX4",
+    "ARDUPILOT",
+    "PERSONALITIES",
+    "personality",
+    "ArduCopterMode",
+    "calibrated_scenario",
+]
 
 M = mavlink
 
@@ -195,3 +204,21 @@ def personality(name: str) -> Personality:
         return PERSONALITIES[name.lower()]
     except KeyError:
         raise ValueError(f"firmware {name!r}: choose one of {sorted(PERSONALITIES)}") from None
+
+
+def calibrated_scenario(scenario: Scenario, firmware: str) -> Scenario:
+    """``scenario`` with the completion-time model of a copter flying ``firmware``'s defaults:
+    ``uav.speed_m_s`` its waypoint speed and ``uav.kinematics`` = ``copter`` with its
+    acceleration, climb rate and acceptance radius -- what the emulator flies with
+    ``kinematics="firmware"``, so that the planners' predicted mission time is the flown one
+    (docs/model.md). Raises ``ValueError`` for an unknown firmware."""
+    fw = personality(firmware)
+    data = scenario.model_dump(mode="json")
+    data["uav"]["speed_m_s"] = fw.cruise_m_s
+    data["uav"]["kinematics"] = {
+        "model": "copter",
+        "accel_m_s2": fw.accel_m_s2,
+        "climb_m_s": fw.climb_m_s,
+        "acceptance_radius_m": fw.acceptance_radius_m,
+    }
+    return Scenario.model_validate(data)
