@@ -10,6 +10,10 @@ Both formats keep the home position apart from what PX4 flies:
   item 0; for PX4 it is dropped on reading (``firmware="px4"``) and made from the takeoff's
   position on writing.
 
+A ``.plan`` carries the area as its ``geoFence``: each inclusion polygon is a list of
+``[lat, lon]`` vertices, not closed (QGC's ``QGCMapPolygon`` form), ``"inclusion": true``.
+PX4 and ArduPilot upload it as the fence mission type; ``.waypoints`` has no fence.
+
 Frames in files are the float forms QGC writes (``GLOBAL_RELATIVE_ALT`` 3 for the ``_INT`` 6 the
 wire uses, 10 for 11, 0 for 5); reading maps 3 and 10 back. NaN params are ``null`` in ``.plan``
 and ``NaN`` in ``.waypoints``; floats are written in full (``repr``) so that
@@ -54,6 +58,8 @@ class MissionFile:
     firmware: Firmware
     home: tuple[float, float, float] | None  # lat_deg, lon_deg, alt_amsl_m
     cruise_speed_m_s: float | None = None
+    #: inclusion fence polygons of a ``.plan``, each a tuple of (lat_deg, lon_deg) vertices
+    geofence: tuple[tuple[tuple[float, float], ...], ...] = ()
 
 
 def _num(v: float) -> float | None:
@@ -97,8 +103,12 @@ def convert_convention(items: Sequence[MissionItem], *, source: Firmware | str, 
 
 def to_qgc_plan(items: Sequence[MissionItem], *, firmware: Firmware | str, home: tuple[float, float, float] | None = None,
                 cruise_speed_m_s: float = 10.0, hover_speed_m_s: float | None = None,
-                home_alt_amsl_m: float = 0.0) -> dict[str, Any]:
-    """A QGroundControl ``.plan`` document (a JSON-ready dict) for ``items``."""
+                home_alt_amsl_m: float = 0.0,
+                geofence: Sequence[Sequence[tuple[float, float]]] = ()) -> dict[str, Any]:
+    """A QGroundControl ``.plan`` document (a JSON-ready dict) for ``items``.
+
+    :param geofence: inclusion polygons, each a sequence of ``(lat_deg, lon_deg)`` vertices (a
+        closing vertex equal to the first is dropped): the area the vehicle must stay in."""
     fw = Firmware.parse(firmware)
     items = list(items)
     body = items
@@ -140,9 +150,34 @@ def to_qgc_plan(items: Sequence[MissionItem], *, firmware: Firmware | str, home:
             "plannedHomePosition": [float(home[0]), float(home[1]), float(home[2])],
             "items": out_items,
         },
-        "geoFence": {"circles": [], "polygons": [], "version": 2},
+        "geoFence": {"circles": [], "polygons": [_fence_polygon(p) for p in geofence], "version": 2},
         "rallyPoints": {"points": [], "version": 2},
     }
+
+
+def _fence_polygon(vertices: Sequence[tuple[float, float]]) -> dict[str, Any]:
+    pts = [[float(lat), float(lon)] for lat, lon in vertices]
+    if len(pts) > 1 and pts[0] == pts[-1]:
+        pts = pts[:-1]
+    if len(pts) < 3:
+        raise MissionFileError(f"geofence: a polygon needs at least 3 vertices, got {len(pts)}")
+    return {"inclusion": True, "polygon": pts, "version": 1}
+
+
+def _read_fence(doc: dict[str, Any], source: str) -> tuple[tuple[tuple[float, float], ...], ...]:
+    fence = doc.get("geoFence")
+    if not isinstance(fence, dict):
+        return ()
+    out = []
+    for k, poly in enumerate(fence.get("polygons") or []):
+        where = f"{source}: geoFence.polygons[{k}]"
+        pts = poly.get("polygon") if isinstance(poly, dict) else None
+        if not isinstance(pts, list) or not all(isinstance(p, list) and len(p) >= 2 for p in pts):
+            raise MissionFileError(f"{where}.polygon: needs a list of [lat, lon] vertices")
+        if not poly.get("inclusion", True):
+            continue  # exclusion zones are not areas to fly
+        out.append(tuple((_val(p[0], f"{where}.polygon"), _val(p[1], f"{where}.polygon")) for p in pts))
+    return tuple(out)
 
 
 def from_qgc_plan(doc: dict[str, Any], *, source: str = ".plan") -> MissionFile:
@@ -197,7 +232,8 @@ def from_qgc_plan(doc: dict[str, Any], *, source: str = ".plan") -> MissionFile:
         items[0] = replace(items[0], current=1)
     speed = mission.get("cruiseSpeed")
     return MissionFile(items=items, firmware=fw, home=home,
-                       cruise_speed_m_s=float(speed) if isinstance(speed, int | float) else None)
+                       cruise_speed_m_s=float(speed) if isinstance(speed, int | float) else None,
+                       geofence=_read_fence(doc, source))
 
 
 # ---- Mission Planner .waypoints --------------------------------------------------------------
@@ -266,12 +302,15 @@ def from_waypoints(text: str, *, firmware: Firmware | str = Firmware.ARDUPILOT, 
 
 
 def write_mission_file(path: str | Path, items: Sequence[MissionItem], *, firmware: Firmware | str,
-                       cruise_speed_m_s: float = 10.0, home_alt_amsl_m: float = 0.0) -> Path:
-    """Write ``.plan`` or ``.waypoints`` (by the suffix) after validating the items."""
+                       cruise_speed_m_s: float = 10.0, home_alt_amsl_m: float = 0.0,
+                       geofence: Sequence[Sequence[tuple[float, float]]] = ()) -> Path:
+    """Write ``.plan`` or ``.waypoints`` (by the suffix) after validating the items; a
+    ``.plan`` holds ``geofence`` (see :func:`to_qgc_plan`)."""
     p = Path(path)
     validate_mission(items, firmware=firmware)
     if p.suffix == ".plan":
-        doc = to_qgc_plan(items, firmware=firmware, cruise_speed_m_s=cruise_speed_m_s, home_alt_amsl_m=home_alt_amsl_m)
+        doc = to_qgc_plan(items, firmware=firmware, cruise_speed_m_s=cruise_speed_m_s, home_alt_amsl_m=home_alt_amsl_m,
+                          geofence=geofence)
         p.write_text(json.dumps(doc, indent=4, allow_nan=False) + "\n", encoding="utf-8")
     elif p.suffix == ".waypoints":
         p.write_text(to_waypoints(items, firmware=firmware, home_alt_amsl_m=home_alt_amsl_m), encoding="utf-8")
@@ -299,5 +338,6 @@ def read_mission_file(path: str | Path, *, firmware: Firmware | str | None = Non
     if firmware is not None and Firmware.parse(firmware) is not mf.firmware:
         alt = mf.home[2] if mf.home else 0.0
         mf = MissionFile(items=convert_convention(mf.items, source=mf.firmware, target=firmware, home_alt_amsl_m=alt),
-                         firmware=Firmware.parse(firmware), home=mf.home, cruise_speed_m_s=mf.cruise_speed_m_s)
+                         firmware=Firmware.parse(firmware), home=mf.home, cruise_speed_m_s=mf.cruise_speed_m_s,
+                         geofence=mf.geofence)
     return mf

@@ -30,11 +30,12 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from sim.errors import ScenarioError
 
 __all__ = [
+    "OriginConfig",
     "AreaConfig",
     "GridConfig",
     "StrategicCell",
@@ -69,9 +70,48 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+class OriginConfig(_Strict):
+    """WGS84 position of the area's south-west corner (the local frame's origin, sim.geo)."""
+
+    lat: float = Field(ge=-89.9, le=89.9, description="latitude (degrees, WGS84)")
+    lon: float = Field(ge=-180, le=180, description="longitude (degrees, WGS84)")
+    alt_amsl_m: float = Field(0.0, ge=-500, le=9000, description="ground altitude above mean sea level (m)")
+
+
+LonLat = tuple[Annotated[float, Field(ge=-180, le=180)], Annotated[float, Field(ge=-90, le=90)]]
+
+
 class AreaConfig(_Strict):
+    """The gridded rectangle and, optionally, where it lies on Earth and the polygon cut from it.
+
+    ``origin`` is the WGS84 south-west corner (default ``sim.geo.DEFAULT_ORIGIN``); cells whose
+    centre lies outside ``polygon`` are no-fly for every planner (``sim.geo.cells_in_area``).
+    """
+
     width_m: float = Field(440.0, gt=0, le=100_000, description="east-west size of the area (m)")
     height_m: float = Field(440.0, gt=0, le=100_000, description="north-south size of the area (m)")
+    origin: OriginConfig | None = Field(
+        None, description="WGS84 {lat, lon[, alt_amsl_m]} of the south-west corner; null: the default origin"
+    )
+    heading_deg: float = Field(
+        0.0, ge=-360, le=360, description="grid rotation clockwise from north; only 0 is supported"
+    )
+    polygon: list[LonLat] | None = Field(
+        None,
+        min_length=3,
+        max_length=10_000,
+        description="outer ring [[lon, lat], ...] (WGS84) of the flyable area; needs origin",
+    )
+
+    @field_validator("polygon")
+    @classmethod
+    def _ring(cls, v: list[tuple[float, float]] | None) -> list[tuple[float, float]] | None:
+        if v is None:
+            return v
+        distinct = {tuple(p) for p in v}
+        if len(distinct) < 3:
+            raise ValueError("needs at least 3 distinct [lon, lat] positions")
+        return v
 
 
 class GridConfig(_Strict):
@@ -238,14 +278,23 @@ class Scenario(_Strict):
         else:
             given = []
         cells = list(given)
+        flyable = self._flyable()
         r, c = self.grid.rows - 1, 0
-        while len(cells) < self.uav.max_count:
-            if (r, c) not in cells:
+        while len(cells) < self.uav.max_count and r >= 0:
+            if (r, c) not in cells and flyable[r * self.grid.cols + c]:
                 cells.append((r, c))
             c += 1
             if c == self.grid.cols:
                 c, r = 0, r - 1
         return cells[: self.uav.max_count]
+
+    def _flyable(self) -> Any:
+        """Cells inside ``area.polygon`` (all without one), ``(n_cells,)`` bool; sim.geo."""
+        if self.area.polygon is None:
+            return _AllTrue()
+        from sim.geo import cells_in_area
+
+        return cells_in_area(self)
 
     def with_uavs(self, count: int) -> Scenario:
         """A copy with ``count`` UAVs at the start (``max_count`` grown if needed)."""
@@ -268,6 +317,7 @@ def _cross_problems(s: Scenario) -> list[str]:
         if (r, c) in seen:
             out.append(f"strategic.{k}.cell: [{r}, {c}] is listed twice; give each strategic cell once")
         seen.add((r, c))
+    out.extend(_area_problems(s))
     if s.uav.count > s.uav.max_count:
         out.append(f"uav.count: {s.uav.count} exceeds uav.max_count {s.uav.max_count}; raise uav.max_count")
     if s.uav.max_count > rows * cols:
@@ -292,6 +342,54 @@ def _cross_problems(s: Scenario) -> list[str]:
             out.append(f"swarm.schedule.{k}.slot: {ev.slot} is past the frame; allowed 0..{s.mission.slots - 1}")
         if ev.join == 0 and ev.leave == 0:
             out.append(f"swarm.schedule.{k}: an event needs join or leave > 0")
+    return out
+
+
+class _AllTrue:
+    """Stands for an all-True mask without building one (scenarios without a polygon)."""
+
+    def __getitem__(self, _: object) -> bool:
+        return True
+
+
+def _area_problems(s: Scenario) -> list[str]:
+    """Heading, origin and polygon; with a polygon, strategic and start cells must lie in it."""
+    a = s.area
+    out: list[str] = []
+    if a.heading_deg % 360.0 != 0.0:
+        out.append(
+            f"area.heading_deg: {a.heading_deg} is not supported; only 0 (rows run west-east, row 0 is "
+            "the north edge): set 0 and shape the area with area.polygon"
+        )
+    if a.polygon is None:
+        return out
+    if a.origin is None:
+        out.append(
+            "area.polygon: needs area.origin {lat, lon}, the grid's south-west corner that the polygon "
+            "is placed against"
+        )
+        return out
+    from sim.geo import cells_in_area, polygon_problems
+
+    problems = polygon_problems(s)
+    if problems:
+        return out + problems
+    inside = cells_in_area(s)
+    rows, cols = s.grid.rows, s.grid.cols
+    for k, sc in enumerate(s.strategic):
+        r, c = sc.cell
+        if 0 <= r < rows and 0 <= c < cols and not inside[r * cols + c]:
+            out.append(f"strategic.{k}.cell: [{r}, {c}] lies outside area.polygon (no-fly); pick a cell inside it")
+    for k, cell in enumerate(s.uav.start_cells or []):
+        r, c = cell
+        if 0 <= r < rows and 0 <= c < cols and not inside[r * cols + c]:
+            out.append(f"uav.start_cells.{k}: [{r}, {c}] lies outside area.polygon (no-fly); launch from a cell inside it")
+    n_in = int(inside.sum())
+    if s.uav.max_count > n_in:
+        out.append(
+            f"uav.max_count: {s.uav.max_count} UAVs cannot fit on the {n_in} cells inside area.polygon; "
+            f"allowed 1..{n_in}"
+        )
     return out
 
 

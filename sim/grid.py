@@ -1,8 +1,10 @@
-"""Grid geometry shared by the model, the environments, the emulator and the bridge.
+"""Grid moves shared by the model, the environments, the emulator and the bridge.
 
 Local frame: x east, y north, metres, origin at the south-west corner of the area. Row 0 is
 the *north* edge, col 0 the west edge, so a plan printed as a matrix reads like a map.
-Cells are numbered row-major: ``index = row * cols + col``.
+Cells are numbered row-major: ``index = row * cols + col``. The geometry itself (cell <->
+metres <-> WGS84, the area polygon) lives in :mod:`sim.geo`; this module keeps the moves and
+re-exports the cell centres under their old name.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.config import Scenario
+from sim.geo import cell_centers_local_m, local_to_cell
 
 __all__ = [
     "Action",
@@ -52,11 +55,8 @@ def cell_rowcol(index: int | NDArray, cols: int) -> tuple:
 
 
 def cell_centers_m(scenario: Scenario) -> NDArray[np.float64]:
-    """Centre of every cell, shape ``(n_cells, 2)`` as ``[x_m, y_m]``."""
-    rows, cols = scenario.grid.rows, scenario.grid.cols
-    ch, cw = scenario.cell_size_m
-    r, c = np.divmod(np.arange(rows * cols), cols)
-    return np.stack([(c + 0.5) * cw, (rows - r - 0.5) * ch], axis=1)
+    """Centre of every cell, shape ``(n_cells, 2)`` as ``[x_m, y_m]`` (:mod:`sim.geo`)."""
+    return cell_centers_local_m(scenario)
 
 
 def move_table(rows: int, cols: int) -> NDArray[np.int64]:
@@ -88,12 +88,10 @@ def device_positions_m(scenario: Scenario) -> NDArray[np.float64]:
 
 
 def device_cells(scenario: Scenario, positions_m: NDArray[np.float64]) -> NDArray[np.int64]:
-    """Cell index of each device, shape ``(n_devices,)`` (edges belong to the lower cell)."""
-    rows, cols = scenario.grid.rows, scenario.grid.cols
-    ch, cw = scenario.cell_size_m
-    col = np.clip((positions_m[:, 0] // cw).astype(np.int64), 0, cols - 1)
-    row = np.clip(rows - 1 - (positions_m[:, 1] // ch).astype(np.int64), 0, rows - 1)
-    return row * cols + col
+    """Cell index of each device, shape ``(n_devices,)`` (edges belong to the cell north/east;
+    positions off the area are clipped to the nearest edge cell)."""
+    row, col = local_to_cell(positions_m[:, 0], positions_m[:, 1], scenario=scenario, clip=True)
+    return row * scenario.grid.cols + col
 
 
 def manhattan(a: NDArray, b: NDArray, cols: int) -> NDArray[np.int64]:

@@ -10,18 +10,18 @@ Departures from a real multicopter, on purpose:
   the target (:func:`step_toward`); with the firmware's kinematics (``kinematics="firmware"``)
   it accelerates, cruises and brakes to a stop at every target with a trapezoidal speed profile
   (:func:`step_with_accel`) -- no jerk limit, no corner cutting, no wind;
-* flat-earth (equirectangular) geodesy around the origin: below 0.1 m error over a few km,
-  which is far below GPS noise and keeps the maths invertible and cheap.
+* geodesy is :mod:`sim.geo`'s (WGS84, a transverse Mercator centred on the origin), the same
+  Earth model as the bridge and the service, so an emulated vehicle's reported position maps
+  to the cell the planner meant (the sphere used here before was ~2 m off over 440 m).
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 from numpy.typing import NDArray
 
 from sim.energy import uav_energy_j
+from sim.geo import GeoOrigin, local_to_wgs84, wgs84_to_local
 
 __all__ = [
     "EARTH_RADIUS_M",
@@ -32,8 +32,13 @@ __all__ = [
     "battery_drain_j",
 ]
 
-#: WGS-84 equatorial radius (m)
+#: WGS-84 equatorial radius (m), kept for callers of the old sphere; the geodesy is sim.geo's
 EARTH_RADIUS_M = 6_378_137.0
+
+
+def _origin(lat_deg: float, lon_deg: float) -> GeoOrigin:
+    # GeoOrigin is frozen and hashable; sim.geo caches its pyproj Transformer per origin
+    return GeoOrigin(float(lat_deg), float(lon_deg))
 
 
 def local_to_geodetic(
@@ -43,11 +48,8 @@ def local_to_geodetic(
     origin_lat_deg: float,
     origin_lon_deg: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(lat_deg, lon_deg) of local points, any broadcastable shapes (equirectangular)."""
-    lat = origin_lat_deg + np.degrees(np.asarray(north_m, dtype=float) / EARTH_RADIUS_M)
-    coslat = math.cos(math.radians(origin_lat_deg))
-    lon = origin_lon_deg + np.degrees(np.asarray(east_m, dtype=float) / (EARTH_RADIUS_M * coslat))
-    return lat, lon
+    """(lat_deg, lon_deg) of local points, any broadcastable shapes (:func:`sim.geo.local_to_wgs84`)."""
+    return local_to_wgs84(east_m, north_m, origin=_origin(origin_lat_deg, origin_lon_deg))
 
 
 def geodetic_to_local(
@@ -58,10 +60,7 @@ def geodetic_to_local(
     origin_lon_deg: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(east_m, north_m) of geodetic points; the inverse of :func:`local_to_geodetic`."""
-    north = np.radians(np.asarray(lat_deg, dtype=float) - origin_lat_deg) * EARTH_RADIUS_M
-    coslat = math.cos(math.radians(origin_lat_deg))
-    east = np.radians(np.asarray(lon_deg, dtype=float) - origin_lon_deg) * EARTH_RADIUS_M * coslat
-    return east, north
+    return wgs84_to_local(lat_deg, lon_deg, origin=_origin(origin_lat_deg, origin_lon_deg))
 
 
 def step_toward(

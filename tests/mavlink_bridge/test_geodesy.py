@@ -7,6 +7,7 @@ import pytest
 
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.geodesy import (
+    DEFAULT_ORIGIN,
     GeoOrigin,
     cell_center_local_m,
     cell_center_wgs84,
@@ -17,6 +18,8 @@ from mavlink_bridge.geodesy import (
     wgs84_to_cell,
     wgs84_to_local,
 )
+from sim import geo
+from sim.geo import geodesic_distance_m
 
 
 def test_radii_at_equator_and_pole_match_wgs84():
@@ -32,9 +35,16 @@ def test_one_kilometre_north_and_east(origin):
     # 1 km of latitude at 47.4 deg: 1000 / M(47.4) rad
     assert float(lat) - origin.lat_deg == pytest.approx(np.degrees(1000 / 6_367_000), rel=2e-3)
     assert ground_distance_m(origin.lat_deg, origin.lon_deg, lat, lon) == pytest.approx(1000.0, rel=3e-3)
+    # the transverse Mercator is exact along the origin's meridian: 1 km north is 1 km of arc
+    assert geodesic_distance_m(origin.lat_deg, origin.lon_deg, lat, lon) == pytest.approx(1000.0, abs=1e-6)
     lat, lon = local_to_wgs84(1000.0, 0.0, origin=origin)
-    assert float(lat) == origin.lat_deg
+    # 1 km east along the projection's x axis (a straight line, not the parallel) ends
+    # x^2 tan(lat) / (2 N) = 8.5 cm south of the origin's parallel (was 0 on the old tangent plane)
+    m_lat, n_lat = radii_of_curvature_m(origin.lat_deg)
+    south_m = 1000.0**2 * np.tan(np.radians(origin.lat_deg)) / (2 * float(n_lat))
+    assert (float(lat) - origin.lat_deg) * np.radians(1) * float(m_lat) == pytest.approx(-south_m, rel=1e-3)
     assert ground_distance_m(origin.lat_deg, origin.lon_deg, lat, lon) == pytest.approx(1000.0, rel=3e-3)
+    assert geodesic_distance_m(origin.lat_deg, origin.lon_deg, lat, lon) == pytest.approx(1000.0, abs=1e-4)
 
 
 def test_local_round_trip_is_exact_to_micrometres(origin):
@@ -95,3 +105,21 @@ def test_bad_origins_name_the_flag(text):
 
 def test_origin_parse_with_altitude():
     assert GeoOrigin.parse(" 47.1, 8.2 ,400") == GeoOrigin(47.1, 8.2, 400.0)
+
+
+def test_bridge_origin_is_sim_geo_origin():
+    o = GeoOrigin(47.1, 8.2, 400.0)
+    assert isinstance(o, geo.GeoOrigin)
+    assert o == geo.GeoOrigin(47.1, 8.2, 400.0) and hash(o) == hash(geo.GeoOrigin(47.1, 8.2, 400.0))
+    assert DEFAULT_ORIGIN == geo.DEFAULT_ORIGIN
+    with pytest.raises(ConfigError):
+        GeoOrigin(95.0, 0.0)
+    with pytest.raises(geo.GeoError):
+        geo.GeoOrigin(95.0, 0.0)
+
+
+def test_bridge_and_sim_geo_agree(scenario, origin):
+    r, c = np.divmod(np.arange(scenario.n_cells), scenario.grid.cols)
+    lat, lon = cell_center_wgs84(r, c, origin=origin, scenario=scenario)
+    lonlat = geo.cell_centers_wgs84(scenario, origin)
+    assert np.array_equal(lonlat[:, 0], lon) and np.array_equal(lonlat[:, 1], lat)

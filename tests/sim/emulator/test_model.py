@@ -58,7 +58,13 @@ def test_geodesy_round_trip_and_scale() -> None:
     lat, lon = local_to_geodetic(
         np.array([0.0, 1000.0]), np.array([1000.0, 0.0]), origin_lat_deg=25.3, origin_lon_deg=51.5
     )
-    assert lat[0] - 25.3 == pytest.approx(1000 / 6_378_137 * 180 / math.pi)
+    # 1 km north is 1 km of meridian arc on the WGS84 ellipsoid (sim.geo; it was a sphere of the
+    # equatorial radius here, 0.5 % short): 1000 / M rad, M the meridional radius at mid-arc
+    f = 1 / 298.257223563
+    e2 = f * (2 - f)
+    phi = math.radians(25.3 + 0.0045)
+    m = 6_378_137.0 * (1 - e2) / (1 - e2 * math.sin(phi) ** 2) ** 1.5
+    assert lat[0] - 25.3 == pytest.approx(math.degrees(1000 / m), rel=1e-7)
     e, n = geodetic_to_local(lat, lon, origin_lat_deg=25.3, origin_lon_deg=51.5)
     np.testing.assert_allclose(e, [0.0, 1000.0], atol=1e-6)
     np.testing.assert_allclose(n, [1000.0, 0.0], atol=1e-6)
