@@ -118,7 +118,7 @@ def load_pomo(path: str | Path) -> tuple[PomoNet, dict[str, Any]]:
     net = PomoNet(blob["channels"], blob["layers"], blob["head_hidden"])
     net.load_state_dict({k: v.float() for k, v in blob["state_dict"].items()})
     net.eval()
-    return net, blob
+    return net.inference_layout(), blob
 
 
 def replicate(core: SwarmBatch, b: int, n: int) -> SwarmBatch:

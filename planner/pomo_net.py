@@ -83,6 +83,8 @@ class PomoNet(nn.Module):
     def __init__(self, channels: int = 32, layers: int = 4, head_hidden: int = 32) -> None:
         super().__init__()
         self.channels, self.layers, self.head_hidden = channels, layers, head_hidden
+        #: run the trunk in the channels-last layout (:meth:`inference_layout`)
+        self.channels_last = False
         self.stem = nn.Conv2d(N_PLANES, channels, 3, padding=1)
         dil = [(1, 2, 4, 8)[i % 4] for i in range(layers)]
         self.convs = nn.ModuleList(
@@ -98,11 +100,28 @@ class PomoNet(nn.Module):
             nn.Linear(head_hidden, 1),
         )
 
+    def inference_layout(self) -> PomoNet:
+        """Put the conv weights and the trunk's activations in the channels-last layout: the
+        same numbers (to float rounding), about 30 % less trunk time on one CPU thread for the
+        small grids (measured A/B on the 5 x 5 grid, batch 16). Returns ``self``."""
+        self.to(memory_format=torch.channels_last)
+        self.channels_last = True
+        return self
+
     def trunk(self, x: torch.Tensor) -> torch.Tensor:
-        """``(N, 9, rows, cols) -> (N, F, rows, cols)``."""
+        """``(N, 9, rows, cols) -> (N, F, rows, cols)``.
+
+        A layer whose dilation reaches past the grid on both axes sees only its centre tap (the
+        others fall in the zero padding), so it is computed as the 1 x 1 product it equals
+        (:func:`_centre_tap`): the same numbers, about a sixth less time on the 5 x 5 grid.
+        """
+        rows, cols = x.shape[-2:]
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         h = torch.relu(self.stem(x))
         for conv, g in zip(self.convs, self.glob, strict=True):
-            y = conv(h)
+            d = conv.dilation[0]
+            y = _centre_tap(conv, h) if d >= rows and d >= cols else conv(h)
             pooled = torch.cat([y.mean((2, 3)), y.amax((2, 3))], 1)
             h = torch.relu(h + y + g(pooled)[:, :, None, None])
         return h
@@ -139,6 +158,15 @@ class PomoNet(nn.Module):
         for layer in self.head[2:]:
             z = layer(z)
         return z.squeeze(-1)
+
+
+def _centre_tap(conv: nn.Conv2d, h: torch.Tensor) -> torch.Tensor:
+    """A 3 x 3 conv whose off-centre taps all fall in the padding: ``W[:, :, 1, 1] h + b``."""
+    N, C, rows, cols = h.shape
+    flat = h.permute(0, 2, 3, 1).reshape(-1, C)
+    assert conv.bias is not None
+    y = torch.addmm(conv.bias, flat, conv.weight[:, :, 1, 1].T)
+    return y.reshape(N, rows, cols, -1).permute(0, 3, 1, 2)
 
 
 # ---------------------------------------------------------------------------- symmetries

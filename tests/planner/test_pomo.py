@@ -12,6 +12,7 @@ from planner.configs import PomoConfig
 from planner.learned import shipped_policy_path
 from planner.pomo import PlanSizeError, PomoPlanner, samples_per_view, save_pomo
 from planner.pomo_net import (
+    N_PLANES,
     CellTables,
     PomoNet,
     _apply,
@@ -230,3 +231,27 @@ def test_pruning_keeps_the_best_rollout(case):
     kept = np.isfinite(out[1])
     assert np.allclose(out[1][kept], out[0][kept])
     assert np.all(out[0][~kept] < out[0].max())
+
+
+def _plain_trunk(net, x):
+    """The trunk as written before its shortcuts: every layer a full 3 x 3 dilated conv."""
+    h = torch.relu(net.stem(x))
+    for conv, g in zip(net.convs, net.glob, strict=True):
+        y = conv(h)
+        pooled = torch.cat([y.mean((2, 3)), y.amax((2, 3))], 1)
+        h = torch.relu(h + y + g(pooled)[:, :, None, None])
+    return h
+
+
+@pytest.mark.parametrize("shape", [(3, 5, 5), (2, 4, 7), (2, 8, 8), (1, 9, 3), (2, 12, 12)])
+def test_the_fast_trunk_computes_the_plain_one(shape):
+    """The centre-tap shortcut (a dilation past the grid) and the channels-last layout change
+    the time, not the numbers."""
+    torch.manual_seed(1)
+    net = PomoNet(16, 4, 16).eval()
+    n, rows, cols = shape
+    x = torch.randn(n, N_PLANES, rows, cols)
+    with torch.no_grad():
+        want = _plain_trunk(net, x)
+        torch.testing.assert_close(net.trunk(x), want, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(net.inference_layout().trunk(x), want, rtol=1e-5, atol=1e-5)
