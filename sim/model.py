@@ -17,6 +17,7 @@ from sim import channel as ch
 from sim import energy as en
 from sim.config import Scenario
 from sim.errors import ScenarioError
+from sim.geo import cells_in_area
 from sim.grid import (
     action_distance_m,
     cell_centers_m,
@@ -93,7 +94,9 @@ class SystemModel:
     device_cell: NDArray[np.int64]  # (n_dev,)
     device_rate_bps: NDArray[np.float64]  # (n_dev,): eq. (5) to a UAV over the device's cell centre
     cell_data_s: NDArray[np.float64]  # (n_cells,): eq. (8) for the cell's devices
-    cell_rate_ok: NDArray[np.bool_]  # (n_cells,): eq. (6) holds for every device in the cell
+    # (n_cells,): eq. (6) holds for every device in the cell, and the cell's centre lies inside
+    # the area polygon (sim.geo.cells_in_area; every cell without one): the cells a UAV may enter
+    cell_rate_ok: NDArray[np.bool_]
     altitude_ok: bool  # eq. (7)
     max_altitude_m: float
     min_rate_bps: float
@@ -172,7 +175,7 @@ class SystemModel:
             device_cell=dev_cell,
             device_rate_bps=rate,
             cell_data_s=cell_data_s,
-            cell_rate_ok=bad_per_cell == 0,
+            cell_rate_ok=(bad_per_cell == 0) & cells_in_area(scenario),
             altitude_ok=bool(u.altitude_m <= lb["max_altitude_m"]),
             max_altitude_m=float(lb["max_altitude_m"]),
             min_rate_bps=float(lb["min_rate_bps"]),
