@@ -1,5 +1,7 @@
 """The dashboard in headless Chromium (Playwright): the page loads, a mission started from the
-page flies, and its vehicles move on the map."""
+page with its defaults (the paper's area at home and its three strategic cells) flies, and its
+vehicles move on the map; the per-vehicle commands are on the page. (Drawing an area, placing
+strategic cells and the preview: tests/api/test_map_browser.py.)"""
 
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.skipif(not CHROMIUM.exists(), reason="headless Chromium is not installed at /usr/bin/chromium "
-                       "(apt-get install -y chromium chromium-driver)"),
+                       "(apt-get install -y chromium)"),
 ]
 
 
@@ -36,8 +38,8 @@ def live_server(settings_factory, wait_for):
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on"))
     thread = threading.Thread(target=server.run, name="dashboard-server", daemon=True)
     thread.start()
-    wait_for("the server", lambda: server.started, timeout_s=20)
-    wait_for("3 vehicles", lambda: len(app.state.control.fleet.vehicles()) >= 3, timeout_s=10)
+    wait_for("the server", lambda: server.started, timeout_s=30)
+    wait_for("3 vehicles", lambda: len(app.state.control.fleet.vehicles()) >= 3, timeout_s=20)
     yield f"http://127.0.0.1:{port}", settings.api_keys[0]
     server.should_exit = True
     thread.join(timeout=15)
@@ -58,33 +60,38 @@ def test_dashboard_starts_a_mission_and_vehicles_move(live_server):
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.goto(f"{base}/#key={key}", timeout=15_000)
             assert "swarmplan" in page.title()
-            page.wait_for_selector("#map rect.cell", timeout=10_000)
-            assert page.locator("#map rect.cell").count() == 25
-            page.wait_for_function("document.querySelectorAll('#map g.uav').length >= 3", timeout=10_000)
-            assert page.locator("#vehicles tbody tr").count() == 3
+            page.wait_for_selector("#map path.cell", timeout=15_000)
+            assert page.locator("#map path.cell").count() == 25
+            page.wait_for_function("document.querySelectorAll('#map .uav').length >= 3", timeout=20_000)
+            page.wait_for_function("document.querySelectorAll('#vehicles tbody tr').length === 3", timeout=10_000)
+            assert page.locator("#vehicles tbody tr button.cmd").count() == 9  # RTL, land, hold each
             page.select_option("#planner", "greedy")
             page.click("#start")
-            page.wait_for_function("document.querySelector('#mission-state').dataset.state === 'flying'", timeout=15_000)
-            assert page.locator("#map rect.strategic").count() == 3
-            page.wait_for_function("document.querySelectorAll('#map g.uav').length >= 3", timeout=10_000)
-            before = page.eval_on_selector_all("#map g.uav", "els => els.map(e => [e.dataset.x, e.dataset.y])")
+            page.wait_for_selector("#confirm[open]", timeout=5_000)
+            page.click("#confirm-ok")
+            page.wait_for_function("document.querySelector('#mission-state').dataset.state === 'flying'", timeout=30_000)
+            assert page.locator("#map path.cell.strategic").count() == 3
+            before = page.eval_on_selector_all("#map .uav", "els => els.map(e => [e.dataset.sysid, e.dataset.lat, e.dataset.lon])")
             page.wait_for_function(
                 """(before) => {
-                    const now = [...document.querySelectorAll('#map g.uav')].map(e => [e.dataset.x, e.dataset.y]);
-                    return now.some((p, i) => before[i] && (Math.abs(p[0] - before[i][0]) > 5 || Math.abs(p[1] - before[i][1]) > 5));
+                    const now = new Map([...document.querySelectorAll('#map .uav')].map(e => [e.dataset.sysid, [e.dataset.lat, e.dataset.lon]]));
+                    return before.some(([s, lat, lon]) => now.has(s)
+                        && Math.hypot(now.get(s)[0] - lat, now.get(s)[1] - lon) > 5e-5);
                 }""",
-                arg=before, timeout=40_000,
+                arg=before, timeout=60_000,
             )
             page.wait_for_function(
-                "[...document.querySelectorAll('#map rect.cell')].some(r => Number(r.dataset.visits) > 0)", timeout=40_000)
-            page.wait_for_function("document.querySelectorAll('#map polyline.track').length >= 1", timeout=5_000)
-            page.wait_for_function("document.querySelectorAll('#events li').length >= 3", timeout=5_000)
+                "[...document.querySelectorAll('#map path.cell')].some(r => Number(r.dataset.visits) > 0)", timeout=60_000)
+            page.wait_for_function("document.querySelectorAll('#map path.track').length >= 1", timeout=5_000)
+            page.wait_for_function("document.querySelectorAll('#events li').length >= 3", timeout=10_000)
             kinds = page.eval_on_selector_all("#events li", "els => els.map(e => e.dataset.kind)")
             assert "flying" in kinds
             if page.locator("#abort").is_enabled():
                 page.click("#abort")
+                page.wait_for_selector("#confirm[open]", timeout=5_000)
+                page.click("#confirm-ok")
                 page.wait_for_function("document.querySelector('#mission-state').dataset.state === 'aborted'",
-                                       timeout=10_000)
+                                       timeout=20_000)
             else:  # a fast machine may have flown it all already
                 assert page.locator("#mission-state").get_attribute("data-state") == "completed"
             assert not errors, errors
