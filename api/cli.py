@@ -36,6 +36,19 @@ def _optional(modname: str):
         raise
 
 
+def _checked_serve(func):
+    """``serve`` checks its settings, ports, planner and database first (:mod:`api.preflight`):
+    a mistake is one line per bad field, before the URL and the key are printed."""
+
+    def run(args: argparse.Namespace) -> int:
+        from api.preflight import check_serve
+
+        check_serve(args)
+        return func(args)
+
+    return run
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarmplan",
@@ -47,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
         mod = _optional(name)
         if mod is not None:
             mod.register(sub)
+    serve = sub.choices.get("serve")
+    if serve is not None:
+        serve.set_defaults(func=_checked_serve(serve.get_default("func")))
     bench = sub.add_parser("bench", help="benchmarks that print JSON")
     bsub = bench.add_subparsers(dest="bench", metavar="NAME", required=True)
     for name in BENCH_MODULES:
@@ -54,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
         if mod is not None:
             mod.register(bsub)
     return parser
+
+
+def _one_per_line(err: SwarmplanError) -> bool:
+    from api.preflight import SettingsError
+
+    return isinstance(err, SettingsError) and bool(err.problems)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rc = args.func(args)
     except SwarmplanError as err:
-        print(f"swarmplan: error: {err}", file=sys.stderr)
+        for line in getattr(err, "problems", None) if _one_per_line(err) else [str(err)]:
+            print(f"swarmplan: error: {line}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into head & co.
         sys.stderr.close()

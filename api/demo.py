@@ -26,7 +26,7 @@ from typing import Any
 
 from sim.errors import SwarmplanError
 
-__all__ = ["run_demo", "DemoError"]
+__all__ = ["run_demo", "check_demo_args", "DemoError"]
 
 log = logging.getLogger(__name__)
 
@@ -195,8 +195,32 @@ async def _demo(*, speedup: float, timeout_s: float, planner: str | None, progre
                 log.warning("demo server shutdown: %r", err)
 
 
+def check_demo_args(*, speedup: float, timeout_s: float, planner: str | None) -> None:
+    """The flags of ``swarmplan demo`` in range, before anything starts: one line naming each
+    bad flag and the fix (an unknown ``--planner`` used to fly greedy silently)."""
+    import math
+
+    problems = []
+    if not (math.isfinite(speedup) and 0 < speedup <= 1000):
+        problems.append(f"--speedup: {speedup:g} is outside (0, 1000]; simulated seconds per wall second")
+    if not (math.isfinite(timeout_s) and 0 < timeout_s <= 86_400):
+        problems.append(f"--timeout-s: {timeout_s:g} is outside (0, 86400]; the demo's wall-time bound in seconds")
+    if planner is not None:
+        from planner.base import planner_names
+
+        names = planner_names()
+        if planner not in names:
+            problems.append(f"--planner: {planner!r} is unknown; choose one of {', '.join(names)}")
+    if problems:
+        from api.preflight import SettingsError
+
+        raise SettingsError(problems)  # printed one line per flag
+
+
 def run_demo(*, as_json: bool, speedup: float = 10.0, timeout_s: float = 60.0, planner: str | None = None,
              verbose: bool = False) -> int:
+    check_demo_args(speedup=speedup, timeout_s=timeout_s, planner=planner)
+
     def progress(text: str) -> None:
         if not as_json:
             print(f"[{time.strftime('%H:%M:%S')}] {text}", file=sys.stderr)
