@@ -24,6 +24,7 @@ __all__ = [
     "add_event",
     "add_plan",
     "latest_plan",
+    "plan_version",
     "list_events",
     "mission_public",
 ]
@@ -121,6 +122,14 @@ def add_plan(
 
 def latest_plan(*, session: Session, mission_id: str) -> PlanRecord | None:
     q = select(PlanRecord).where(PlanRecord.mission_id == mission_id).order_by(col(PlanRecord.version).desc()).limit(1)
+    return session.exec(q).first()
+
+
+def plan_version(*, session: Session, mission_id: str, version: int | None = None) -> PlanRecord | None:
+    """Plan ``version`` of a mission, or its latest with ``version=None``."""
+    if version is None:
+        return latest_plan(session=session, mission_id=mission_id)
+    q = select(PlanRecord).where(PlanRecord.mission_id == mission_id, PlanRecord.version == version)
     return session.exec(q).first()
 
 

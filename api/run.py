@@ -28,8 +28,16 @@ from api.config import Settings
 from api.fleet import VehicleView
 from api.problems import Problem
 from api.schemas import MissionCreate
-from mavlink_bridge.geodesy import GeoOrigin, wgs84_to_local
 from sim.config import Scenario, parse_scenario
+from sim.errors import ScenarioError
+from sim.geo import (
+    GeoError,
+    GeoOrigin,
+    cell_centers_local_m,
+    cells_in_area,
+    local_to_cell,
+    wgs84_to_local,
+)
 from sim.model import SystemModel
 
 __all__ = ["MissionRun", "UavTrack", "scenario_from_request", "VISIT_RADIUS_SHARE"]
@@ -39,23 +47,53 @@ VISIT_RADIUS_SHARE = 0.3
 
 
 def scenario_from_request(body: MissionCreate, *, n_uav: int, settings: Settings) -> tuple[Scenario, float, float]:
-    """The sim scenario of a request, with its origin (lat, lon) of the south-west corner."""
+    """The sim scenario of a request, with its origin (lat, lon) of the south-west corner.
+
+    The scenario carries the origin (``area.origin``) and a request's polygon
+    (``area.polygon``), so that the planner flies only the cells inside it. A scenario the
+    model refuses (a strategic cell outside the polygon ...) is a 422 naming the field."""
+    ring = None
     if body.area is None:
         lat, lon, w, h = settings.home_lat, settings.home_lon, 440.0, 440.0
     else:
-        lat, lon, w, h = body.area.resolved()
+        try:
+            lat, lon, w, h = body.area.resolved()
+        except GeoError as err:
+            raise _invalid([str(err)]) from None
+        ring = body.area.ring()
     rows, cols = body.grid.rows, body.grid.cols
-    max_count = min(rows * cols, max(8, n_uav + 4))
-    sc = parse_scenario(
-        {
-            "area": {"width_m": w, "height_m": h},
-            "grid": {"rows": rows, "cols": cols},
-            "strategic": [{"cell": list(s.cell), "demand": s.demand} for s in body.strategic],
-            "uav": {"count": min(n_uav, max_count), "max_count": max_count},
-            "mission": {"t_max_s": body.t_max_s, "slots": body.slots},
-        }
-    )
+    area: dict[str, Any] = {"width_m": w, "height_m": h, "origin": {"lat": lat, "lon": lon}}
+    n_cells = rows * cols
+    if ring is not None:
+        area["polygon"] = ring
+        try:
+            n_cells = int(cells_in_area(parse_scenario({"area": area, "grid": {"rows": rows, "cols": cols},
+                                                        "strategic": [], "uav": {"count": 1, "max_count": 1}})).sum())
+        except ScenarioError as err:
+            raise _invalid(err.problems) from None
+    max_count = max(1, min(n_cells, max(8, n_uav + 4)))
+    try:
+        sc = parse_scenario(
+            {
+                "area": area,
+                "grid": {"rows": rows, "cols": cols},
+                "strategic": [{"cell": list(s.cell), "demand": s.demand} for s in body.strategic],
+                "uav": {"count": min(n_uav, max_count), "max_count": max_count},
+                "mission": {"t_max_s": body.t_max_s, "slots": body.slots},
+            }
+        )
+    except ScenarioError as err:
+        raise _invalid(err.problems) from None
     return sc, lat, lon
+
+
+def _invalid(problems: list[str]) -> Problem:
+    """A 422 whose fields are the scenario's, under the request's ``area``/``strategic``."""
+    errors = []
+    for line in problems:
+        field_name, _, message = line.partition(": ")
+        errors.append({"field": field_name if message else "area", "message": message or line})
+    return Problem(422, problems[0] if problems else "invalid area", slug="validation-error", errors=errors)
 
 
 @dataclass
@@ -96,9 +134,8 @@ class MissionRun:
         self.finish_replans = 0
         self.lock = asyncio.Lock()
         self.started_wall = time.monotonic()
-        r, c = np.divmod(np.arange(n), self.model.cols)
         ch, cw = scenario.cell_size_m
-        self.centres = np.stack([(c + 0.5) * cw, (self.model.rows - r - 0.5) * ch], axis=1)
+        self.centres = cell_centers_local_m(scenario)
         self.radius_m = VISIT_RADIUS_SHARE * min(ch, cw)
         self.cell_size = (ch, cw)
 
@@ -114,10 +151,9 @@ class MissionRun:
         return float(x), float(y)
 
     def cell_at(self, x: float, y: float) -> int:
-        ch, cw = self.cell_size
-        col = int(np.clip(np.floor(x / cw), 0, self.model.cols - 1))
-        row = int(np.clip(self.model.rows - 1 - np.floor(y / ch), 0, self.model.rows - 1))
-        return self.flat(row, col)
+        """Flat index of the cell at local ``(x, y)``, clipped to the nearest edge cell."""
+        row, col = local_to_cell(x, y, scenario=self.scenario, clip=True)
+        return self.flat(int(row), int(col))
 
     # -- roster
     def free_slot(self) -> int:

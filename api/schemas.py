@@ -4,7 +4,6 @@ that names its field, before anything is stored."""
 
 from __future__ import annotations
 
-import math
 from datetime import datetime
 from typing import Any, Literal
 
@@ -27,7 +26,7 @@ __all__ = [
     "METERS_PER_DEG_LAT",
 ]
 
-#: mean length of one degree of latitude (m); the bounding box of a polygon is converted with it
+#: mean length of one degree of latitude (m); kept for callers, the geometry is sim.geo's
 METERS_PER_DEG_LAT = 111_320.0
 
 
@@ -49,6 +48,10 @@ class GeoJSONPolygon(_In):
     @field_validator("coordinates")
     @classmethod
     def _ring(cls, v: list[list[tuple[float, float]]]) -> list[list[tuple[float, float]]]:
+        if len(v) > 1:
+            raise ValueError(
+                "holes are not supported: give only the outer ring (cells outside it are no-fly)"
+            )
         ring = v[0]
         if len(ring) < 4:
             raise ValueError("the outer ring needs at least 4 positions (a closed triangle)")
@@ -76,8 +79,11 @@ class GeoJSONPolygon(_In):
 
 
 class AreaIn(_In):
-    """The area to cover: an origin (its south-west corner) and a size, or a GeoJSON polygon,
-    whose bounding box becomes the gridded area."""
+    """The area to cover: an origin (its south-west corner) and a size, or a GeoJSON polygon.
+
+    A polygon's bounding box (in the local frame of :mod:`sim.geo`) becomes the gridded area and
+    the polygon is kept in the scenario: cells whose centre lies outside it are no-fly for every
+    planner."""
 
     origin: LatLon | None = Field(None, description="south-west corner of the area")
     width_m: float | None = Field(None, gt=0, le=100_000, description="east-west size (m)")
@@ -99,15 +105,21 @@ class AreaIn(_In):
         return self
 
     def resolved(self) -> tuple[float, float, float, float]:
-        """(origin_lat, origin_lon, width_m, height_m)."""
+        """(origin_lat, origin_lon, width_m, height_m); a polygon's is its bounding box's south-west
+        corner and size in the local frame (:func:`sim.geo.area_from_polygon`)."""
         if self.polygon is not None:
-            lon0, lat0, lon1, lat1 = self.polygon.bbox()
-            mid = math.radians((lat0 + lat1) / 2)
-            width = (lon1 - lon0) * METERS_PER_DEG_LAT * math.cos(mid)
-            height = (lat1 - lat0) * METERS_PER_DEG_LAT
-            return lat0, lon0, width, height
+            from sim.geo import area_from_polygon
+
+            o, width, height = area_from_polygon(self.polygon.coordinates[0])
+            return o.lat_deg, o.lon_deg, width, height
         assert self.origin is not None
         return self.origin.lat, self.origin.lon, self.width_m or 440.0, self.height_m or 440.0
+
+    def ring(self) -> list[list[float]] | None:
+        """The polygon's outer ring ``[[lon, lat], ...]`` (closed), ``None`` without a polygon."""
+        if self.polygon is None:
+            return None
+        return [[float(lon), float(lat)] for lon, lat in self.polygon.coordinates[0]]
 
 
 class GridIn(_In):

@@ -110,7 +110,7 @@ class AreaConfig(_Strict):
             return v
         distinct = {tuple(p) for p in v}
         if len(distinct) < 3:
-            raise ValueError("needs at least 3 distinct [lon, lat] positions")
+            raise ValueError("area.polygon: needs at least 3 distinct [lon, lat] positions")
         return v
 
 

@@ -246,11 +246,10 @@ def geodesic_distance_m(
 ) -> NDArray[np.float64]:
     """Geodesic distance on the WGS84 ellipsoid (Karney's algorithm, pyproj's ``Geod``);
     shapes broadcast."""
-    a, b = _xy(lat1_deg, lon1_deg)
-    c, d = _xy(lat2_deg, lon2_deg)
-    a, b, c, d = (np.ascontiguousarray(v) for v in np.broadcast_arrays(a, b, c, d))
+    arrs = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (lat1_deg, lon1_deg, lat2_deg, lon2_deg)))
+    a, b, c, d = (np.ascontiguousarray(v).ravel() for v in arrs)
     _, _, dist = _GEOD.inv(b, a, d, c)
-    return np.asarray(dist, dtype=float)
+    return np.asarray(dist, dtype=float).reshape(arrs[0].shape)
 
 
 # ---- cells <-> local metres --------------------------------------------------------------------

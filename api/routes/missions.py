@@ -1,7 +1,9 @@
-"""``/missions``: create (plan and fly), list, read, start, abort, and export the plan."""
+"""``/missions``: create (plan and fly), list, read, start, abort, and export the plan (one
+UAV's file, or the whole mission as GeoJSON, KML or a zip bundle)."""
 
 from __future__ import annotations
 
+import json
 from enum import StrEnum
 from typing import Annotated, Any
 
@@ -10,6 +12,7 @@ from fastapi.responses import JSONResponse, PlainTextResponse
 
 from api import crud
 from api.deps import ApiKeyDep, ControlDep, SessionDep, SettingsDep
+from api.export import MEDIA_TYPES, ExportFormat, mission_bundle, plan_geojson, plan_kml
 from api.problems import PROBLEM_RESPONSES, Problem
 from api.schemas import MissionCreate, MissionPublic, MissionsPublic
 
@@ -97,13 +100,7 @@ async def mission_plan(
     from sim.config import parse_scenario
 
     m = _get(session, mission_id)
-    rec = crud.latest_plan(session=session, mission_id=mission_id)
-    if version is not None:
-        from sqlmodel import select
-
-        from api.models import PlanRecord
-
-        rec = session.exec(select(PlanRecord).where(PlanRecord.mission_id == mission_id, PlanRecord.version == version)).first()
+    rec = crud.plan_version(session=session, mission_id=mission_id, version=version)
     if rec is None:
         raise Problem(404, f"mission {mission_id} has no plan version {version}", slug="not-found")
     roster = {int(k): v for k, v in rec.roster.items()}
@@ -120,3 +117,53 @@ async def mission_plan(
     fname = f"mission-{mission_id}-uav-{sysid}.{format.value}"
     media = "application/json" if format is PlanFormat.PLAN else "text/plain"
     return PlainTextResponse(text, media_type=media, headers={"Content-Disposition": f'attachment; filename="{fname}"'})
+
+
+@router.get(
+    "/{mission_id}/export",
+    responses={
+        200: {
+            "content": {media: {} for media, _ in MEDIA_TYPES.values()},
+            "description": "the mission as GeoJSON, KML or a zip bundle",
+        }
+    },
+)
+async def export_mission(
+    session: SessionDep,
+    settings: SettingsDep,
+    mission_id: str,
+    format: Annotated[
+        ExportFormat,
+        Query(description="geojson, kml, or bundle (zip: a .plan and a .waypoints per UAV, GeoJSON, KML)"),
+    ] = ExportFormat.BUNDLE,
+    version: Annotated[int | None, Query(ge=1, description="plan version (default: the latest)")] = None,
+) -> Response:
+    """The whole mission for a map or a ground station: the cells (``in_area``, strategic,
+    demand), the area polygon, the strategic cells and each UAV's route; ``bundle`` adds a
+    QGroundControl ``.plan`` (its ``geoFence`` is the area) and a Mission Planner
+    ``.waypoints`` per UAV."""
+    from mavlink_bridge.errors import BridgeError
+    from sim.config import parse_scenario
+
+    m = _get(session, mission_id)
+    rec = crud.plan_version(session=session, mission_id=mission_id, version=version)
+    if rec is None and version is not None:
+        raise Problem(404, f"mission {mission_id} has no plan version {version}", slug="not-found")
+    scenario = parse_scenario(m.scenario)
+    plan = rec.plan if rec is not None else {"uavs": []}
+    roster = {int(k): int(v) for k, v in rec.roster.items()} if rec is not None else {}
+    origin = (m.origin_lat, m.origin_lon)
+    name = m.name or f"mission {mission_id}"
+    try:
+        if format is ExportFormat.GEOJSON:
+            body: bytes | str = json.dumps(plan_geojson(scenario, origin=origin, plan=plan, roster=roster, name=name))
+        elif format is ExportFormat.KML:
+            body = plan_kml(scenario, origin=origin, plan=plan, roster=roster, name=name)
+        else:
+            body = mission_bundle(scenario, origin=origin, plan=plan, roster=roster,
+                                  firmware=settings.firmware.value, name=name)
+    except BridgeError as err:
+        raise Problem(409, f"mission {mission_id}: its plan cannot be exported ({err})", slug="conflict") from None
+    media, suffix = MEDIA_TYPES[format]
+    fname = f"mission-{mission_id}.{suffix}"
+    return Response(body, media_type=media, headers={"Content-Disposition": f'attachment; filename="{fname}"'})
