@@ -161,6 +161,15 @@ def mission_public(mission: Mission, *, events: list[EventRecord] | None = None)
         )
         for s, u in sorted((p.get("uavs") or {}).items(), key=lambda kv: int(kv[0]))
     ]
+    polygon = sc["area"].get("polygon")
+    in_area = [[True] * cols for _ in range(rows)]
+    if polygon is not None:
+        from sim.config import parse_scenario
+        from sim.geo import cells_in_area
+
+        mask = cells_in_area(parse_scenario(sc)).tolist()
+        in_area = [mask[r * cols:(r + 1) * cols] for r in range(rows)]
+        polygon = [[float(lon), float(lat)] for lon, lat in polygon]
     return MissionPublic(
         id=mission.id,
         name=mission.name,
@@ -175,6 +184,8 @@ def mission_public(mission: Mission, *, events: list[EventRecord] | None = None)
         width_m=sc["area"]["width_m"],
         height_m=sc["area"]["height_m"],
         grid=(rows, cols),
+        area_polygon=polygon,
+        in_area=in_area,
         strategic=[{"cell": list(s["cell"]), "demand": s["demand"],
                     "remaining": remaining[s["cell"][0] * cols + s["cell"][1]]} for s in sc["strategic"]],
         t_max_s=sc["mission"]["t_max_s"],

@@ -9,7 +9,9 @@ simulated one:
 * a visit to a strategic cell with unmet demand serves one unit;
 * the energy of a visit is eq. (12) for the move (:meth:`SystemModel.move_energy_j`), booked to
   the strategic or non-strategic account of the entered cell (eq. 13);
-* the frame's slot is the base slot of the current plan plus the furthest plan index reached.
+* the frame's slot is the base slot of the current plan plus the furthest plan index reached;
+* coverage is the share of the cells inside the area polygon (``sim.geo.cells_in_area``) that
+  were visited: the no-fly cells outside it cannot be.
 
 Where this departs from the model: a UAV that skips a cell between two samples (or flies a
 diagonal) is booked the energy of the Manhattan moves it stands for.
@@ -128,6 +130,7 @@ class MissionRun:
         self.visits = np.zeros(n, dtype=np.int64)
         self.covered = np.zeros(n, dtype=bool)
         self.remaining = self.model.demand.copy()
+        self.in_area = cells_in_area(scenario)  # (n_cells,) coverage counts the flyable cells
         self.uavs: dict[int, UavTrack] = {}
         self.plan_version = 0
         self.base_slot = 0
@@ -245,7 +248,7 @@ class MissionRun:
         ts = list(self.uavs.values())
         return {
             "demand_satisfaction": sat,
-            "coverage": float(self.covered.mean()),
+            "coverage": float(self.covered[self.in_area].mean()) if self.in_area.any() else 0.0,
             "energy_j": float(sum(t.energy_j for t in ts)),
             "energy_strategic_j": float(sum(t.energy_strategic_j for t in ts)),
             "energy_non_strategic_j": float(sum(t.energy_non_strategic_j for t in ts)),

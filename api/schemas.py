@@ -248,6 +248,12 @@ class MissionPublic(BaseModel):
     width_m: float
     height_m: float
     grid: tuple[int, int]
+    area_polygon: list[list[float]] | None = Field(
+        None, description="outer ring [[lon, lat], ...] of the area polygon; null: the grid's rectangle"
+    )
+    in_area: list[list[bool]] | None = Field(
+        None, description="rows x cols: the cell's centre lies in the area polygon (false: no-fly)"
+    )
     strategic: list[dict[str, Any]]
     t_max_s: float
     plan_version: int

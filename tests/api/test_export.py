@@ -213,6 +213,11 @@ def test_the_polygon_reaches_the_scenario(client):
     assert sc.area.polygon is not None and sc.area.origin is not None
     assert np.array_equal(geo.cells_in_area(sc).reshape(5, 5), L_CELLS)
     assert (sc.area.origin.lat, sc.area.origin.lon) == (m["origin"]["lat"], m["origin"]["lon"])
+    # and the mission says so: the ring and which cells fly
+    assert m["area_polygon"] == l_ring()
+    assert np.array_equal(np.array(m["in_area"]), L_CELLS)
+    plain = client.post("/missions", json={"start": False, "n_vehicles": 2, "planner": "greedy"}, headers=AUTH).json()
+    assert plain["area_polygon"] is None and np.array(plain["in_area"]).all()
 
 
 @pytest.mark.parametrize("planner", ["greedy", "lawnmower", "pomo"])

@@ -145,3 +145,27 @@ def test_random_missions_round_trip_through_both_formats(seed, tmp_path):
         path = write_mission_file(tmp_path / f"r{seed}{suffix}", items, firmware="ardupilot")
         back = read_mission_file(path, firmware="ardupilot").items
         assert missions_equal(items, back, ignore_current=False), suffix
+
+
+def test_plan_geofence_is_the_area_and_reads_back(built, scenario, origin, tmp_path):
+    from sim.geo import area_ring_lonlat
+
+    fw, items = built
+    ring = area_ring_lonlat(scenario, origin)  # closed [lon, lat]
+    fence = [(lat, lon) for lon, lat in ring]
+    doc = to_qgc_plan(items, firmware=fw, geofence=[fence])
+    (poly,) = doc["geoFence"]["polygons"]
+    # QGC's form: [lat, lon] vertices, the closing one dropped, an inclusion zone
+    assert poly == {"inclusion": True, "polygon": [list(p) for p in fence[:-1]], "version": 1}
+    assert doc["geoFence"]["version"] == 2 and doc["geoFence"]["circles"] == []
+    assert from_qgc_plan(doc).geofence == (tuple(fence[:-1]),)
+    path = write_mission_file(tmp_path / "f.plan", items, firmware=fw, geofence=[fence])
+    assert read_mission_file(path).geofence == (tuple(fence[:-1]),)
+    assert to_qgc_plan(items, firmware=fw)["geoFence"]["polygons"] == []  # none by default
+    doc["geoFence"]["polygons"].append({"inclusion": False, "polygon": [[1, 2], [3, 4], [5, 6]], "version": 1})
+    assert len(from_qgc_plan(doc).geofence) == 1  # an exclusion zone is not the area
+    with pytest.raises(MissionFileError, match="at least 3 vertices"):
+        to_qgc_plan(items, firmware=fw, geofence=[fence[:2]])
+    doc["geoFence"]["polygons"] = [{"polygon": "nope"}]
+    with pytest.raises(MissionFileError, match=r"geoFence\.polygons\[0\]\.polygon"):
+        from_qgc_plan(doc)
