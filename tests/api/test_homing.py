@@ -109,3 +109,32 @@ def test_a_vehicle_off_the_link_is_handed_over_and_a_retasked_one_forgotten():
     keeper.send_home(4, "the new plan has no work for it", now_s=0.0)
     keeper.forget(4)
     assert keeper.pending() == []
+
+
+def test_an_operator_landing_is_followed_never_commanded():
+    """``follow``: the operator told it to land; whatever mode it shows next, the keeper sends
+    no RTL, and it is done once on the ground."""
+    keeper, fleet, events = _keeper(retry_s=1.0)
+    keeper.follow(1, "the operator commanded LAND", now_s=0.0)
+    assert keeper.pending() == [1] and events[-1][0] == "followed"
+    for t, mode in ((0.0, "land"), (2.0, "hold"), (4.0, "mission"), (8.0, "position")):
+        _step(keeper, {1: _view(mode=mode)}, t)
+    assert fleet.rtl == []
+    assert _step(keeper, {1: _view(mode="land", armed=False, in_air=False)}, 20.0)
+    assert keeper.homing[1].state is HomeState.LANDED and events[-1][0] == "landed"
+
+
+def test_an_operator_command_stops_the_keepers_own():
+    """A vehicle the keeper was bringing home: after the operator's land it is only followed;
+    after the operator's hold it is handed over. Neither gets another RTL."""
+    keeper, fleet, _ = _keeper(retry_s=1.0)
+    keeper.send_home(1, "its work is done", now_s=0.0)
+    keeper.send_home(2, "its work is done", now_s=0.0)
+    _step(keeper, {1: _view(1, mode="mission"), 2: _view(2, mode="mission")}, 0.0)
+    assert sorted(fleet.rtl) == [1, 2]
+    keeper.follow(1, "the operator commanded LAND")
+    keeper.hand_over(2, "the operator holds it")
+    for t in (2.0, 4.0, 6.0):
+        _step(keeper, {1: _view(1, mode="hold"), 2: _view(2, mode="hold")}, t)
+    assert sorted(fleet.rtl) == [1, 2]  # no more
+    assert keeper.pending() == [1] and keeper.homing[2].state is HomeState.HANDED_OVER
