@@ -193,7 +193,8 @@ def _transformer(lat_deg: float, lon_deg: float) -> Transformer:
 
 def _xy(a: ArrayLike, b: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     a2, b2 = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
-    return np.ascontiguousarray(a2), np.ascontiguousarray(b2)
+    # copies, C-contiguous, shapes kept (np.ascontiguousarray would make a 0-d array 1-d)
+    return np.array(a2, order="C"), np.array(b2, order="C")
 
 
 def _apply(

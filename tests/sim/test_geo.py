@@ -128,7 +128,9 @@ def test_cell_centres_and_back():
     assert corners[20, 0].tolist() == pytest.approx([o.lon_deg, o.lat_deg], abs=1e-12)
     assert geo.cell_center_local_m(4, 0, scenario=sc) == (44.0, 44.0)
     assert geo.local_to_cell(-1.0, 5.0, scenario=sc) == (-1, -1)
-    assert geo.local_to_cell(-1.0, 5.0, scenario=sc, clip=True) == (4, 0)
+    row, col = geo.local_to_cell(-1.0, 5.0, scenario=sc, clip=True)
+    assert np.ndim(row) == 0 and (int(row), int(col)) == (4, 0)  # scalars in, scalars out
+    assert np.ndim(geo.wgs84_to_cell(25.3001, 51.5001, origin=o, scenario=sc)[0]) == 0
 
 
 def test_area_from_polygon_covers_the_ring_south_of_the_equator():
