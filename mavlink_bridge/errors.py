@@ -32,6 +32,7 @@ __all__ = [
     "ConnectionUrlError",
     "MissionValidationError",
     "MissionFileError",
+    "UnsafeMissionError",
     "PlanJsonError",
     "MissionResult",
     "MissionResultError",
@@ -83,6 +84,16 @@ class MissionValidationError(BridgeError, ValueError):
     def __init__(self, problems: list[str], *, sysid: int | None = None) -> None:
         self.problems = list(problems)
         super().__init__("invalid mission: " + "; ".join(self.problems), sysid=sysid)
+
+
+class UnsafeMissionError(BridgeError, ValueError):
+    """A mission that leaves the area's fence (plus its margin) or goes too far from the
+    vehicle's home: each problem names the item (seq), where it is and the limit it breaks;
+    ``item`` is the first such seq."""
+
+    def __init__(self, problems: list[str], *, sysid: int | None = None, item: int | None = None) -> None:
+        self.problems = list(problems)
+        super().__init__("unsafe mission: " + "; ".join(self.problems), sysid=sysid, item=item)
 
 
 class MissionFileError(BridgeError, ValueError):

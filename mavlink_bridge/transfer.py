@@ -108,7 +108,12 @@ async def upload(
     """Upload ``items`` to ``v`` (see the module docstring)."""
     # the vehicle's firmware decides what seq 0 means: a PX4-convention mission sent to
     # ArduPilot would lose its first item to "home", so the convention is checked too
-    validate_mission(items, sysid=v.sysid, firmware=v.firmware if mission_type == 0 else None)
+    validate_mission(
+        items,
+        sysid=v.sysid,
+        firmware=v.firmware if mission_type == 0 else None,
+        require_current=mission_type == 0,  # fence and rally items have no current one
+    )
     to = gs.timeouts
     count = len(items)
     msgs = [_item_msg(gs, v, it, mission_type) for it in items]
