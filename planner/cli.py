@@ -15,7 +15,19 @@ LEARNERS = ("meta", "ppo", "a2c", "dqn", "shared", "pomo")
 log = logging.getLogger(__name__)
 
 
+def _refuse(problems: list[str]) -> None:
+    """Stop with one line naming every bad flag and its range (checked before any work)."""
+    if problems:
+        from sim.errors import SwarmplanError
+
+        raise SwarmplanError("; ".join(problems))
+
+
 def _train(args: argparse.Namespace) -> int:
+    _refuse(
+        ([f"--episodes: {args.episodes} must be >= 1"] if args.episodes < 1 else [])
+        + ([f"--seed: {args.seed} must be >= 0"] if args.seed < 0 else [])
+    )
     from planner.training import train_any
     from sim.config import load_scenario
 
@@ -81,6 +93,10 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _experiment(args: argparse.Namespace) -> int:
+    problems = [f"--workers: {args.workers} must be >= 0 (0: in this process)"] if args.workers < 0 else []
+    if args.experiment == "paper" and not 1 <= args.seeds <= 1000:
+        problems.append(f"--seeds: {args.seeds} is outside 1..1000 (seeds per learner)")
+    _refuse(problems)
     from planner.jobs import parse_ray_address
 
     ray_address = parse_ray_address(args.ray_address)

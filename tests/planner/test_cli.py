@@ -38,6 +38,30 @@ def test_plan_bad_input_is_one_line(capsys):
     assert main(["plan", "--algo", "greedy", "--uavs", "0"]) == 2
 
 
+def _one_line_error(capsys, argv) -> str:
+    rc = main(argv)  # an exception out of main (a traceback on the command line) fails the test
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1 and lines[0].startswith("swarmplan: error: "), err
+    return lines[0]
+
+
+def test_train_and_experiment_refuse_out_of_range_flags(tmp_path, capsys):
+    # issue 13 (numeric flags): train --seed -1 and experiment paper --seeds 0 were tracebacks,
+    # train --episodes 0 wrote an empty run, --workers -1 ran as 0
+    out = str(tmp_path / "runs")
+    line = _one_line_error(capsys, ["train", "--algo", "meta", "--episodes", "0", "--seed", "-1", "--out", out,
+                                    "--no-progress"])
+    assert "--episodes" in line and "--seed" in line
+    assert not (tmp_path / "runs").exists()
+    line = _one_line_error(capsys, ["experiment", "paper", "--seeds", "0", "--workers", "-1", "--out",
+                                    str(tmp_path / "ex"), "--no-progress"])
+    assert "--seeds" in line and "--workers" in line
+    line = _one_line_error(capsys, ["experiment", "heldout", "--scale", "smoke", "--cases", "0", "--algos", "greedy",
+                                    "--workers", "-1", "--out", str(tmp_path / "ho"), "--no-progress"])
+    assert "--workers" in line
+
+
 @pytest.mark.parametrize("algo", LEARNED)
 @pytest.mark.parametrize("n_uav", [3, 7])
 def test_shipped_policies_plan_legally_and_fast(algo, n_uav):
