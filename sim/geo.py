@@ -47,14 +47,14 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-import shapely
 from numpy.typing import ArrayLike, NDArray
-from pyproj import Geod, Transformer
-from pyproj.enums import TransformDirection
 
 from sim.errors import SwarmplanError
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # pyproj and shapely load on first use: sim.grid (every env) needs neither
+    import shapely
+    from pyproj import Geod, Transformer
+
     from sim.config import Scenario
 
 __all__ = [
@@ -85,7 +85,20 @@ __all__ = [
 WGS84_A_M = 6_378_137.0  #: semi-major axis (m)
 WGS84_F = 1.0 / 298.257223563  #: flattening
 _E2 = WGS84_F * (2.0 - WGS84_F)
-_GEOD = Geod(ellps="WGS84")
+
+
+@functools.lru_cache(maxsize=1)
+def _geod() -> Geod:
+    from pyproj import Geod
+
+    return Geod(ellps="WGS84")
+
+
+@functools.lru_cache(maxsize=1)
+def _directions() -> tuple[object, object]:
+    from pyproj.enums import TransformDirection
+
+    return TransformDirection.FORWARD, TransformDirection.INVERSE
 
 
 class GeoError(SwarmplanError, ValueError):
@@ -185,6 +198,8 @@ def _transformer(lat_deg: float, lon_deg: float) -> Transformer:
     pyproj >= 3.1 makes a Transformer safe to share between threads (one PROJ object per
     thread inside), so one cached instance per origin serves the emulator's and the service's
     threads alike."""
+    from pyproj import Transformer
+
     return Transformer.from_pipeline(
         "+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad "
         f"+step +proj=tmerc +lat_0={lat_deg:.12f} +lon_0={lon_deg:.12f} +k_0=1 +x_0=0 +y_0=0 +ellps=WGS84"
@@ -202,7 +217,7 @@ def _apply(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``t`` over broadcast arrays, shapes kept; scalars take pyproj's fast float path
     (~3 us a call instead of ~15 us: the emulator converts one vehicle at a time)."""
-    direction = TransformDirection.INVERSE if inverse else TransformDirection.FORWARD
+    direction = _directions()[1 if inverse else 0]
     a_arr, b_arr = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if a_arr.ndim == 0 and b_arr.ndim == 0:
         p, q = t.transform(float(a_arr), float(b_arr), direction=direction)
@@ -249,7 +264,7 @@ def geodesic_distance_m(
     shapes broadcast."""
     arrs = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (lat1_deg, lon1_deg, lat2_deg, lon2_deg)))
     a, b, c, d = (np.ascontiguousarray(v).ravel() for v in arrs)
-    _, _, dist = _GEOD.inv(b, a, d, c)
+    _, _, dist = _geod().inv(b, a, d, c)
     return np.asarray(dist, dtype=float).reshape(arrs[0].shape)
 
 
@@ -369,6 +384,8 @@ def area_ring_lonlat(
 
 
 def _polygon_local(ring_lonlat: Sequence[Sequence[float]], origin: GeoOrigin) -> shapely.Polygon:
+    import shapely
+
     pts = np.asarray(ring_lonlat, dtype=float).reshape(-1, 2)
     x, y = wgs84_to_local(pts[:, 1], pts[:, 0], origin=origin)
     return shapely.Polygon(np.stack([x, y], axis=1))
@@ -388,6 +405,8 @@ def polygon_problems(scenario: Scenario) -> list[str]:
     if poly is None:
         return []
     if not poly.is_valid:
+        import shapely
+
         why = shapely.is_valid_reason(poly)
         return [f"area.polygon: the ring is not a simple polygon ({why}); draw it without crossing edges"]
     if not cells_in_area(scenario).any():
@@ -405,6 +424,8 @@ def cells_in_area(scenario: Scenario) -> NDArray[np.bool_]:
     poly = area_polygon_local_m(scenario)
     if poly is None:
         return np.ones(scenario.n_cells, dtype=bool)
+    import shapely
+
     xy = cell_centers_local_m(scenario)
     return np.asarray(shapely.contains_xy(poly, xy[:, 0], xy[:, 1]), dtype=bool)
 
