@@ -80,6 +80,15 @@ function areaFromRing(ring) { // ring: [[lon, lat], ...] closed
   return { polygon: ring, lat: lat0, lon: lon0, width_m: (lon1 - lon0) * METERS_PER_DEG_LAT * Math.cos(mid), height_m: (lat1 - lat0) * METERS_PER_DEG_LAT };
 }
 
+function inRing(lat, lon, ring) { // ring: [[lon, lat], ...]; even-odd rule
+  let inside = false;
+  for (let i = 0, j = ring.length - 1; i < ring.length; j = i++) {
+    const [xi, yi] = ring[i], [xj, yj] = ring[j];
+    if ((yi > lat) !== (yj > lat) && lon < ((xj - xi) * (lat - yi)) / (yj - yi) + xi) inside = !inside;
+  }
+  return inside;
+}
+
 function grid() { // the grid being shown: {lat, lon, width_m, height_m, rows, cols}
   if (state.view === "mission" && state.mission) {
     const m = state.mission;
@@ -187,7 +196,13 @@ function geometry() { // {area: [[lat, lon]...], polygon: bool, cells: [{r, c, r
   const g = grid();
   const ring = areaRing();
   const cells = [];
-  for (let r = 0; r < g.rows; r++) for (let c = 0; c < g.cols; c++) cells.push({ r, c, ring: cellRing(g, r, c), inArea: true });
+  const poly = state.view === "draft" ? state.draft.polygon : null; // the service cuts the grid the same way
+  for (let r = 0; r < g.rows; r++) {
+    for (let c = 0; c < g.cols; c++) {
+      const [lat, lon] = cellCentre(g, r, c);
+      cells.push({ r, c, ring: cellRing(g, r, c), inArea: !poly || inRing(lat, lon, poly) });
+    }
+  }
   return {
     area: ring || [toLatLng(0, 0, g), toLatLng(g.width_m, 0, g), toLatLng(g.width_m, g.height_m, g), toLatLng(0, g.height_m, g)],
     polygon: !!ring, cells,
@@ -274,7 +289,7 @@ function vehicleHtml(v, heading) {
   const rot = heading === null || heading === undefined ? 0 : heading;
   const alt = v.relative_alt_m !== null && v.relative_alt_m !== undefined ? `${v.relative_alt_m.toFixed(0)} m` : "– m";
   const bat = v.battery_fraction !== null && v.battery_fraction !== undefined ? `${(100 * v.battery_fraction).toFixed(0)} %` : "– %";
-  return `<div class="uav" data-sysid="${v.sysid}" data-lat="${v.lat}" data-lon="${v.lon}" data-heading="${heading === null ? "" : heading.toFixed(0)}">`
+  return `<div class="uav${v.sysid % 2 ? "" : " below"}" data-sysid="${v.sysid}" data-lat="${v.lat}" data-lon="${v.lon}" data-heading="${heading === null ? "" : heading.toFixed(0)}">`
     + `<svg viewBox="-12 -12 24 24" width="26" height="26" style="transform: rotate(${rot}deg)"><path d="M0,-10 L7,8 L0,4 L-7,8 Z" fill="${color}" stroke="#000" stroke-width="1"/></svg>`
     + `<span class="tag">#${v.sysid} ${alt} ${bat} ${v.mode}</span></div>`;
 }
@@ -330,6 +345,8 @@ function renderMission() {
   $("m-cov").textContent = (100 * m.coverage).toFixed(1) + " %";
   $("m-energy").textContent = `${(m.energy_strategic_j / 1000).toFixed(1)} / ${(m.energy_non_strategic_j / 1000).toFixed(1)} kJ`;
   $("m-replans").textContent = `${m.replans} / ${m.uploads}`;
+  const pr = state.plan && state.plan.mission_id === m.id ? state.plan.plan.predicted : null;
+  $("m-predicted").textContent = pr ? `${(pr.energy_j / 1000).toFixed(1)} kJ / ${(100 * pr.demand_satisfaction).toFixed(1)} % / ${(100 * pr.coverage).toFixed(1)} % (plan v${state.plan.version})` : "–";
 }
 
 function renderStrategicList() {
@@ -397,7 +414,7 @@ function renderVehicles() {
     const pts = state.tracks.get(v.sysid) || [];
     const hdg = v.heading_deg !== null && v.heading_deg !== undefined ? v.heading_deg : courseOf(pts);
     const cells = [v.sysid, v.cell ? v.cell.join(",") : "–", v.relative_alt_m !== null && v.relative_alt_m !== undefined ? v.relative_alt_m.toFixed(0) : "–",
-      hdg !== null ? hdg.toFixed(0) + "°" : "–",
+      hdg !== null ? (Math.round(hdg) % 360) + "°" : "–",
       v.battery_fraction !== null && v.battery_fraction !== undefined ? (100 * v.battery_fraction).toFixed(0) + " %" : "–", v.mode + (v.armed ? " (armed)" : ""),
       v.link_healthy ? "ok" : "lost"];
     cells.forEach((c, k) => { if (tr.children[k].textContent !== String(c)) tr.children[k].textContent = c; });
@@ -463,6 +480,9 @@ function onCellClick(r, c) {
     state.view = "draft"; // after a mission: plan the next one from its area
   }
   const k = state.strategic.findIndex((s) => s.cell[0] === r && s.cell[1] === c);
+  const cell = geometry().cells.find((x) => x.r === r && x.c === c);
+  if (k < 0 && cell && !cell.inArea) { showError(`cell [${r}, ${c}] is outside the area (no-fly): it cannot be strategic`); return; }
+  showError("");
   if (k >= 0) state.strategic.splice(k, 1);
   else state.strategic.push({ cell: [r, c], demand: Math.max(1, Math.min(1000, Math.round(Number($("demand").value) || 1))) });
   draftChanged();
@@ -604,6 +624,7 @@ async function startMission() {
   if (!ok) return;
   try {
     clearTracks();
+    notice("");
     const m = await api("POST", "/missions", b);
     if (state.draft.polygon) state.missionPolygons[m.id] = state.draft.polygon;
     state.mission = m; state.view = "mission"; state.plan = null;
@@ -673,6 +694,7 @@ async function refreshPlan() { // the mission's plan, and its GeoJSON export (ar
     const gj = await api("GET", `/missions/${m.id}/export?format=geojson`);
     state.missionGeo = { mission_id: m.id, version: state.plan ? state.plan.version : null, geojson: gj };
   } catch (err) { state.missionGeo = null; } // a service without the export: the page's own grid
+  renderMission();
   if (state.view === "mission") drawArea();
 }
 

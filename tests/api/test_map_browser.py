@@ -106,31 +106,36 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
             page.set_input_files("#area-file", str(tmp_path / "bad.geojson"))
             page.wait_for_function("document.querySelector('#error').textContent.includes('no Polygon')", timeout=5_000)
 
-            # draw the area on the map: four corners, then Finish
+            # draw the area on the map: five corners (the north-west corner cut off), then Finish
             page.click("#clear-area")
             page.click("#draw-area")
             box = page.locator("#map").bounding_box()
-            corners = [(0.18, 0.85), (0.82, 0.88), (0.78, 0.12), (0.22, 0.15)]
+            corners = [(0.15, 0.85), (0.85, 0.85), (0.85, 0.15), (0.45, 0.15), (0.15, 0.5)]
             for fx, fy in corners:
                 page.mouse.click(box["x"] + fx * box["width"], box["y"] + fy * box["height"])
-            assert page.locator("#map path.vertex").count() == 4
+            assert page.locator("#map path.vertex").count() == 5
             page.click("#finish-area")
-            page.wait_for_selector('#map path.area[data-kind="polygon"][data-corners="4"]', timeout=5_000)
+            page.wait_for_selector('#map path.area[data-kind="polygon"][data-corners="5"]', timeout=5_000)
             draft = page.evaluate("window.swarmplan.draft")
-            assert len(draft["polygon"]) == 5 and draft["polygon"][0] == draft["polygon"][-1]
+            assert len(draft["polygon"]) == 6 and draft["polygon"][0] == draft["polygon"][-1]
             assert abs(draft["lat"] - home[0]) < 0.01 and abs(draft["lon"] - home[1]) < 0.01
+            # the cells whose centre is outside the polygon are no-fly: not strategic on a click
+            nofly = page.eval_on_selector_all("#map path.cell.nofly", "els => els.map(e => e.dataset.cell).sort()")
+            assert nofly == ["0,0", "0,1", "1,0"]
+            page.locator('#map path.cell[data-cell="0,0"]').click()
+            assert "no-fly" in page.locator("#error").inner_text()
 
             # two strategic cells, by clicking (the default ones removed first)
             while page.locator("#strategic-list li button").count():
                 page.locator("#strategic-list li button").first.click()
             assert page.locator("#map path.cell.strategic").count() == 0
             page.fill("#demand", "3")
-            page.locator('#map path.cell[data-cell="1,1"]').click()
+            page.locator('#map path.cell[data-cell="2,2"]').click()
             page.fill("#demand", "2")
             page.locator('#map path.cell[data-cell="3,3"]').click()
             page.wait_for_function("document.querySelectorAll('#map path.cell.strategic').length === 2", timeout=5_000)
-            assert page.evaluate("window.swarmplan.strategic") == [{"cell": [1, 1], "demand": 3}, {"cell": [3, 3], "demand": 2}]
-            assert page.locator('#map .demand-label [data-strategic="1,1"]').inner_text() == "3/3"
+            assert page.evaluate("window.swarmplan.strategic") == [{"cell": [2, 2], "demand": 3}, {"cell": [3, 3], "demand": 2}]
+            assert page.locator('#map .demand-label [data-strategic="2,2"]').inner_text() == "3/3"
             page.select_option("#planner", "greedy")
 
             # preview: routes and predicted figures, nothing stored
@@ -142,9 +147,12 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
             assert 0 < pv["demand_satisfaction"] <= 1 and 0 < pv["coverage"] <= 1 and pv["energy_j"] > 0
             assert page.locator("#p-energy").inner_text() == f"{pv['energy_j'] / 1000:.1f} kJ"
             assert page.evaluate("fetch('/missions').then(r => r.json()).then(j => j.count)") == 0
-            # the cells outside the drawn polygon are no-fly in the service's preview
-            out = [f for f in pv["geojson"]["features"] if f["properties"]["kind"] == "cell" and not f["properties"]["in_area"]]
-            assert page.locator("#map path.cell.nofly").count() == len(out)
+            # the service cuts the grid as the page did: the same no-fly cells, no route through them
+            cells = [f["properties"] for f in pv["geojson"]["features"] if f["properties"]["kind"] == "cell"]
+            assert sorted(f"{c['row']},{c['col']}" for c in cells if not c["in_area"]) == nofly
+            assert page.locator("#map path.cell.nofly").count() == 3
+            routes = [f["properties"]["cells"] for f in pv["geojson"]["features"] if f["properties"]["kind"] == "route"]
+            assert routes and not any(f"{r},{c}" in nofly for cells_ in routes for r, c in cells_)
             page.screenshot(path=str(shots / "1-preview.png"))
 
             # start: the dialog asks first; Cancel flies nothing
@@ -158,10 +166,13 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
             page.click("#confirm-ok")
             page.wait_for_function("document.querySelector('#mission-state').dataset.state === 'flying'", timeout=40_000)
             m = page.evaluate("window.swarmplan.mission")
-            assert m["planner"] == "greedy" and sorted(s["cell"] for s in m["strategic"]) == [[1, 1], [3, 3]]
+            assert m["planner"] == "greedy" and sorted(s["cell"] for s in m["strategic"]) == [[2, 2], [3, 3]]
             assert page.locator("#map path.cell.strategic").count() == 2
-            page.wait_for_selector('#map path.area[data-kind="polygon"]', timeout=5_000)
+            page.wait_for_selector('#map path.area[data-kind="polygon"][data-corners="5"]', timeout=5_000)
             page.wait_for_function("document.querySelectorAll('#map path.route').length >= 1", timeout=10_000)
+            page.wait_for_function("document.querySelectorAll('#map path.cell.nofly').length === 3", timeout=10_000)
+            assert page.locator("#preview-info").is_hidden()  # the mission's own figures now
+            page.wait_for_function("document.querySelector('#m-predicted').textContent.includes('kJ')", timeout=10_000)
 
             # the vehicles move on the map: their telemetry positions and their markers on screen
             before = {p[0]: p for p in _positions(page)}
