@@ -209,3 +209,43 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
             browser.close()
     assert sorted(p.name for p in shots.iterdir()) == ["1-preview.png", "2-flying.png", "3-aborted.png"]
     assert all(p.stat().st_size > 10_000 for p in shots.iterdir())
+
+
+def test_tiles_come_from_the_configured_url(settings_factory, wait_for):
+    """With SWARMPLAN_TILES_URL the map requests its tiles there (here a path on the service,
+    which answers 404: the page still works) and drops the plain background."""
+    import re
+
+    import uvicorn
+    from playwright.sync_api import sync_playwright
+
+    from api.fleet import NullFleet
+    from api.main import create_app
+
+    port = _free_port()
+    app = create_app(settings_factory(port=port, tiles_url="/tiles/{z}/{x}/{y}.png"), fleet_factory=lambda _: NullFleet())
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on"))
+    thread = threading.Thread(target=server.run, name="tiles-server", daemon=True)
+    thread.start()
+    try:
+        wait_for("the server", lambda: server.started, timeout_s=30)
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
+            try:
+                page = browser.new_page()
+                errors: list[str] = []
+                page.on("pageerror", lambda e: errors.append(str(e)))
+                tiles: list[str] = []
+                page.on("request", lambda r: tiles.append(r.url) if "/tiles/" in r.url else None)
+                page.goto(f"http://127.0.0.1:{port}/", timeout=20_000)
+                page.wait_for_selector("#map path.cell", timeout=15_000)
+                page.wait_for_function("document.querySelectorAll('.leaflet-tile').length > 0", timeout=10_000)
+                assert page.locator("#map.no-tiles").count() == 0
+                assert tiles and all(re.search(r"/tiles/\d+/\d+/\d+\.png$", u) for u in tiles), tiles[:3]
+                assert "tiles: 127.0.0.1" in page.locator(".leaflet-control-attribution").inner_text()
+                assert not errors, errors
+            finally:
+                browser.close()
+    finally:
+        server.should_exit = True
+        thread.join(timeout=20)
