@@ -86,6 +86,15 @@ def test_dashboard_starts_a_mission_and_vehicles_move(live_server):
             page.wait_for_function("document.querySelectorAll('#events li').length >= 3", timeout=10_000)
             kinds = page.eval_on_selector_all("#events li", "els => els.map(e => e.dataset.kind)")
             assert "flying" in kinds
+            # a per-vehicle command from the page: vehicle 3 holds (asked first, answered by its ack)
+            page.click('#vehicles tbody tr[data-sysid="3"] button[data-action="hold"]')
+            page.wait_for_selector("#confirm[open]", timeout=5_000)
+            assert "Vehicle 3" in page.locator("#confirm-text").inner_text()
+            page.click("#confirm-ok")
+            page.wait_for_function("document.querySelector('#notice').textContent.includes('vehicle 3: hold ACCEPTED')",
+                                   timeout=20_000)
+            page.wait_for_function("document.querySelector('#vehicles tbody tr[data-sysid=\"3\"]').dataset.mode === 'hold'",
+                                   timeout=10_000)
             if page.locator("#abort").is_enabled():
                 page.click("#abort")
                 page.wait_for_selector("#confirm[open]", timeout=5_000)
