@@ -33,7 +33,45 @@ def _serve(*, http_port: int, mav_port: int, db: str, key: str, log) -> subproce
     return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=os.getcwd())
 
 
+#: Bounds that hold on a loaded 2-core machine (issue 13: the old 30 s start and 60 s flight
+#: bounds timed out while four other jobs shared the cores). A cold ``serve`` imports torch and
+#: loads the planners: ~5 s idle, past 30 s loaded. The flight is bounded by progress, not by a
+#: wall-clock guess: it fails when no cell is visited for STALL_S, or after FLIGHT_CAP_S in all.
+START_S = 150.0
+STALL_S = 60.0
+FLIGHT_CAP_S = 300.0
+
+
+def _wait_progressing(what, done, progress, *, stall_s: float, cap_s: float, period_s: float = 0.2):
+    """Poll until ``done()`` is truthy (returned); fail when ``progress()`` has not changed for
+    ``stall_s`` or after ``cap_s`` in all."""
+    import time
+
+    t0 = last_t = time.monotonic()
+    last = progress()
+    while True:
+        value = done()
+        if value:
+            return value
+        now = time.monotonic()
+        p = progress()
+        if p != last:
+            last, last_t = p, now
+        if now - last_t > stall_s:
+            raise AssertionError(f"no progress for {stall_s} s waiting for {what} (progress {last})")
+        if now - t0 > cap_s:
+            raise AssertionError(f"timed out after {cap_s} s waiting for {what} (progress {last})")
+        time.sleep(period_s)
+
+
+def _progress(m: dict) -> tuple[int, int, int]:
+    """What moves while a mission flies: cells visited, plan items passed, events."""
+    return sum(u["visits"] for u in m["uavs"]), sum(u["plan_index"] for u in m["uavs"]), len(m["events"])
+
+
 @pytest.mark.slow
+# two cold starts (up to START_S each) + a flight bounded by FLIGHT_CAP_S + shutdowns
+@pytest.mark.timeout(2 * START_S + FLIGHT_CAP_S + 120)
 def test_kill_and_restart_mid_mission(tmp_path, wait_for):
     http_port, mav_port = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
     key = "restart-key-0123456789"
@@ -52,7 +90,7 @@ def test_kill_and_restart_mid_mission(tmp_path, wait_for):
                 return False
 
         procs.append(_serve(http_port=http_port, mav_port=mav_port, db=db, key=key, log=log))
-        wait_for("the service with 3 vehicles", up, timeout_s=30, period_s=0.2)
+        wait_for("the service with 3 vehicles", up, timeout_s=START_S, period_s=0.2)
         r = httpx.post(f"{base}/missions", json={"planner": "greedy"}, headers=auth, timeout=10)
         assert r.status_code == 201, r.text
         mid = r.json()["id"]
@@ -60,14 +98,14 @@ def test_kill_and_restart_mid_mission(tmp_path, wait_for):
         def mission():
             return httpx.get(f"{base}/missions/{mid}", timeout=5).json()
 
-        wait_for("a few visits", lambda: sum(u["visits"] for u in mission()["uavs"]) >= 3, timeout_s=30)
+        wait_for("a few visits", lambda: sum(u["visits"] for u in mission()["uavs"]) >= 3, timeout_s=STALL_S)
         before = mission()
         assert before["state"] == "flying"
         procs[0].send_signal(signal.SIGKILL)
         procs[0].wait(timeout=10)
 
         procs.append(_serve(http_port=http_port, mav_port=mav_port, db=db, key=key, log=log))
-        wait_for("the restarted service", up, timeout_s=30, period_s=0.2)
+        wait_for("the restarted service", up, timeout_s=START_S, period_s=0.2)
         after = mission()
         assert after["id"] == mid and after["created_at"] == before["created_at"]
         assert len(after["events"]) >= len(before["events"])
@@ -79,14 +117,15 @@ def test_kill_and_restart_mid_mission(tmp_path, wait_for):
             x = mission()
             return x if any(e["kind"] == "reconciled" for e in x["events"]) else None
 
-        m = wait_for("reconciliation", reconciled, timeout_s=15)
+        m = wait_for("reconciliation", reconciled, timeout_s=STALL_S)
         kinds = [e["kind"] for e in m["events"]]
         assert "resumed" in kinds
         rec = [e for e in m["events"] if e["kind"] == "reconciled"]
         assert rec and all(e["data"].get("items", 0) > 0 for e in rec if "items" in e["data"])
         print("RECONCILED", [e["reason"] for e in rec])
-        end = wait_for("the mission to end", lambda: (x := mission())["state"] in ("completed", "failed") and x,
-                       timeout_s=60, period_s=0.2)
+        end = _wait_progressing("the mission to end",
+                                lambda: (x := mission())["state"] in ("completed", "failed", "aborted") and x,
+                                lambda: _progress(mission()), stall_s=STALL_S, cap_s=FLIGHT_CAP_S)
         assert end["state"] == "completed", end["reason"]
         assert sum(map(sum, end["visits"])) > sum(map(sum, before["visits"]))
     finally:

@@ -1,4 +1,4 @@
-"""The smoke experiment end to end (the one slow test; about a minute on 2 cores)."""
+"""The smoke experiment end to end (the one slow test; two to three minutes on 2 idle cores)."""
 
 import json
 
@@ -18,7 +18,9 @@ FIGURES = {
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(180)
+# 13 jobs (3 fixed planners, 5 learners x 2 seeds): about 150 s of the 2 cores when they are idle;
+# the full suite runs beside other jobs on them, which triples that (issue 13: 180 s timed out)
+@pytest.mark.timeout(900)
 def test_experiment_paper_smoke(tmp_path):
     assert (
         main(
