@@ -128,7 +128,7 @@ async def mission_plan(
         }
     },
 )
-async def export_mission(
+async def mission_export(
     session: SessionDep,
     settings: SettingsDep,
     mission_id: str,

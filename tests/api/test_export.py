@@ -227,3 +227,15 @@ def test_a_planner_never_enters_a_cell_outside_the_polygon(client, planner):
     visited = {tuple(c) for u in plan["uavs"] for c in u["cells"]}
     assert len(visited) > len(plan["uavs"]), "the UAVs must move for the test to mean anything"
     assert all(L_CELLS[r, c] for r, c in visited), sorted(visited)
+
+
+def test_openapi_documents_the_export(client):
+    spec = client.get("/openapi.json").json()
+    op = spec["paths"]["/missions/{mission_id}/export"]["get"]
+    (fmt,) = [p for p in op["parameters"] if p["name"] == "format"]
+    schema = fmt["schema"]
+    if "$ref" in schema:
+        schema = spec["components"]["schemas"][schema["$ref"].rsplit("/", 1)[1]]
+    assert schema["enum"] == ["geojson", "kml", "bundle"]
+    assert set(op["responses"]["200"]["content"]) == {
+        "application/geo+json", "application/vnd.google-earth.kml+xml", "application/zip"}
