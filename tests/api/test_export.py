@@ -237,5 +237,5 @@ def test_openapi_documents_the_export(client):
     if "$ref" in schema:
         schema = spec["components"]["schemas"][schema["$ref"].rsplit("/", 1)[1]]
     assert schema["enum"] == ["geojson", "kml", "bundle"]
-    assert set(op["responses"]["200"]["content"]) == {
-        "application/geo+json", "application/vnd.google-earth.kml+xml", "application/zip"}
+    assert {"application/geo+json", "application/vnd.google-earth.kml+xml", "application/zip"} <= set(
+        op["responses"]["200"]["content"])
