@@ -14,9 +14,11 @@ policy serves any swarm size.
 | Observation space    | ``Box(0, 1, (7, rows, cols), float32)``                           |
 +----------------------+-------------------------------------------------------------------+
 | Reward               | the acting UAV's reward (below); the step that closes the frame   |
-|                      | also carries the swarm's end-of-frame unmet-demand penalty        |
+|                      | also carries the swarm's end-of-frame terms (below)               |
 +----------------------+-------------------------------------------------------------------+
-| Episode              | one time frame T of M slots (``mission.slots``)                   |
+| Episode              | one time frame T of M slots (``mission.slots``): at most          |
+|                      | M x ``uav.max_count`` steps (``max_frame_steps``; 192 for the     |
+|                      | paper, the registered ``max_episode_steps``)                      |
 +----------------------+-------------------------------------------------------------------+
 
 Observation (channel, meaning, bounds):
@@ -38,29 +40,73 @@ Reward of a move (Algorithm 1, lines 10-16; weights in ``scenario.reward``)::
     r = w_valid [legal] - w_penalty [off grid, collision, eq. 6/7/11 violated]
         - w_energy * eps / eps_ref + w_strategic * R_Omega [served] + w_coverage [new cell]
 
+End of the frame (computed by :meth:`sim.core.SwarmBatch.end_slot`, added to the reward of the
+step that closes the last slot; the sum over the active UAVs)::
+
+    - w_unmet * unmet demand                                        (every frame)
+    + n_active * (M - m) * (w_valid - w_energy * P_oper hover_s / eps_ref)   (an early end)
+
+The second term pays, when the frame terminates at slot m < M, the legal hovers the UAVs would
+have flown in the slots left, so that finishing early never lowers the return: every frame's
+return is the fixed-horizon objective of docs/objective.md.
+
 Termination: every strategic demand met and every cell visited, no UAV left, or no UAV can
 still move within T_max. Truncation: the M slots of the frame are over.
 
+Seeding (``random_layout``). With ``random_layout=False`` (the class's default: the planners
+train and are evaluated on the scenario's own layout) the seed drives only the random joins and
+leaves of ``scenario.swarm`` (none in the paper's scenario, whose frames are then the same for
+every seed). With ``random_layout=True`` -- what ``gymnasium.make("swarmplan/StrategicCoverage-v0")``
+and ``parallel_env(random_layout=True)`` give -- every ``reset`` also draws from the env's
+generator, where the scenario leaves it open:
+
+* the device placement, unless ``devices.positions_m`` is given (a new ``scenario.seed``: the
+  devices' rates, hence each cell's collection time and the cells eq. 6 forbids), and
+* the launch cells, unless ``uav.start_cells`` is given (``uav.max_count`` distinct cells a UAV
+  may enter, non-strategic ones when there are enough).
+
+``reset(seed=s)`` gives the same episode for the same ``s`` (observations, rewards, masks,
+joins and leaves) and, in the paper's scenario, another one for another ``s``; ``reset()``
+without a seed goes on drawing from the generator. :attr:`episode_scenario` is the scenario
+of the current episode.
+
 Arguments: ``scenario`` (a :class:`~sim.config.Scenario`, a mapping, or a YAML/JSON path;
 default the paper's), ``n_uav`` (UAVs at the start, default ``scenario.uav.count``),
-``render_mode`` (``None``, ``"ansi"`` or ``"rgb_array"``: an ``(rows*16, cols*16, 3)`` uint8
-image, UAVs red, strategic cells with unmet demand amber, served ones green, visited cells grey).
+``random_layout`` (above), ``render_mode``:
+
+* ``"ansi"``: ``render()`` returns the grid as text (``U<k>`` a UAV, ``S<d>`` a strategic cell
+  with demand d left, ``##`` a visited cell, ``..`` the others) and the slot;
+* ``"rgb_array"``: an ``(rows*16, cols*16, 3)`` uint8 image, UAVs red, strategic cells with
+  unmet demand amber, served ones green, visited cells grey, forbidden cells dark;
+* ``"human"``: the ``"ansi"`` frame printed to stdout after every ``reset`` and ``step`` (and
+  by ``render()``, which returns ``None``) -- a terminal view that works headless, with no
+  window and no frame-rate wait (``render_fps`` is the rate for video recorders).
+
+The registered ``max_episode_steps`` (192) is the paper's bound: ``TimeLimit`` would cut a
+larger scenario's frame short, so give its own, ``gymnasium.make(ENV_ID, scenario=...,
+max_episode_steps=StrategicCoverageEnv(scenario).max_frame_steps)``.
 
 Action masking: :meth:`StrategicCoverageEnv.action_masks` (sb3-contrib's ``MaskablePPO``
 protocol) and ``info["action_mask"]`` give the acting UAV's legal moves ``(5,)``; both already
 account for the moves that lower-index UAVs made earlier in the slot (the core resolves them
 one by one). Hover is always legal.
 
-Version history: v0 — first release; ``action_masks()`` and ``rgb_array`` added without a
-change of dynamics.
+Version history: v0 — first release; ``action_masks()``, ``rgb_array`` and ``human``
+rendering, ``random_layout`` (on in the registered id) and the registered
+``max_episode_steps`` added without a change of dynamics.
 
 PettingZoo: :func:`parallel_env` gives the same MDP with one agent per UAV (``uav_0`` ...),
-all acting at once; agents that leave the swarm terminate, agents that join appear.
+all acting at once; agents that leave the swarm terminate, agents that join appear. Its
+``possible_agents`` are all ``uav.max_count`` agent slots (``reset(options={"n_active": k})``
+may start any number), so PettingZoo's ``parallel_api_test`` warns that not every possible
+agent ended when a frame flew with fewer; that is the only warning it gives (tests/sim/test_env.py).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -75,7 +121,14 @@ from sim.core import N_OBS_CHANNELS, SwarmBatch
 from sim.grid import N_ACTIONS
 from sim.model import SystemModel
 
-__all__ = ["StrategicCoverageEnv", "SwarmParallelEnv", "parallel_env", "resolve_scenario", "ENV_ID"]
+__all__ = [
+    "StrategicCoverageEnv",
+    "SwarmParallelEnv",
+    "parallel_env",
+    "resolve_scenario",
+    "episode_layout",
+    "ENV_ID",
+]
 
 ENV_ID = "swarmplan/StrategicCoverage-v0"
 
@@ -133,6 +186,37 @@ def _render_rgb(batch: SwarmBatch, b: int = 0) -> NDArray[np.uint8]:
     return img
 
 
+def episode_layout(
+    scenario: Scenario, model: SystemModel, rng: np.random.Generator
+) -> tuple[Scenario, SystemModel]:
+    """The scenario and model of one episode with the layout drawn from ``rng``, where the
+    scenario leaves it open (see "Seeding" in the module docstring):
+
+    * the device placement, when ``devices.positions_m`` is not given: ``scenario.seed`` (the
+      seed of the uniform placement in each cell) is drawn from ``rng``;
+    * the launch cells, when ``uav.start_cells`` is not given: ``uav.max_count`` distinct cells
+      drawn uniformly among the cells a UAV may enter (eqs. 6-7), non-strategic ones when
+      there are enough of them.
+
+    ``model`` is the scenario's own (reused when the placement is fixed)."""
+    sc, m = scenario, model
+    if sc.devices.positions_m is None and sc.devices.per_cell > 0:
+        sc = sc.model_copy(update={"seed": int(rng.integers(0, 2**31 - 1))})
+        m = SystemModel.from_scenario(sc)
+    if scenario.uav.start_cells is None:
+        allowed = m.cell_rate_ok & bool(m.altitude_ok)
+        n = sc.uav.max_count
+        cands = np.flatnonzero(allowed & ~m.strategic)
+        if len(cands) < n:
+            cands = np.flatnonzero(allowed)
+        if len(cands) >= n:
+            starts = rng.choice(cands, size=n, replace=False).astype(np.int64)
+            cells = [(int(k) // m.cols, int(k) % m.cols) for k in starts]
+            sc = sc.model_copy(update={"uav": sc.uav.model_copy(update={"start_cells": cells})})
+            m = dataclasses.replace(m, scenario=sc, start_cells=starts)
+    return sc, m
+
+
 class _SwarmEnvMixin:
     """What both envs share: the scenario, its model, a one-env core, spaces, render, metrics."""
 
@@ -143,9 +227,15 @@ class _SwarmEnvMixin:
         scenario: Scenario | dict | str | Path | None,
         n_uav: int | None,
         render_mode: str | None,
+        random_layout: bool,
     ) -> None:
         self.scenario = resolve_scenario(scenario, n_uav)
-        self.model = SystemModel.from_scenario(self.scenario)
+        self._scenario_model = SystemModel.from_scenario(self.scenario)
+        self.random_layout = bool(random_layout)
+        #: the scenario and model of the current episode (the scenario's own unless
+        #: ``random_layout`` drew another device placement or other launch cells)
+        self.episode_scenario = self.scenario
+        self.model = self._scenario_model
         self.core = SwarmBatch(self.model, 1)
         shape = (N_OBS_CHANNELS, self.model.rows, self.model.cols)
         self._obs_space = spaces.Box(0.0, 1.0, shape, dtype=np.float32)
@@ -154,11 +244,26 @@ class _SwarmEnvMixin:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None")
         self.render_mode = render_mode
 
+    @property
+    def max_frame_steps(self) -> int:
+        """Most steps one frame can take: M slots of at most ``uav.max_count`` moves."""
+        return self.scenario.mission.slots * self.core.U
+
+    def _new_episode(self, rng: np.random.Generator) -> None:
+        """Draw the episode's layout (``random_layout``) and hand ``rng`` to the core."""
+        if self.random_layout:
+            self.episode_scenario, self.model = episode_layout(self.scenario, self._scenario_model, rng)
+            self.core = SwarmBatch(self.model, 1)
+        self.core.rngs[0] = rng
+
     def render(self):
         if self.render_mode == "ansi":
             return _render_ansi(self.core)
         if self.render_mode == "rgb_array":
             return _render_rgb(self.core)
+        if self.render_mode == "human":
+            sys.stdout.write(_render_ansi(self.core) + "\n")
+            sys.stdout.flush()
         return None
 
     def metrics(self) -> dict[str, float]:
@@ -169,15 +274,16 @@ class _SwarmEnvMixin:
 class StrategicCoverageEnv(_SwarmEnvMixin, gym.Env):
     """The strategic-coverage MDP as a single-agent Gymnasium env (see the module docstring)."""
 
-    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
+    metadata = {"render_modes": ["ansi", "rgb_array", "human"], "render_fps": 4}
 
     def __init__(
         self,
         scenario: Scenario | dict | str | Path | None = None,
         n_uav: int | None = None,
         render_mode: str | None = None,
+        random_layout: bool = False,
     ) -> None:
-        self._setup(scenario, n_uav, render_mode)
+        self._setup(scenario, n_uav, render_mode, random_layout)
         rows, cols = self.model.rows, self.model.cols
         self.observation_space = self._obs_space
         self.action_space = self._act_space
@@ -217,11 +323,13 @@ class StrategicCoverageEnv(_SwarmEnvMixin, gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        # the core draws from the env's own np_random so that one seed drives everything
-        self.core.rngs[0] = self.np_random
+        # the layout and the core draw from the env's own np_random: one seed drives everything
+        self._new_episode(self.np_random)
         opts = options or {}
         self.core.reset(n_active=opts.get("n_active"), demand=opts.get("demand"))
         self._uav = self._first_active(0)
+        if self.render_mode == "human":
+            self.render()
         return self._observation(), self._info()
 
     def step(self, action):
@@ -245,6 +353,8 @@ class StrategicCoverageEnv(_SwarmEnvMixin, gym.Env):
         self._uav = nxt
         if nxt < 0 and not (terminated or truncated):
             terminated = True
+        if self.render_mode == "human":
+            self.render()
         return self._observation(), reward, terminated, truncated, self._info()
 
 
@@ -252,9 +362,10 @@ class SwarmParallelEnv(_SwarmEnvMixin, ParallelEnv):
     """The strategic-coverage MDP with one PettingZoo agent per UAV, all acting each slot."""
 
     metadata = {
-        "render_modes": ["ansi", "rgb_array"],
+        "render_modes": ["ansi", "rgb_array", "human"],
         "name": "swarmplan_strategic_coverage_v0",
         "is_parallelizable": True,
+        "render_fps": 4,
     }
 
     def __init__(
@@ -262,10 +373,12 @@ class SwarmParallelEnv(_SwarmEnvMixin, ParallelEnv):
         scenario: Scenario | dict | str | Path | None = None,
         n_uav: int | None = None,
         render_mode: str | None = None,
+        random_layout: bool = False,
     ) -> None:
-        self._setup(scenario, n_uav, render_mode)
+        self._setup(scenario, n_uav, render_mode, random_layout)
         self.possible_agents = [f"uav_{i}" for i in range(self.core.U)]
         self.agents: list[str] = []
+        self._rng: np.random.Generator | None = None
 
     @functools.cache  # noqa: B019 - spaces are per env and immutable
     def observation_space(self, agent: str) -> spaces.Box:
@@ -283,10 +396,15 @@ class SwarmParallelEnv(_SwarmEnvMixin, ParallelEnv):
         return {a: obs[int(a.split("_")[1])] for a in agents}
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
-        self.core.rngs[0] = np.random.default_rng(seed)
+        # a seed restarts the generator; without one it runs on (Gymnasium's rule)
+        if seed is not None or self._rng is None:
+            self._rng = np.random.default_rng(seed)
+        self._new_episode(self._rng)
         opts = options or {}
         self.core.reset(n_active=opts.get("n_active"), demand=opts.get("demand"))
         self.agents = self._active_agents()
+        if self.render_mode == "human":
+            self.render()
         return self._observations(self.agents), {a: {} for a in self.agents}
 
     def step(self, actions: dict[str, int]):
@@ -305,6 +423,8 @@ class SwarmParallelEnv(_SwarmEnvMixin, ParallelEnv):
         truncs = {a: bool(res.truncated[0]) for a in everyone}
         infos = {a: {"slot": int(c.slot[0])} for a in everyone}
         self.agents = [] if ended else now
+        if self.render_mode == "human":
+            self.render()
         return obs, rewards, terms, truncs, infos
 
     def state(self) -> NDArray[np.float32]:
@@ -312,5 +432,6 @@ class SwarmParallelEnv(_SwarmEnvMixin, ParallelEnv):
 
 
 def parallel_env(**kwargs: Any) -> SwarmParallelEnv:
-    """PettingZoo constructor: ``sim.env.parallel_env(scenario=..., n_uav=...)``."""
+    """PettingZoo constructor: ``sim.env.parallel_env(scenario=..., n_uav=..., render_mode=...,
+    random_layout=...)``."""
     return SwarmParallelEnv(**kwargs)

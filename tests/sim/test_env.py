@@ -1,5 +1,7 @@
 """The MDP: move rules, visits, joins/leaves, determinism, the libraries' checkers, batched == single."""
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -286,4 +288,124 @@ def test_rgb_array_render():
     assert tuple(img[r * 16 + 8, c * 16 + 8]) == (210, 40, 40)
     assert tuple(img[1 * 16 + 8, 3 * 16 + 8]) == (245, 170, 30)
     with pytest.raises(ValueError):
-        StrategicCoverageEnv(render_mode="human")
+        StrategicCoverageEnv(render_mode="bogus")
+
+
+# ---- issue 13 §5: the Gymnasium env as RL users expect ------------------------------------------
+
+
+def _fly(env, seed, n_steps=40):
+    """Observations, rewards and masks of ``n_steps`` steps from ``reset(seed=seed)``, each
+    step the first legal move after hover (a fixed policy: only the env decides the trace)."""
+    obs, info = env.reset(seed=seed)
+    trace = [obs.tobytes(), info["action_mask"].tobytes()]
+    for _ in range(n_steps):
+        legal = np.flatnonzero(info["action_mask"])
+        obs, r, term, trunc, info = env.step(int(legal[1] if len(legal) > 1 else legal[0]))
+        trace += [obs.tobytes(), float(r), info["action_mask"].tobytes()]
+        if term or trunc:
+            break
+    return trace
+
+
+def test_registered_spec_has_the_frame_bound():
+    spec = gym.spec(sim.ENV_ID)
+    sc = Scenario()
+    assert spec.max_episode_steps == sim.PAPER_MAX_EPISODE_STEPS == sc.mission.slots * sc.uav.max_count
+    env = gym.make(sim.ENV_ID)
+    assert env.spec.max_episode_steps == env.unwrapped.max_frame_steps == 192
+    assert env.unwrapped.random_layout is True
+
+
+def test_check_env_without_warnings(capsys):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning of the checker fails the test
+        check_env(gym.make(sim.ENV_ID).unwrapped)  # also makes one env per render mode
+        check_env(StrategicCoverageEnv(scenario=RANDOM_SWARM), skip_render_check=True)
+    assert "slot 0/24" in capsys.readouterr().out  # the human-mode env printed its first frame
+
+
+def test_seed_changes_the_episode_and_same_seed_repeats_it():
+    env = gym.make(sim.ENV_ID)
+    a42, a43 = _fly(env, 42), _fly(env, 43)
+    assert a42[0] != a43[0], "reset(seed=42) and reset(seed=43) give the same observation"
+    assert a42 != a43
+    assert _fly(env, 42) == a42  # the same seed, the same episode, step by step
+    u = env.unwrapped
+    env.reset(seed=42)
+    sc42, starts42 = u.episode_scenario, u.core.pos[0, : u.core.U].copy()
+    env.reset(seed=43)
+    assert u.episode_scenario.seed != sc42.seed  # the device placement was drawn ...
+    assert u.episode_scenario.uav.start_cells != sc42.uav.start_cells  # ... and the launch cells
+    assert not np.array_equal(u.core.pos[0, : u.core.U], starts42)
+    # launch cells are distinct, allowed and (paper: enough of them) not strategic
+    cells = [r * 5 + c for r, c in u.episode_scenario.uav.start_cells]
+    assert len(set(cells)) == len(cells) == 8
+    assert u.model.cell_rate_ok[cells].all() and not u.model.strategic[cells].any()
+    # reset() without a seed goes on drawing: another episode again
+    env.reset(seed=42)
+    o1, _ = env.reset()
+    o2, _ = env.reset()
+    assert not np.array_equal(o1, o2)
+    # the same in a fresh env: one seed fixes the whole sequence
+    env2 = gym.make(sim.ENV_ID)
+    env2.reset(seed=42)
+    assert np.array_equal(env2.reset()[0], o1)
+
+
+def test_seed_leaves_what_the_scenario_fixes():
+    fixed = {"uav": {"count": 2, "start_cells": [[4, 0], [4, 1], [4, 2], [4, 3], [4, 4], [3, 0], [3, 1], [3, 2]]},
+             "devices": {"positions_m": [[44.0, 44.0], [132.0, 44.0]]}}
+    env = StrategicCoverageEnv(scenario=fixed, random_layout=True)
+    assert _fly(env, 42) == _fly(env, 43)  # nothing left to draw
+    # the class's default keeps the scenario's layout (what planner/ trains on)
+    plain = StrategicCoverageEnv()
+    assert _fly(plain, 42) == _fly(plain, 43)
+    assert plain.episode_scenario is plain.scenario
+
+
+def test_human_render_prints_the_frame(capsys):
+    env = gym.make(sim.ENV_ID, render_mode="human")
+    env.reset(seed=0)
+    first = capsys.readouterr().out
+    assert first.count("slot 0/24") == 1 and "U0" in first
+    assert env.render() is None
+    capsys.readouterr()
+    for _ in range(env.unwrapped.core.active[0].sum()):
+        env.step(0)
+    out = capsys.readouterr().out
+    assert "slot 1/24" in out  # one frame per step, the last after the slot closed
+
+
+def test_larger_scenario_needs_its_own_time_limit():
+    big = {"grid": {"rows": 8, "cols": 8}, "area": {"width_m": 704, "height_m": 704}, "mission": {"slots": 40}}
+    bound = StrategicCoverageEnv(scenario=big).max_frame_steps
+    assert bound == 40 * 8
+    env = gym.make(sim.ENV_ID, scenario=big, max_episode_steps=bound)
+    env.reset(seed=0)
+    steps, done = 0, False
+    while not done:
+        _, _, term, trunc, _ = env.step(0)  # hovering: the frame runs all M slots
+        steps, done = steps + 1, term or trunc
+    assert env.unwrapped.core.slot[0] == 40 and steps <= bound
+
+
+def _api_warnings(env) -> set[str]:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        parallel_api_test(env, num_cycles=100)
+    return {str(w.message) for w in caught}
+
+
+def test_parallel_env_seeding_and_api():
+    only = {"No agents present but not all possible_agents are terminated or truncated"}
+    assert _api_warnings(parallel_env()) <= only
+    assert _api_warnings(parallel_env(random_layout=True)) <= only
+    penv = parallel_env(random_layout=True)
+
+    def first(seed):
+        obs, _ = penv.reset(seed=seed)
+        return {a: o.tobytes() for a, o in obs.items()}
+
+    assert first(42) != first(43)
+    assert first(42) == first(42)
