@@ -205,6 +205,7 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
             assert not errors, errors
             foreign = [u for u in requests if not u.startswith(base) and not u.startswith(("data:", "blob:"))]
             assert not foreign, foreign  # no CDN, no tiles: nothing leaves the service
+            assert not [u for u in requests if u.endswith(".png")]  # Leaflet's images are not needed
         finally:
             browser.close()
     assert sorted(p.name for p in shots.iterdir()) == ["1-preview.png", "2-flying.png", "3-aborted.png"]
