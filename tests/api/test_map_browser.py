@@ -185,6 +185,12 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
                 arg={str(k): v for k, v in before.items()}, timeout=60_000,
             )
             page.wait_for_function("document.querySelectorAll('#map path.track').length >= 1", timeout=10_000)
+            # each marker shows heading (the vehicle's own, from GLOBAL_POSITION_INT), altitude, battery, mode
+            page.wait_for_function("[...window.swarmplan.vehicles.values()].some(v => typeof v.heading_deg === 'number')",
+                                   timeout=10_000)
+            tag = page.locator('#map .uav[data-sysid="1"] .tag').inner_text()
+            assert tag.startswith("#1 ") and " m " in tag and "%" in tag
+            assert page.locator('#map .uav[data-heading]:not([data-heading=""])').count() >= 1
             page.screenshot(path=str(shots / "2-flying.png"))
             kinds = page.eval_on_selector_all("#events li", "els => els.map(e => e.dataset.kind)")
             assert "flying" in kinds or "uploading" in kinds
