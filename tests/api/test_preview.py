@@ -110,7 +110,7 @@ def test_one_preview_plans_at_a_time(settings):
     from api.main import create_app
 
     app = create_app(settings, fleet_factory=lambda s: NullFleet())
-    body = {**BODY, "planner": "test-slow", "slots": 24}
+    body = {**BODY, "planner": "test-slow", "slots": 60, "t_max_s": 100_000}  # ~3 s of planning
     with TestClient(app) as c:
         results: list[int] = []
 
