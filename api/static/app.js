@@ -337,6 +337,9 @@ function renderMission() {
   const active = !!m && ACTIVE.includes(m.state);
   $("abort").disabled = !active;
   $("start").disabled = active && m.state !== "planned";
+  for (const a of $("m-export").querySelectorAll("a")) {
+    if (m) a.href = `/missions/${m.id}/export?format=${a.dataset.format}`; else a.removeAttribute("href");
+  }
   if (!m) { pill.textContent = "no mission"; pill.dataset.state = "none"; return; }
   pill.textContent = m.reason && m.reason !== m.state ? `${m.state} — ${m.reason}` : m.state;
   pill.dataset.state = m.state;

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import socket
 import threading
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -208,6 +209,18 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
             else:  # a fast machine may have flown it all already
                 assert page.locator("#mission-state").get_attribute("data-state") == "completed"
             page.screenshot(path=str(shots / "3-aborted.png"))
+
+            # export for QGroundControl from the page: the bundle's .plan per UAV fences the area
+            with page.expect_download(timeout=20_000) as dl:
+                page.click('#m-export a[data-format="bundle"]')
+            bundle = tmp_path / "bundle.zip"
+            dl.value.save_as(bundle)
+            with zipfile.ZipFile(bundle) as z:
+                names = z.namelist()
+                plans = sorted(n for n in names if n.endswith(".plan"))
+                assert len(plans) == 3 and "mission.geojson" in names and "mission.kml" in names, names
+                qgc = json.loads(z.read(plans[0]))
+            assert qgc["fileType"] == "Plan" and qgc["geoFence"]["polygons"], qgc["geoFence"]
             assert not errors, errors
             foreign = [u for u in requests if not u.startswith(base) and not u.startswith(("data:", "blob:"))]
             assert not foreign, foreign  # no CDN, no tiles: nothing leaves the service
