@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -89,6 +90,8 @@ class ControlCenter:
         #: mission id -> {sysid: action} of the vehicles an operator took out of the swarm
         self._operated: dict[str, dict[int, str]] = {}
         self._preview_lock = asyncio.Lock()
+        #: one plan at a time per planner object (planners keep a frame's moves on themselves)
+        self._plan_locks: dict[int, threading.Lock] = {}
 
     # -- lifecycle
     def load_planner(self) -> str:
@@ -130,8 +133,17 @@ class ControlCenter:
                 p = get_planner(name, scenario)
             if len(self._planners) > 32:
                 self._planners.clear()
+                self._plan_locks.clear()
             self._planners[key] = p
         return p
+
+    def _plan_with(self, planner: Any, state: Any) -> Any:
+        """``planner.plan(state)`` (in a worker thread), never twice at once on one planner: a
+        preview, a new mission and a replan may share a cached planner, which keeps the frame
+        it solved on itself (pomo, exact)."""
+        lock = self._plan_locks.setdefault(id(planner), threading.Lock())
+        with lock:
+            return planner.plan(state)
 
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
@@ -338,7 +350,7 @@ class ControlCenter:
             run.uavs[sysid] = UavTrack(sysid=sysid, slot=k)
         state, roster = run.swarm_state(views)
         planner = self._planner(planner_name, scenario)
-        plan = await asyncio.to_thread(planner.plan, state)
+        plan = await asyncio.to_thread(self._plan_with, planner, state)
         plan_json = plan.to_json()
         run.apply_plan(plan_json, roster, 0)
         mission.progress = run.to_progress()
@@ -500,7 +512,7 @@ class ControlCenter:
             state, roster = run.swarm_state({s: v for s, v in views.items() if s in run.uavs})
             planner = self._planner(planner_name, scenario)
             t0 = time.perf_counter()
-            plan = await asyncio.to_thread(planner.plan, state)
+            plan = await asyncio.to_thread(self._plan_with, planner, state)
             plan_s = time.perf_counter() - t0
             return Preview(
                 planner=planner_name,
@@ -630,7 +642,7 @@ class ControlCenter:
                     retasked.append(t)
             state, roster = run.swarm_state(views)
             planner = self._planner(run.planner_name, run.scenario)
-            plan = await asyncio.to_thread(planner.plan, state)
+            plan = await asyncio.to_thread(self._plan_with, planner, state)
             plan_json = plan.to_json()
             base = state.slot
             run.apply_plan(plan_json, roster, base)

@@ -31,6 +31,27 @@ class SlowPlanner(Planner):
         return np.zeros((core.B, core.U), dtype=np.int64)
 
 
+@register_planner("test-probe")
+class ProbePlanner(Planner):
+    """Hovers slowly and counts plan() calls that overlap on one instance (tests only)."""
+
+    inside = 0
+    overlaps = 0
+
+    def actions(self, core):  # noqa: D102
+        time.sleep(0.03)
+        return np.zeros((core.B, core.U), dtype=np.int64)
+
+    def plan(self, state=None):  # noqa: D102
+        cls = type(self)
+        cls.inside += 1
+        cls.overlaps += cls.inside > 1
+        try:
+            return super().plan(state)
+        finally:
+            cls.inside -= 1
+
+
 def _kinds(gj, kind):
     return [f for f in gj["features"] if f["properties"]["kind"] == kind]
 
@@ -128,3 +149,19 @@ def test_one_preview_plans_at_a_time(settings):
         assert second.status_code == 429 and second.headers["retry-after"] == "1"
         assert results == [200]
         assert c.post("/missions/preview", json=body, headers=AUTH).status_code == 200  # free again
+
+
+def test_a_preview_and_a_mission_never_plan_at_once_on_one_planner(client):
+    """The preview shares the missions' planner cache; planners keep the frame they solve on
+    themselves, so two plans on one cached planner run one after the other."""
+    body = {**BODY, "planner": "test-probe", "slots": 40, "t_max_s": 100_000}
+    codes: list[int] = []
+    threads = [threading.Thread(target=lambda: codes.append(client.post("/missions/preview", json=body, headers=AUTH).status_code)),
+               threading.Thread(target=lambda: codes.append(client.post("/missions", json={**body, "start": False},
+                                                                        headers=AUTH).status_code))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert sorted(codes) == [200, 201]
+    assert ProbePlanner.overlaps == 0
