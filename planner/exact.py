@@ -859,8 +859,10 @@ class _Program:
     def realise(
         self, counts: dict[tuple[int, int, int], int], time_s: float
     ) -> list[NDArray[np.int64]] | None:
-        """A schedule whose moves are exactly ``counts`` ((u, cell, action) -> times), or None."""
+        """A schedule whose moves are exactly ``counts`` ((u, cell, action) -> times), or None;
+        ``self.unschedulable`` says whether None is a proof that no legal plan has them."""
         cp = self.cp
+        self.unschedulable = False
         sub = self.m.clone()
         per: dict[tuple[int, int, int], list[Any]] = {}
         for (u, _tau, p, a), v in self.y.items():
@@ -869,6 +871,7 @@ class _Program:
         for key, k in counts.items():
             lits = per.get(key, [])
             if k and not lits:
+                self.unschedulable = True
                 return None
             if lits:
                 sub.Add(sum(sub.GetBoolVarFromProtoIndex(v.index) for v in lits) == k)
@@ -879,7 +882,10 @@ class _Program:
         s = cp.CpSolver()
         s.parameters.max_time_in_seconds = max(time_s, 0.2)
         s.parameters.num_workers = 1
-        if s.Solve(sub) not in (cp.OPTIMAL, cp.FEASIBLE):
+        s.parameters.random_seed = 0
+        st = s.Solve(sub)
+        if st not in (cp.OPTIMAL, cp.FEASIBLE):
+            self.unschedulable = st == cp.INFEASIBLE
             return None
         return self.seq_from(lambda v: s.BooleanValue(v))
 
@@ -965,6 +971,7 @@ class _WalkRelaxation:
             cells = set(prog.reach[(u, fs.t_out[u])])
             starts = prog.reach[(u, fs.t_in[u])]
             lmax = slots
+            self.lmax = max(getattr(self, "lmax", 0), lmax)
             out: dict[int, list[Any]] = {c: [] for c in cells}
             inn: dict[int, list[Any]] = {c: [] for c in cells}
             time_terms = []
@@ -1019,6 +1026,7 @@ class _WalkRelaxation:
                     md.Add(src == 0)
                 md.Add(src + sum(flow_in[c]) - sum(flow_out[c]) == vis[c])
         self.entries = entries
+        self._add_order_cuts()
         strategic = core.strategic[b]
         rem = core.remaining[b]
         for c in range(core.n_cells):
@@ -1052,6 +1060,89 @@ class _WalkRelaxation:
         self.obj = obj
         md.Maximize(sum(int(round(c * scale)) * v for v, c in obj))
 
+    def _add_order_cuts(self) -> None:
+        """Valid cuts from the start cells, which are held until their UAV leaves them.
+
+        For the UAVs in the air from the first boundary at a known cell s_u: a UAV that never
+        moves (and flies the whole frame) holds s_u all frame, so no other UAV enters s_u; and
+        with F_u the slot of u's first move, a first move of u into s_v needs v gone first:
+        F_u >= F_v + [u < v] (v moves earlier, or in the same slot before u in index order).
+        Around a cycle of first moves (a swap, a rotation) these sum to a contradiction, as in
+        the core, where such moves are blocked."""
+        prog, md = self.prog, self.md
+        fs, tgt = prog.fs, prog.model.move_target
+        fixed = [u for u in fs.uavs if fs.start[u] >= 0 and fs.t_in[u] == 0]
+        whole = {u for u in fixed if fs.t_out[u] == fs.H}
+        holder = {fs.start[u]: u for u in fixed}
+        moved: dict[int, Any] = {}
+        first: dict[tuple[int, int], Any] = {}
+        F: dict[int, Any] = {}
+        for u in fixed:
+            s = fs.start[u]
+            outs = {a: self.n[(u, s, a)] for a in range(1, 5) if (u, s, a) in self.n}
+            mv = md.NewBoolVar(f"moved{u}")
+            moves = [v for (uu, _i, _a), v in self.n.items() if uu == u]
+            md.Add(sum(moves) >= 1).OnlyEnforceIf(mv)
+            md.Add(sum(moves) == 0).OnlyEnforceIf(mv.Not())
+            moved[u] = mv
+            F[u] = md.NewIntVar(0, max(fs.t_out[u] - 1, 0), f"F{u}")
+            fl = []
+            for a, v in outs.items():
+                f = md.NewBoolVar(f"first{u}_{a}")
+                md.Add(v >= 1).OnlyEnforceIf(f)
+                first[(u, a)] = f
+                fl.append(f)
+            md.Add(sum(fl) == mv)
+        for v in whole:
+            sv = fs.start[v]
+            for (u, i, a), n in self.n.items():
+                if u != v and int(tgt[i, a]) == sv:
+                    md.Add(n == 0).OnlyEnforceIf(moved[v].Not())
+        for (u, a), f in first.items():
+            v = holder.get(int(tgt[fs.start[u], a]))
+            if v is None or v == u or v not in whole:
+                continue
+            md.AddImplication(f, moved[v])
+            md.Add(F[u] >= F[v] + (1 if u < v else 0)).OnlyEnforceIf(f)
+        self.moved, self.first, self.F = moved, first, F
+
+    def add_distance(self, want: dict[int, int], *, lo: int = 0, hi: int | None = None) -> None:
+        """Keep the walks whose entry profile is at L1 distance lo..hi from ``want`` (cell ->
+        entries; the distance sums |entries of c - want[c]| over the cells)."""
+        md = self.md
+        devs = []
+        for c in range(self.prog.core.n_cells):
+            lits = self.entries.get(c, [])
+            k = want.get(c, 0)
+            if not lits:
+                continue  # never entered: no deviation the walks can change
+            if hi == 0:
+                md.Add(sum(lits) == k)
+                continue
+            dv = md.NewIntVar(0, max(len(lits) * self.lmax, k), f"dev{c}")
+            md.Add(dv >= sum(lits) - k)
+            md.Add(dv >= k - sum(lits))
+            if lo:  # dv is |entries - k| exactly where the lower bound needs it
+                up = md.NewBoolVar(f"devup{c}")
+                md.Add(dv <= sum(lits) - k).OnlyEnforceIf(up)
+                md.Add(dv <= k - sum(lits)).OnlyEnforceIf(up.Not())
+            devs.append(dv)
+        if hi is not None and hi > 0:
+            md.Add(sum(devs) <= hi)
+        if lo:
+            md.Add(sum(devs) >= lo)
+
+    def exclude_counts(self, counts: dict[tuple[int, int, int], int]) -> None:
+        """A no-good: the move counts ``counts`` (an unschedulable set of walks) are excluded."""
+        md = self.md
+        diff = []
+        for k, v in self.n.items():
+            b = md.NewBoolVar("")
+            md.Add(v != counts.get(k, 0)).OnlyEnforceIf(b)
+            md.Add(v == counts.get(k, 0)).OnlyEnforceIf(b.Not())
+            diff.append(b)
+        md.AddBoolOr(diff)
+
     def solve(self, time_s: float, workers: int) -> tuple[float | None, dict[int, list[int]]]:
         """The bound on J (None: not proven within ``time_s``) and each UAV's walk (cells)."""
         s = self.cp.CpSolver()
@@ -1063,10 +1154,13 @@ class _WalkRelaxation:
         st = s.Solve(self.md)
         walks: dict[int, list[int]] = {}
         self.proven = st == self.cp.OPTIMAL
+        self.infeasible = st == self.cp.INFEASIBLE
         self.counts: dict[tuple[int, int, int], int] = {}
+        self.value_j = float("nan")
         if st not in (self.cp.OPTIMAL, self.cp.FEASIBLE):
             return None, walks  # CP-SAT's bound is not meaningful without a solution
         bound = self.const + s.BestObjectiveBound() / self.prog.scale + self.err
+        self.value_j = self.const + s.ObjectiveValue() / self.prog.scale
         self.counts = {k: int(s.Value(v)) for k, v in self.n.items()}
         tgt = self.prog.model.move_target
         for u in self.prog.fs.uavs:
@@ -1125,6 +1219,106 @@ def _walks_to_seq(prog: _Program, walks: dict[int, list[int]]) -> list[NDArray[n
     return seq
 
 
+def _meets(j: float, bound_j: float, prog: _Program) -> bool:
+    """Whether a plan of replayed J ``j`` proves itself optimal against ``bound_j``."""
+    return j >= bound_j - 2 * prog.err - 1e-9 or bound_j - j <= PROOF_REL_GAP * abs(j)
+
+
+def need_profile(prog: _Program) -> dict[int, int]:
+    """The entries per cell of a frame without a wasted move: one for each cell not yet
+    covered (a start cell included), the unmet demand for a strategic cell, none elsewhere."""
+    core, b = prog.core, prog.b
+    reach = {c for (_u, _tau, c) in prog.enter}
+    need = {}
+    for c in reach:
+        if core.strategic[b, c]:
+            need[c] = int(core.remaining[b, c])
+        elif not core.covered[b, c] and core.w.coverage > 0:
+            need[c] = 1
+    return need
+
+
+#: the entry-profile ladder's largest L1 distance from the frame without a wasted move
+LADDER_MAX_DISTANCE = 2
+
+
+def _ladder(
+    prog: _Program,
+    bound_j: float,
+    cands: dict[str, list[NDArray[np.int64]]],
+    notes: list[str],
+    deadline: float,
+    workers: int,
+) -> float:
+    """The entry-profile ladder: search the walks by their distance k = 0, 1, 2 from the
+    profile of a frame without a wasted move (:func:`need_profile`), best first.
+
+    For each k the walk relaxation restricted to distance <= k gives its best walks; they are
+    scheduled exactly (:meth:`_Program.realise`); walks that cannot be scheduled are excluded
+    and the next best are tried. A scheduled plan joins ``cands``; once one meets the bound the
+    ladder stops. When the distance-k walks are used up -- the restricted relaxation is
+    infeasible, every exclusion on the way proven (unschedulable) or a plan that was kept --
+    every better plan lies at distance >= k + 1, and the relaxation restricted to that gives a
+    new valid bound (never below the best plan found). Returns the bound, maybe lowered.
+    """
+    core, b = prog.core, prog.b
+    need = need_profile(prog)
+    excluded: list[dict[tuple[int, int, int], int]] = []
+    best_j = max((replay(core, b, s)[0] for s in cands.values()), default=-math.inf)
+    for k in range(LADDER_MAX_DISTANCE + 1):
+        rk = _WalkRelaxation(prog)
+        rk.add_distance(need, hi=k)
+        for ex in excluded:
+            rk.exclude_counts(ex)
+        used_up = False
+        proven_only = True
+        while True:
+            left = deadline - time.perf_counter()
+            if left < 0.5:
+                break
+            rk.solve(left, workers)
+            if rk.infeasible:
+                used_up = True
+                break
+            if not rk.counts:
+                break
+            seq = prog.realise(rk.counts, min(10.0, left))
+            if seq is not None:
+                j, blocked, _ = replay(core, b, seq)
+                if not blocked:
+                    cands[f"ladder-{k}"] = seq
+                    best_j = max(best_j, j)
+                    if _meets(best_j, bound_j, prog):
+                        notes.append(f"entry-profile ladder: a plan at distance {k} meets the bound")
+                        return bound_j
+                else:
+                    proven_only = False
+            elif not prog.unschedulable:
+                proven_only = False
+            excluded.append(dict(rk.counts))
+            rk.exclude_counts(rk.counts)
+        if not (used_up and proven_only):
+            break
+        # every plan better than best_j lies at distance >= k + 1
+        rb = _WalkRelaxation(prog)
+        rb.add_distance(need, lo=k + 1)
+        left = deadline - time.perf_counter()
+        if left < 0.5:
+            break
+        nb, _ = rb.solve(min(left, max(2.0, 0.25 * left)), workers)
+        if rb.infeasible:
+            nb = best_j
+        if nb is not None and best_j > -math.inf:
+            nb = max(nb, best_j)
+            if nb < bound_j:
+                notes.append(f"entry-profile ladder: distance >= {k + 1}, bound {nb:.6f}")
+                bound_j = nb
+                prog.cap_objective(bound_j)
+        if _meets(best_j, bound_j, prog):
+            return bound_j
+    return bound_j
+
+
 def solve_cpsat(
     core: SwarmBatch,
     b: int = 0,
@@ -1137,8 +1331,10 @@ def solve_cpsat(
     hint_seqs: dict[str, list[NDArray[np.int64]]] | None = None,
     use_heuristic_hints: bool = True,
     use_walk_bound: bool = True,
-    walk_time_share: float = 0.4,
+    walk_time_share: float = 0.1,
     near_time_share: float = 0.6,
+    use_ladder: bool = True,
+    ladder_time_share: float = 0.6,
 ) -> ExactResult:
     """Solve env ``b``'s frame exactly (see the module docstring); raises
     :class:`ExactTooLargeError` before building anything when the program is over a cap.
@@ -1189,14 +1385,21 @@ def solve_cpsat(
             notes.append(f"walk relaxation bound {walk_bound:.6f}")
             # a valid cut: the program stops as soon as a plan reaches the relaxation's bound
             prog.cap_objective(walk_bound)
-        if relax.counts:
+        if walk_bound is not None and use_ladder:
+            left = time_limit_s - (time.perf_counter() - t_start)
+            walk_bound = _ladder(
+                prog, walk_bound, cands, notes, time.perf_counter() + ladder_time_share * left,
+                workers,
+            )
+        best_j = max((replay(core, b, s)[0] for s in cands.values()), default=-math.inf)
+        if relax.counts and not (walk_bound is not None and _meets(best_j, walk_bound, prog)):
             # schedule exactly the relaxation's moves: when that is possible the plan has the
             # relaxation's value (its bound, when the relaxation was solved to optimality)
             left = time_limit_s - (time.perf_counter() - t_start)
             sched = prog.realise(relax.counts, min(5.0, 0.2 * left))
             if sched is not None:
                 cands["walks-scheduled"] = sched
-            else:
+            if sched is None:
                 left = time_limit_s - (time.perf_counter() - t_start)
                 sched = prog.search_near(relax.counts, near_time_share * left)
                 if sched is not None:
