@@ -70,7 +70,8 @@ Each vehicle, on the wire:
   and counted. Garbage bytes, truncated frames and bad CRCs are counted and skipped.
 
 Deliberate departures from PX4: point-mass kinematics without acceleration limits (stops
-exactly on targets), flat-earth geodesy around the origin, home at 0 m AMSL by default (so PX4's
+exactly on targets; ``kinematics="firmware"`` adds the firmware's acceleration, climb rate and
+acceptance radius), positions through :mod:`sim.geo` (the product's one geodesy), home at 0 m AMSL by default (so PX4's
 AMSL takeoff altitude equals the relative one), a handful of parameters only (MIS_TAKEOFF_ALT,
 NAV_ACC_RAD, MPC_XY_CRUISE, ...), no auto-disarm on the ground, stream rates capped at half the tick rate (<= 50 Hz).
 
@@ -80,6 +81,7 @@ ground station: :mod:`sim.emulator.testing`; HTTP control port: :mod:`sim.emulat
 
 from __future__ import annotations
 
+from sim.emulator.fleet import VehicleConfig
 from sim.emulator.swarm import EmulatorSwarm, EmulatorTimeoutError
 from sim.emulator.types import (
     EmulatorError,
@@ -96,7 +98,6 @@ from sim.emulator.types import (
     VehiclePhase,
     VehicleSnapshot,
 )
-from sim.emulator.vehicle import VehicleConfig
 from sim.emulator.wire import load_signing_key
 
 __all__ = [

@@ -24,6 +24,7 @@ import numpy as np
 
 from sim.config import Scenario, load_scenario
 from sim.emulator.firmware import PERSONALITIES
+from sim.emulator.fleet import FleetArrays, VehicleConfig
 from sim.emulator.kinematics import battery_drain_j, step_with_accel
 from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ, STREAM_NAMES
 from sim.emulator.types import (
@@ -35,7 +36,8 @@ from sim.emulator.types import (
     VehiclePhase,
     VehicleSnapshot,
 )
-from sim.emulator.vehicle import Fleet, Vehicle, VehicleConfig
+from sim.emulator.vehicle import Vehicle
+from sim.geo import DEFAULT_ORIGIN
 from sim.grid import cell_centers_m
 
 __all__ = ["EmulatorSwarm", "EmulatorTimeoutError"]
@@ -106,7 +108,7 @@ class EmulatorSwarm:
         gcs_host: str = "127.0.0.1",
         gcs_port: int | None = 14550,
         bind_host: str = "127.0.0.1",
-        home_lat_lon: tuple[float, float] = (25.3, 51.5),
+        home_lat_lon: tuple[float, float] = (DEFAULT_ORIGIN.lat_deg, DEFAULT_ORIGIN.lon_deg),
         speedup: float = 1.0,
         scenario: Scenario | str | Path | None = None,
         signing_key: bytes | None = None,
@@ -209,7 +211,7 @@ class EmulatorSwarm:
             [r * self.scenario.grid.cols + c for r, c in self.scenario.start_cells()]
         ]
 
-        self.fleet = Fleet()
+        self.fleet = FleetArrays()
         self._vehicles: dict[int, Vehicle] = {}
         self._socks: dict[int, socket.socket] = {}
         self._gcs_addr: tuple[str, int] | None = None

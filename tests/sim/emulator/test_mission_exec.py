@@ -11,9 +11,10 @@ import pytest
 
 from sim.config import parse_scenario
 from sim.emulator import FlightMode, MissionEndAction
+from sim.emulator.fleet import FleetArrays, VehicleConfig
 from sim.emulator.kinematics import geodetic_to_local, local_to_geodetic, step_toward
 from sim.emulator.testing import HOME, M, waypoints
-from sim.emulator.vehicle import Fleet, Vehicle, VehicleConfig
+from sim.emulator.vehicle import Vehicle
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -73,7 +74,7 @@ class _Harness:
     """One Vehicle without sockets or threads, stepped by hand at a fixed dt (deterministic)."""
 
     def __init__(self) -> None:
-        self.fleet = Fleet()
+        self.fleet = FleetArrays()
         self.sent: list[bytes] = []
         self.v = Vehicle(
             sysid=1,
