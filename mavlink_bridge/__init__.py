@@ -4,7 +4,9 @@ swarm state and join/leave events.
 =========================  ===================================================================
 module                     what it holds
 =========================  ===================================================================
-``geodesy``                grid cell <-> WGS84 (origin: the area's SW corner), pure numpy
+``geodesy``                grid cell <-> WGS84 (origin: the area's SW corner), over :mod:`sim.geo`
+``safety``                 fence and distance-from-home checks before upload; fence missions
+``bundle``                 a mission's GeoJSON, KML and QGC/Mission Planner bundle
 ``mission``                ``MissionItem``, ``build_mission`` (PX4 / ArduPilot conventions),
                            ``validate_mission``
 ``formats``                QGroundControl ``.plan`` and Mission Planner ``.waypoints``

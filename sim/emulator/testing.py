@@ -16,12 +16,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator.types import LinkCounters
 from sim.emulator.wire import parse_datagram
+from sim.geo import DEFAULT_ORIGIN
 
 __all__ = ["RawGcs", "waypoints", "HOME"]
 
 M = mavlink
 #: the default origin of the tests' swarms
-HOME = (25.3, 51.5)
+HOME = (DEFAULT_ORIGIN.lat_deg, DEFAULT_ORIGIN.lon_deg)  # every command's default origin
 #: replies kept while waiting for something else (telemetry is dropped, it comes again)
 _KEEP = frozenset(
     {
