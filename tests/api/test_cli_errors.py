@@ -44,7 +44,9 @@ def _errors(p: subprocess.CompletedProcess, n: int = 1) -> list[str]:
 
 
 def _serve(tmp_path: Path, *argv: str) -> subprocess.CompletedProcess:
-    return _run(tmp_path, "serve", "--mavlink-url", "udpin://127.0.0.1:0", *argv)
+    # port 0 unless the test gives one: the default 8000 may be held by another service here
+    port = [] if "--port" in argv else ["--port", "0"]
+    return _run(tmp_path, "serve", "--mavlink-url", "udpin://127.0.0.1:0", *port, *argv)
 
 
 def test_serve_bad_database_url_fails_fast(tmp_path):
