@@ -92,14 +92,17 @@ account for the moves that lower-index UAVs made earlier in the slot (the core r
 one by one). Hover is always legal.
 
 Version history: v0 — first release; ``action_masks()``, ``rgb_array`` and ``human``
-rendering, ``random_layout`` (on in the registered id) and the registered
-``max_episode_steps`` added without a change of dynamics.
+rendering and the registered ``max_episode_steps`` added without a change of dynamics. Since
+``random_layout`` is on in the registered id, ``gymnasium.make`` episodes start from drawn
+layouts (the moves, rewards and termination rules are unchanged; ``random_layout=False``
+gives the former fixed layout).
 
 PettingZoo: :func:`parallel_env` gives the same MDP with one agent per UAV (``uav_0`` ...),
 all acting at once; agents that leave the swarm terminate, agents that join appear. Its
 ``possible_agents`` are all ``uav.max_count`` agent slots (``reset(options={"n_active": k})``
 may start any number), so PettingZoo's ``parallel_api_test`` warns that not every possible
-agent ended when a frame flew with fewer; that is the only warning it gives (tests/sim/test_env.py).
+agent ended when a frame flew with fewer; in the paper's scenario that is the only warning it
+gives (tests/sim/test_env.py).
 """
 
 from __future__ import annotations
