@@ -476,11 +476,25 @@ function draftChanged() { // any edit of the plan: the old preview no longer hol
   redraw();
 }
 
+function adoptMission() { // plan the next mission from the one on the map: its area, grid and strategic cells
+  if (state.view !== "mission" || !state.mission) return;
+  const m = state.mission;
+  const geo = geometry();
+  state.draft = { polygon: geo.polygon ? geo.area.map(([lat, lon]) => [lon, lat]) : null,
+    lat: m.origin.lat, lon: m.origin.lon, width_m: m.width_m, height_m: m.height_m };
+  const ring = state.draft.polygon;
+  if (ring && (ring[0][0] !== ring[ring.length - 1][0] || ring[0][1] !== ring[ring.length - 1][1])) ring.push([...ring[0]]);
+  $("rows").value = m.grid[0]; $("cols").value = m.grid[1];
+  state.strategic = m.strategic.map((s) => ({ cell: [...s.cell], demand: s.demand }));
+  state.view = "draft";
+  $("area-info").textContent = `the area of mission ${m.id}: ${m.width_m.toFixed(0)} m × ${m.height_m.toFixed(0)} m`;
+}
+
 function onCellClick(r, c) {
   if (state.drawing) return; // the map's click adds a corner
   if (state.view !== "draft") {
-    if (state.mission && ACTIVE.includes(state.mission.state) && state.mission.state !== "planned") return;
-    state.view = "draft"; // after a mission: plan the next one from its area
+    if (state.mission && ACTIVE.includes(state.mission.state)) return; // it is flying: not the plan
+    adoptMission();
   }
   const k = state.strategic.findIndex((s) => s.cell[0] === r && s.cell[1] === c);
   const cell = geometry().cells.find((x) => x.r === r && x.c === c);
@@ -609,6 +623,7 @@ async function preview() {
   notice("planning the preview…");
   $("preview").disabled = true;
   try {
+    if (!(state.mission && ACTIVE.includes(state.mission.state))) adoptMission();
     state.view = "draft";
     state.preview = await api("POST", "/missions/preview", missionBody(false));
     renderPreview();
@@ -620,6 +635,7 @@ async function preview() {
 
 async function startMission() {
   showError("");
+  if (!(state.mission && ACTIVE.includes(state.mission.state))) adoptMission();
   const b = missionBody(true);
   const n = b.n_vehicles ? `${b.n_vehicles}` : "every";
   const ok = await confirmAction(`Start the mission? ${n} vehicle(s) on the link will take off and fly it `
@@ -660,7 +676,7 @@ async function vehicleCommand(sysid, action) {
 }
 
 // ---- data -------------------------------------------------------------------------------
-let refreshing = null, refreshAgain = false;
+let refreshing = null, refreshAgain = false, firstLoad = true;
 function refreshMission() {  // at most one request in flight; a request during it runs once after
   if (refreshing) { refreshAgain = true; return refreshing; }
   refreshing = doRefreshMission().finally(() => {
@@ -679,10 +695,13 @@ async function doRefreshMission() {
       if (isNew) { $("events").replaceChildren(); state.events = []; }
       const replanned = isNew || !state.plan || state.plan.version !== m.plan_version;
       state.mission = m;
-      if (isNew && ACTIVE.includes(m.state) && state.view === "draft" && !state.preview && !state.edited) { state.view = "mission"; }
+      if (isNew && (ACTIVE.includes(m.state) || firstLoad) && state.view === "draft" && !state.preview && !state.edited) {
+        state.view = "mission"; // the latest mission, as the page opens or when one starts elsewhere
+      }
       for (const e of m.events) addEvent(e);
       if (replanned) await refreshPlan();
     }
+    firstLoad = false;
     renderMission();
     if (state.view === "mission") drawArea(); else renderStrategicList();
   } catch (err) { showError(String(err.message || err)); }

@@ -221,6 +221,18 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
                 assert len(plans) == 3 and "mission.geojson" in names and "mission.kml" in names, names
                 qgc = json.loads(z.read(plans[0]))
             assert qgc["fileType"] == "Plan" and qgc["geoFence"]["polygons"], qgc["geoFence"]
+
+            # the page reopened shows the last mission (its polygon from the service's export);
+            # a click on a cell plans the next one from that mission's area and strategic cells
+            page.reload()
+            page.wait_for_selector('#map path.area[data-kind="polygon"][data-corners="5"]', timeout=15_000)
+            assert page.evaluate("window.swarmplan.view") == "mission"
+            page.wait_for_function("document.querySelectorAll('#map path.cell.strategic').length === 2", timeout=10_000)
+            page.locator('#map path.cell[data-cell="4,4"]').click()
+            assert page.evaluate("window.swarmplan.view") == "draft"
+            assert page.evaluate("window.swarmplan.strategic.map(s => s.cell)") == [[2, 2], [3, 3], [4, 4]]
+            assert len(page.evaluate("window.swarmplan.draft.polygon")) == 6
+            assert page.locator("#map path.cell.nofly").count() == 3
             assert not errors, errors
             foreign = [u for u in requests if not u.startswith(base) and not u.startswith(("data:", "blob:"))]
             assert not foreign, foreign  # no CDN, no tiles: nothing leaves the service
