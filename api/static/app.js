@@ -173,7 +173,7 @@ function areaRing() { // [[lat, lon], ...] of the view's area polygon, or null f
   let ring = null;
   if (state.view === "mission" && state.mission) {
     const m = state.mission;
-    ring = m.polygon || (m.area && m.area.polygon) || state.missionPolygons[m.id] || null;
+    ring = m.area_polygon || state.missionPolygons[m.id] || null;
     if (ring && ring.coordinates) ring = ring.coordinates[0];
   } else if (state.draft.polygon) ring = state.draft.polygon;
   return ring ? ring.map((p) => [p[1], p[0]]) : null;
@@ -197,10 +197,12 @@ function geometry() { // {area: [[lat, lon]...], polygon: bool, cells: [{r, c, r
   const ring = areaRing();
   const cells = [];
   const poly = state.view === "draft" ? state.draft.polygon : null; // the service cuts the grid the same way
+  const mask = state.view === "mission" && state.mission ? state.mission.in_area : null;
   for (let r = 0; r < g.rows; r++) {
     for (let c = 0; c < g.cols; c++) {
       const [lat, lon] = cellCentre(g, r, c);
-      cells.push({ r, c, ring: cellRing(g, r, c), inArea: !poly || inRing(lat, lon, poly) });
+      const inArea = mask ? mask[r][c] !== false : !poly || inRing(lat, lon, poly);
+      cells.push({ r, c, ring: cellRing(g, r, c), inArea });
     }
   }
   return {
