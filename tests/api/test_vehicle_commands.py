@@ -80,6 +80,18 @@ def test_answers_the_command_ack(settings):
     assert fleet.calls == [(7, "rtl"), (7, "land"), (7, "hold")]
 
 
+def test_a_link_without_commands_says_so(settings):
+    class _Mute(NullFleet):
+        description = "fake://mute"
+
+        def vehicles(self):
+            return _AckFleet().vehicles()
+
+    with TestClient(create_app(settings, fleet_factory=lambda s: _Mute())) as c:
+        r = c.post("/vehicles/7/command", json={"action": "rtl"}, headers=AUTH)
+        assert r.status_code == 501 and r.json()["detail"] == "the link fake://mute takes no vehicle commands"
+
+
 @pytest.fixture
 def flying(settings_factory, wait_for):
     settings = settings_factory(emulate=2, emulator_speedup=6.0, heartbeat_timeout_s=2.0,
