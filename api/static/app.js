@@ -123,6 +123,7 @@ const layers = {
   drawing: L.layerGroup().addTo(map),
 };
 const markers = new Map(); // sysid -> L.marker
+let drawnKey = ""; // what drawMissionIfChanged last drew
 const trackLines = new Map(); // sysid -> L.polyline
 L.control.scale({ imperial: false, maxWidth: 160 }).addTo(map);
 const CursorControl = L.Control.extend({
@@ -212,6 +213,7 @@ function geometry() { // {area: [[lat, lon]...], polygon: bool, cells: [{r, c, r
 }
 
 function drawArea() {
+  drawnKey = ""; // whatever is drawn now, drawMissionIfChanged draws the mission again
   layers.area.clearLayers(); layers.cells.clearLayers(); layers.labels.clearLayers();
   const geo = geometry();
   const area = L.polygon(geo.area, { className: "area", interactive: false, fill: false }).addTo(layers.area);
@@ -705,8 +707,16 @@ async function doRefreshMission() {
     }
     firstLoad = false;
     renderMission();
-    if (state.view === "mission") drawArea(); else renderStrategicList();
+    if (state.view === "mission") drawMissionIfChanged(); else renderStrategicList();
   } catch (err) { showError(String(err.message || err)); }
+}
+
+function drawMissionIfChanged() { // a 64 x 64 grid is 4096 paths: redraw only what changed
+  const m = state.mission;
+  const key = JSON.stringify([m.id, m.plan_version, m.visits, m.strategic, !!state.missionGeo, state.view]);
+  if (key === drawnKey && layers.cells.getLayers().length) { renderStrategicList(); return; }
+  redraw();
+  drawnKey = key;
 }
 
 async function refreshPlan() { // the mission's plan, and its GeoJSON export (area, cells, routes)
