@@ -17,6 +17,13 @@ Typical use::
             ...
 
 Everything runs in the caller's event loop; :meth:`close` cancels every background task.
+
+:class:`GroundStation` is the front that owns the connection, the signing clock, the GCS
+heartbeat and the heartbeat watch, and wires its parts: the receive path
+(:class:`~mavlink_bridge.ingest.LinkIngest`), the view of the vehicles
+(:class:`~mavlink_bridge.roster.RosterView`) and the operations on them
+(:class:`~mavlink_bridge.operations.VehicleOperations`); framing and signatures are in
+:mod:`mavlink_bridge.codec`, join/leave/rejoin in :mod:`mavlink_bridge.membership`.
 """
 
 from __future__ import annotations
@@ -24,34 +31,29 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavlink_bridge.codec import LinkStats, SignatureCheck, split_datagram
+from mavlink_bridge.codec import LinkStats, SignatureCheck
 from mavlink_bridge.commands import Commander
 from mavlink_bridge.errors import ConfigError, LinkClosedError, VehicleNotFoundError
-from mavlink_bridge.events import EventHub, SwarmEvent
+from mavlink_bridge.events import EventHub
 from mavlink_bridge.geodesy import GeoOrigin
+from mavlink_bridge.ingest import LinkIngest
 from mavlink_bridge.membership import Membership, VehicleRecord
-from mavlink_bridge.mission import Firmware, MissionItem, first_flight_seq, waypoint_cells
-from mavlink_bridge.modes import FlightMode
-from mavlink_bridge.readiness import Readiness, position_estimated, readiness
+from mavlink_bridge.operations import VehicleOperations
+from mavlink_bridge.roster import RosterView
 from mavlink_bridge.signing import SigningConfig, signing_timestamp_now
-from mavlink_bridge.state import LinkHealth, SwarmSnapshot, VehicleState
 from mavlink_bridge.telemetry import CellMap, TelemetryHandlers
 from mavlink_bridge.transport import Endpoint, Transport, open_transport, parse_url
 from sim.config import Scenario
 
-__all__ = ["GroundStation", "TransferTimeouts", "LinkStats"]
-
 log = logging.getLogger(__name__)
 M = mavlink
 
-_STREAM_REQUESTS_MAX = 5
-_STREAM_REQUEST_GAP_S = 2.0
+__all__ = ["GroundStation", "TransferTimeouts", "LinkStats"]
 
 
 @dataclass(frozen=True)
@@ -87,7 +89,7 @@ class TransferTimeouts:
         return self.handshake_s * (1 + self.max_retries)
 
 
-class GroundStation:
+class GroundStation(LinkIngest, RosterView, VehicleOperations):
     """A MAVLink ground station for a swarm (see the module docstring).
 
     :param url: connection URL (:func:`mavlink_bridge.transport.parse_url`).
@@ -274,115 +276,6 @@ class GroundStation:
         """The pymavlink encoder (``gs.encoder.xxx_encode(...)`` builds messages for :meth:`send`)."""
         return self._mav
 
-    # ---- receiving ---------------------------------------------------------------------------
-
-    def _new_parser(self, peer: Any) -> M.MAVLink:
-        p = M.MAVLink(None)
-        p.robust_parsing = True
-        self._parsers[peer] = p
-        return p
-
-    def _on_data(self, data: bytes, peer: Any) -> None:
-        """Parse a byte stream (TCP, serial) from ``peer`` and handle each message."""
-        self.stats.rx_bytes += len(data)
-        parser = self._parsers.get(peer) or self._new_parser(peer)
-        msgs = parser.parse_buffer(data)
-        if msgs:
-            for m in msgs:
-                self._on_message(m, peer)
-
-    def _on_datagram(self, data: bytes, peer: Any) -> None:
-        """Handle one UDP datagram (the telemetry hot path; see :func:`~mavlink_bridge.codec.split_datagram`)."""
-        self.stats.rx_bytes += len(data)
-        on_message = self._on_message
-        split_datagram(
-            data,
-            decode=self._decoder.decode,
-            stats=self.stats,
-            on_message=lambda m: on_message(m, peer),
-        )
-
-    def _on_message(self, m: Any, peer: Any) -> None:
-        hdr = m._header
-        mid = hdr.msgId
-        if mid < 0:
-            self.stats.bad_packets += 1
-            return
-        if self._signature is not None and not self._signature.accept(m, self.stats):
-            return
-        self.stats.rx_msgs += 1
-        sysid = hdr.srcSystem
-        v = self._vehicles.get(sysid)
-        if v is None:
-            if mid != M.MAVLINK_MSG_ID_HEARTBEAT or sysid == self.sysid or not self._join(m, peer):
-                self.stats.unknown_sysid_msgs += 1
-                return
-            v = self._vehicles[sysid]
-        if self._peer_of.get(sysid) != peer:
-            self._peer_of[sysid] = peer
-        v.msgs += 1
-        last = v.last_seq.get(hdr.srcComponent)
-        if last is not None:
-            gap = (hdr.seq - last - 1) & 0xFF
-            if gap < 128:
-                v.lost_msgs += gap
-                v.last_seq[hdr.srcComponent] = hdr.seq
-        else:
-            v.last_seq[hdr.srcComponent] = hdr.seq
-        handler = self._handlers.get(mid)
-        if handler is not None:
-            handler(v, m)
-
-    def _join(self, hb: Any, peer: Any) -> bool:
-        now = time.monotonic()
-        sysid = hb._header.srcSystem
-        self._peer_of[sysid] = (
-            peer  # before the event: a subscriber may command the vehicle at once
-        )
-        v = self._membership.join(
-            sysid=sysid,
-            compid=hb._header.srcComponent,
-            mav_type=hb.type,
-            autopilot=hb.autopilot,
-            now_s=now,
-        )
-        if v is None:
-            del self._peer_of[sysid]
-            return False
-        self._request_streams(v, now)
-        return True
-
-    def _request_streams(self, v: VehicleRecord, now: float) -> None:
-        """ArduPilot sends nothing but HEARTBEAT until streams are asked for: ask on join and
-        again (at most 5 times, 2 s apart) while no position has come."""
-        if (
-            v.firmware is not Firmware.ARDUPILOT
-            or self.request_streams_hz <= 0
-            or self._transport is None
-        ):
-            return
-        if (
-            v.lat_deg is not None
-            or v.stream_requests >= _STREAM_REQUESTS_MAX
-            or now - v.stream_request_s < _STREAM_REQUEST_GAP_S
-        ):
-            return
-        v.stream_requests += 1
-        v.stream_request_s = now
-        try:
-            self.send(
-                self._mav.request_data_stream_encode(
-                    v.sysid,
-                    v.compid,
-                    M.MAV_DATA_STREAM_ALL,
-                    max(1, int(self.request_streams_hz)),
-                    1,
-                ),
-                v.sysid,
-            )
-        except (OSError, LinkClosedError) as err:
-            log.warning("vehicle %d: stream request not sent: %s", v.sysid, err)
-
     # ---- background loops --------------------------------------------------------------------
 
     async def _heartbeat_loop(self) -> None:
@@ -412,252 +305,3 @@ class GroundStation:
                     v.rate_msgs_per_s = (v.msgs - v.rate_count) / (now - v.rate_t0_s)
                     v.rate_count, v.rate_t0_s = v.msgs, now
             self._membership.watch(now)
-
-    # ---- state -------------------------------------------------------------------------------
-
-    def vehicles(self) -> list[int]:
-        """Sysids heard on the link (connected or not)."""
-        return sorted(self._vehicles)
-
-    def _vehicle(self, sysid: int) -> VehicleRecord:
-        v = self._vehicles.get(sysid)
-        if v is None:
-            raise VehicleNotFoundError(
-                f"vehicle {sysid}: no heartbeat seen on {self.endpoint.url}; "
-                f"vehicles heard: {self.vehicles() or 'none'}",
-                sysid=sysid,
-            )
-        return v
-
-    def readiness(self, sysid: int) -> Readiness:
-        """Whether vehicle ``sysid`` may be armed, from its own reports, and why not."""
-        return readiness(self._vehicle(sysid), low_battery_fraction=self.low_battery_fraction)
-
-    def vehicle_state(self, sysid: int) -> VehicleState:
-        return self._state_of(self._vehicle(sysid), time.monotonic())
-
-    def _state_of(self, v: VehicleRecord, now: float) -> VehicleState:
-        age = now - v.last_heartbeat_s
-        total = v.msgs + v.lost_msgs
-        r = readiness(v, low_battery_fraction=self.low_battery_fraction)
-        return VehicleState(
-            sysid=v.sysid,
-            firmware=v.firmware,
-            vehicle_type=v.vehicle_type,
-            mode=v.mode,
-            custom_mode=v.custom_mode,
-            armed=v.armed,
-            system_status=v.system_status,
-            lat_deg=v.lat_deg,
-            lon_deg=v.lon_deg,
-            relative_altitude_m=v.rel_alt_m,
-            altitude_amsl_m=v.amsl_m,
-            ground_speed_m_s=v.ground_speed_m_s,
-            heading_deg=v.heading_deg,
-            cell=v.cell,
-            battery_fraction=v.battery_fraction,
-            battery_voltage_v=v.battery_voltage_v,
-            mission_count=len(v.mission) if v.mission is not None else None,
-            mission_current_seq=v.mission_current,
-            mission_reached_seq=v.mission_reached,
-            mission_finished=v.mission_finished,
-            cells_visited=tuple(v.cells_visited),
-            reached_seqs=tuple(sorted(v.reached_seqs)),
-            in_swarm=not v.lost and v.left_reason is None,
-            left_reason=v.left_reason.value if v.left_reason else None,
-            ready=r.ready,
-            not_ready_reason=r.reason,
-            position_estimated=position_estimated(v),
-            link=LinkHealth(
-                connected=not v.lost,
-                heartbeat_age_s=age,
-                msgs_received=v.msgs,
-                msgs_lost=v.lost_msgs,
-                loss_fraction=v.lost_msgs / total if total else 0.0,
-                rx_msgs_per_s=v.rate_msgs_per_s,
-            ),
-        )
-
-    def snapshot(self) -> SwarmSnapshot:
-        """Every vehicle and the swarm's visits and demand served, now."""
-        now = time.monotonic()
-        return SwarmSnapshot(
-            time_s=now,
-            vehicles={s: self._state_of(v, now) for s, v in self._vehicles.items()},
-            visits=dict(self._membership.visits),
-            demand=dict(self._demand),
-        )
-
-    async def wait_vehicles(
-        self,
-        count: int | None = None,
-        *,
-        sysids: Sequence[int] | None = None,
-        timeout_s: float = 10.0,
-    ) -> list[int]:
-        """Wait until ``count`` vehicles (or all of ``sysids``) are connected; returns the sysids.
-        Raises :class:`VehicleNotFoundError` after ``timeout_s``."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            connected = [s for s, v in self._vehicles.items() if not v.lost]
-            if sysids is not None and all(s in connected for s in sysids):
-                return sorted(sysids)
-            if sysids is None and len(connected) >= (count or 1):
-                return sorted(connected)
-            if time.monotonic() >= deadline:
-                want = f"sysids {list(sysids)}" if sysids is not None else f"{count or 1} vehicles"
-                raise VehicleNotFoundError(
-                    f"waited {timeout_s} s for {want} on {self.endpoint.url}; "
-                    f"heard {sorted(connected) or 'none'}"
-                )
-            await asyncio.sleep(0.02)
-
-    # ---- events ------------------------------------------------------------------------------
-
-    def events(self) -> AsyncIterator[SwarmEvent]:
-        """Async iterator over events from now on (ends when the station closes)."""
-        return self._hub.stream()
-
-    def on_event(self, callback: Callable[[SwarmEvent], Any]) -> Callable[[], None]:
-        """Call ``callback(event)`` on each event; returns the unsubscribe function."""
-        return self._hub.subscribe(callback)
-
-    @property
-    def event_history(self) -> list[SwarmEvent]:
-        return list(self._hub.history)
-
-    # ---- missions ----------------------------------------------------------------------------
-
-    async def upload_mission(
-        self,
-        sysid: int,
-        items: Sequence[MissionItem],
-        *,
-        mission_type: int = M.MAV_MISSION_TYPE_MISSION,
-    ) -> None:
-        """Upload ``items`` (validated first) to vehicle ``sysid``; raises a
-        :class:`~mavlink_bridge.errors.MissionResultError` subclass on an error ACK or
-        :class:`~mavlink_bridge.errors.MissionTimeoutError`."""
-        from mavlink_bridge.transfer import upload
-
-        v = self._vehicle(sysid)
-        await upload(self, v, list(items), mission_type=mission_type)
-        if mission_type == M.MAV_MISSION_TYPE_MISSION:
-            v.mission = list(items)
-            v.mission_finished = False
-            v.reached_seqs.clear()
-            v.mission_reached = None
-            v.mission_cells = (
-                waypoint_cells(items, origin=self.origin, scenario=self.scenario)
-                if self.origin is not None and self.scenario is not None
-                else {}
-            )
-
-    async def download_mission(
-        self, sysid: int, *, mission_type: int = M.MAV_MISSION_TYPE_MISSION
-    ) -> list[MissionItem]:
-        """The vehicle's stored mission."""
-        from mavlink_bridge.transfer import download
-
-        return await download(self, self._vehicle(sysid), mission_type=mission_type)
-
-    async def clear_mission(
-        self, sysid: int, *, mission_type: int = M.MAV_MISSION_TYPE_MISSION
-    ) -> None:
-        from mavlink_bridge.transfer import clear
-
-        v = self._vehicle(sysid)
-        await clear(self, v, mission_type=mission_type)
-        if mission_type == M.MAV_MISSION_TYPE_MISSION:
-            v.mission = []
-            v.mission_cells = {}
-
-    # ---- commands (see :class:`~mavlink_bridge.commands.Commander`) ----------------------------
-
-    async def command_long(
-        self,
-        sysid: int,
-        command: int,
-        params: Sequence[float] = (),
-        *,
-        timeout_s: float | None = None,
-        retries: int | None = None,
-    ) -> None:
-        """Send COMMAND_LONG and wait for its COMMAND_ACK; raises
-        :class:`~mavlink_bridge.errors.CommandDeniedError` or
-        :class:`~mavlink_bridge.errors.CommandTimeoutError`."""
-        await self.commands.command_long(
-            sysid, command, params, timeout_s=timeout_s, retries=retries
-        )
-
-    async def arm(self, sysid: int, *, force: bool = False) -> None:
-        await self.commands.arm(sysid, force=force)
-
-    async def disarm(self, sysid: int, *, force: bool = False) -> None:
-        await self.commands.disarm(sysid, force=force)
-
-    async def set_mode(self, sysid: int, mode: FlightMode | str) -> None:
-        """DO_SET_MODE in the vehicle's firmware's terms (PX4 main/sub, ArduCopter number)."""
-        await self.commands.set_mode(sysid, mode)
-
-    async def takeoff(self, sysid: int, altitude_m: float) -> None:
-        await self.commands.takeoff(sysid, altitude_m)
-
-    async def start_mission(self, sysid: int, *, first_seq: int = 0, last_seq: int = 0) -> None:
-        """MISSION_START (300): fly the uploaded mission (last_seq 0: to its end)."""
-        self._membership.new_flight(self._vehicle(sysid))
-        await self.commands.start_mission(sysid, first_seq=first_seq, last_seq=last_seq)
-
-    async def return_to_launch(self, sysid: int) -> None:
-        await self.commands.return_to_launch(sysid)
-
-    async def land(self, sysid: int) -> None:
-        await self.commands.land(sysid)
-
-    async def set_current(
-        self, sysid: int, seq: int, *, attempts: int = 3, confirm_s: float = 1.5
-    ) -> None:
-        """Make ``seq`` the current item, confirmed by MISSION_CURRENT (bounded retries; raises
-        :class:`~mavlink_bridge.errors.MissionSetCurrentError`)."""
-        await self.commands.set_current(sysid, seq, attempts=attempts, confirm_s=confirm_s)
-
-    async def arm_when_ready(self, sysid: int, *, timeout_s: float = 30.0) -> None:
-        """Arm once the vehicle reports itself ready, retrying a refused arm until ``timeout_s``
-        (raises :class:`~mavlink_bridge.errors.NotReadyError`)."""
-        await self.commands.arm_when_ready(sysid, timeout_s=timeout_s)
-
-    async def fly_mission(self, sysid: int, *, ready_timeout_s: float = 30.0) -> None:
-        """Arm (once ready), take off and start the uploaded mission, the way the firmware
-        wants it: ArduPilot GUIDED -> arm -> AUTO -> MISSION_START; PX4 arm -> MISSION_START."""
-        v = self._vehicle(sysid)
-        if v.firmware is Firmware.ARDUPILOT:
-            await self.set_mode(sysid, FlightMode.GUIDED)
-            await self.arm_when_ready(sysid, timeout_s=ready_timeout_s)
-            await self.set_mode(sysid, FlightMode.MISSION)
-        else:
-            await self.arm_when_ready(sysid, timeout_s=ready_timeout_s)
-        await self.start_mission(sysid)
-
-    async def upload_replan(self, sysid: int, items: Sequence[MissionItem]) -> None:
-        """Upload a new mission to an airborne vehicle without letting it act on item numbers:
-        a vehicle flying its mission is put in HOLD (PX4 AUTO.LOITER, ArduCopter LOITER) first,
-        since ArduCopter in AUTO would at once re-read the command at its *current index* of the
-        new mission (the new mission's RTL, if the index falls on it). Then :meth:`fly_replanned`."""
-        if self._vehicle(sysid).mode is FlightMode.MISSION:
-            await self.set_mode(sysid, FlightMode.HOLD)
-        await self.upload_mission(sysid, items)
-
-    async def fly_replanned(self, sysid: int) -> None:
-        """Fly a mission just uploaded to an airborne vehicle from its first item.
-
-        Neither firmware can be trusted to do so by itself: ArduCopter, in AUTO, re-reads the
-        command at its *current index* of the new mission and ignores MISSION_START while a
-        mission runs; a vehicle hovering at the end of its last mission stays there. So: the
-        current item set to the first flown item (seq 1 on ArduPilot, 0 on PX4) and confirmed by
-        MISSION_CURRENT, then mission mode -- whatever item numbers the old mission had."""
-        v = self._vehicle(sysid)
-        self._membership.new_flight(v)
-        await self.set_current(sysid, first_flight_seq(v.firmware or Firmware.PX4))
-        await self.set_mode(
-            sysid, FlightMode.MISSION
-        )  # always: the heartbeat's mode may be a second old

@@ -60,6 +60,17 @@ PURE_PARTS = {
     "sim/emulator/telemetry.py": {"sim.emulator.swarm", "socket"},
     "sim/emulator/commands.py": {"sim.emulator.swarm", "socket"},
     "api/homing.py": {"mavlink_bridge", "api.control", "api.link", "sqlmodel", "fastapi"},
+    # the parts of the emulated vehicle never reach for the front that wires them
+    "sim/emulator/fleet.py": {"sim.emulator.vehicle", "sim.emulator.swarm", "socket"},
+    "sim/emulator/vehicle_io.py": {"sim.emulator.vehicle", "sim.emulator.swarm", "socket"},
+    "sim/emulator/params.py": {"sim.emulator.vehicle", "sim.emulator.swarm", "socket"},
+    "sim/emulator/flight.py": {"sim.emulator.vehicle", "sim.emulator.swarm", "socket"},
+    "sim/emulator/sequencer.py": {"sim.emulator.vehicle", "sim.emulator.swarm", "socket"},
+    # nor do the ground station's (the link's socket stays in the transport)
+    "mavlink_bridge/ingest.py": {"mavlink_bridge.link", "socket"},
+    "mavlink_bridge/roster.py": {"mavlink_bridge.link", "mavlink_bridge.transport", "socket"},
+    "mavlink_bridge/operations.py": {"mavlink_bridge.link", "mavlink_bridge.transport", "socket"},
+    "mavlink_bridge/safety.py": {"mavlink_bridge.link", "mavlink_bridge.transport", "socket"},
 }
 
 
@@ -89,3 +100,28 @@ def test_pure_parts_stay_pure():
         if hits:
             bad.append(f"{rel} imports {hits}")
     assert not bad, bad
+
+
+#: the split god objects (issue 14): the fronts and every part stay under ~300 lines a class
+SPLIT_FILES = [
+    "sim/emulator/vehicle.py",
+    "sim/emulator/vehicle_io.py",
+    "sim/emulator/params.py",
+    "sim/emulator/flight.py",
+    "sim/emulator/sequencer.py",
+    "sim/emulator/fleet.py",
+    "mavlink_bridge/link.py",
+    "mavlink_bridge/ingest.py",
+    "mavlink_bridge/roster.py",
+    "mavlink_bridge/operations.py",
+]
+
+
+def test_no_split_class_grows_back_past_300_lines():
+    big = []
+    for rel in SPLIT_FILES:
+        tree = ast.parse((ROOT / rel).read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > 300:
+                big.append(f"{rel}: class {node.name} has {node.end_lineno - node.lineno + 1} lines")
+    assert not big, big

@@ -1,0 +1,160 @@
+"""What the ground station does to a vehicle: mission upload, download and clear
+(:mod:`mavlink_bridge.transfer`), commands with their ACKs (:mod:`mavlink_bridge.commands`),
+and the flows built of them: arm when ready, fly a mission, fly a replan from its first item."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_bridge.mission import Firmware, MissionItem, first_flight_seq, waypoint_cells
+from mavlink_bridge.modes import FlightMode
+
+__all__ = ["VehicleOperations"]
+
+log = logging.getLogger(__name__)
+M = mavlink
+
+
+class VehicleOperations:
+    """Missions and commands (a part of :class:`~mavlink_bridge.link.GroundStation`).
+
+    Every call has its timeout and bounded retries (the station's ``timeouts``); errors are
+    the typed ones of :mod:`mavlink_bridge.errors`.
+    """
+
+    async def upload_mission(
+        self,
+        sysid: int,
+        items: Sequence[MissionItem],
+        *,
+        mission_type: int = M.MAV_MISSION_TYPE_MISSION,
+    ) -> None:
+        """Upload ``items`` (validated first) to vehicle ``sysid``; raises a
+        :class:`~mavlink_bridge.errors.MissionResultError` subclass on an error ACK or
+        :class:`~mavlink_bridge.errors.MissionTimeoutError`."""
+        from mavlink_bridge.transfer import upload
+
+        v = self._vehicle(sysid)
+        await upload(self, v, list(items), mission_type=mission_type)
+        if mission_type == M.MAV_MISSION_TYPE_MISSION:
+            v.mission = list(items)
+            v.mission_finished = False
+            v.reached_seqs.clear()
+            v.mission_reached = None
+            v.mission_cells = (
+                waypoint_cells(items, origin=self.origin, scenario=self.scenario)
+                if self.origin is not None and self.scenario is not None
+                else {}
+            )
+
+    async def download_mission(
+        self, sysid: int, *, mission_type: int = M.MAV_MISSION_TYPE_MISSION
+    ) -> list[MissionItem]:
+        """The vehicle's stored mission."""
+        from mavlink_bridge.transfer import download
+
+        return await download(self, self._vehicle(sysid), mission_type=mission_type)
+
+    async def clear_mission(
+        self, sysid: int, *, mission_type: int = M.MAV_MISSION_TYPE_MISSION
+    ) -> None:
+        from mavlink_bridge.transfer import clear
+
+        v = self._vehicle(sysid)
+        await clear(self, v, mission_type=mission_type)
+        if mission_type == M.MAV_MISSION_TYPE_MISSION:
+            v.mission = []
+            v.mission_cells = {}
+
+    # ---- commands (see :class:`~mavlink_bridge.commands.Commander`) ----------------------------
+
+    async def command_long(
+        self,
+        sysid: int,
+        command: int,
+        params: Sequence[float] = (),
+        *,
+        timeout_s: float | None = None,
+        retries: int | None = None,
+    ) -> None:
+        """Send COMMAND_LONG and wait for its COMMAND_ACK; raises
+        :class:`~mavlink_bridge.errors.CommandDeniedError` or
+        :class:`~mavlink_bridge.errors.CommandTimeoutError`."""
+        await self.commands.command_long(
+            sysid, command, params, timeout_s=timeout_s, retries=retries
+        )
+
+    async def arm(self, sysid: int, *, force: bool = False) -> None:
+        await self.commands.arm(sysid, force=force)
+
+    async def disarm(self, sysid: int, *, force: bool = False) -> None:
+        await self.commands.disarm(sysid, force=force)
+
+    async def set_mode(self, sysid: int, mode: FlightMode | str) -> None:
+        """DO_SET_MODE in the vehicle's firmware's terms (PX4 main/sub, ArduCopter number)."""
+        await self.commands.set_mode(sysid, mode)
+
+    async def takeoff(self, sysid: int, altitude_m: float) -> None:
+        await self.commands.takeoff(sysid, altitude_m)
+
+    async def start_mission(self, sysid: int, *, first_seq: int = 0, last_seq: int = 0) -> None:
+        """MISSION_START (300): fly the uploaded mission (last_seq 0: to its end)."""
+        self._membership.new_flight(self._vehicle(sysid))
+        await self.commands.start_mission(sysid, first_seq=first_seq, last_seq=last_seq)
+
+    async def return_to_launch(self, sysid: int) -> None:
+        await self.commands.return_to_launch(sysid)
+
+    async def land(self, sysid: int) -> None:
+        await self.commands.land(sysid)
+
+    async def set_current(
+        self, sysid: int, seq: int, *, attempts: int = 3, confirm_s: float = 1.5
+    ) -> None:
+        """Make ``seq`` the current item, confirmed by MISSION_CURRENT (bounded retries; raises
+        :class:`~mavlink_bridge.errors.MissionSetCurrentError`)."""
+        await self.commands.set_current(sysid, seq, attempts=attempts, confirm_s=confirm_s)
+
+    async def arm_when_ready(self, sysid: int, *, timeout_s: float = 30.0) -> None:
+        """Arm once the vehicle reports itself ready, retrying a refused arm until ``timeout_s``
+        (raises :class:`~mavlink_bridge.errors.NotReadyError`)."""
+        await self.commands.arm_when_ready(sysid, timeout_s=timeout_s)
+
+    async def fly_mission(self, sysid: int, *, ready_timeout_s: float = 30.0) -> None:
+        """Arm (once ready), take off and start the uploaded mission, the way the firmware
+        wants it: ArduPilot GUIDED -> arm -> AUTO -> MISSION_START; PX4 arm -> MISSION_START."""
+        v = self._vehicle(sysid)
+        if v.firmware is Firmware.ARDUPILOT:
+            await self.set_mode(sysid, FlightMode.GUIDED)
+            await self.arm_when_ready(sysid, timeout_s=ready_timeout_s)
+            await self.set_mode(sysid, FlightMode.MISSION)
+        else:
+            await self.arm_when_ready(sysid, timeout_s=ready_timeout_s)
+        await self.start_mission(sysid)
+
+    async def upload_replan(self, sysid: int, items: Sequence[MissionItem]) -> None:
+        """Upload a new mission to an airborne vehicle without letting it act on item numbers:
+        a vehicle flying its mission is put in HOLD (PX4 AUTO.LOITER, ArduCopter LOITER) first,
+        since ArduCopter in AUTO would at once re-read the command at its *current index* of the
+        new mission (the new mission's RTL, if the index falls on it). Then :meth:`fly_replanned`."""
+        if self._vehicle(sysid).mode is FlightMode.MISSION:
+            await self.set_mode(sysid, FlightMode.HOLD)
+        await self.upload_mission(sysid, items)
+
+    async def fly_replanned(self, sysid: int) -> None:
+        """Fly a mission just uploaded to an airborne vehicle from its first item.
+
+        Neither firmware can be trusted to do so by itself: ArduCopter, in AUTO, re-reads the
+        command at its *current index* of the new mission and ignores MISSION_START while a
+        mission runs; a vehicle hovering at the end of its last mission stays there. So: the
+        current item set to the first flown item (seq 1 on ArduPilot, 0 on PX4) and confirmed by
+        MISSION_CURRENT, then mission mode -- whatever item numbers the old mission had."""
+        v = self._vehicle(sysid)
+        self._membership.new_flight(v)
+        await self.set_current(sysid, first_flight_seq(v.firmware or Firmware.PX4))
+        await self.set_mode(
+            sysid, FlightMode.MISSION
+        )  # always: the heartbeat's mode may be a second old
