@@ -199,13 +199,15 @@ def test_low_battery_failure_makes_the_vehicle_leave_and_rejoin(scenario, origin
                 await asyncio.to_thread(swarm.wait_until, 1, lambda s: s.relative_alt_m > 20, timeout_s=10)
                 swarm.inject(1, Fault.battery_failure(0.1))
                 t0 = time.monotonic()
+                # bounds for a loaded 2-core machine (alone it leaves in ~0.1 s; 5 s missed by 7 ms
+                # while four other test runs shared the machine)
                 while not any(e.kind is EventKind.LEFT for e in events):
-                    assert time.monotonic() - t0 < 5.0
+                    assert time.monotonic() - t0 < 20.0
                     await asyncio.sleep(0.02)
                 assert [e.reason for e in events if e.kind is EventKind.LEFT][0] is LeaveReason.LOW_BATTERY
                 # it lands, recharges (60 s simulated = 1.2 s here) and comes back
                 while not any(e.kind is EventKind.REJOINED for e in events):
-                    assert time.monotonic() - t0 < 15.0, [e.to_json() for e in events]
+                    assert time.monotonic() - t0 < 40.0, [e.to_json() for e in events]
                     await asyncio.sleep(0.05)
                 assert gs.vehicle_state(1).in_swarm and gs.vehicle_state(1).battery_fraction > 0.5
                 rejoined = [e for e in events if e.kind is EventKind.REJOINED][0]
