@@ -36,19 +36,6 @@ def _optional(modname: str):
         raise
 
 
-def _checked_serve(func):
-    """``serve`` checks its settings, ports, planner and database first (:mod:`api.preflight`):
-    a mistake is one line per bad field, before the URL and the key are printed."""
-
-    def run(args: argparse.Namespace) -> int:
-        from api.preflight import check_serve
-
-        check_serve(args)
-        return func(args)
-
-    return run
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarmplan",
@@ -60,9 +47,6 @@ def build_parser() -> argparse.ArgumentParser:
         mod = _optional(name)
         if mod is not None:
             mod.register(sub)
-    serve = sub.choices.get("serve")
-    if serve is not None:
-        serve.set_defaults(func=_checked_serve(serve.get_default("func")))
     bench = sub.add_parser("bench", help="benchmarks that print JSON")
     bsub = bench.add_subparsers(dest="bench", metavar="NAME", required=True)
     for name in BENCH_MODULES:

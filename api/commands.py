@@ -15,18 +15,12 @@ __all__ = ["register"]
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from api.config import Settings
     from api.main import create_app, quiet_startup_errors
-    from sim.errors import SwarmplanError
+    from api.preflight import check_serve
 
-    try:
-        overrides = {k: v for k, v in {"host": args.host, "port": args.port, "emulate": args.emulate,
-                                        "emulator_speedup": args.speedup, "planner": args.planner,
-                                        "database_url": args.database_url, "mavlink_url": args.mavlink_url}.items()
-                     if v is not None}
-        settings = Settings(**overrides)
-    except ValueError as err:
-        raise SwarmplanError(f"settings: {err}") from None
+    # settings, planners, ports and the database, checked before anything is printed: one
+    # line per problem naming the flag or SWARMPLAN_* variable (api.preflight)
+    settings = check_serve(args)
     app = create_app(settings)
     key = app.state.generated_api_key
     host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
