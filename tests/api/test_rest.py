@@ -39,6 +39,8 @@ MUTATING = [
     ("post", "/missions"),
     ("post", "/missions/abc/abort"),
     ("post", "/missions/abc/start"),
+    ("post", "/missions/preview"),
+    ("post", "/vehicles/1/command"),
 ]
 
 
@@ -58,7 +60,10 @@ def test_every_mutating_route_is_covered(client):
     """Every non-GET route of the OpenAPI document is in MUTATING (and so tested for 401)."""
     spec = client.get("/openapi.json").json()
     routes = {(m, p) for p, ops in spec["paths"].items() for m in ops if m != "get"}
-    covered = {(m, p.replace("abc", "{mission_id}")) for m, p in MUTATING}
+    covered = {
+        (m, p.replace("abc", "{mission_id}").replace("/vehicles/1/", "/vehicles/{sysid}/"))
+        for m, p in MUTATING
+    }
     assert routes == covered
 
 
