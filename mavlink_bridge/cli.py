@@ -12,10 +12,13 @@ import json
 import sys
 from pathlib import Path
 
+from sim.geo import DEFAULT_ORIGIN as _GEO_DEFAULT
+
 __all__ = ["register", "DEFAULT_ORIGIN"]
 
-#: PX4 SITL's default home (Zurich), the origin when ``--origin`` is not given
-DEFAULT_ORIGIN = "47.397742,8.545594,488.0"
+#: the origin when neither ``--origin`` nor the scenario's ``area.origin`` gives one: the one
+#: default of every command (:data:`sim.geo.DEFAULT_ORIGIN`; ``emulate`` and ``serve`` too)
+DEFAULT_ORIGIN = f"{_GEO_DEFAULT.lat_deg},{_GEO_DEFAULT.lon_deg},{_GEO_DEFAULT.alt_amsl_m}"
 
 
 def _config_error(msg: str):
@@ -82,6 +85,8 @@ def _build(args: argparse.Namespace) -> int:
     from mavlink_bridge.formats import write_mission_file
     from mavlink_bridge.geodesy import GeoOrigin
     from mavlink_bridge.mission import build_missions
+    from mavlink_bridge.safety import check_mission_safety
+    from sim.geo import area_ring_lonlat, scenario_origin
 
     src = Path(args.plan_json)
     if not src.is_file():
@@ -92,13 +97,21 @@ def _build(args: argparse.Namespace) -> int:
         raise PlanJsonError(f"--plan-json: {src} is not JSON ({err.msg} at line {err.lineno}); "
                             "give the output of `swarmplan plan --json`") from None
     scenario = _scenario(args.scenario)
-    origin = GeoOrigin.parse(args.origin)
+    if args.origin is not None:
+        origin = GeoOrigin.parse(args.origin)
+    else:  # the scenario's area.origin, else the one default origin
+        o = scenario_origin(scenario)
+        origin = GeoOrigin(o.lat_deg, o.lon_deg, o.alt_amsl_m)
     if args.origin_is_center:
         origin = GeoOrigin.from_center(origin.lat_deg, origin.lon_deg, scenario=scenario, alt_amsl_m=origin.alt_amsl_m)
     if args.acceptance_radius_m is not None and args.acceptance_radius_m <= 0:
         raise _config_error(f"--acceptance-radius-m: {args.acceptance_radius_m} must be > 0 m")
     missions = build_missions(plan, origin=origin, scenario=scenario, firmware=args.firmware, end=args.end,
                               acceptance_radius_m=args.acceptance_radius_m)
+    for uid, items in missions.items():  # every item inside the area's fence (plus its margin)
+        check_mission_safety(items, scenario=scenario, home_lat_lon=None, origin=origin, sysid=uid + 1)
+    fence_ring = area_ring_lonlat(scenario, origin)
+    geofence = [[(lat, lon) for lon, lat in fence_ring[:-1]]]
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise _config_error(f"--out: {out} is a file; give a directory (it is created if missing)")
@@ -107,7 +120,8 @@ def _build(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         for uid, items in sorted(missions.items()):
             path = write_mission_file(out / f"uav-{uid}.{args.format}", items, firmware=args.firmware,
-                                      cruise_speed_m_s=scenario.uav.speed_m_s, home_alt_amsl_m=origin.alt_amsl_m)
+                                      cruise_speed_m_s=scenario.uav.speed_m_s, home_alt_amsl_m=origin.alt_amsl_m,
+                                      geofence=geofence)
             written.append({"uav": uid, "path": str(path), "items": len(items)})
     except OSError as err:
         raise _config_error(f"--out: cannot write to {out} ({_os_reason(err)}); give a directory you may "
@@ -277,8 +291,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     b = msub.add_parser("build", help="plan JSON -> one .plan/.waypoints file per UAV")
     b.add_argument("--plan-json", required=True, metavar="FILE", help="output of `swarmplan plan --json`")
     b.add_argument("--out", required=True, metavar="DIR", help="directory for uav-<id>.plan|.waypoints")
-    b.add_argument("--origin", default=DEFAULT_ORIGIN, metavar="LAT,LON[,ALT_M]",
-                   help=f"WGS84 of the area's south-west corner and its ground altitude AMSL (default {DEFAULT_ORIGIN})")
+    b.add_argument("--origin", default=None, metavar="LAT,LON[,ALT_M]",
+                   help="WGS84 of the area's south-west corner and its ground altitude AMSL (default: the "
+                        f"scenario's area.origin, else {DEFAULT_ORIGIN})")
     b.add_argument("--origin-is-center", action="store_true", help="--origin is the area's centre, not its SW corner")
     b.add_argument("--firmware", choices=["px4", "ardupilot"], default="px4", help="seq 0 first item (px4) or home (ardupilot)")
     b.add_argument("--format", choices=["plan", "waypoints"], default="plan", help="QGroundControl or Mission Planner file")

@@ -4,20 +4,30 @@
 
 from __future__ import annotations
 
-import pytest
+import json
 
-from api.cli import build_parser
+from api.cli import build_parser, main
 from api.config import Settings
 from mavlink_bridge.geodesy import GeoOrigin
 from sim import geo
 from sim.config import parse_scenario
 
 
-def _defaults(monkeypatch) -> dict[str, tuple[float, float]]:
+def _built_origin(tmp_path, capsys) -> tuple[float, float]:
+    """The origin ``mission build`` uses without ``--origin`` (its ``--json`` says)."""
+    plan = tmp_path / "plan.json"
+    plan.write_text(json.dumps({"grid": [5, 5], "uavs": [{"id": 0, "cells": [[4, 0], [3, 0]]}]}))
+    capsys.readouterr()
+    assert main(["mission", "build", "--plan-json", str(plan), "--out", str(tmp_path / "m"), "--json"]) == 0
+    lat, lon, _ = json.loads(capsys.readouterr().out)["origin"]
+    return (lat, lon)
+
+
+def _defaults(monkeypatch, tmp_path, capsys) -> dict[str, tuple[float, float]]:
     for var in ("SWARMPLAN_HOME_LAT", "SWARMPLAN_HOME_LON"):
         monkeypatch.delenv(var, raising=False)
     parser = build_parser()
-    build = GeoOrigin.parse(parser.parse_args(["mission", "build", "--plan-json", "p.json", "--out", "o"]).origin)
+    build = GeoOrigin(*_built_origin(tmp_path, capsys))
     emulate = parser.parse_args(["emulate", "--vehicles", "2"]).home
     serve = Settings(_env_file=None)
     scenario = geo.scenario_origin(parse_scenario({}))
@@ -29,14 +39,13 @@ def _defaults(monkeypatch) -> dict[str, tuple[float, float]]:
     }
 
 
-def test_serve_emulate_and_scenarios_share_the_default_origin(monkeypatch):
-    d = _defaults(monkeypatch)
+def test_serve_emulate_and_scenarios_share_the_default_origin(monkeypatch, tmp_path, capsys):
+    d = _defaults(monkeypatch, tmp_path, capsys)
     want = (geo.DEFAULT_ORIGIN.lat_deg, geo.DEFAULT_ORIGIN.lon_deg)
     for name in ("emulate --home", "serve (SWARMPLAN_HOME_LAT/LON)", "scenario without area.origin"):
         assert d[name] == want, name
 
 
-@pytest.mark.xfail(strict=True, reason="needs mavlink_bridge/cli.py DEFAULT_ORIGIN to read sim.geo.DEFAULT_ORIGIN")
-def test_mission_build_shares_the_default_origin(monkeypatch):
-    d = _defaults(monkeypatch)
+def test_mission_build_shares_the_default_origin(monkeypatch, tmp_path, capsys):
+    d = _defaults(monkeypatch, tmp_path, capsys)
     assert d["mission build --origin"] == (geo.DEFAULT_ORIGIN.lat_deg, geo.DEFAULT_ORIGIN.lon_deg), d

@@ -128,3 +128,19 @@ def test_upload_download_and_vehicles_against_the_emulator(plan_file, tmp_path, 
         assert main(["vehicles", "--connect", url, "--listen-s", "1.0", "--backend", "mavsdk", "--json"]) == 0
         out = capsys.readouterr().out
         assert json.loads(out[out.index("{"):])["vehicles"][0]["sysid"] == 2
+
+
+def test_build_writes_the_area_as_the_plans_geofence(plan_file, tmp_path, capsys):
+    out = tmp_path / "missions"
+    assert main(["mission", "build", "--plan-json", str(plan_file), "--out", str(out), "--origin", "47.1,8.2,400",
+                 "--format", "plan"]) == 0
+    from sim.config import Scenario
+    from sim.geo import area_ring_lonlat
+
+    ring = area_ring_lonlat(Scenario(), GeoOrigin(47.1, 8.2, 400.0))[:-1]
+    for uid in (0, 1):
+        doc = json.loads((out / f"uav-{uid}.plan").read_text())
+        (poly,) = doc["geoFence"]["polygons"]
+        assert poly["inclusion"] is True
+        got = [c for vertex in poly["polygon"] for c in vertex]
+        assert got == pytest.approx([c for lon, lat in ring for c in (lat, lon)], abs=1e-9)
