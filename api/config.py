@@ -15,6 +15,8 @@ from typing import Annotated
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from sim.geo import DEFAULT_ORIGIN
+
 __all__ = ["Firmware", "Settings", "get_settings"]
 
 
@@ -58,8 +60,8 @@ class Settings(BaseSettings):
     emulator_recharge_s: float | None = Field(
         60.0, ge=0, description="simulated seconds a low-battery emulated vehicle recharges before rejoining (unset: never)"
     )
-    home_lat: float = Field(25.3, ge=-90, le=90, description="latitude of the area origin (south-west corner) and of the emulator's home")
-    home_lon: float = Field(51.5, ge=-180, le=180, description="longitude of the area origin and of the emulator's home")
+    home_lat: float = Field(DEFAULT_ORIGIN.lat_deg, ge=-90, le=90, description="latitude of the area origin (south-west corner) and of the emulator's home")
+    home_lon: float = Field(DEFAULT_ORIGIN.lon_deg, ge=-180, le=180, description="longitude of the area origin and of the emulator's home")
     firmware: Firmware = Field(Firmware.PX4, description="mission conventions: px4 (items from seq 0) or ardupilot (seq 0 is home)")
     signing_key_file: Path | None = Field(
         None, description="file with the MAVLink 2 signing key (64 hex digits, 32 raw bytes or a passphrase); unset: unsigned"

@@ -8,6 +8,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from sim.geo import DEFAULT_ORIGIN
+
 __all__ = ["register"]
 
 
@@ -147,7 +149,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--bind-host", default="127.0.0.1", help="address the vehicles bind to (0.0.0.0: all)"
     )
     p.add_argument(
-        "--home", type=_home, default=(25.3, 51.5), help="LAT,LON of the area's south-west corner"
+        "--home", type=_home, default=(DEFAULT_ORIGIN.lat_deg, DEFAULT_ORIGIN.lon_deg), help="LAT,LON of the area's south-west corner"
     )
     p.add_argument(
         "--speedup", type=float, default=1.0, help="simulated seconds per wall second (default 1)"
