@@ -943,7 +943,7 @@ class _WalkRelaxation:
     often meets the bound, which then proves itself.
     """
 
-    def __init__(self, prog: _Program) -> None:
+    def __init__(self, prog: _Program, *, order_cuts: bool = True) -> None:
         from ortools.sat.python import cp_model
 
         self.cp = cp_model
@@ -1026,7 +1026,8 @@ class _WalkRelaxation:
                     md.Add(src == 0)
                 md.Add(src + sum(flow_in[c]) - sum(flow_out[c]) == vis[c])
         self.entries = entries
-        self._add_order_cuts()
+        if order_cuts:
+            self._add_order_cuts()
         strategic = core.strategic[b]
         rem = core.remaining[b]
         for c in range(core.n_cells):
@@ -1249,6 +1250,7 @@ def _ladder(
     notes: list[str],
     deadline: float,
     workers: int,
+    step_s: float,
 ) -> float:
     """The entry-profile ladder: search the walks by their distance k = 0, 1, 2 from the
     profile of a frame without a wasted move (:func:`need_profile`), best first.
@@ -1265,6 +1267,8 @@ def _ladder(
     need = need_profile(prog)
     excluded: list[dict[tuple[int, int, int], int]] = []
     best_j = max((replay(core, b, s)[0] for s in cands.values()), default=-math.inf)
+    # each relaxation solve gets at most step_s: one that finds nothing in that time ends the
+    # ladder (a large frame), leaving the time to the searches after it
     for k in range(LADDER_MAX_DISTANCE + 1):
         rk = _WalkRelaxation(prog)
         rk.add_distance(need, hi=k)
@@ -1276,20 +1280,36 @@ def _ladder(
             left = deadline - time.perf_counter()
             if left < 0.5:
                 break
-            rk.solve(left, workers)
+            t0 = time.perf_counter()
+            rk.solve(min(left, step_s), workers)
+            log.debug(
+                "ladder k=%d: relaxation %.1f s, value %s, infeasible %s",
+                k,
+                time.perf_counter() - t0,
+                rk.value_j,
+                rk.infeasible,
+            )
             if rk.infeasible:
                 used_up = True
                 break
             if not rk.counts:
                 break
             seq = prog.realise(rk.counts, min(10.0, left))
+            log.debug(
+                "ladder k=%d: scheduled %s (unschedulable %s)",
+                k,
+                seq is not None,
+                prog.unschedulable,
+            )
             if seq is not None:
                 j, blocked, _ = replay(core, b, seq)
                 if not blocked:
                     cands[f"ladder-{k}"] = seq
                     best_j = max(best_j, j)
                     if _meets(best_j, bound_j, prog):
-                        notes.append(f"entry-profile ladder: a plan at distance {k} meets the bound")
+                        notes.append(
+                            f"entry-profile ladder: a plan at distance {k} meets the bound"
+                        )
                         return bound_j
                 else:
                     proven_only = False
@@ -1335,6 +1355,7 @@ def solve_cpsat(
     near_time_share: float = 0.6,
     use_ladder: bool = True,
     ladder_time_share: float = 0.6,
+    ladder_step_share: float = 0.15,
 ) -> ExactResult:
     """Solve env ``b``'s frame exactly (see the module docstring); raises
     :class:`ExactTooLargeError` before building anything when the program is over a cap.
@@ -1362,6 +1383,7 @@ def solve_cpsat(
         pomo = _pomo_plan(core, b)
         if pomo is not None:
             cands["pomo"] = pomo
+    log.debug("exact: program and warm starts in %.1f s", time.perf_counter() - t_start)
     walk_bound = None
     if not prog.d and not prog.fs.random_events and use_walk_bound:
         relax = _WalkRelaxation(prog)
@@ -1379,6 +1401,7 @@ def solve_cpsat(
                 relax.md.AddHint(v, counts.get(k, 0))
         left = time_limit_s - (time.perf_counter() - t_start)
         walk_bound, walks = relax.solve(min(walk_time_share * left, left - 0.5), workers)
+        log.debug("exact: walk relaxation %s at %.1f s", walk_bound, time.perf_counter() - t_start)
         if walks:
             cands["walks"] = _walks_to_seq(prog, walks)
         if walk_bound is not None:
@@ -1388,8 +1411,13 @@ def solve_cpsat(
         if walk_bound is not None and use_ladder:
             left = time_limit_s - (time.perf_counter() - t_start)
             walk_bound = _ladder(
-                prog, walk_bound, cands, notes, time.perf_counter() + ladder_time_share * left,
+                prog,
+                walk_bound,
+                cands,
+                notes,
+                time.perf_counter() + ladder_time_share * left,
                 workers,
+                max(5.0, ladder_step_share * time_limit_s),
             )
         best_j = max((replay(core, b, s)[0] for s in cands.values()), default=-math.inf)
         if relax.counts and not (walk_bound is not None and _meets(best_j, walk_bound, prog)):
@@ -1404,6 +1432,7 @@ def solve_cpsat(
                 sched = prog.search_near(relax.counts, near_time_share * left)
                 if sched is not None:
                     cands["walks-neighbourhood"] = sched
+    log.debug("exact: heuristics done at %.1f s", time.perf_counter() - t_start)
     hint_j = None
     hint_from = ""
     scored = sorted(

@@ -264,3 +264,45 @@ def test_short_time_limit_still_plans_with_a_valid_bound():
     j, blocked, _ = replay(core, 0, res.seq)
     assert blocked == 0 and j == pytest.approx(res.objective_j, abs=1e-6)
     assert res.bound_j is None or res.bound_j >= res.objective_j - 1e-9
+
+
+def test_start_cell_order_cuts_keep_the_walk_bound_valid_and_tighten_it():
+    """Two UAVs on a 1 x 2 grid can only swap cells, which the core blocks: hovering is
+    optimal. Without the start-cell cuts the walk relaxation lets them swap (a higher bound)."""
+    from planner.exact import _Program, _WalkRelaxation
+
+    core = core_of(tiny(rows=1, cols=2, slots=3, uavs=2, strategic=()))
+    dp = solve_dp(core)
+    assert dp is not None
+    prog = _Program(core, 0, 1e7)
+    loose, _ = _WalkRelaxation(prog, order_cuts=False).solve(10.0, 1)
+    tight, _ = _WalkRelaxation(prog).solve(10.0, 1)
+    assert loose > dp[1] + 0.1  # the swap covers both start cells
+    assert dp[1] - 1e-6 <= tight <= dp[1] + 1e-4
+    check_against_dp(core, brute=True)
+
+
+@pytest.mark.parametrize("name", ["2x2-complete-early", "2x3-join-into-held-launch-cell"])
+def test_entry_profile_ladder_finds_the_optimum_alone(name):
+    """Without heuristic warm starts the ladder's scheduled walks are the optimum (DP)."""
+    cases = {**BRUTE_CASES, **DP_CASES}
+    core = core_of(cases[name])
+    res = solve_cpsat(core, time_limit_s=20, use_heuristic_hints=False)
+    assert res.optimal_proven and res.hint_from.startswith("ladder-"), res.report()
+    assert any("entry-profile ladder" in n for n in res.notes)
+    dp = solve_dp(core)
+    assert res.objective_j == pytest.approx(dp[1], abs=res.rounding_j + 1e-9)
+    j, blocked, _ = replay(core.clone([0]), 0, res.seq)
+    assert blocked == 0 and j == pytest.approx(res.objective_j, abs=1e-6)
+
+
+def test_entry_profile_ladder_lowers_the_bound_validly():
+    """On a crowded 2 x 2 frame the profiles near the no-waste one cannot be flown: the ladder
+    lowers the walk bound, and the bound stays above the DP's optimum."""
+    core = core_of(BRUTE_CASES["2x2-crowded"])
+    res = solve_cpsat(core, time_limit_s=20, use_heuristic_hints=False)
+    lowered = [n for n in res.notes if n.startswith("entry-profile ladder: distance >=")]
+    assert lowered, res.notes
+    dp = solve_dp(core)
+    assert res.bound_j >= dp[1] - 1e-9
+    assert res.optimal_proven and res.objective_j == pytest.approx(dp[1], abs=res.rounding_j)
