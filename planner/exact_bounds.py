@@ -1,0 +1,431 @@
+"""``exact``'s bounds and the plans they give: the walk relaxation (each UAV's moves as the
+edge counts of a connected walk, with the start-cell order cuts), the entry-profile ladder over
+it, and the turning of relaxed walks into plans (see :mod:`planner.exact`)."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.exact_dp import clone_envs, replay
+from planner.exact_model import _TIME_UNITS_PER_S, _harmonic, _Program
+
+__all__ = ["LADDER_MAX_DISTANCE", "PROOF_REL_GAP", "need_profile"]
+
+log = logging.getLogger(__name__)
+
+#: ``optimal_proven`` means bound - J <= PROOF_REL_GAP |J|: MIP solvers' definition of an optimal
+#: solution (HiGHS' and CPLEX's default relative gap is 1e-4; this is 100 x stricter)
+PROOF_REL_GAP = 1e-6
+
+
+class _WalkRelaxation:
+    """Each UAV's walk as edge multiplicities, without time or collisions: an upper bound.
+
+    A walk from the start cell is an edge multiset with out - in = [start] - [end] at every cell
+    that is connected to the start (a single-commodity flow); by Euler every such multiset is a
+    walk. Dropping the slot-by-slot schedule and the collision rule leaves a relaxation of the
+    frame (valid when the frame cannot end early before an event, i.e. without end literals):
+    its optimum bounds J from above, and its walks scheduled one move per slot are a plan that
+    often meets the bound, which then proves itself.
+    """
+
+    def __init__(self, prog: _Program, *, order_cuts: bool = True) -> None:
+        from ortools.sat.python import cp_model
+
+        self.cp = cp_model
+        core, b, fs = prog.core, prog.b, prog.fs
+        m = core.model
+        w = core.w
+        self.prog = prog
+        self.md = md = cp_model.CpModel()
+        cell_ok = core._cell_ok
+        tgt = m.move_target
+        K = _TIME_UNITS_PER_S
+        e_ref = m.energy_ref_j
+        obj: list[tuple[Any, float]] = []
+        groups: list[list[float]] = []
+        entries: dict[int, list[Any]] = {}
+        self.n: dict[tuple[int, int, int], Any] = {}
+        self.start: dict[tuple[int, int], Any] = {}
+        hover_c = -w.energy * core._hover_e / e_ref
+        const = prog.const
+        scale = prog.scale
+        mv_err = 0.0
+        for u in fs.uavs:
+            u_err = 0.0
+            slots = fs.t_out[u] - fs.t_in[u]
+            cells = set(prog.reach[(u, fs.t_out[u])])
+            starts = prog.reach[(u, fs.t_in[u])]
+            lmax = slots
+            self.lmax = max(getattr(self, "lmax", 0), lmax)
+            out: dict[int, list[Any]] = {c: [] for c in cells}
+            inn: dict[int, list[Any]] = {c: [] for c in cells}
+            time_terms = []
+            moves = []
+            for i in cells:
+                for a in range(1, 5):
+                    j = int(tgt[i, a])
+                    if j < 0 or j not in cells or not cell_ok[j]:
+                        continue
+                    v = md.NewIntVar(0, lmax, f"n{u}_{i}_{a}")
+                    self.n[(u, i, a)] = v
+                    out[i].append(v)
+                    inn[j].append(v)
+                    entries.setdefault(j, []).append(v)
+                    moves.append(v)
+                    time_terms.append(int(round(core._move_s[j, a] * K)) * v)
+                    coef = -w.energy * core._move_e[j, a] / e_ref - hover_c
+                    if coef != 0.0:
+                        obj.append((v, coef))
+                        u_err = max(u_err, abs(round(coef * scale) - coef * scale))
+            mv_err += lmax * u_err  # at most lmax move units, each off by at most u_err
+            md.Add(sum(moves) <= lmax)
+            used = 0.0 if fs.start[u] < 0 else float(core.time_used_s[b, u])
+            cap = int(math.floor((core.t_max_s - used) * K + 1e-3))
+            md.Add(sum(time_terms) <= max(cap, 0))
+            const += hover_c * slots  # every slot without a move is a hover
+            st = {c: md.NewBoolVar(f"s{u}_{c}") for c in starts}
+            md.AddExactlyOne(st.values())
+            en = {c: md.NewBoolVar(f"e{u}_{c}") for c in cells}
+            md.AddExactlyOne(en.values())
+            for c in cells:
+                md.Add(sum(out[c]) - sum(inn[c]) == st.get(c, 0) - en[c])
+                self.start[(u, c)] = st.get(c)
+            # connectivity: one unit of flow from the start to every entered cell
+            vis = {c: md.NewBoolVar(f"v{u}_{c}") for c in cells}
+            flow_in: dict[int, list[Any]] = {c: [] for c in cells}
+            flow_out: dict[int, list[Any]] = {c: [] for c in cells}
+            for (uu, i, a), v in self.n.items():
+                if uu != u:
+                    continue
+                j = int(tgt[i, a])
+                f = md.NewIntVar(0, len(cells), f"f{u}_{i}_{a}")
+                md.Add(f <= len(cells) * v)
+                flow_out[i].append(f)
+                flow_in[j].append(f)
+            for c in cells:
+                md.Add(sum(inn[c]) <= lmax * vis[c])
+                src = md.NewIntVar(0, len(cells), f"src{u}_{c}")
+                if c in st:
+                    md.Add(src <= len(cells) * st[c])
+                else:
+                    md.Add(src == 0)
+                md.Add(src + sum(flow_in[c]) - sum(flow_out[c]) == vis[c])
+        self.entries = entries
+        if order_cuts:
+            self._add_order_cuts()
+        strategic = core.strategic[b]
+        rem = core.remaining[b]
+        for c in range(core.n_cells):
+            if strategic[c] or core.covered[b, c] or c not in entries or w.coverage == 0:
+                continue
+            cv = md.NewBoolVar(f"cov{c}")
+            md.Add(cv <= sum(entries[c]))
+            obj.append((cv, w.coverage))
+            groups.append([w.coverage])
+        R0 = int(rem.sum())
+        served = []
+        for c in np.flatnonzero(rem > 0):
+            sv = md.NewIntVar(0, int(rem[c]), f"srv{c}")
+            md.Add(sv <= sum(entries.get(int(c), [])))
+            served.append(sv)
+        z = [md.NewBoolVar(f"unmet{k}") for k in range(R0 + 1)]
+        md.AddExactlyOne(z)
+        md.Add(sum(k * z[k] for k in range(R0 + 1)) == R0 - sum(served))
+        pen = not fs.ends_empty
+        zc = []
+        for k in range(R0 + 1):
+            c = w.strategic * (_harmonic(R0) - _harmonic(k)) - (w.unmet_demand * k if pen else 0)
+            obj.append((z[k], c))
+            zc.append(c)
+        groups.append(zc)
+        self.err = (
+            sum(max((abs(round(c * scale) - c * scale) for c in g), default=0.0) for g in groups)
+            + mv_err
+        ) / scale
+        self.const = const
+        self.obj = obj
+        md.Maximize(sum(int(round(c * scale)) * v for v, c in obj))
+
+    def _add_order_cuts(self) -> None:
+        """Valid cuts from the start cells, which are held until their UAV leaves them.
+
+        For the UAVs in the air from the first boundary at a known cell s_u: a UAV that never
+        moves (and flies the whole frame) holds s_u all frame, so no other UAV enters s_u; and
+        with F_u the slot of u's first move, a first move of u into s_v needs v gone first:
+        F_u >= F_v + [u < v] (v moves earlier, or in the same slot before u in index order).
+        Around a cycle of first moves (a swap, a rotation) these sum to a contradiction, as in
+        the core, where such moves are blocked."""
+        prog, md = self.prog, self.md
+        fs, tgt = prog.fs, prog.model.move_target
+        fixed = [u for u in fs.uavs if fs.start[u] >= 0 and fs.t_in[u] == 0]
+        whole = {u for u in fixed if fs.t_out[u] == fs.H}
+        holder = {fs.start[u]: u for u in fixed}
+        moved: dict[int, Any] = {}
+        first: dict[tuple[int, int], Any] = {}
+        F: dict[int, Any] = {}
+        for u in fixed:
+            s = fs.start[u]
+            outs = {a: self.n[(u, s, a)] for a in range(1, 5) if (u, s, a) in self.n}
+            mv = md.NewBoolVar(f"moved{u}")
+            moves = [v for (uu, _i, _a), v in self.n.items() if uu == u]
+            md.Add(sum(moves) >= 1).OnlyEnforceIf(mv)
+            md.Add(sum(moves) == 0).OnlyEnforceIf(mv.Not())
+            moved[u] = mv
+            F[u] = md.NewIntVar(0, max(fs.t_out[u] - 1, 0), f"F{u}")
+            fl = []
+            for a, v in outs.items():
+                f = md.NewBoolVar(f"first{u}_{a}")
+                md.Add(v >= 1).OnlyEnforceIf(f)
+                first[(u, a)] = f
+                fl.append(f)
+            md.Add(sum(fl) == mv)
+        for v in whole:
+            sv = fs.start[v]
+            for (u, i, a), n in self.n.items():
+                if u != v and int(tgt[i, a]) == sv:
+                    md.Add(n == 0).OnlyEnforceIf(moved[v].Not())
+        for (u, a), f in first.items():
+            v = holder.get(int(tgt[fs.start[u], a]))
+            if v is None or v == u or v not in whole:
+                continue
+            md.AddImplication(f, moved[v])
+            md.Add(F[u] >= F[v] + (1 if u < v else 0)).OnlyEnforceIf(f)
+        self.moved, self.first, self.F = moved, first, F
+
+    def add_distance(self, want: dict[int, int], *, lo: int = 0, hi: int | None = None) -> None:
+        """Keep the walks whose entry profile is at L1 distance lo..hi from ``want`` (cell ->
+        entries; the distance sums |entries of c - want[c]| over the cells)."""
+        md = self.md
+        devs = []
+        for c in range(self.prog.core.n_cells):
+            lits = self.entries.get(c, [])
+            k = want.get(c, 0)
+            if not lits:
+                continue  # never entered: no deviation the walks can change
+            if hi == 0:
+                md.Add(sum(lits) == k)
+                continue
+            dv = md.NewIntVar(0, max(len(lits) * self.lmax, k), f"dev{c}")
+            md.Add(dv >= sum(lits) - k)
+            md.Add(dv >= k - sum(lits))
+            if lo:  # dv is |entries - k| exactly where the lower bound needs it
+                up = md.NewBoolVar(f"devup{c}")
+                md.Add(dv <= sum(lits) - k).OnlyEnforceIf(up)
+                md.Add(dv <= k - sum(lits)).OnlyEnforceIf(up.Not())
+            devs.append(dv)
+        if hi is not None and hi > 0:
+            md.Add(sum(devs) <= hi)
+        if lo:
+            md.Add(sum(devs) >= lo)
+
+    def exclude_counts(self, counts: dict[tuple[int, int, int], int]) -> None:
+        """A no-good: the move counts ``counts`` (an unschedulable set of walks) are excluded."""
+        md = self.md
+        diff = []
+        for k, v in self.n.items():
+            b = md.NewBoolVar("")
+            md.Add(v != counts.get(k, 0)).OnlyEnforceIf(b)
+            md.Add(v == counts.get(k, 0)).OnlyEnforceIf(b.Not())
+            diff.append(b)
+        md.AddBoolOr(diff)
+
+    def solve(self, time_s: float, workers: int) -> tuple[float | None, dict[int, list[int]]]:
+        """The bound on J (None: not proven within ``time_s``) and each UAV's walk (cells)."""
+        s = self.cp.CpSolver()
+        s.parameters.max_time_in_seconds = max(time_s, 0.1)
+        s.parameters.num_workers = workers
+        s.parameters.interleave_search = workers == 1  # a portfolio on one core
+        s.parameters.linearization_level = 2
+        s.parameters.random_seed = 0
+        st = s.Solve(self.md)
+        walks: dict[int, list[int]] = {}
+        self.proven = st == self.cp.OPTIMAL
+        self.infeasible = st == self.cp.INFEASIBLE
+        self.counts: dict[tuple[int, int, int], int] = {}
+        self.value_j = float("nan")
+        if st not in (self.cp.OPTIMAL, self.cp.FEASIBLE):
+            return None, walks  # CP-SAT's bound is not meaningful without a solution
+        bound = self.const + s.BestObjectiveBound() / self.prog.scale + self.err
+        self.value_j = self.const + s.ObjectiveValue() / self.prog.scale
+        self.counts = {k: int(s.Value(v)) for k, v in self.n.items()}
+        tgt = self.prog.model.move_target
+        for u in self.prog.fs.uavs:
+            adj: dict[int, list[int]] = {}
+            start = None
+            for (uu, i, a), v in self.n.items():
+                if uu == u:
+                    adj.setdefault(i, []).extend([int(tgt[i, a])] * int(s.Value(v)))
+            for (uu, c), lit in self.start.items():
+                if uu == u and lit is not None and s.BooleanValue(lit):
+                    start = c
+            walks[u] = _euler_walk(adj, start) if start is not None else []
+        return bound, walks
+
+
+def _euler_walk(adj: dict[int, list[int]], start: int) -> list[int]:
+    """Hierholzer: the cells of an Euler trail from ``start`` over the edge multiset ``adj``."""
+    adj = {k: sorted(v, reverse=True) for k, v in adj.items()}
+    stack, walk = [start], []
+    while stack:
+        v = stack[-1]
+        if adj.get(v):
+            stack.append(adj[v].pop())
+        else:
+            walk.append(stack.pop())
+    return walk[::-1]
+
+
+def _walks_to_seq(prog: _Program, walks: dict[int, list[int]]) -> list[NDArray[np.int64]]:
+    """Fly each walk one move per slot from the UAV's first slot; a UAV whose next cell is
+    held at its turn (the core's collision rule) waits a slot instead; then hovers."""
+    fs, tgt = prog.fs, prog.model.move_target
+    c = clone_envs(prog.core, np.array([prog.b]))
+    nxt = {u: 1 for u in walks}
+    seq: list[NDArray[np.int64]] = []
+    for tau in range(fs.H):
+        if c.done[0]:
+            break
+        a = np.zeros(c.U, dtype=np.int64)
+        occ = {int(p) for p in c.pos[0] if p >= 0}
+        for u in fs.flying[tau]:
+            p = int(c.pos[0, u])
+            walk = walks.get(u, [])
+            if walk and fs.t_in[u] == tau and walk[0] != p:
+                walk = walks[u] = []  # launched elsewhere than the walk assumed
+            occ.discard(p)
+            k = nxt.get(u, 1)
+            if k < len(walk) and walk[k] not in occ:
+                a[u] = next(x for x in range(1, 5) if tgt[p, x] == walk[k])
+                nxt[u] = k + 1
+                occ.add(walk[k])
+            else:
+                occ.add(p)
+        seq.append(a)
+        c.step(a[None])
+    return seq
+
+
+def _meets(j: float, bound_j: float, prog: _Program) -> bool:
+    """Whether a plan of replayed J ``j`` proves itself optimal against ``bound_j``."""
+    return j >= bound_j - 2 * prog.err - 1e-9 or bound_j - j <= PROOF_REL_GAP * abs(j)
+
+
+def need_profile(prog: _Program) -> dict[int, int]:
+    """The entries per cell of a frame without a wasted move: one for each cell not yet
+    covered (a start cell included), the unmet demand for a strategic cell, none elsewhere."""
+    core, b = prog.core, prog.b
+    reach = {c for (_u, _tau, c) in prog.enter}
+    need = {}
+    for c in reach:
+        if core.strategic[b, c]:
+            need[c] = int(core.remaining[b, c])
+        elif not core.covered[b, c] and core.w.coverage > 0:
+            need[c] = 1
+    return need
+
+
+#: the entry-profile ladder's largest L1 distance from the frame without a wasted move
+LADDER_MAX_DISTANCE = 2
+
+
+def _ladder(
+    prog: _Program,
+    bound_j: float,
+    cands: dict[str, list[NDArray[np.int64]]],
+    notes: list[str],
+    deadline: float,
+    workers: int,
+    step_s: float,
+) -> float:
+    """The entry-profile ladder: search the walks by their distance k = 0, 1, 2 from the
+    profile of a frame without a wasted move (:func:`need_profile`), best first.
+
+    For each k the walk relaxation restricted to distance <= k gives its best walks; they are
+    scheduled exactly (:meth:`_Program.realise`); walks that cannot be scheduled are excluded
+    and the next best are tried. A scheduled plan joins ``cands``; once one meets the bound the
+    ladder stops. When the distance-k walks are used up -- the restricted relaxation is
+    infeasible, every exclusion on the way proven (unschedulable) or a plan that was kept --
+    every better plan lies at distance >= k + 1, and the relaxation restricted to that gives a
+    new valid bound (never below the best plan found). Returns the bound, maybe lowered.
+    """
+    core, b = prog.core, prog.b
+    need = need_profile(prog)
+    excluded: list[dict[tuple[int, int, int], int]] = []
+    best_j = max((replay(core, b, s)[0] for s in cands.values()), default=-math.inf)
+    # each relaxation solve gets at most step_s: one that finds nothing in that time ends the
+    # ladder (a large frame), leaving the time to the searches after it
+    for k in range(LADDER_MAX_DISTANCE + 1):
+        rk = _WalkRelaxation(prog)
+        rk.add_distance(need, hi=k)
+        for ex in excluded:
+            rk.exclude_counts(ex)
+        used_up = False
+        proven_only = True
+        while True:
+            left = deadline - time.perf_counter()
+            if left < 0.5:
+                break
+            t0 = time.perf_counter()
+            rk.solve(min(left, step_s), workers)
+            log.debug(
+                "ladder k=%d: relaxation %.1f s, value %s, infeasible %s",
+                k,
+                time.perf_counter() - t0,
+                rk.value_j,
+                rk.infeasible,
+            )
+            if rk.infeasible:
+                used_up = True
+                break
+            if not rk.counts:
+                break
+            seq = prog.realise(rk.counts, min(10.0, left))
+            log.debug(
+                "ladder k=%d: scheduled %s (unschedulable %s)",
+                k,
+                seq is not None,
+                prog.unschedulable,
+            )
+            if seq is not None:
+                j, blocked, _ = replay(core, b, seq)
+                if not blocked:
+                    cands[f"ladder-{k}"] = seq
+                    best_j = max(best_j, j)
+                    if _meets(best_j, bound_j, prog):
+                        notes.append(
+                            f"entry-profile ladder: a plan at distance {k} meets the bound"
+                        )
+                        return bound_j
+                else:
+                    proven_only = False
+            elif not prog.unschedulable:
+                proven_only = False
+            excluded.append(dict(rk.counts))
+            rk.exclude_counts(rk.counts)
+        if not (used_up and proven_only):
+            break
+        # every plan better than best_j lies at distance >= k + 1
+        rb = _WalkRelaxation(prog)
+        rb.add_distance(need, lo=k + 1)
+        left = deadline - time.perf_counter()
+        if left < 0.5:
+            break
+        nb, _ = rb.solve(min(left, max(2.0, 0.25 * left)), workers)
+        if rb.infeasible:
+            nb = best_j
+        if nb is not None and best_j > -math.inf:
+            nb = max(nb, best_j)
+            if nb < bound_j:
+                notes.append(f"entry-profile ladder: distance >= {k + 1}, bound {nb:.6f}")
+                bound_j = nb
+                prog.cap_objective(bound_j)
+        if _meets(best_j, bound_j, prog):
+            return bound_j
+    return bound_j
