@@ -4,12 +4,14 @@ Cases (docs/objective.md, issue 9): the paper's scenario with U = 4, 5, 6, 7 (ta
 within 60 s on one core) and the 8x8 / U = 7 and 10x10 / U = 10 scenarios of ``scenarios/``
 (target: gap <= 1 % within 120 s). Each case is solved once, with one CP-SAT worker, from the
 scenario's initial state; the JSON has each case's ``solve_s``, ``optimal_proven``, ``gap``,
-``objective_j`` and ``bound_j`` and whether it met its target.
+``objective_j`` and ``bound_j``, whether it met its target, the best plan before the full
+search (``hint_from``), the solver's notes and the 1-minute load average before and after the case.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +46,7 @@ def run(
         fname, n_uav, limit_s, target = CASES[name]
         sc = load_scenario(None if fname is None else _SCEN / fname).with_uavs(n_uav)
         core = state_to_core(SystemModel.from_scenario(sc), SwarmState.initial(sc))
+        load_before = os.getloadavg()[0]
         res = solve_cpsat(core, 0, time_limit_s=limit_s * time_scale, workers=workers)
         gap = res.gap
         met = res.optimal_proven if target == "proven" else gap is not None and gap <= 0.01
@@ -59,6 +62,10 @@ def run(
             "status": res.status,
             "target": target,
             "met": bool(met),
+            "hint_from": res.hint_from,  # the best plan before the full search
+            "notes": list(res.notes),
+            # the machine's 1-minute load average before and after (timings are noisy under load)
+            "load_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
         }
     return {"workers": workers, "cases": out}
 
