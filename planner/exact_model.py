@@ -575,6 +575,9 @@ class _Program:
                 if pos0[u] >= 0 and (u, tau, int(pos0[u])) in self.x:
                     fixed[self.x[(u, tau, int(pos0[u]))]] = 1
             if c.done[0]:
+                # the core has ended the frame: the program's UAVs hover from here on (free
+                # in the program), so the hint fixes every move and completes at once
+                self._hover_from(tau, pos0, fixed)
                 break
             a = seq[tau] if tau < len(seq) else np.zeros(c.U, dtype=np.int64)
             for u in range(c.U):  # SwarmBatch.step, UAV by UAV, to see moves before leaves
@@ -590,6 +593,18 @@ class _Program:
                     return None
                 fixed[self.y[key]] = 1
         return fixed
+
+    def _hover_from(self, tau0: int, pos: NDArray[np.int64], fixed: dict[Any, int]) -> None:
+        """Fix a hover for every UAV flying slot tau0 and after at its cell ``pos[u]``."""
+        for tau in range(tau0, self.fs.H):
+            for u in self.fs.flying[tau]:
+                p = int(pos[u])
+                y, x = self.y.get((u, tau, p, 0)), self.x.get((u, tau + 1, p))
+                if p < 0 or y is None or x is None:
+                    continue
+                fixed[self.x[(u, tau, p)]] = 1
+                fixed[y] = 1
+                fixed[x] = 1
 
     def realise(
         self, counts: dict[tuple[int, int, int], int], time_s: float
