@@ -54,6 +54,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--planner", default=None, help="default planner of new missions (default pomo)")
     p.add_argument("--database-url", default=None, help="SQLAlchemy URL (default sqlite:///swarmplan.db)")
     p.add_argument("--mavlink-url", default=None, help="ground-station link (default udpin://0.0.0.0:14550)")
+    p.add_argument("--firmware", default=None, choices=["px4", "ardupilot"],
+                   help="mission conventions of the autopilots (default px4)")
+    p.add_argument("--kinematics", default=None, choices=["point", "firmware"],
+                   help="point: the paper's point mass; firmware: plan (and emulate) a copter at the "
+                        "firmware's defaults (acceleration, climb, stop at waypoints)")
     p.set_defaults(func=_serve)
 
     d = subparsers.add_parser("demo", help="end-to-end demo: 4 UAVs, a 5th joins, 2 leave (4 -> 5 -> 3)",

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -63,6 +63,21 @@ class Settings(BaseSettings):
     home_lat: float = Field(DEFAULT_ORIGIN.lat_deg, ge=-90, le=90, description="latitude of the area origin (south-west corner) and of the emulator's home")
     home_lon: float = Field(DEFAULT_ORIGIN.lon_deg, ge=-180, le=180, description="longitude of the area origin and of the emulator's home")
     firmware: Firmware = Field(Firmware.PX4, description="mission conventions: px4 (items from seq 0) or ardupilot (seq 0 is home)")
+    kinematics: Literal["point", "firmware"] = Field(
+        "point",
+        description="point: the paper's point mass; firmware: the planners time a move as a copter flying the "
+        "firmware's default speed, acceleration, climb and acceptance radius, and the built-in emulator flies so "
+        "(docs/model.md, item 20)",
+    )
+    max_distance_from_home_m: float = Field(
+        5000.0, gt=0, le=1_000_000, description="refuse a mission item farther than this from its vehicle (m)"
+    )
+    fence_margin_m: float = Field(
+        50.0, ge=0, le=10_000, description="a mission item may lie this far outside the area's outline (m)"
+    )
+    upload_fence: bool = Field(
+        True, description="upload the area as an inclusion fence (MAV_MISSION_TYPE_FENCE) with each mission"
+    )
     signing_key_file: Path | None = Field(
         None, description="file with the MAVLink 2 signing key (64 hex digits, 32 raw bytes or a passphrase); unset: unsigned"
     )

@@ -199,11 +199,52 @@ class BridgeFleet:
             firmware=self._firmware(sysid),
             airborne=airborne,
         )
+        self._check_safety(sysid, items, origin=origin, scenario=scenario)
         if airborne:
             await self.gs.upload_replan(sysid, items)  # held first: no item numbers acted on
         else:
+            if self.settings.upload_fence:
+                await self._upload_fence(sysid, origin=origin, scenario=scenario)
             await self.gs.upload_mission(sysid, items)
         return len(items)
+
+    def _check_safety(
+        self, sysid: int, items: list[Any], *, origin: tuple[float, float], scenario: Scenario
+    ) -> None:
+        """Every flown item inside the area's fence plus ``fence_margin_m`` and within
+        ``max_distance_from_home_m`` of the vehicle (its position where it has an estimate: the
+        home on the ground), else :class:`~mavlink_bridge.errors.UnsafeMissionError` naming the
+        items -- before anything is sent."""
+        from mavlink_bridge.geodesy import GeoOrigin
+        from mavlink_bridge.safety import check_mission_safety
+
+        st = self.gs.vehicle_state(sysid)
+        here = (st.lat_deg, st.lon_deg) if st.position_estimated and st.lat_deg is not None else None
+        check_mission_safety(
+            items,
+            scenario=scenario,
+            home_lat_lon=here,
+            origin=GeoOrigin(*origin),
+            margin_m=self.settings.fence_margin_m,
+            max_distance_from_home_m=self.settings.max_distance_from_home_m,
+            sysid=sysid,
+        )
+
+    async def _upload_fence(
+        self, sysid: int, *, origin: tuple[float, float], scenario: Scenario
+    ) -> None:
+        """The area as an inclusion polygon (MAV_MISSION_TYPE_FENCE). A vehicle that refuses
+        fences keeps flying its mission (the pre-upload check is the first line); logged."""
+        from mavlink_bridge.errors import MissionResultError
+        from mavlink_bridge.geodesy import GeoOrigin
+        from mavlink_bridge.mission import MissionType
+        from mavlink_bridge.safety import fence_items, fence_ring_lonlat
+
+        items = fence_items(fence_ring_lonlat(scenario, GeoOrigin(*origin)))
+        try:
+            await self.gs.upload_mission(sysid, items, mission_type=MissionType.FENCE)
+        except MissionResultError as err:
+            log.warning("vehicle %d refused the area's fence: %s", sysid, err)
 
     async def fly(self, sysid: int, *, airborne: bool) -> None:
         if airborne:
@@ -270,6 +311,7 @@ async def start_emulator(settings: Settings, *, gcs_port: int) -> Any:
         telemetry_hz=settings.emulator_telemetry_hz,
         recharge_s=settings.emulator_recharge_s,
         firmware=settings.firmware.value,
+        kinematics=settings.kinematics,
         estimator_ready_s=EMULATOR_ESTIMATOR_READY_S,
     )
     await asyncio.to_thread(emu.start)

@@ -35,6 +35,8 @@ SERVE_FLAGS = {
     "planner": "--planner",
     "database_url": "--database-url",
     "mavlink_url": "--mavlink-url",
+    "firmware": "--firmware",
+    "kinematics": "--kinematics",
 }
 _ARG_OF_FIELD = {"emulator_speedup": "speedup"}
 

@@ -86,6 +86,14 @@ def scenario_from_request(body: MissionCreate, *, n_uav: int, settings: Settings
         )
     except ScenarioError as err:
         raise _invalid(err.problems) from None
+    if settings.kinematics == "firmware":
+        # the planners time a move as the vehicles fly it (docs/model.md, item 20)
+        from sim.emulator.firmware import calibrated_scenario
+
+        try:
+            sc = calibrated_scenario(sc, settings.firmware.value)
+        except ScenarioError as err:
+            raise _invalid(err.problems) from None
     return sc, lat, lon
 
 

@@ -32,8 +32,9 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim.config import Scenario
+from sim.config import Scenario, parse_scenario
 from sim.emulator.types import FlightMode, MissionEndAction
+from sim.model import SystemModel
 
 __all__ = [
     "Personality",
@@ -211,7 +212,8 @@ def calibrated_scenario(scenario: Scenario, firmware: str) -> Scenario:
     ``uav.speed_m_s`` its waypoint speed and ``uav.kinematics`` = ``copter`` with its
     acceleration, climb rate and acceptance radius -- what the emulator flies with
     ``kinematics="firmware"``, so that the planners' predicted mission time is the flown one
-    (docs/model.md). Raises ``ValueError`` for an unknown firmware."""
+    (docs/model.md). Raises ``ValueError`` for an unknown firmware and
+    :class:`~sim.errors.ScenarioError` where the climb leaves no time (T_max)."""
     fw = personality(firmware)
     data = scenario.model_dump(mode="json")
     data["uav"]["speed_m_s"] = fw.cruise_m_s
@@ -221,4 +223,6 @@ def calibrated_scenario(scenario: Scenario, firmware: str) -> Scenario:
         "climb_m_s": fw.climb_m_s,
         "acceptance_radius_m": fw.acceptance_radius_m,
     }
-    return Scenario.model_validate(data)
+    out = parse_scenario(data)
+    SystemModel.from_scenario(out)  # the climb must leave time within T_max
+    return out

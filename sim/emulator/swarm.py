@@ -32,6 +32,7 @@ from sim.emulator.types import (
     EmulatorNotRunningError,
     Fault,
     MissionEndAction,
+    MissionItem,
     UnknownVehicleError,
     VehiclePhase,
     VehicleSnapshot,
@@ -404,6 +405,12 @@ class EmulatorSwarm:
         if not self._running:
             return self._snapshot_now(sysid)
         return self._call(self._snapshot_now, sysid)
+
+    def stored_plan(self, sysid: int, mission_type: int) -> tuple[MissionItem, ...]:
+        """What vehicle ``sysid`` stores for ``mission_type`` (0 mission, 1 fence, 2 rally)."""
+        if not self._running:
+            return self._vehicle(sysid).mission.plans.get(int(mission_type), ())
+        return self._call(lambda: self._vehicle(sysid).mission.plans.get(int(mission_type), ()))
 
     def states(self) -> dict[int, VehicleSnapshot]:
         """Snapshots of every vehicle, by sysid."""
