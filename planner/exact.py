@@ -141,6 +141,7 @@ from planner.exact_bounds import (
     PROOF_REL_GAP,
     _ladder,
     _meets,
+    _walk_lns,
     _WalkRelaxation,
     _walks_to_seq,
     need_profile,
@@ -259,6 +260,9 @@ def solve_cpsat(
     use_ladder: bool = True,
     ladder_time_share: float = 0.6,
     ladder_step_share: float = 0.15,
+    use_lns: bool = True,
+    lns_time_share: float = 0.6,
+    lns_step_share: float = 0.025,
 ) -> ExactResult:
     """Solve env ``b``'s frame exactly (see the module docstring); raises
     :class:`ExactTooLargeError` before building anything when the program is over a cap.
@@ -303,7 +307,11 @@ def solve_cpsat(
             for k, v in relax.n.items():
                 relax.md.AddHint(v, counts.get(k, 0))
         left = time_limit_s - (time.perf_counter() - t_start)
-        walk_bound, walks = relax.solve(min(walk_time_share * left, left - 0.5), workers)
+        walk_bound, walks = relax.solve(
+            min(walk_time_share * left, left - 0.5),
+            workers,
+            known_j=replay(core, b, best[1])[0] if best is not None else None,
+        )
         log.debug("exact: walk relaxation %s at %.1f s", walk_bound, time.perf_counter() - t_start)
         if walks:
             cands["walks"] = _walks_to_seq(prog, walks)
@@ -330,6 +338,16 @@ def solve_cpsat(
             sched = prog.realise(relax.counts, min(5.0, 0.2 * left))
             if sched is not None:
                 cands["walks-scheduled"] = sched
+            if use_lns and walk_bound is not None:
+                left = time_limit_s - (time.perf_counter() - t_start)
+                _walk_lns(
+                    prog,
+                    walk_bound,
+                    cands,
+                    notes,
+                    time.perf_counter() + lns_time_share * left,
+                    max(1.0, lns_step_share * time_limit_s),
+                )
             if sched is None:
                 left = time_limit_s - (time.perf_counter() - t_start)
                 sched = prog.search_near(relax.counts, near_time_share * left)
@@ -389,6 +407,9 @@ def solve_cpsat(
     p.linearization_level = 2
     p.max_memory_in_mb = int(max_memory_mb)
     p.random_seed = 0
+    gap_j = 0.5 * PROOF_REL_GAP * hint_j - 2 * prog.err if hint_j is not None else 0.0
+    if gap_j > 0:  # stop once proven within the tolerance (the rounding included)
+        p.absolute_gap_limit = gap_j * objective_scale
     status = solver.Solve(prog.m)
     name = solver.StatusName(status)
     solve_s = time.perf_counter() - t_start

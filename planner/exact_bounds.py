@@ -236,10 +236,17 @@ class _WalkRelaxation:
             diff.append(b)
         md.AddBoolOr(diff)
 
-    def solve(self, time_s: float, workers: int) -> tuple[float | None, dict[int, list[int]]]:
-        """The bound on J (None: not proven within ``time_s``) and each UAV's walk (cells)."""
+    def solve(
+        self, time_s: float, workers: int, *, known_j: float | None = None
+    ) -> tuple[float | None, dict[int, list[int]]]:
+        """The bound on J (None: not proven within ``time_s``) and each UAV's walk (cells).
+        With ``known_j`` (the J of a plan, > 0) the solve stops once its best solution is
+        within half the proof tolerance of its bound (the plan's J sets the scale)."""
         s = self.cp.CpSolver()
         s.parameters.max_time_in_seconds = max(time_s, 0.1)
+        gap_j = 0.5 * PROOF_REL_GAP * known_j - 2 * self.err if known_j is not None else 0.0
+        if gap_j > 0:
+            s.parameters.absolute_gap_limit = gap_j * self.prog.scale
         s.parameters.num_workers = workers
         s.parameters.interleave_search = workers == 1  # a portfolio on one core
         s.parameters.linearization_level = 2
@@ -359,6 +366,8 @@ def _ladder(
     need = need_profile(prog)
     excluded: list[dict[tuple[int, int, int], int]] = []
     best_j = max((replay(core, b, s)[0] for s in cands.values()), default=-math.inf)
+    if _meets(best_j, bound_j, prog):
+        return bound_j
     # each relaxation solve gets at most step_s: one that finds nothing in that time ends the
     # ladder (a large frame), leaving the time to the searches after it
     for k in range(LADDER_MAX_DISTANCE + 1):
@@ -429,3 +438,117 @@ def _ladder(
         if _meets(best_j, bound_j, prog):
             return bound_j
     return bound_j
+
+
+def counts_of_seq(prog: _Program, seq: list[NDArray[np.int64]]) -> dict[tuple[int, int, int], int]:
+    """The move counts ((u, cell, action) -> times) of a plan as the core flies it."""
+    fixed = prog.hint_from_seq(seq)
+    if fixed is None:
+        return {}
+    key_of = {v.index: k for k, v in prog.y.items()}
+    counts: dict[tuple[int, int, int], int] = {}
+    for v in fixed:
+        k = key_of.get(v.index)
+        if k is not None and k[3]:
+            counts[(k[0], k[2], k[3])] = counts.get((k[0], k[2], k[3]), 0) + 1
+    return counts
+
+
+#: UAVs re-planned together in one neighbourhood of the walk LNS
+LNS_GROUP = 3
+
+
+def _walk_lns(
+    prog: _Program,
+    bound_j: float,
+    cands: dict[str, list[NDArray[np.int64]]],
+    notes: list[str],
+    deadline: float,
+    step_s: float,
+) -> None:
+    """Large-neighbourhood search over walks: from the best plan of ``cands``, re-plan the walks
+    of :data:`LNS_GROUP` UAVs near each other in the walk relaxation with every other UAV's
+    move counts fixed (a small model, warm-started from the plan), schedule the new counts
+    exactly in the program and keep the plan when it is better; the group's first UAV goes
+    round the swarm. A primal heuristic: the bound is not touched. Adds ``cands["walk-lns"]``."""
+    cp = prog.cp
+    core, b, fs = prog.core, prog.b, prog.fs
+    scored = [(replay(core, b, s)[0], s) for s in cands.values()]
+    if not scored:
+        return
+    best_j, seq = max(scored, key=lambda t: t[0])
+    if _meets(best_j, bound_j, prog):
+        return
+    relax = _WalkRelaxation(prog)
+    n_vars = len(relax.md.Proto().variables)
+    cols = prog.model.cols
+    rng = np.random.default_rng(0)
+    uavs = list(fs.uavs)
+    tgt = prog.model.move_target
+    full: list[int] | None = None
+    counts: dict[tuple[int, int, int], int] = {}
+    tried = improved = since = 0
+    # a group of the whole swarm is one neighbourhood; otherwise stop after two rounds in vain
+    rounds = 1 if len(uavs) <= LNS_GROUP else 2 * len(uavs)
+    while deadline - time.perf_counter() > step_s and since < rounds:
+        since += 1
+        if full is None:  # the current plan as a full assignment of the relaxation
+            counts = counts_of_seq(prog, seq)
+            fx = relax.md.clone()
+            for k, v in relax.n.items():
+                fx.Add(fx.GetIntVarFromProtoIndex(v.index) == counts.get(k, 0))
+            s = cp.CpSolver()
+            s.parameters.max_time_in_seconds = step_s
+            s.parameters.num_workers = 1
+            if s.Solve(fx) not in (cp.OPTIMAL, cp.FEASIBLE):
+                break
+            full = [int(s.Value(fx.GetIntVarFromProtoIndex(i))) for i in range(n_vars)]
+        u0 = uavs[tried % len(uavs)]
+        tried += 1
+        cells: dict[int, set[int]] = {u: {fs.start.get(u, -1)} - {-1} for u in uavs}
+        for (u, i, a), k in counts.items():
+            if k:
+                cells[u].update((i, int(tgt[i, a])))
+        near = {
+            u: min(
+                abs(p // cols - q // cols) + abs(p % cols - q % cols)
+                for p in cells[u0] or {0}
+                for q in cells[u] or {0}
+            )
+            + 0.5 * rng.random()
+            for u in uavs
+            if u != u0
+        }
+        group = {u0, *sorted(near, key=near.__getitem__)[: LNS_GROUP - 1]}
+        md = relax.md.clone()
+        md.ClearHints()
+        for i in range(n_vars):
+            md.AddHint(md.GetIntVarFromProtoIndex(i), full[i])
+        for (u, i, a), v in relax.n.items():
+            if u not in group:
+                md.Add(md.GetIntVarFromProtoIndex(v.index) == counts.get((u, i, a), 0))
+        s = cp.CpSolver()
+        s.parameters.max_time_in_seconds = min(step_s, deadline - time.perf_counter())
+        s.parameters.num_workers = 1
+        s.parameters.random_seed = 0
+        if s.Solve(md) not in (cp.OPTIMAL, cp.FEASIBLE):
+            continue
+        value = relax.const + s.ObjectiveValue() / prog.scale
+        if value <= best_j + 1e-9:
+            continue
+        new = {k: int(s.Value(md.GetIntVarFromProtoIndex(v.index))) for k, v in relax.n.items()}
+        left = deadline - time.perf_counter()
+        sched = prog.realise({k: n for k, n in new.items() if n}, min(2 * step_s, max(left, 0.2)))
+        if sched is None:
+            continue
+        j, blocked, _ = replay(core, b, sched)
+        if blocked or j <= best_j + 1e-9:
+            continue
+        best_j, seq, full = j, sched, None
+        improved += 1
+        since = 0
+        cands["walk-lns"] = seq
+        log.debug("walk LNS: J %.6f after %d neighbourhoods", j, tried)
+        if _meets(best_j, bound_j, prog):
+            break
+    notes.append(f"walk LNS: {improved} better plans in {tried} neighbourhoods")

@@ -282,7 +282,7 @@ def test_start_cell_order_cuts_keep_the_walk_bound_valid_and_tighten_it():
     check_against_dp(core, brute=True)
 
 
-@pytest.mark.parametrize("name", ["2x2-complete-early", "2x3-join-into-held-launch-cell"])
+@pytest.mark.parametrize("name", ["2x3-u2", "3x3-u2", "2x3-join-into-held-launch-cell"])
 def test_entry_profile_ladder_finds_the_optimum_alone(name):
     """Without heuristic warm starts the ladder's scheduled walks are the optimum (DP)."""
     cases = {**BRUTE_CASES, **DP_CASES}
