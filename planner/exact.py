@@ -259,7 +259,7 @@ def solve_cpsat(
     near_time_share: float = 0.6,
     use_ladder: bool = True,
     ladder_time_share: float = 0.6,
-    ladder_step_share: float = 0.15,
+    ladder_step_share: float = 0.25,
     use_lns: bool = True,
     lns_time_share: float = 0.6,
     lns_step_share: float = 0.025,

@@ -237,7 +237,12 @@ class _WalkRelaxation:
         md.AddBoolOr(diff)
 
     def solve(
-        self, time_s: float, workers: int, *, known_j: float | None = None
+        self,
+        time_s: float,
+        workers: int,
+        *,
+        known_j: float | None = None,
+        interleave: bool = True,
     ) -> tuple[float | None, dict[int, list[int]]]:
         """The bound on J (None: not proven within ``time_s``) and each UAV's walk (cells).
         With ``known_j`` (the J of a plan, > 0) the solve stops once its best solution is
@@ -248,7 +253,9 @@ class _WalkRelaxation:
         if gap_j > 0:
             s.parameters.absolute_gap_limit = gap_j * self.prog.scale
         s.parameters.num_workers = workers
-        s.parameters.interleave_search = workers == 1  # a portfolio on one core
+        # a portfolio on one core; without it, CP-SAT's default search, which finds the
+        # walks of a restricted profile (the ladder) several times faster
+        s.parameters.interleave_search = workers == 1 and interleave
         s.parameters.linearization_level = 2
         s.parameters.random_seed = 0
         st = s.Solve(self.md)
@@ -382,7 +389,7 @@ def _ladder(
             if left < 0.5:
                 break
             t0 = time.perf_counter()
-            rk.solve(min(left, step_s), workers)
+            rk.solve(min(left, step_s), workers, interleave=False)
             log.debug(
                 "ladder k=%d: relaxation %.1f s, value %s, infeasible %s",
                 k,
