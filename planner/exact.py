@@ -455,6 +455,9 @@ def solve_cpsat(
             if not proven:
                 notes.append(f"proven within the relative gap tolerance {PROOF_REL_GAP:g}")
             proven = True
+        elif proven and bound - j > 2 * prog.err + 1e-9:
+            # CP-SAT's OPTIMAL after its gap limit is not a proof beyond the tolerance
+            proven = False
     return ExactResult(
         seq=seq,
         objective_j=j,
