@@ -65,6 +65,7 @@ def _positions(page):
 
 
 def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
     from playwright.sync_api import sync_playwright
 
     base, key, app = live_server
@@ -124,7 +125,8 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
             nofly = page.eval_on_selector_all("#map path.cell.nofly", "els => els.map(e => e.dataset.cell).sort()")
             assert nofly == ["0,0", "0,1", "1,0"]
             page.locator('#map path.cell[data-cell="0,0"]').click()
-            assert "no-fly" in page.locator("#error").inner_text()
+            # the page answers the click on its own event loop: wait for the message, bounded
+            page.wait_for_function("document.querySelector('#error').textContent.includes('no-fly')", timeout=5_000)
 
             # two strategic cells, by clicking (the default ones removed first)
             while page.locator("#strategic-list li button").count():
@@ -228,7 +230,14 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
             page.wait_for_selector('#map path.area[data-kind="polygon"][data-corners="5"]', timeout=15_000)
             assert page.evaluate("window.swarmplan.view") == "mission"
             page.wait_for_function("document.querySelectorAll('#map path.cell.strategic').length === 2", timeout=10_000)
-            page.locator('#map path.cell[data-cell="4,4"]').click()
+            # the telemetry loop may redraw the cells under the click (a new SVG path): retry, bounded
+            for _ in range(3):
+                page.locator('#map path.cell[data-cell="4,4"]').click()
+                try:
+                    page.wait_for_function("window.swarmplan.view === 'draft'", timeout=3_000)
+                    break
+                except PlaywrightTimeout:
+                    continue
             assert page.evaluate("window.swarmplan.view") == "draft"
             assert page.evaluate("window.swarmplan.strategic.map(s => s.cell)") == [[2, 2], [3, 3], [4, 4]]
             assert len(page.evaluate("window.swarmplan.draft.polygon")) == 6
