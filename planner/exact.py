@@ -144,6 +144,7 @@ from planner.exact_bounds import (
     _walk_lns,
     _WalkRelaxation,
     _walks_to_seq,
+    counts_of_seq,
     need_profile,
 )
 from planner.exact_dp import _rollout, clone_envs, replay, solve_dp
@@ -296,16 +297,9 @@ def solve_cpsat(
         relax = _WalkRelaxation(prog)
         # warm start: the move counts of the best heuristic plan (a feasible set of walks)
         best = max(cands.items(), key=lambda kv: replay(core, b, kv[1])[0], default=None)
-        fixed = prog.hint_from_seq(best[1]) if best is not None else None
-        if fixed is not None:
-            key_of = {v.index: k for k, v in prog.y.items()}
-            counts: dict[tuple[int, int, int], int] = {}
-            for v in fixed:
-                k = key_of.get(v.index)
-                if k is not None and k[3]:
-                    counts[(k[0], k[2], k[3])] = counts.get((k[0], k[2], k[3]), 0) + 1
-            for k, v in relax.n.items():
-                relax.md.AddHint(v, counts.get(k, 0))
+        if best is not None and prog.hint_from_seq(best[1]) is not None:
+            left = time_limit_s - (time.perf_counter() - t_start)
+            relax.hint(counts_of_seq(prog, best[1]), min(5.0, 0.05 * left))
         left = time_limit_s - (time.perf_counter() - t_start)
         walk_bound, walks = relax.solve(
             min(walk_time_share * left, left - 0.5),

@@ -225,6 +225,36 @@ class _WalkRelaxation:
         if lo:
             md.Add(sum(devs) >= lo)
 
+    def assignment_of(
+        self, counts: dict[tuple[int, int, int], int], time_s: float
+    ) -> list[int] | None:
+        """A full assignment of the relaxation whose move counts are ``counts`` (a short solve
+        with them fixed: the flows, first moves and coverage follow), or None."""
+        cp = self.cp
+        fx = self.md.clone()
+        fx.ClearHints()
+        for k, v in self.n.items():
+            fx.Add(fx.GetIntVarFromProtoIndex(v.index) == counts.get(k, 0))
+        s = cp.CpSolver()
+        s.parameters.max_time_in_seconds = max(time_s, 0.1)
+        s.parameters.num_workers = 1
+        if s.Solve(fx) not in (cp.OPTIMAL, cp.FEASIBLE):
+            return None
+        n_vars = len(self.md.Proto().variables)
+        return [int(s.Value(fx.GetIntVarFromProtoIndex(i))) for i in range(n_vars)]
+
+    def hint(self, counts: dict[tuple[int, int, int], int], time_s: float) -> None:
+        """Warm-start the relaxation from a plan's move counts: every variable when their full
+        assignment is found in ``time_s``, the counts only otherwise."""
+        full = self.assignment_of(counts, time_s)
+        self.md.ClearHints()
+        if full is None:
+            for k, v in self.n.items():
+                self.md.AddHint(v, counts.get(k, 0))
+            return
+        for i, val in enumerate(full):
+            self.md.AddHint(self.md.GetIntVarFromProtoIndex(i), val)
+
     def exclude_counts(self, counts: dict[tuple[int, int, int], int]) -> None:
         """A no-good: the move counts ``counts`` (an unschedulable set of walks) are excluded."""
         md = self.md
@@ -501,15 +531,9 @@ def _walk_lns(
         since += 1
         if full is None:  # the current plan as a full assignment of the relaxation
             counts = counts_of_seq(prog, seq)
-            fx = relax.md.clone()
-            for k, v in relax.n.items():
-                fx.Add(fx.GetIntVarFromProtoIndex(v.index) == counts.get(k, 0))
-            s = cp.CpSolver()
-            s.parameters.max_time_in_seconds = step_s
-            s.parameters.num_workers = 1
-            if s.Solve(fx) not in (cp.OPTIMAL, cp.FEASIBLE):
+            full = relax.assignment_of(counts, step_s)
+            if full is None:
                 break
-            full = [int(s.Value(fx.GetIntVarFromProtoIndex(i))) for i in range(n_vars)]
         u0 = uavs[tried % len(uavs)]
         tried += 1
         cells: dict[int, set[int]] = {u: {fs.start.get(u, -1)} - {-1} for u in uavs}
