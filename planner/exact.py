@@ -105,10 +105,19 @@ limit; one that finds nothing ends it. On the paper's scenario the plan without 
 move exists at U = 6 and 7 (29 moves) and the ladder finds it in a few seconds; at U = 4 and
 5 the distance-0 walks are infeasible and the next bound is met by the search.
 
+**Walk LNS** (:func:`planner.exact_bounds._walk_lns`, when nothing has met the bound yet): the
+walks of 3 UAVs near each other are re-planned in the relaxation with every other UAV's move
+counts fixed, scheduled exactly, and kept when the plan is better; the group's first UAV goes
+round the swarm. A primal heuristic only (10x10, U = 10: from pomo's 262.016 to 262.216-262.416
+in 120 s).
+
 **Warm start**: the best (by replayed J) of the greedy, lawnmower, pomo (the learned planner
 with a wide sampling search, :data:`POMO_HINT_SAMPLES`) and walk plans is completed
-into a full assignment (a CP-SAT solve with its moves fixed) and given as the hint of the full
-search, which gets the time left.
+into a full assignment (a CP-SAT solve with its moves fixed, and hovers after the core ends
+the frame) and given as the hint of the full search, which gets the time left. The walk
+relaxation is warm-started the same way, from a full assignment of the best plan's move
+counts, so it has a solution (and a bound) from the start. The searches stop once their gap is
+within half the proof tolerance.
 
 **Bounds**: ``max_size`` caps cells x slots x UAVs (default 30 000: 10x10, U = 10, M = 24 is
 24 000) and ``max_memory_mb`` the memory estimated from the number of arcs; both are checked
