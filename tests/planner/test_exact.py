@@ -306,3 +306,22 @@ def test_entry_profile_ladder_lowers_the_bound_validly():
     dp = solve_dp(core)
     assert res.bound_j >= dp[1] - 1e-9
     assert res.optimal_proven and res.objective_j == pytest.approx(dp[1], abs=res.rounding_j)
+
+
+def test_walk_lns_improves_a_poor_plan_and_keeps_it_legal():
+    """From the all-hover plan the walk LNS finds better, legal plans (a primal heuristic)."""
+    import time
+
+    from planner.exact import _Program
+    from planner.exact_bounds import _walk_lns
+
+    core = core_of(tiny(rows=3, cols=3, slots=5, uavs=4, max_count=4))
+    prog = _Program(core, 0, 1e7)
+    hover = [np.zeros(core.U, dtype=np.int64) for _ in range(prog.fs.H)]
+    j0, _, _ = replay(core, 0, hover)
+    cands = {"hover": hover}
+    notes: list[str] = []
+    _walk_lns(prog, j0 + 100.0, cands, notes, time.perf_counter() + 20.0, 2.0)
+    assert "walk-lns" in cands and notes and notes[0].startswith("walk LNS:")
+    j, blocked, _ = replay(core.clone([0]), 0, cands["walk-lns"])
+    assert blocked == 0 and j > j0 + 0.1
