@@ -1010,9 +1010,7 @@ class ControlCenter:
             x, y = area.local(v.lat_deg, v.lon_deg)
             if 0 <= x <= area.scenario.area.width_m and 0 <= y <= area.scenario.area.height_m:
                 cell = list(area.rc(area.cell_at(x, y)))
-        heading = getattr(v, "heading_deg", None)
-        if heading is None and hasattr(self.fleet, "heading_of"):
-            heading = self.fleet.heading_of(v.sysid)
+        heading = v.heading_deg
         return {
             "sysid": v.sysid,
             "heading_deg": heading,

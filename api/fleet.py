@@ -66,6 +66,7 @@ class VehicleView:
     )
     not_ready_reason: str | None = None
     position_estimated: bool = True  #: lat/lon are an estimate the vehicle has (else they are None)
+    heading_deg: float | None = None  #: 0..360, clockwise from true north; None: not reported
 
 
 class Fleet(Protocol):

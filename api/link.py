@@ -87,7 +87,6 @@ class BridgeFleet:
         self.gs: Any = None
         self._events: asyncio.Queue[FleetEvent] = asyncio.Queue(maxsize=10_000)
         self._unsubscribe: Any = None
-        self._headings: dict[int, float | None] = {}
 
     @property
     def port(self) -> int:
@@ -155,7 +154,6 @@ class BridgeFleet:
             st = self.gs.vehicle_state(sysid)
             alt = st.relative_altitude_m
             est = st.position_estimated
-            self._headings[sysid] = st.heading_deg
             out[sysid] = VehicleView(
                 sysid=sysid,
                 lat_deg=st.lat_deg if est else None,
@@ -174,6 +172,7 @@ class BridgeFleet:
                 ready=st.ready,
                 not_ready_reason=st.not_ready_reason,
                 position_estimated=est,
+                heading_deg=st.heading_deg,
             )
         return out
 
@@ -256,11 +255,6 @@ class BridgeFleet:
 
     async def return_to_launch(self, sysid: int) -> None:
         await self.gs.return_to_launch(sysid)
-
-    def heading_of(self, sysid: int) -> float | None:
-        """The vehicle's heading (degrees from north, GLOBAL_POSITION_INT.hdg) as of the last
-        :meth:`vehicles` snapshot; None when it reports none."""
-        return self._headings.get(sysid)
 
     async def command(self, sysid: int, action: str) -> None:
         """An operator's command through the ground station's command functions: ``rtl``

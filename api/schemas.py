@@ -277,6 +277,7 @@ class MissionsPublic(BaseModel):
 
 class VehiclePublic(BaseModel):
     sysid: int
+    heading_deg: float | None = Field(None, description="0..360 clockwise from true north; null: not reported")
     lat: float | None
     lon: float | None
     relative_alt_m: float | None

@@ -172,3 +172,16 @@ def test_abort_brings_a_held_vehicle_home(flying, wait_for):
     assert sorted(ev["data"]["rtl"]) == [1, 2]
     wait_for("both in RTL", lambda: all(v["mode"] == "rtl" for v in client.get("/vehicles").json()["data"]),
              timeout_s=10)
+
+
+def test_get_vehicles_reports_the_heading(settings):
+    """The heading the page draws each arrow with is part of GET /vehicles, not only of /ws."""
+
+    class _Heading(_AckFleet):
+        def vehicles(self):
+            (v,) = super().vehicles().values()
+            return {7: VehicleView(**{**v.__dict__, "heading_deg": 135.0})}
+
+    with TestClient(create_app(settings, fleet_factory=lambda s: _Heading())) as client:
+        (v,) = client.get("/vehicles", headers=AUTH).json()["data"]
+    assert v["sysid"] == 7 and v["heading_deg"] == 135.0
