@@ -196,14 +196,24 @@ log = logging.getLogger(__name__)
 POMO_HINT_SAMPLES = ((200, 256), (800, 64))
 
 
-def _pomo_plan(core: SwarmBatch, b: int) -> list[NDArray[np.int64]] | None:
+#: below this time limit (s) the hint is pomo's own bounded search, not the wide one (which
+#: takes seconds on its own: a 0.5 s call took ~5 s)
+POMO_WIDE_HINT_MIN_S = 10.0
+
+
+def _pomo_plan(
+    core: SwarmBatch, b: int, time_limit_s: float = 60.0
+) -> list[NDArray[np.int64]] | None:
     """The learned planner's best sampled plan from env ``b``'s state, as a warm start (a
     primal only: optimality is never taken from it, only from a bound that it meets). ``None``
-    when the shipped policy cannot be loaded."""
+    when the shipped policy cannot be loaded. The wide search (:data:`POMO_HINT_SAMPLES`) only
+    when the call has at least :data:`POMO_WIDE_HINT_MIN_S` seconds."""
     from planner.learned import PolicyError
 
     size = core.n_cells * core.U
     samples = next((s for cap, s in POMO_HINT_SAMPLES if size <= cap), None)
+    if time_limit_s < POMO_WIDE_HINT_MIN_S:
+        samples = None
     try:
         from planner.pomo import PomoPlanner
 
@@ -297,7 +307,7 @@ def solve_cpsat(
         sc = core.model.scenario
         for name, cls in (("greedy", GreedyPlanner), ("lawnmower", LawnmowerPlanner)):
             cands[name] = _rollout(core, b, cls(sc))
-        pomo = _pomo_plan(core, b)
+        pomo = _pomo_plan(core, b, time_limit_s)
         if pomo is not None:
             cands["pomo"] = pomo
     log.debug("exact: program and warm starts in %.1f s", time.perf_counter() - t_start)

@@ -325,3 +325,24 @@ def test_walk_lns_improves_a_poor_plan_and_keeps_it_legal():
     assert "walk-lns" in cands and notes and notes[0].startswith("walk LNS:")
     j, blocked, _ = replay(core.clone([0]), 0, cands["walk-lns"])
     assert blocked == 0 and j > j0 + 0.1
+
+
+@pytest.mark.parametrize(("limit_s", "wide"), [(0.5, False), (60.0, True)])
+def test_a_short_call_takes_pomos_bounded_search_as_its_hint(monkeypatch, limit_s, wide):
+    """The wide sampling hint takes seconds by itself: a call with less time than
+    POMO_WIDE_HINT_MIN_S must not start it (a 0.5 s call took ~5 s)."""
+    import planner.exact as ex
+    import planner.pomo as pomo
+    from sim.config import Scenario
+
+    asked = []
+    real_init = pomo.PomoPlanner.__init__
+
+    def spy(self, scenario, *args, samples=None, **kw):
+        asked.append(samples)
+        real_init(self, scenario, *args, samples=samples, **kw)
+
+    monkeypatch.setattr(pomo.PomoPlanner, "__init__", spy)
+    monkeypatch.setattr(ex, "_rollout", lambda core, b, planner: [])  # the hint itself is not the point
+    ex._pomo_plan(core_of(Scenario()), 0, limit_s)
+    assert len(asked) == 1 and (asked[0] is not None) == wide, asked
