@@ -16,7 +16,13 @@ from sim.errors import SwarmplanError
 
 __all__ = ["main", "build_parser"]
 
-COMMAND_MODULES = ("sim.cli", "planner.cli", "mavlink_bridge.cli", "sim.emulator.cli", "api.commands")
+COMMAND_MODULES = (
+    "sim.cli",
+    "planner.cli",
+    "mavlink_bridge.cli",
+    "sim.emulator.cli",
+    "api.commands",
+)
 BENCH_MODULES = (
     "benchmarks.bench_env",
     "benchmarks.bench_train",
@@ -41,7 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="swarmplan",
         description="Plan and fly data-collection missions for UAV swarms (learned planners over MAVLink).",
     )
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    parser.add_argument(
+        "-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
         mod = _optional(name)

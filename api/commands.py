@@ -24,13 +24,21 @@ def _serve(args: argparse.Namespace) -> int:
     app = create_app(settings)
     key = app.state.generated_api_key
     host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
-    print(f"swarmplan control center on http://{host}:{settings.port}/  (OpenAPI: /docs)", file=sys.stderr)
+    print(
+        f"swarmplan control center on http://{host}:{settings.port}/  (OpenAPI: /docs)",
+        file=sys.stderr,
+    )
     if key:
         print(f"no SWARMPLAN_API_KEYS set; this run's API key: {key}", file=sys.stderr)
         print(f"dashboard with the key: http://{host}:{settings.port}/#key={key}", file=sys.stderr)
     quiet_startup_errors()
     try:
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level="info" if args.verbose else "warning")
+        uvicorn.run(
+            app,
+            host=settings.host,
+            port=settings.port,
+            log_level="info" if args.verbose else "warning",
+        )
     except SystemExit as err:  # uvicorn exits 3 when the startup failed (the reason is logged)
         return int(err.code or 0)
     return 0
@@ -39,33 +47,72 @@ def _serve(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from api.demo import run_demo
 
-    return run_demo(as_json=args.json, speedup=args.speedup, timeout_s=args.timeout_s, planner=args.planner,
-                    verbose=bool(args.verbose))
+    return run_demo(
+        as_json=args.json,
+        speedup=args.speedup,
+        timeout_s=args.timeout_s,
+        planner=args.planner,
+        verbose=bool(args.verbose),
+    )
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("serve", help="run the control-center service (REST, WebSocket, dashboard)",
-                              description="Run the control center. Settings come from SWARMPLAN_* variables "
-                              "and .env (see .env.example); these flags override them.")
-    p.add_argument("--emulate", type=int, default=None, metavar="N", help="also run the built-in emulator with N vehicles")
+    p = subparsers.add_parser(
+        "serve",
+        help="run the control-center service (REST, WebSocket, dashboard)",
+        description="Run the control center. Settings come from SWARMPLAN_* variables "
+        "and .env (see .env.example); these flags override them.",
+    )
+    p.add_argument(
+        "--emulate",
+        type=int,
+        default=None,
+        metavar="N",
+        help="also run the built-in emulator with N vehicles",
+    )
     p.add_argument("--host", default=None, help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="HTTP port (default 8000)")
-    p.add_argument("--speedup", type=float, default=None, help="emulator time acceleration (default 1)")
+    p.add_argument(
+        "--speedup", type=float, default=None, help="emulator time acceleration (default 1)"
+    )
     p.add_argument("--planner", default=None, help="default planner of new missions (default pomo)")
-    p.add_argument("--database-url", default=None, help="SQLAlchemy URL (default sqlite:///swarmplan.db)")
-    p.add_argument("--mavlink-url", default=None, help="ground-station link (default udpin://0.0.0.0:14550)")
-    p.add_argument("--firmware", default=None, choices=["px4", "ardupilot"],
-                   help="mission conventions of the autopilots (default px4)")
-    p.add_argument("--kinematics", default=None, choices=["point", "firmware"],
-                   help="point: the paper's point mass; firmware: plan (and emulate) a copter at the "
-                        "firmware's defaults (acceleration, climb, stop at waypoints)")
+    p.add_argument(
+        "--database-url", default=None, help="SQLAlchemy URL (default sqlite:///swarmplan.db)"
+    )
+    p.add_argument(
+        "--mavlink-url", default=None, help="ground-station link (default udpin://0.0.0.0:14550)"
+    )
+    p.add_argument(
+        "--firmware",
+        default=None,
+        choices=["px4", "ardupilot"],
+        help="mission conventions of the autopilots (default px4)",
+    )
+    p.add_argument(
+        "--kinematics",
+        default=None,
+        choices=["point", "firmware"],
+        help="point: the paper's point mass; firmware: plan (and emulate) a copter at the "
+        "firmware's defaults (acceleration, climb, stop at waypoints)",
+    )
     p.set_defaults(func=_serve)
 
-    d = subparsers.add_parser("demo", help="end-to-end demo: 4 UAVs, a 5th joins, 2 leave (4 -> 5 -> 3)",
-                              description="Start the service with the built-in emulator on loopback, fly the paper's "
-                              "mission with 4 UAVs while a 5th joins and two leave, and print a summary.")
+    d = subparsers.add_parser(
+        "demo",
+        help="end-to-end demo: 4 UAVs, a 5th joins, 2 leave (4 -> 5 -> 3)",
+        description="Start the service with the built-in emulator on loopback, fly the paper's "
+        "mission with 4 UAVs while a 5th joins and two leave, and print a summary.",
+    )
     d.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    d.add_argument("--speedup", type=float, default=10.0, help="emulator time acceleration (default 10)")
-    d.add_argument("--planner", default=None, help="planner (default: the service's, pomo, falling back to greedy)")
-    d.add_argument("--timeout-s", type=float, default=60.0, help="wall-time bound of the demo (default 60)")
+    d.add_argument(
+        "--speedup", type=float, default=10.0, help="emulator time acceleration (default 10)"
+    )
+    d.add_argument(
+        "--planner",
+        default=None,
+        help="planner (default: the service's, pomo, falling back to greedy)",
+    )
+    d.add_argument(
+        "--timeout-s", type=float, default=60.0, help="wall-time bound of the demo (default 60)"
+    )
     d.set_defaults(func=_demo)

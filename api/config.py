@@ -49,20 +49,46 @@ class Settings(BaseSettings):
         description="comma-separated keys accepted as 'Authorization: Bearer KEY' on mutating routes; "
         "empty: one random key is made at start and logged",
     )
-    planner: str = Field("pomo", description="default planner of new missions (swarmplan plan --algo names)")
+    planner: str = Field(
+        "pomo", description="default planner of new missions (swarmplan plan --algo names)"
+    )
     fallback_planner: str = Field(
-        "greedy", description="planner used when the default one cannot be loaded (missing checkpoint)"
+        "greedy",
+        description="planner used when the default one cannot be loaded (missing checkpoint)",
     )
-    policy_checkpoint: Path | None = Field(None, description="checkpoint of the learned planner (default: the shipped one)")
-    emulate: int = Field(0, ge=0, le=255, description="start the built-in emulator with this many vehicles (0: none)")
-    emulator_speedup: float = Field(1.0, gt=0, le=1000, description="simulated seconds per wall second of the emulator")
-    emulator_telemetry_hz: float = Field(10.0, gt=0, le=100, description="position telemetry rate of emulated vehicles")
+    policy_checkpoint: Path | None = Field(
+        None, description="checkpoint of the learned planner (default: the shipped one)"
+    )
+    emulate: int = Field(
+        0, ge=0, le=255, description="start the built-in emulator with this many vehicles (0: none)"
+    )
+    emulator_speedup: float = Field(
+        1.0, gt=0, le=1000, description="simulated seconds per wall second of the emulator"
+    )
+    emulator_telemetry_hz: float = Field(
+        10.0, gt=0, le=100, description="position telemetry rate of emulated vehicles"
+    )
     emulator_recharge_s: float | None = Field(
-        60.0, ge=0, description="simulated seconds a low-battery emulated vehicle recharges before rejoining (unset: never)"
+        60.0,
+        ge=0,
+        description="simulated seconds a low-battery emulated vehicle recharges before rejoining (unset: never)",
     )
-    home_lat: float = Field(DEFAULT_ORIGIN.lat_deg, ge=-90, le=90, description="latitude of the area origin (south-west corner) and of the emulator's home")
-    home_lon: float = Field(DEFAULT_ORIGIN.lon_deg, ge=-180, le=180, description="longitude of the area origin and of the emulator's home")
-    firmware: Firmware = Field(Firmware.PX4, description="mission conventions: px4 (items from seq 0) or ardupilot (seq 0 is home)")
+    home_lat: float = Field(
+        DEFAULT_ORIGIN.lat_deg,
+        ge=-90,
+        le=90,
+        description="latitude of the area origin (south-west corner) and of the emulator's home",
+    )
+    home_lon: float = Field(
+        DEFAULT_ORIGIN.lon_deg,
+        ge=-180,
+        le=180,
+        description="longitude of the area origin and of the emulator's home",
+    )
+    firmware: Firmware = Field(
+        Firmware.PX4,
+        description="mission conventions: px4 (items from seq 0) or ardupilot (seq 0 is home)",
+    )
     kinematics: Literal["point", "firmware"] = Field(
         "point",
         description="point: the paper's point mass; firmware: the planners time a move as a copter flying the "
@@ -70,21 +96,37 @@ class Settings(BaseSettings):
         "(docs/model.md, item 20)",
     )
     max_distance_from_home_m: float = Field(
-        5000.0, gt=0, le=1_000_000, description="refuse a mission item farther than this from its vehicle (m)"
+        5000.0,
+        gt=0,
+        le=1_000_000,
+        description="refuse a mission item farther than this from its vehicle (m)",
     )
     fence_margin_m: float = Field(
-        50.0, ge=0, le=10_000, description="a mission item may lie this far outside the area's outline (m)"
+        50.0,
+        ge=0,
+        le=10_000,
+        description="a mission item may lie this far outside the area's outline (m)",
     )
     upload_fence: bool = Field(
-        True, description="upload the area as an inclusion fence (MAV_MISSION_TYPE_FENCE) with each mission"
+        True,
+        description="upload the area as an inclusion fence (MAV_MISSION_TYPE_FENCE) with each mission",
     )
     signing_key_file: Path | None = Field(
-        None, description="file with the MAVLink 2 signing key (64 hex digits, 32 raw bytes or a passphrase); unset: unsigned"
+        None,
+        description="file with the MAVLink 2 signing key (64 hex digits, 32 raw bytes or a passphrase); unset: unsigned",
     )
-    heartbeat_timeout_s: float = Field(3.0, gt=0, le=60, description="a vehicle is lost after this long without a heartbeat")
-    reconcile_timeout_s: float = Field(5.0, gt=0, le=120, description="how long a restart waits for vehicles to reappear")
-    mission_timeout_s: float = Field(600.0, gt=0, le=86_400, description="wall-time bound of one mission before it fails")
-    telemetry_ws_hz: float = Field(5.0, gt=0, le=50, description="rate of telemetry frames on the /ws WebSocket")
+    heartbeat_timeout_s: float = Field(
+        3.0, gt=0, le=60, description="a vehicle is lost after this long without a heartbeat"
+    )
+    reconcile_timeout_s: float = Field(
+        5.0, gt=0, le=120, description="how long a restart waits for vehicles to reappear"
+    )
+    mission_timeout_s: float = Field(
+        600.0, gt=0, le=86_400, description="wall-time bound of one mission before it fails"
+    )
+    telemetry_ws_hz: float = Field(
+        5.0, gt=0, le=50, description="rate of telemetry frames on the /ws WebSocket"
+    )
     tiles_url: str | None = Field(
         None,
         description="map tiles of the dashboard, an XYZ template such as https://tiles.example/{z}/{x}/{y}.png "

@@ -545,7 +545,9 @@ class ControlCenter:
         send = getattr(self.fleet, "command", None)
         if send is None:
             raise Problem(
-                501, f"the link {self.fleet.description} takes no vehicle commands", slug="unsupported"
+                501,
+                f"the link {self.fleet.description} takes no vehicle commands",
+                slug="unsupported",
             )
         try:
             await asyncio.wait_for(send(sysid, action), 2 * _COMMAND_TIMEOUT_S)
@@ -561,8 +563,14 @@ class ControlCenter:
                 action=action,
                 result=result,
             )
-            return {"sysid": sysid, "action": action, "accepted": False, "result": result,
-                    "detail": str(err), "mission_id": self._mission_of(sysid)}
+            return {
+                "sysid": sysid,
+                "action": action,
+                "accepted": False,
+                "result": result,
+                "detail": str(err),
+                "mission_id": self._mission_of(sysid),
+            }
         except TimeoutError as err:
             raise Problem(
                 504,
@@ -581,8 +589,14 @@ class ControlCenter:
             action=action,
             result="ACCEPTED",
         )
-        return {"sysid": sysid, "action": action, "accepted": True, "result": "ACCEPTED",
-                "detail": effect or f"vehicle {sysid}: {action} accepted", "mission_id": mission_id}
+        return {
+            "sysid": sysid,
+            "action": action,
+            "accepted": True,
+            "result": "ACCEPTED",
+            "detail": effect or f"vehicle {sysid}: {action} accepted",
+            "mission_id": mission_id,
+        }
 
     def _mission_of(self, sysid: int) -> str | None:
         run = self.active_run()

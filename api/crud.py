@@ -50,12 +50,35 @@ def save_new_mission(
     """Store a new mission, its first plan and its ``planned`` event in one transaction."""
     session.add(mission)
     session.flush()
-    session.add(PlanRecord(mission_id=mission.id, version=1, reason=reason, plan=plan,
-                           roster={str(k): v for k, v in roster.items()}))
-    session.add(EventRecord(mission_id=mission.id, kind="planned", reason=reason,
-                            data={"planner": mission.planner, "n_uav": len(roster), "predicted": plan.get("predicted", {})}))
+    session.add(
+        PlanRecord(
+            mission_id=mission.id,
+            version=1,
+            reason=reason,
+            plan=plan,
+            roster={str(k): v for k, v in roster.items()},
+        )
+    )
+    session.add(
+        EventRecord(
+            mission_id=mission.id,
+            kind="planned",
+            reason=reason,
+            data={
+                "planner": mission.planner,
+                "n_uav": len(roster),
+                "predicted": plan.get("predicted", {}),
+            },
+        )
+    )
     if idempotency_key:
-        session.add(IdempotencyRecord(key=idempotency_key, request_hash=mission.request.get("_hash", ""), mission_id=mission.id))
+        session.add(
+            IdempotencyRecord(
+                key=idempotency_key,
+                request_hash=mission.request.get("_hash", ""),
+                mission_id=mission.id,
+            )
+        )
     session.commit()
     session.refresh(mission)
     return mission
@@ -65,7 +88,9 @@ def get_mission(*, session: Session, mission_id: str) -> Mission | None:
     return session.get(Mission, mission_id)
 
 
-def list_missions(*, session: Session, offset: int = 0, limit: int = 100, state: str | None = None) -> list[Mission]:
+def list_missions(
+    *, session: Session, offset: int = 0, limit: int = 100, state: str | None = None
+) -> list[Mission]:
     q = select(Mission)
     if state:
         q = q.where(Mission.state == state)
@@ -81,7 +106,9 @@ def count_missions(*, session: Session, state: str | None = None) -> int:
 
 
 def active_missions(*, session: Session) -> list[Mission]:
-    q = select(Mission).where(col(Mission.state).in_([MissionState.UPLOADING.value, MissionState.FLYING.value]))
+    q = select(Mission).where(
+        col(Mission.state).in_([MissionState.UPLOADING.value, MissionState.FLYING.value])
+    )
     return list(session.exec(q).all())
 
 
@@ -99,7 +126,12 @@ def update_mission(*, session: Session, mission_id: str, **fields: Any) -> Missi
 
 
 def add_event(
-    *, session: Session, kind: str, reason: str = "", mission_id: str | None = None, sysid: int | None = None,
+    *,
+    session: Session,
+    kind: str,
+    reason: str = "",
+    mission_id: str | None = None,
+    sysid: int | None = None,
     data: dict[str, Any] | None = None,
 ) -> EventRecord:
     ev = EventRecord(mission_id=mission_id, kind=kind, reason=reason, sysid=sysid, data=data or {})
@@ -110,10 +142,23 @@ def add_event(
 
 
 def add_plan(
-    *, session: Session, mission_id: str, version: int, reason: str, plan: dict[str, Any], roster: dict[int, int], base_slot: int
+    *,
+    session: Session,
+    mission_id: str,
+    version: int,
+    reason: str,
+    plan: dict[str, Any],
+    roster: dict[int, int],
+    base_slot: int,
 ) -> PlanRecord:
-    rec = PlanRecord(mission_id=mission_id, version=version, reason=reason, plan=plan,
-                     roster={str(k): v for k, v in roster.items()}, base_slot=base_slot)
+    rec = PlanRecord(
+        mission_id=mission_id,
+        version=version,
+        reason=reason,
+        plan=plan,
+        roster={str(k): v for k, v in roster.items()},
+        base_slot=base_slot,
+    )
     session.add(rec)
     session.commit()
     session.refresh(rec)
@@ -121,11 +166,18 @@ def add_plan(
 
 
 def latest_plan(*, session: Session, mission_id: str) -> PlanRecord | None:
-    q = select(PlanRecord).where(PlanRecord.mission_id == mission_id).order_by(col(PlanRecord.version).desc()).limit(1)
+    q = (
+        select(PlanRecord)
+        .where(PlanRecord.mission_id == mission_id)
+        .order_by(col(PlanRecord.version).desc())
+        .limit(1)
+    )
     return session.exec(q).first()
 
 
-def plan_version(*, session: Session, mission_id: str, version: int | None = None) -> PlanRecord | None:
+def plan_version(
+    *, session: Session, mission_id: str, version: int | None = None
+) -> PlanRecord | None:
     """Plan ``version`` of a mission, or its latest with ``version=None``."""
     if version is None:
         return latest_plan(session=session, mission_id=mission_id)
@@ -133,7 +185,9 @@ def plan_version(*, session: Session, mission_id: str, version: int | None = Non
     return session.exec(q).first()
 
 
-def list_events(*, session: Session, mission_id: str | None = None, limit: int = 500) -> list[EventRecord]:
+def list_events(
+    *, session: Session, mission_id: str | None = None, limit: int = 500
+) -> list[EventRecord]:
     q = select(EventRecord)
     if mission_id is not None:
         q = q.where(EventRecord.mission_id == mission_id)
@@ -142,8 +196,15 @@ def list_events(*, session: Session, mission_id: str | None = None, limit: int =
 
 
 def event_public(ev: EventRecord) -> EventPublic:
-    return EventPublic(id=ev.id or 0, mission_id=ev.mission_id, at=ev.at, kind=ev.kind, sysid=ev.sysid,
-                       reason=ev.reason, data=ev.data)
+    return EventPublic(
+        id=ev.id or 0,
+        mission_id=ev.mission_id,
+        at=ev.at,
+        kind=ev.kind,
+        sysid=ev.sysid,
+        reason=ev.reason,
+        data=ev.data,
+    )
 
 
 def mission_public(mission: Mission, *, events: list[EventRecord] | None = None) -> MissionPublic:
@@ -155,9 +216,15 @@ def mission_public(mission: Mission, *, events: list[EventRecord] | None = None)
     remaining = p.get("remaining") or [0] * (rows * cols)
     uavs = [
         UavProgress(
-            sysid=int(s), slot=u["slot"], state=u["state"], cell=tuple(u["cell"]) if u.get("cell") else None,
-            plan_index=u.get("plan_index", 0), plan_len=len(u.get("plan_cells", [])), visits=len(u.get("track", [])),
-            energy_j=u.get("energy_j", 0.0), track=[tuple(c) for c in u.get("track", [])],
+            sysid=int(s),
+            slot=u["slot"],
+            state=u["state"],
+            cell=tuple(u["cell"]) if u.get("cell") else None,
+            plan_index=u.get("plan_index", 0),
+            plan_len=len(u.get("plan_cells", [])),
+            visits=len(u.get("track", [])),
+            energy_j=u.get("energy_j", 0.0),
+            track=[tuple(c) for c in u.get("track", [])],
         )
         for s, u in sorted((p.get("uavs") or {}).items(), key=lambda kv: int(kv[0]))
     ]
@@ -168,7 +235,7 @@ def mission_public(mission: Mission, *, events: list[EventRecord] | None = None)
         from sim.geo import cells_in_area
 
         mask = cells_in_area(parse_scenario(sc)).tolist()
-        in_area = [mask[r * cols:(r + 1) * cols] for r in range(rows)]
+        in_area = [mask[r * cols : (r + 1) * cols] for r in range(rows)]
         polygon = [[float(lon), float(lat)] for lon, lat in polygon]
     return MissionPublic(
         id=mission.id,
@@ -186,14 +253,22 @@ def mission_public(mission: Mission, *, events: list[EventRecord] | None = None)
         grid=(rows, cols),
         area_polygon=polygon,
         in_area=in_area,
-        strategic=[{"cell": list(s["cell"]), "demand": s["demand"],
-                    "remaining": remaining[s["cell"][0] * cols + s["cell"][1]]} for s in sc["strategic"]],
+        strategic=[
+            {
+                "cell": list(s["cell"]),
+                "demand": s["demand"],
+                "remaining": remaining[s["cell"][0] * cols + s["cell"][1]],
+            }
+            for s in sc["strategic"]
+        ],
         t_max_s=sc["mission"]["t_max_s"],
         plan_version=p.get("plan_version", 1),
         uavs=uavs,
-        visits=[visits[r * cols:(r + 1) * cols] for r in range(rows)],
-        remaining_demand=[{"cell": list(s["cell"]), "remaining": remaining[s["cell"][0] * cols + s["cell"][1]]}
-                          for s in sc["strategic"]],
+        visits=[visits[r * cols : (r + 1) * cols] for r in range(rows)],
+        remaining_demand=[
+            {"cell": list(s["cell"]), "remaining": remaining[s["cell"][0] * cols + s["cell"][1]]}
+            for s in sc["strategic"]
+        ],
         demand_satisfaction=p.get("demand_satisfaction", 0.0),
         coverage=p.get("coverage", 0.0),
         energy_j=p.get("energy_j", 0.0),

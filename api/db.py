@@ -25,8 +25,14 @@ def make_engine(url: str) -> Engine:
             Path(u.database).expanduser().parent.mkdir(parents=True, exist_ok=True)
         # the event loop never touches the pool (api.control writes from one thread), so request
         # threads and the writer share a pool large enough for the threadpool
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 10},
-                               poolclass=QueuePool, pool_size=8, max_overflow=40, pool_timeout=10)
+        engine = create_engine(
+            url,
+            connect_args={"check_same_thread": False, "timeout": 10},
+            poolclass=QueuePool,
+            pool_size=8,
+            max_overflow=40,
+            pool_timeout=10,
+        )
 
         @event.listens_for(engine, "connect")
         def _pragmas(dbapi_conn, _record) -> None:  # pragma: no cover - driver hook

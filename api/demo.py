@@ -51,7 +51,9 @@ async def _wait(what: str, pred: Any, *, deadline: float, period_s: float = 0.1)
         await asyncio.sleep(period_s)
 
 
-async def _demo(*, speedup: float, timeout_s: float, planner: str | None, progress: Any) -> dict[str, Any]:
+async def _demo(
+    *, speedup: float, timeout_s: float, planner: str | None, progress: Any
+) -> dict[str, Any]:
     import httpx
     import uvicorn
 
@@ -78,8 +80,11 @@ async def _demo(*, speedup: float, timeout_s: float, planner: str | None, progre
         )
         app = create_app(settings)
         quiet_startup_errors()
-        server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="error",
-                                               lifespan="on"))
+        server = uvicorn.Server(
+            uvicorn.Config(
+                app, host=settings.host, port=settings.port, log_level="error", lifespan="on"
+            )
+        )
         serve = asyncio.create_task(server.serve(), name="demo-server")
         base = f"http://{settings.host}:{settings.port}"
         auth = {"Authorization": f"Bearer {key}"}
@@ -88,7 +93,9 @@ async def _demo(*, speedup: float, timeout_s: float, planner: str | None, progre
 
                 async def up() -> bool:
                     if serve.done():
-                        raise DemoError(f"demo: the service stopped while starting: {serve.exception()!r}")
+                        raise DemoError(
+                            f"demo: the service stopped while starting: {serve.exception()!r}"
+                        )
                     try:
                         return (await http.get("/health")).status_code == 200
                     except httpx.TransportError:
@@ -100,12 +107,18 @@ async def _demo(*, speedup: float, timeout_s: float, planner: str | None, progre
                     r = (await http.get("/vehicles")).json()
                     return sum(1 for v in r["data"] if v["link_healthy"]) >= n
 
-                await _wait("4 emulated vehicles on the link", lambda: n_vehicles(4), deadline=deadline)
+                await _wait(
+                    "4 emulated vehicles on the link", lambda: n_vehicles(4), deadline=deadline
+                )
                 health = (await http.get("/health")).json()
-                progress(f"service up: planner {health['planner']}, {health['vehicles']} vehicles on {health['link']}")
+                progress(
+                    f"service up: planner {health['planner']}, {health['vehicles']} vehicles on {health['link']}"
+                )
                 r = await http.post("/missions", json={"name": "paper 4-5-3 demo"}, headers=auth)
                 if r.status_code != 201:
-                    raise DemoError(f"demo: POST /missions answered {r.status_code}: {r.json().get('detail', r.text)}")
+                    raise DemoError(
+                        f"demo: POST /missions answered {r.status_code}: {r.json().get('detail', r.text)}"
+                    )
                 mid = r.json()["id"]
                 progress(f"mission {mid}: planned for 4 UAVs, uploading")
                 control = app.state.control
@@ -117,7 +130,9 @@ async def _demo(*, speedup: float, timeout_s: float, planner: str | None, progre
                 async def check() -> dict[str, Any]:
                     m = await mission()
                     if m["state"] in ("completed", "failed", "aborted"):
-                        raise DemoError(f"demo: the mission ended before the swarm changes ({m['state']}: {m['reason']})")
+                        raise DemoError(
+                            f"demo: the mission ended before the swarm changes ({m['state']}: {m['reason']})"
+                        )
                     return m
 
                 async def visits(n: int) -> bool:
@@ -127,40 +142,73 @@ async def _demo(*, speedup: float, timeout_s: float, planner: str | None, progre
                 def replanned_for(text: str) -> Any:
                     async def pred() -> bool:
                         m = await mission()
-                        return any(e["kind"] == "replanned" and text in e["reason"] for e in m["events"])
+                        return any(
+                            e["kind"] == "replanned" and text in e["reason"] for e in m["events"]
+                        )
+
                     return pred
 
                 def busiest(m: dict[str, Any], exclude: set[int]) -> int:
-                    cands = [u for u in m["uavs"] if u["state"] == "flying" and u["sysid"] not in exclude]
+                    cands = [
+                        u for u in m["uavs"] if u["state"] == "flying" and u["sysid"] not in exclude
+                    ]
                     if not cands:
-                        raise DemoError("demo: no vehicle is still flying its mission; cannot make one leave")
-                    return max(cands, key=lambda u: (u["plan_len"] - u["plan_index"], -u["sysid"]))["sysid"]
+                        raise DemoError(
+                            "demo: no vehicle is still flying its mission; cannot make one leave"
+                        )
+                    return max(cands, key=lambda u: (u["plan_len"] - u["plan_index"], -u["sysid"]))[
+                        "sysid"
+                    ]
 
-                await _wait("the first cells visited", lambda: visits(4), deadline=deadline, period_s=0.05)
+                await _wait(
+                    "the first cells visited", lambda: visits(4), deadline=deadline, period_s=0.05
+                )
                 new = await asyncio.to_thread(emulator.add_vehicle)
                 new_sysid = int(getattr(new, "sysid", new))
                 progress(f"vehicle {new_sysid} joins the swarm (4 -> 5)")
-                await _wait("the replan after the join", replanned_for(f"vehicle {new_sysid} joined"),
-                            deadline=deadline, period_s=0.05)
+                await _wait(
+                    "the replan after the join",
+                    replanned_for(f"vehicle {new_sysid} joined"),
+                    deadline=deadline,
+                    period_s=0.05,
+                )
                 try:
                     from sim.emulator import Fault
                 except ImportError:
                     from sim.emulator.types import Fault
 
                 n0 = sum(u["visits"] for u in (await check())["uavs"])
-                await _wait("the new vehicle at work", lambda: visits(n0 + 3), deadline=deadline, period_s=0.05)
+                await _wait(
+                    "the new vehicle at work",
+                    lambda: visits(n0 + 3),
+                    deadline=deadline,
+                    period_s=0.05,
+                )
                 lost = busiest(await check(), {new_sysid})
                 await asyncio.to_thread(emulator.kill, lost)
                 progress(f"vehicle {lost} loses its link (5 -> 4)")
-                await _wait("the replan after the first leave", replanned_for(f"vehicle {lost} left"),
-                            deadline=deadline, period_s=0.05)
+                await _wait(
+                    "the replan after the first leave",
+                    replanned_for(f"vehicle {lost} left"),
+                    deadline=deadline,
+                    period_s=0.05,
+                )
                 n0 = sum(u["visits"] for u in (await check())["uavs"])
-                await _wait("the swarm flying on without it", lambda: visits(n0 + 2), deadline=deadline, period_s=0.05)
+                await _wait(
+                    "the swarm flying on without it",
+                    lambda: visits(n0 + 2),
+                    deadline=deadline,
+                    period_s=0.05,
+                )
                 low = busiest(await check(), {new_sysid, lost})
                 await asyncio.to_thread(emulator.inject, low, Fault.battery_failure(0.1))
                 progress(f"vehicle {low} has a battery failure and returns to launch (4 -> 3)")
-                await _wait("the replan after the second leave", replanned_for(f"vehicle {low} left"),
-                            deadline=deadline, period_s=0.05)
+                await _wait(
+                    "the replan after the second leave",
+                    replanned_for(f"vehicle {low} left"),
+                    deadline=deadline,
+                    period_s=0.05,
+                )
 
                 async def ended() -> dict[str, Any] | None:
                     m = await mission()
@@ -168,7 +216,9 @@ async def _demo(*, speedup: float, timeout_s: float, planner: str | None, progre
 
                 m = await _wait("the mission to complete", ended, deadline=deadline, period_s=0.1)
                 plan_events = [e for e in m["events"] if e["kind"] == "replanned"]
-                uploads_lat = [e["data"].get("latency_s") for e in m["events"] if e["kind"] == "uploaded"]
+                uploads_lat = [
+                    e["data"].get("latency_s") for e in m["events"] if e["kind"] == "uploaded"
+                ]
                 return {
                     "mission_id": mid,
                     "state": m["state"],
@@ -202,9 +252,13 @@ def check_demo_args(*, speedup: float, timeout_s: float, planner: str | None) ->
 
     problems = []
     if not (math.isfinite(speedup) and 0 < speedup <= 1000):
-        problems.append(f"--speedup: {speedup:g} is outside (0, 1000]; simulated seconds per wall second")
+        problems.append(
+            f"--speedup: {speedup:g} is outside (0, 1000]; simulated seconds per wall second"
+        )
     if not (math.isfinite(timeout_s) and 0 < timeout_s <= 86_400):
-        problems.append(f"--timeout-s: {timeout_s:g} is outside (0, 86400]; the demo's wall-time bound in seconds")
+        problems.append(
+            f"--timeout-s: {timeout_s:g} is outside (0, 86400]; the demo's wall-time bound in seconds"
+        )
     if planner is not None:
         from planner.base import planner_names
 
@@ -217,8 +271,14 @@ def check_demo_args(*, speedup: float, timeout_s: float, planner: str | None) ->
         raise SettingsError(problems)  # printed one line per flag
 
 
-def run_demo(*, as_json: bool, speedup: float = 10.0, timeout_s: float = 60.0, planner: str | None = None,
-             verbose: bool = False) -> int:
+def run_demo(
+    *,
+    as_json: bool,
+    speedup: float = 10.0,
+    timeout_s: float = 60.0,
+    planner: str | None = None,
+    verbose: bool = False,
+) -> int:
     check_demo_args(speedup=speedup, timeout_s=timeout_s, planner=planner)
 
     def progress(text: str) -> None:
@@ -229,21 +289,39 @@ def run_demo(*, as_json: bool, speedup: float = 10.0, timeout_s: float = 60.0, p
         for name in ("uvicorn", "uvicorn.error", "api", "mavlink_bridge", "sim"):
             logging.getLogger(name).setLevel(logging.ERROR)
     try:
-        out = asyncio.run(_demo(speedup=speedup, timeout_s=timeout_s, planner=planner, progress=progress))
+        out = asyncio.run(
+            _demo(speedup=speedup, timeout_s=timeout_s, planner=planner, progress=progress)
+        )
     except SwarmplanError:
         raise
     except Exception as err:  # the README's first command never shows a traceback
         log.debug("demo failed", exc_info=True)
         raise DemoError(f"demo: {type(err).__name__}: {err}") from None
     if as_json:
-        keys = ("mission_id", "state", "planner", "demand_satisfaction", "coverage", "energy_j", "replans",
-                "uploads", "events", "wall_s")
+        keys = (
+            "mission_id",
+            "state",
+            "planner",
+            "demand_satisfaction",
+            "coverage",
+            "energy_j",
+            "replans",
+            "uploads",
+            "events",
+            "wall_s",
+        )
         print(json.dumps({k: out[k] for k in keys}))
     else:
-        print(f"mission {out['mission_id']} {out['state']} with planner {out['planner']} in {out['wall_s']} s")
-        print(f"  demand satisfaction {100 * out['demand_satisfaction']:.1f} %   coverage {100 * out['coverage']:.1f} %")
-        print(f"  energy {out['energy_j'] / 1000:.1f} kJ (strategic {out['energy_strategic_j'] / 1000:.1f} kJ, "
-              f"other {out['energy_non_strategic_j'] / 1000:.1f} kJ)")
+        print(
+            f"mission {out['mission_id']} {out['state']} with planner {out['planner']} in {out['wall_s']} s"
+        )
+        print(
+            f"  demand satisfaction {100 * out['demand_satisfaction']:.1f} %   coverage {100 * out['coverage']:.1f} %"
+        )
+        print(
+            f"  energy {out['energy_j'] / 1000:.1f} kJ (strategic {out['energy_strategic_j'] / 1000:.1f} kJ, "
+            f"other {out['energy_non_strategic_j'] / 1000:.1f} kJ)"
+        )
         print(f"  replans {out['replans']}, uploads {out['uploads']}, events {out['events']}")
         for reason, lat in zip(out["replan_reasons"], out["replan_upload_latency_s"], strict=False):
             print(f"    replan: {reason} (new missions uploaded in {lat} s)")

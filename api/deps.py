@@ -42,13 +42,21 @@ async def require_api_key(
     """The caller's key, or 401 with ``WWW-Authenticate: Bearer``."""
     challenge = {"WWW-Authenticate": 'Bearer realm="swarmplan"'}
     if creds is None or creds.scheme.lower() != "bearer" or not creds.credentials:
-        raise Problem(401, "this route needs 'Authorization: Bearer KEY' with a key from SWARMPLAN_API_KEYS",
-                      slug="unauthorized", headers=challenge)
+        raise Problem(
+            401,
+            "this route needs 'Authorization: Bearer KEY' with a key from SWARMPLAN_API_KEYS",
+            slug="unauthorized",
+            headers=challenge,
+        )
     given = creds.credentials.encode()
     keys: list[str] = request.app.state.settings.api_keys
     if not any(hmac.compare_digest(given, k.encode()) for k in keys):
-        raise Problem(401, "the API key is not valid", slug="unauthorized",
-                      headers={"WWW-Authenticate": 'Bearer realm="swarmplan", error="invalid_token"'})
+        raise Problem(
+            401,
+            "the API key is not valid",
+            slug="unauthorized",
+            headers={"WWW-Authenticate": 'Bearer realm="swarmplan", error="invalid_token"'},
+        )
     return creds.credentials
 
 

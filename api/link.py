@@ -218,7 +218,9 @@ class BridgeFleet:
         from mavlink_bridge.safety import check_mission_safety
 
         st = self.gs.vehicle_state(sysid)
-        here = (st.lat_deg, st.lon_deg) if st.position_estimated and st.lat_deg is not None else None
+        here = (
+            (st.lat_deg, st.lon_deg) if st.position_estimated and st.lat_deg is not None else None
+        )
         check_mission_safety(
             items,
             scenario=scenario,

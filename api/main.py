@@ -48,7 +48,12 @@ class _StartupErrorFilter(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         text = record.getMessage() if not record.exc_info else "Traceback"
         if _startup_error and text.lstrip().startswith("Traceback"):
-            record.msg, record.args, record.exc_info, record.exc_text = f"startup failed: {_startup_error[-1]}", (), None, None
+            record.msg, record.args, record.exc_info, record.exc_text = (
+                f"startup failed: {_startup_error[-1]}",
+                (),
+                None,
+                None,
+            )
         return True
 
 
@@ -106,7 +111,9 @@ def create_app(
                     raise
                 control.emulator = emulator
             if generated:
-                log.warning("no SWARMPLAN_API_KEYS set: this run accepts the generated key %s", generated)
+                log.warning(
+                    "no SWARMPLAN_API_KEYS set: this run accepts the generated key %s", generated
+                )
             yield
         finally:
             await control.close()
@@ -114,7 +121,12 @@ def create_app(
                 await asyncio.to_thread(emulator.stop)
             engine.dispose()
 
-    app = FastAPI(title="swarmplan control center", version="0.1.0", description=DESCRIPTION, lifespan=lifespan)
+    app = FastAPI(
+        title="swarmplan control center",
+        version="0.1.0",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
     app.state.settings = settings
     app.state.generated_api_key = generated
     install_problem_handlers(app)

@@ -15,7 +15,15 @@ from typing import Any
 from sqlalchemy import JSON, Column
 from sqlmodel import Field, SQLModel
 
-__all__ = ["MissionState", "Mission", "PlanRecord", "EventRecord", "IdempotencyRecord", "utcnow", "ACTIVE_STATES"]
+__all__ = [
+    "MissionState",
+    "Mission",
+    "PlanRecord",
+    "EventRecord",
+    "IdempotencyRecord",
+    "utcnow",
+    "ACTIVE_STATES",
+]
 
 
 def utcnow() -> datetime:

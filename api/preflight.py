@@ -105,11 +105,14 @@ def validation_problems(err: ValidationError, overrides: dict[str, Any]) -> list
         value = e.get("input")
         msg = str(e.get("msg", "invalid value"))
         if msg.startswith("Value error, "):
-            msg = msg[len("Value error, "):]
+            msg = msg[len("Value error, ") :]
         info = Settings.model_fields.get(field)
         what = f"; {info.description}" if info is not None and info.description else ""
         span = _interval(field)
-        if e.get("type") in ("greater_than", "greater_than_equal", "less_than", "less_than_equal") and span:
+        if (
+            e.get("type") in ("greater_than", "greater_than_equal", "less_than", "less_than_equal")
+            and span
+        ):
             shown = f"{value:g}" if isinstance(value, float) else value
             out.append(f"{name}: {shown} is outside {span}{what}")
         elif msg.startswith(name):
@@ -127,7 +130,9 @@ def _settings(args: argparse.Namespace) -> tuple[Settings, dict[str, Any]]:
     overrides = serve_overrides(args)
     speed = overrides.get("emulator_speedup")
     if speed is not None and not math.isfinite(speed):
-        raise SettingsError([f"--speedup: {speed} is not a number; give a value in {_interval('emulator_speedup')}"])
+        raise SettingsError(
+            [f"--speedup: {speed} is not a number; give a value in {_interval('emulator_speedup')}"]
+        )
     try:
         return Settings(**overrides), overrides
     except ValidationError as err:
@@ -140,11 +145,15 @@ def _check_planners(settings: Settings, overrides: dict[str, Any]) -> list[str]:
     names = planner_names()
     out = []
     if settings.planner not in names:
-        out.append(f"{_source('planner', overrides)}: planner {settings.planner!r} is unknown; choose one of "
-                   f"{', '.join(names)}")
+        out.append(
+            f"{_source('planner', overrides)}: planner {settings.planner!r} is unknown; choose one of "
+            f"{', '.join(names)}"
+        )
     if settings.fallback_planner not in names:
-        out.append(f"SWARMPLAN_FALLBACK_PLANNER: planner {settings.fallback_planner!r} is unknown; choose one "
-                   f"of {', '.join(names)}")
+        out.append(
+            f"SWARMPLAN_FALLBACK_PLANNER: planner {settings.fallback_planner!r} is unknown; choose one "
+            f"of {', '.join(names)}"
+        )
     return out
 
 
@@ -205,11 +214,16 @@ def _bind_problem(host: str, port: int, kind: int, *, what: str, reuse: bool) ->
 def _check_ports(settings: Settings, overrides: dict[str, Any]) -> list[str]:
     out = []
     if settings.port != 0:
-        why = _bind_problem(settings.host, settings.port, socket.SOCK_STREAM, what="TCP port", reuse=True)
+        why = _bind_problem(
+            settings.host, settings.port, socket.SOCK_STREAM, what="TCP port", reuse=True
+        )
         if why is not None:
             name = _source("host", overrides) if "address" in why else _source("port", overrides)
-            fix = ("give 127.0.0.1, 0.0.0.0 or the address of one of its interfaces" if "address" in why
-                   else "stop the other process or give another port (0: any free port)")
+            fix = (
+                "give 127.0.0.1, 0.0.0.0 or the address of one of its interfaces"
+                if "address" in why
+                else "stop the other process or give another port (0: any free port)"
+            )
             out.append(f"{name}: {why}; {fix}")
     from mavlink_bridge.errors import ConnectionUrlError
     from mavlink_bridge.transport import LinkKind, parse_url
@@ -221,11 +235,18 @@ def _check_ports(settings: Settings, overrides: dict[str, Any]) -> list[str]:
         return [*out, f"{name}: {str(err).removeprefix('--connect: ')}"]
     if ep.kind in (LinkKind.UDP_IN, LinkKind.TCP_IN) and ep.port:
         udp = ep.kind is LinkKind.UDP_IN
-        why = _bind_problem(ep.host, ep.port, socket.SOCK_DGRAM if udp else socket.SOCK_STREAM,
-                            what="UDP port" if udp else "TCP port", reuse=not udp)
+        why = _bind_problem(
+            ep.host,
+            ep.port,
+            socket.SOCK_DGRAM if udp else socket.SOCK_STREAM,
+            what="UDP port" if udp else "TCP port",
+            reuse=not udp,
+        )
         if why is not None:
-            out.append(f"{name}: {why}; stop the other ground station or give another port, e.g. "
-                       f"{ep.kind.value}://{ep.host}:14551")
+            out.append(
+                f"{name}: {why}; stop the other ground station or give another port, e.g. "
+                f"{ep.kind.value}://{ep.host}:14551"
+            )
     return out
 
 

@@ -16,7 +16,13 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-__all__ = ["PROBLEM_JSON", "Problem", "problem_response", "install_problem_handlers", "PROBLEM_RESPONSES"]
+__all__ = [
+    "PROBLEM_JSON",
+    "Problem",
+    "problem_response",
+    "install_problem_handlers",
+    "PROBLEM_RESPONSES",
+]
 
 log = logging.getLogger(__name__)
 
@@ -28,7 +34,13 @@ class Problem(HTTPException):
     """An HTTP error with a problem type slug (``conflict``, ``not-found`` ...)."""
 
     def __init__(
-        self, status: int, detail: str, *, slug: str | None = None, headers: dict[str, str] | None = None, **extra: Any
+        self,
+        status: int,
+        detail: str,
+        *,
+        slug: str | None = None,
+        headers: dict[str, str] | None = None,
+        **extra: Any,
     ) -> None:
         super().__init__(status_code=status, detail=detail, headers=headers)
         self.slug = slug
@@ -36,7 +48,13 @@ class Problem(HTTPException):
 
 
 def problem_response(
-    *, status: int, detail: str, slug: str | None = None, headers: dict[str, str] | None = None, instance: str | None = None, **extra: Any
+    *,
+    status: int,
+    detail: str,
+    slug: str | None = None,
+    headers: dict[str, str] | None = None,
+    instance: str | None = None,
+    **extra: Any,
 ) -> JSONResponse:
     title = HTTPStatus(status).phrase if status in HTTPStatus._value2member_map_ else "Error"
     body: dict[str, Any] = {
@@ -79,7 +97,9 @@ def install_problem_handlers(app: FastAPI) -> None:
             msg = str(e.get("msg", "invalid"))
             if msg.startswith("Value error, "):
                 msg = msg[len("Value error, ") :]
-            errors.append({"field": _field(e.get("loc", ())), "message": msg, "type": e.get("type", "")})
+            errors.append(
+                {"field": _field(e.get("loc", ())), "message": msg, "type": e.get("type", "")}
+            )
         first = errors[0] if errors else {"field": "body", "message": "invalid"}
         return problem_response(
             status=422,
@@ -93,7 +113,9 @@ def install_problem_handlers(app: FastAPI) -> None:
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path)
         return problem_response(
-            status=500, detail=f"internal error ({type(exc).__name__}); see the service log", instance=request.url.path
+            status=500,
+            detail=f"internal error ({type(exc).__name__}); see the service log",
+            instance=request.url.path,
         )
 
 
@@ -110,6 +132,9 @@ _PROBLEM_SCHEMA = {
 
 #: ``responses=`` for routes, so that OpenAPI documents the problem bodies
 PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
-    code: {"description": HTTPStatus(code).phrase, "content": {PROBLEM_JSON: {"schema": _PROBLEM_SCHEMA}}}
+    code: {
+        "description": HTTPStatus(code).phrase,
+        "content": {PROBLEM_JSON: {"schema": _PROBLEM_SCHEMA}},
+    }
     for code in (401, 404, 409, 422)
 }

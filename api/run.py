@@ -48,7 +48,9 @@ __all__ = ["MissionRun", "UavTrack", "scenario_from_request", "VISIT_RADIUS_SHAR
 VISIT_RADIUS_SHARE = 0.3
 
 
-def scenario_from_request(body: MissionCreate, *, n_uav: int, settings: Settings) -> tuple[Scenario, float, float]:
+def scenario_from_request(
+    body: MissionCreate, *, n_uav: int, settings: Settings
+) -> tuple[Scenario, float, float]:
     """The sim scenario of a request, with its origin (lat, lon) of the south-west corner.
 
     The scenario carries the origin (``area.origin``) and a request's polygon
@@ -69,8 +71,18 @@ def scenario_from_request(body: MissionCreate, *, n_uav: int, settings: Settings
     if ring is not None:
         area["polygon"] = ring
         try:
-            n_cells = int(cells_in_area(parse_scenario({"area": area, "grid": {"rows": rows, "cols": cols},
-                                                        "strategic": [], "uav": {"count": 1, "max_count": 1}})).sum())
+            n_cells = int(
+                cells_in_area(
+                    parse_scenario(
+                        {
+                            "area": area,
+                            "grid": {"rows": rows, "cols": cols},
+                            "strategic": [],
+                            "uav": {"count": 1, "max_count": 1},
+                        }
+                    )
+                ).sum()
+            )
         except ScenarioError as err:
             raise _invalid(err.problems) from None
     max_count = max(1, min(n_cells, max(8, n_uav + 4)))
@@ -103,7 +115,9 @@ def _invalid(problems: list[str]) -> Problem:
     for line in problems:
         field_name, _, message = line.partition(": ")
         errors.append({"field": field_name if message else "area", "message": message or line})
-    return Problem(422, problems[0] if problems else "invalid area", slug="validation-error", errors=errors)
+    return Problem(
+        422, problems[0] if problems else "invalid area", slug="validation-error", errors=errors
+    )
 
 
 @dataclass
@@ -126,8 +140,15 @@ class UavTrack:
 class MissionRun:
     """The live state of one mission (see the module docstring)."""
 
-    def __init__(self, *, mission_id: str, scenario: Scenario, origin: GeoOrigin, planner_name: str,
-                 adopt_joiners: bool = True) -> None:
+    def __init__(
+        self,
+        *,
+        mission_id: str,
+        scenario: Scenario,
+        origin: GeoOrigin,
+        planner_name: str,
+        adopt_joiners: bool = True,
+    ) -> None:
         self.mission_id = mission_id
         self.scenario = scenario
         self.model = SystemModel.from_scenario(scenario)
@@ -172,7 +193,11 @@ class MissionRun:
         for s in range(self.scenario.uav.max_count):
             if s not in used:
                 return s
-        raise Problem(409, f"the swarm is full: the scenario allows {self.scenario.uav.max_count} UAVs", slug="swarm-full")
+        raise Problem(
+            409,
+            f"the swarm is full: the scenario allows {self.scenario.uav.max_count} UAVs",
+            slug="swarm-full",
+        )
 
     def active(self) -> list[UavTrack]:
         return [t for t in self.uavs.values() if t.state in ("waiting", "flying")]
@@ -225,9 +250,9 @@ class MissionRun:
                 a = 3 if dc > 0 else 4
         else:
             steps, a = 1, 1
-        e = float(m.move_energy_j(np.array(a), np.array(c))) + (steps - 1) * self.scenario.uav.p_oper_w * float(
-            m.action_travel_s[a]
-        )
+        e = float(m.move_energy_j(np.array(a), np.array(c))) + (
+            steps - 1
+        ) * self.scenario.uav.p_oper_w * float(m.action_travel_s[a])
         t.energy_j += e
         if m.strategic[c]:
             t.energy_strategic_j += e
@@ -275,7 +300,12 @@ class MissionRun:
         for t in sorted(self.active(), key=lambda t: t.slot):
             v = views.get(t.sysid)
             c = t.cell
-            if v is not None and v.lat_deg is not None and v.lon_deg is not None and (t.cell < 0 or t.state == "flying"):
+            if (
+                v is not None
+                and v.lat_deg is not None
+                and v.lon_deg is not None
+                and (t.cell < 0 or t.state == "flying")
+            ):
                 x, y = self.local(v.lat_deg, v.lon_deg)
                 c = self.cell_at(x, y)
             if c < 0:
@@ -285,7 +315,9 @@ class MissionRun:
             t.cell = c
             cells[t.slot] = self.rc(c)
             roster[t.sysid] = t.slot
-        remaining = {self.rc(int(k)): int(self.remaining[k]) for k in np.flatnonzero(self.model.strategic)}
+        remaining = {
+            self.rc(int(k)): int(self.remaining[k]) for k in np.flatnonzero(self.model.strategic)
+        }
         visited = frozenset(self.rc(int(k)) for k in np.flatnonzero(self.covered))
         time_used = {t.slot: t.time_used_s for t in self.active()}
         battery = {}
@@ -293,8 +325,14 @@ class MissionRun:
             v = views.get(t.sysid)
             if v is not None and v.battery_fraction is not None:
                 battery[t.slot] = float(max(0.0, min(1.0, v.battery_fraction)))
-        state = SwarmState(cells=cells, slot=self.slot if self.plan_version else 0, remaining_demand=remaining,
-                           visited=visited, time_used_s=time_used, battery_fraction=battery)
+        state = SwarmState(
+            cells=cells,
+            slot=self.slot if self.plan_version else 0,
+            remaining_demand=remaining,
+            visited=visited,
+            time_used_s=time_used,
+            battery_fraction=battery,
+        )
         return state, roster
 
     def _free_near(self, c: int, taken: set[int]) -> int:
@@ -335,10 +373,16 @@ class MissionRun:
             "remaining": self.remaining.tolist(),
             "uavs": {
                 str(t.sysid): {
-                    "slot": t.slot, "state": t.state, "cell": list(self.rc(t.cell)) if t.cell >= 0 else None,
-                    "track": [list(self.rc(c)) for c in t.track], "plan_cells": [list(self.rc(c)) for c in t.plan_cells],
-                    "plan_index": t.plan_index, "time_used_s": t.time_used_s, "energy_j": t.energy_j,
-                    "energy_strategic_j": t.energy_strategic_j, "energy_non_strategic_j": t.energy_non_strategic_j,
+                    "slot": t.slot,
+                    "state": t.state,
+                    "cell": list(self.rc(t.cell)) if t.cell >= 0 else None,
+                    "track": [list(self.rc(c)) for c in t.track],
+                    "plan_cells": [list(self.rc(c)) for c in t.plan_cells],
+                    "plan_index": t.plan_index,
+                    "time_used_s": t.time_used_s,
+                    "energy_j": t.energy_j,
+                    "energy_strategic_j": t.energy_strategic_j,
+                    "energy_non_strategic_j": t.energy_non_strategic_j,
                     "airborne_seen": t.airborne_seen,
                 }
                 for t in self.uavs.values()

@@ -249,7 +249,8 @@ class MissionPublic(BaseModel):
     height_m: float
     grid: tuple[int, int]
     area_polygon: list[list[float]] | None = Field(
-        None, description="outer ring [[lon, lat], ...] of the area polygon; null: the grid's rectangle"
+        None,
+        description="outer ring [[lon, lat], ...] of the area polygon; null: the grid's rectangle",
     )
     in_area: list[list[bool]] | None = Field(
         None, description="rows x cols: the cell's centre lies in the area polygon (false: no-fly)"
@@ -277,7 +278,9 @@ class MissionsPublic(BaseModel):
 
 class VehiclePublic(BaseModel):
     sysid: int
-    heading_deg: float | None = Field(None, description="0..360 clockwise from true north; null: not reported")
+    heading_deg: float | None = Field(
+        None, description="0..360 clockwise from true north; null: not reported"
+    )
     lat: float | None
     lon: float | None
     relative_alt_m: float | None

@@ -63,14 +63,29 @@ def _service(tmp: Path, *, heartbeat_timeout_s: float = 2.0):
     import httpx
 
     http_port, mav_port = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
-    env = {**os.environ, "SWARMPLAN_API_KEYS": _KEY, "SWARMPLAN_PLANNER": "greedy",
-           "SWARMPLAN_HEARTBEAT_TIMEOUT_S": str(heartbeat_timeout_s)}
+    env = {
+        **os.environ,
+        "SWARMPLAN_API_KEYS": _KEY,
+        "SWARMPLAN_PLANNER": "greedy",
+        "SWARMPLAN_HEARTBEAT_TIMEOUT_S": str(heartbeat_timeout_s),
+    }
     db = tmp / f"bench-{http_port}.db"
-    cmd = [sys.executable, "-m", "api.cli", "serve", "--port", str(http_port), "--mavlink-url",
-           f"udpin://127.0.0.1:{mav_port}", "--database-url", f"sqlite:///{db}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "api.cli",
+        "serve",
+        "--port",
+        str(http_port),
+        "--mavlink-url",
+        f"udpin://127.0.0.1:{mav_port}",
+        "--database-url",
+        f"sqlite:///{db}",
+    ]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{http_port}"
     try:
+
         def up() -> bool:
             if proc.poll() is not None:
                 raise RuntimeError(f"bench api: the service exited with {proc.returncode}")
@@ -111,12 +126,20 @@ class _Conn:
         self.reader: Any = None
         self.writer: Any = None
 
-    async def request(self, method: str, path: str, body: bytes = b"", headers: dict[str, str] | None = None) -> int:
+    async def request(
+        self, method: str, path: str, body: bytes = b"", headers: dict[str, str] | None = None
+    ) -> int:
         import asyncio
 
         if self.writer is None:
-            self.reader, self.writer = await asyncio.wait_for(asyncio.open_connection(self.host, self.port), 10)
-        head = [f"{method} {path} HTTP/1.1", f"Host: {self.host}:{self.port}", f"Content-Length: {len(body)}"]
+            self.reader, self.writer = await asyncio.wait_for(
+                asyncio.open_connection(self.host, self.port), 10
+            )
+        head = [
+            f"{method} {path} HTTP/1.1",
+            f"Host: {self.host}:{self.port}",
+            f"Content-Length: {len(body)}",
+        ]
         if body:
             head.append("Content-Type: application/json")
         head += [f"{k}: {v}" for k, v in (headers or {}).items()]
@@ -152,14 +175,27 @@ def bench_rest(base: str, *, clients: int, requests: int) -> dict[str, Any]:
     import httpx
 
     u = urlsplit(base)
-    r = httpx.post(f"{base}/missions", json={"start": False, "n_vehicles": 4, "planner": "greedy"}, headers=_AUTH,
-                   timeout=30)
+    r = httpx.post(
+        f"{base}/missions",
+        json={"start": False, "n_vehicles": 4, "planner": "greedy"},
+        headers=_AUTH,
+        timeout=30,
+    )
     r.raise_for_status()
     mid = r.json()["id"]
     post_body = json.dumps({"start": False, "n_vehicles": 4, "planner": "greedy"}).encode()
-    routes = [("GET", "/health"), ("GET", "/vehicles"), ("GET", "/missions?limit=20"), ("GET", f"/missions/{mid}"),
-              ("GET", "/health"), ("GET", f"/missions/{mid}"), ("GET", "/vehicles"), ("GET", "/missions?limit=20"),
-              ("GET", f"/missions/{mid}"), ("POST", "/missions")]
+    routes = [
+        ("GET", "/health"),
+        ("GET", "/vehicles"),
+        ("GET", "/missions?limit=20"),
+        ("GET", f"/missions/{mid}"),
+        ("GET", "/health"),
+        ("GET", f"/missions/{mid}"),
+        ("GET", "/vehicles"),
+        ("GET", "/missions?limit=20"),
+        ("GET", f"/missions/{mid}"),
+        ("POST", "/missions"),
+    ]
 
     async def main() -> dict[str, Any]:
         lat: dict[str, list[float]] = {}
@@ -202,29 +238,53 @@ def bench_rest(base: str, *, clients: int, requests: int) -> dict[str, Any]:
             "p50_ms": round(_percentile(every, 50), 2),
             "p99_ms": round(_percentile(every, 99), 2),
             "max_ms": round(max(every), 2),
-            "by_route_p50_p99_ms": {k: [round(_percentile(v, 50), 2), round(_percentile(v, 99), 2)] for k, v in sorted(lat.items())},
+            "by_route_p50_p99_ms": {
+                k: [round(_percentile(v, 50), 2), round(_percentile(v, 99), 2)]
+                for k, v in sorted(lat.items())
+            },
         }
 
     return asyncio.run(main())
 
 
-def _emulator(n: int, *, gcs_port: int, telemetry_hz: float, speedup: float = 1.0, gcs_timeout_s: float | None = None) -> Any:
+def _emulator(
+    n: int,
+    *,
+    gcs_port: int,
+    telemetry_hz: float,
+    speedup: float = 1.0,
+    gcs_timeout_s: float | None = None,
+) -> Any:
     try:
         from sim.emulator import EmulatorSwarm
     except ImportError:  # pragma: no cover
         from sim.emulator.swarm import EmulatorSwarm
-    emu = EmulatorSwarm(n, base_port=0, gcs_port=gcs_port, telemetry_hz=telemetry_hz, speedup=speedup,
-                        gcs_timeout_s=gcs_timeout_s, recharge_s=None, home_lat_lon=(25.3, 51.5))
+    emu = EmulatorSwarm(
+        n,
+        base_port=0,
+        gcs_port=gcs_port,
+        telemetry_hz=telemetry_hz,
+        speedup=speedup,
+        gcs_timeout_s=gcs_timeout_s,
+        recharge_s=None,
+        home_lat_lon=(25.3, 51.5),
+    )
     emu.start()
     return emu
 
 
-def bench_ingest(base: str, mav_port: int, pid: int, *, vehicles: int, telemetry_hz: float, duration_s: float) -> dict[str, Any]:
+def bench_ingest(
+    base: str, mav_port: int, pid: int, *, vehicles: int, telemetry_hz: float, duration_s: float
+) -> dict[str, Any]:
     import httpx
 
     emu = _emulator(vehicles, gcs_port=mav_port, telemetry_hz=telemetry_hz)
     try:
-        _wait(lambda: httpx.get(f"{base}/health", timeout=5).json()["vehicles"] >= vehicles, 30, f"{vehicles} vehicles")
+        _wait(
+            lambda: httpx.get(f"{base}/health", timeout=5).json()["vehicles"] >= vehicles,
+            30,
+            f"{vehicles} vehicles",
+        )
         time.sleep(1.0)
 
         def counts() -> tuple[int, int, int]:
@@ -254,12 +314,16 @@ def bench_ingest(base: str, mav_port: int, pid: int, *, vehicles: int, telemetry
     }
 
 
-def bench_loss(base: str, mav_port: int, *, heartbeat_timeout_s: float, losses: int = 2) -> dict[str, Any]:
+def bench_loss(
+    base: str, mav_port: int, *, heartbeat_timeout_s: float, losses: int = 2
+) -> dict[str, Any]:
     import httpx
 
     emu = _emulator(4, gcs_port=mav_port, telemetry_hz=10.0, speedup=5.0)
     try:
-        _wait(lambda: httpx.get(f"{base}/health", timeout=5).json()["vehicles"] >= 4, 30, "4 vehicles")
+        _wait(
+            lambda: httpx.get(f"{base}/health", timeout=5).json()["vehicles"] >= 4, 30, "4 vehicles"
+        )
         r = httpx.post(f"{base}/missions", json={"planner": "greedy"}, headers=_AUTH, timeout=30)
         r.raise_for_status()
         mid = r.json()["id"]
@@ -283,7 +347,10 @@ def bench_loss(base: str, mav_port: int, *, heartbeat_timeout_s: float, losses: 
                 evs = [e for e in mission()["events"] if e["id"] > last_id]
                 for k, e in enumerate(evs):
                     if e["kind"] == "replanned" and f"vehicle {victim} left" in e["reason"]:
-                        return next((x for x in evs[k + 1:] if x["kind"] in ("uploaded", "upload_failed")), None)
+                        return next(
+                            (x for x in evs[k + 1 :] if x["kind"] in ("uploaded", "upload_failed")),
+                            None,
+                        )
                 return None
 
             up = _wait(uploaded, 20, f"the new missions after vehicle {victim} was lost")
@@ -303,14 +370,23 @@ def bench_loss(base: str, mav_port: int, *, heartbeat_timeout_s: float, losses: 
     }
 
 
-def run_benchmark(*, clients: int = 50, requests: int = 2000, vehicles: int = 100, telemetry_hz: float = 10.0,
-                  duration_s: float = 5.0, heartbeat_timeout_s: float = 2.0) -> dict[str, Any]:
+def run_benchmark(
+    *,
+    clients: int = 50,
+    requests: int = 2000,
+    vehicles: int = 100,
+    telemetry_hz: float = 10.0,
+    duration_s: float = 5.0,
+    heartbeat_timeout_s: float = 2.0,
+) -> dict[str, Any]:
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="swarmplan-bench-api-") as tmp:
         with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, _port, _pid):
             rest = bench_rest(base, clients=clients, requests=requests)
         with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, port, pid):
-            ingest = bench_ingest(base, port, pid, vehicles=vehicles, telemetry_hz=telemetry_hz, duration_s=duration_s)
+            ingest = bench_ingest(
+                base, port, pid, vehicles=vehicles, telemetry_hz=telemetry_hz, duration_s=duration_s
+            )
         with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, port, _pid):
             loss = bench_loss(base, port, heartbeat_timeout_s=heartbeat_timeout_s)
     return {
@@ -331,9 +407,14 @@ def _bench(args: argparse.Namespace) -> int:
     from sim.errors import SwarmplanError
 
     try:
-        out = run_benchmark(clients=args.clients, requests=args.requests, vehicles=args.vehicles,
-                            telemetry_hz=args.telemetry_hz, duration_s=args.duration_s,
-                            heartbeat_timeout_s=args.heartbeat_timeout_s)
+        out = run_benchmark(
+            clients=args.clients,
+            requests=args.requests,
+            vehicles=args.vehicles,
+            telemetry_hz=args.telemetry_hz,
+            duration_s=args.duration_s,
+            heartbeat_timeout_s=args.heartbeat_timeout_s,
+        )
     except (TimeoutError, RuntimeError, OSError) as err:
         raise SwarmplanError(str(err)) from None
     if args.json:
@@ -345,12 +426,28 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("api", help="control center: REST latency, telemetry ingest, loss-to-upload time")
+    p = sub.add_parser(
+        "api", help="control center: REST latency, telemetry ingest, loss-to-upload time"
+    )
     p.add_argument("--clients", type=int, default=50, help="concurrent HTTP clients (default 50)")
     p.add_argument("--requests", type=int, default=2000, help="HTTP requests in all (default 2000)")
-    p.add_argument("--vehicles", type=int, default=100, help="emulated vehicles for the ingest test (default 100)")
-    p.add_argument("--telemetry-hz", type=float, default=10.0, help="their telemetry rate (default 10)")
-    p.add_argument("--duration-s", type=float, default=5.0, help="measured ingest time (default 5 s)")
-    p.add_argument("--heartbeat-timeout-s", type=float, default=2.0, help="service heartbeat timeout (default 2 s; heartbeats come at 1 Hz)")
+    p.add_argument(
+        "--vehicles",
+        type=int,
+        default=100,
+        help="emulated vehicles for the ingest test (default 100)",
+    )
+    p.add_argument(
+        "--telemetry-hz", type=float, default=10.0, help="their telemetry rate (default 10)"
+    )
+    p.add_argument(
+        "--duration-s", type=float, default=5.0, help="measured ingest time (default 5 s)"
+    )
+    p.add_argument(
+        "--heartbeat-timeout-s",
+        type=float,
+        default=2.0,
+        help="service heartbeat timeout (default 2 s; heartbeats come at 1 Hz)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)

@@ -46,13 +46,31 @@ def _telemetry_datagrams(n_vehicles: int, seconds: int, origin) -> list[tuple[in
             add(s, enc.sys_status_encode(0, 0, 0, 500, 15800, 1200, 80, 0, 0, 0, 0, 0, 0))
             add(s, enc.battery_status_encode(0, 0, 1, 2500, [3950] * 10, 1200, -1, -1, 80))
             add(s, enc.mission_current_encode(3, 25, 3, 0))
-            add(s, enc.gps_raw_int_encode(t * 1_000_000, 3, int(origin.lat_deg * 1e7), int(origin.lon_deg * 1e7),
-                                          100_000, 100, 100, 1000, 0, 12))
+            add(
+                s,
+                enc.gps_raw_int_encode(
+                    t * 1_000_000,
+                    3,
+                    int(origin.lat_deg * 1e7),
+                    int(origin.lon_deg * 1e7),
+                    100_000,
+                    100,
+                    100,
+                    1000,
+                    0,
+                    12,
+                ),
+            )
             add(s, enc.extended_sys_state_encode(0, 2))
             for k in range(10):
                 lat = int((origin.lat_deg + 0.0005 * s + 0.00001 * (t * 10 + k)) * 1e7)
                 lon = int((origin.lon_deg + 0.0007 * s) * 1e7)
-                add(s, enc.global_position_int_encode(t * 1000 + k * 100, lat, lon, 588_000, 100_000, 1000, 0, 0, 9000))
+                add(
+                    s,
+                    enc.global_position_int_encode(
+                        t * 1000 + k * 100, lat, lon, 588_000, 100_000, 1000, 0, 0, 9000
+                    ),
+                )
     return out
 
 
@@ -107,8 +125,14 @@ async def _upload_times(*, repeats: int, scenario, origin) -> list[float]:
     assert len(items) == 25
     times = []
     async with GroundStation("udpin://127.0.0.1:0") as gs:
-        async with EmulatorSwarm(7, base_port=0, gcs_port=gs.local_address[1],
-                                 home_lat_lon=(origin.lat_deg, origin.lon_deg), speedup=50.0, scenario=scenario):
+        async with EmulatorSwarm(
+            7,
+            base_port=0,
+            gcs_port=gs.local_address[1],
+            home_lat_lon=(origin.lat_deg, origin.lon_deg),
+            speedup=50.0,
+            scenario=scenario,
+        ):
             await gs.wait_vehicles(7, timeout_s=15)
             for _ in range(repeats):
                 t0 = time.perf_counter()
@@ -128,7 +152,9 @@ def run(*, repeats: int = 5, seconds: float = 3.0) -> dict:
 
     sc = Scenario()
     origin = GeoOrigin(47.397742, 8.545594, 488.0)
-    times = asyncio.run(asyncio.wait_for(_upload_times(repeats=repeats, scenario=sc, origin=origin), 120))
+    times = asyncio.run(
+        asyncio.wait_for(_upload_times(repeats=repeats, scenario=sc, origin=origin), 120)
+    )
     datagrams = _telemetry_datagrams(7, 10, origin)
     ingest, parse, stream = _ingest_rate(datagrams, scenario=sc, origin=origin, seconds=seconds)
     return {
@@ -160,8 +186,12 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bridge", help="mission upload time (7 x 25 items) and telemetry ingest rate")
+    p = sub.add_parser(
+        "bridge", help="mission upload time (7 x 25 items) and telemetry ingest rate"
+    )
     p.add_argument("--repeats", type=int, default=5, help="uploads timed (median reported)")
-    p.add_argument("--seconds", type=float, default=3.0, help="time spent measuring ingest and parse")
+    p.add_argument(
+        "--seconds", type=float, default=3.0, help="time spent measuring ingest and parse"
+    )
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_main)

@@ -94,10 +94,14 @@ def _routes(
     return sorted(out, key=lambda t: t[1])
 
 
-def _route_lonlat(cells: list[tuple[int, int]], *, origin: GeoOrigin, scenario: Scenario) -> list[list[float]]:
+def _route_lonlat(
+    cells: list[tuple[int, int]], *, origin: GeoOrigin, scenario: Scenario
+) -> list[list[float]]:
     arr = np.asarray(cells, dtype=float).reshape(-1, 2)
     lat, lon = cell_center_wgs84(arr[:, 0], arr[:, 1], origin=origin, scenario=scenario)
-    pts = [[float(a), float(b)] for a, b in zip(np.atleast_1d(lon), np.atleast_1d(lat), strict=True)]
+    pts = [
+        [float(a), float(b)] for a, b in zip(np.atleast_1d(lon), np.atleast_1d(lat), strict=True)
+    ]
     return pts if len(pts) >= 2 else pts * 2
 
 
@@ -145,8 +149,12 @@ def plan_geojson(
                 "type": "Feature",
                 "geometry": {"type": "Polygon", "coordinates": [corners[k].tolist()]},
                 "properties": {
-                    "kind": "cell", "row": r, "col": c, "index": k,
-                    "strategic": (r, c) in demand, "demand": demand.get((r, c), 0),
+                    "kind": "cell",
+                    "row": r,
+                    "col": c,
+                    "index": k,
+                    "strategic": (r, c) in demand,
+                    "demand": demand.get((r, c), 0),
                     "in_area": bool(inside[k]),
                 },
             }
@@ -163,17 +171,25 @@ def plan_geojson(
         feats.append(
             {
                 "type": "Feature",
-                "geometry": {"type": "LineString",
-                             "coordinates": _route_lonlat(cells, origin=o, scenario=scenario)},
-                "properties": {"kind": "route", "slot": slot, "sysid": sysid,
-                               "cells": [list(c) for c in cells],
-                               "altitude_m": scenario.uav.altitude_m},
+                "geometry": {
+                    "type": "LineString",
+                    "coordinates": _route_lonlat(cells, origin=o, scenario=scenario),
+                },
+                "properties": {
+                    "kind": "route",
+                    "slot": slot,
+                    "sysid": sysid,
+                    "cells": [list(c) for c in cells],
+                    "altitude_m": scenario.uav.altitude_m,
+                },
             }
         )
     return {
         "type": "FeatureCollection",
-        "properties": {"name": name, "origin": {"lat": o.lat_deg, "lon": o.lon_deg,
-                                                "alt_amsl_m": o.alt_amsl_m}},
+        "properties": {
+            "name": name,
+            "origin": {"lat": o.lat_deg, "lon": o.lon_deg, "alt_amsl_m": o.alt_amsl_m},
+        },
         "features": feats,
     }
 
@@ -201,8 +217,15 @@ def _placemark(folder: ET.Element, name: str, props: Mapping[str, Any], style: s
     ext = _sub(pm, "ExtendedData")
     for key, value in props.items():
         d = _sub(ext, "Data", name=str(key))
-        _sub(d, "value", json.dumps(value) if isinstance(value, list | dict) else str(value).lower()
-             if isinstance(value, bool) else str(value))
+        _sub(
+            d,
+            "value",
+            json.dumps(value)
+            if isinstance(value, list | dict)
+            else str(value).lower()
+            if isinstance(value, bool)
+            else str(value),
+        )
     return pm
 
 
@@ -228,9 +251,13 @@ def plan_kml(
     root = ET.Element(f"{{{_KML_NS}}}kml")
     doc = _sub(root, "Document")
     _sub(doc, "name", name or "swarmplan mission")
-    for sid, line, fill in (("area", "ff00a5ff", "2000a5ff"), ("cell", "80ffffff", "00ffffff"),
-                            ("outside", "40ffffff", "600000ff"), ("strategic", "ff0000ff", "800000ff"),
-                            ("route", "ffff7f00", "00000000")):
+    for sid, line, fill in (
+        ("area", "ff00a5ff", "2000a5ff"),
+        ("cell", "80ffffff", "00ffffff"),
+        ("outside", "40ffffff", "600000ff"),
+        ("strategic", "ff0000ff", "800000ff"),
+        ("route", "ffff7f00", "00000000"),
+    ):
         st = _sub(doc, "Style", id=sid)
         ls = _sub(st, "LineStyle")
         _sub(ls, "color", line)
@@ -238,7 +265,12 @@ def plan_kml(
         ps = _sub(st, "PolyStyle")
         _sub(ps, "color", fill)
     folders = {k: _sub(doc, "Folder") for k in ("area", "cell", "strategic", "route")}
-    for k, title in (("area", "Area"), ("cell", "Cells"), ("strategic", "Strategic cells"), ("route", "Routes")):
+    for k, title in (
+        ("area", "Area"),
+        ("cell", "Cells"),
+        ("strategic", "Strategic cells"),
+        ("route", "Routes"),
+    ):
         _sub(folders[k], "name", title)
     for f in gj["features"]:
         p = f["properties"]
@@ -252,7 +284,12 @@ def plan_kml(
             pm = _placemark(folders[kind], f"cell {p['row']},{p['col']}", p, style)
             _polygon(pm, g["coordinates"][0])
         elif kind == "strategic":
-            pm = _placemark(folders[kind], f"strategic {p['row']},{p['col']} (demand {p['demand']})", p, "strategic")
+            pm = _placemark(
+                folders[kind],
+                f"strategic {p['row']},{p['col']} (demand {p['demand']})",
+                p,
+                "strategic",
+            )
             pt = _sub(pm, "Point")
             _sub(pt, "coordinates", _coords([g["coordinates"]]))
         else:
@@ -295,16 +332,29 @@ def mission_bundle(
     entries: list[tuple[str, bytes]] = []
     files = []
     for slot, sysid, _cells in _routes(scenario, plan, roster):
-        items = build_mission(plan, slot, origin=o, scenario=scenario, firmware=fw, cell_data_s=d_data)
-        doc = to_qgc_plan(items, firmware=fw, cruise_speed_m_s=scenario.uav.speed_m_s,
-                          home_alt_amsl_m=o.alt_amsl_m, geofence=fence)
+        items = build_mission(
+            plan, slot, origin=o, scenario=scenario, firmware=fw, cell_data_s=d_data
+        )
+        doc = to_qgc_plan(
+            items,
+            firmware=fw,
+            cruise_speed_m_s=scenario.uav.speed_m_s,
+            home_alt_amsl_m=o.alt_amsl_m,
+            geofence=fence,
+        )
         p_name, w_name = f"qgc/uav-{sysid}.plan", f"mission-planner/uav-{sysid}.waypoints"
         entries.append((p_name, (json.dumps(doc, indent=4, allow_nan=False) + "\n").encode()))
-        entries.append((w_name, to_waypoints(items, firmware=fw, home_alt_amsl_m=o.alt_amsl_m).encode()))
-        files.append({"sysid": sysid, "slot": slot, "plan": p_name, "waypoints": w_name, "items": len(items)})
+        entries.append(
+            (w_name, to_waypoints(items, firmware=fw, home_alt_amsl_m=o.alt_amsl_m).encode())
+        )
+        files.append(
+            {"sysid": sysid, "slot": slot, "plan": p_name, "waypoints": w_name, "items": len(items)}
+        )
     gj = plan_geojson(scenario, origin=o, plan=plan, roster=roster, name=name)
     entries.append(("mission.geojson", (json.dumps(gj, indent=1) + "\n").encode()))
-    entries.append(("mission.kml", plan_kml(scenario, origin=o, plan=plan, roster=roster, name=name).encode()))
+    entries.append(
+        ("mission.kml", plan_kml(scenario, origin=o, plan=plan, roster=roster, name=name).encode())
+    )
     entries.append(("plan.json", (json.dumps(dict(plan), indent=1, default=str) + "\n").encode()))
     manifest = {
         "name": name,

@@ -91,7 +91,9 @@ class UnsafeMissionError(BridgeError, ValueError):
     vehicle's home: each problem names the item (seq), where it is and the limit it breaks;
     ``item`` is the first such seq."""
 
-    def __init__(self, problems: list[str], *, sysid: int | None = None, item: int | None = None) -> None:
+    def __init__(
+        self, problems: list[str], *, sysid: int | None = None, item: int | None = None
+    ) -> None:
         self.problems = list(problems)
         super().__init__("unsafe mission: " + "; ".join(self.problems), sysid=sysid, item=item)
 

@@ -46,8 +46,13 @@ class SwarmEvent:
     detail: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
-        return {"kind": self.kind.value, "sysid": self.sysid, "time_s": self.time_s,
-                "reason": self.reason.value if self.reason else None, "detail": self.detail}
+        return {
+            "kind": self.kind.value,
+            "sysid": self.sysid,
+            "time_s": self.time_s,
+            "reason": self.reason.value if self.reason else None,
+            "detail": self.detail,
+        }
 
 
 class EventHub:
@@ -86,7 +91,12 @@ class EventHub:
                 self._queues.remove(q)
 
     def publish(self, event: SwarmEvent) -> None:
-        log.info("event %s sysid=%d %s", event.kind.value, event.sysid, event.reason.value if event.reason else "")
+        log.info(
+            "event %s sysid=%d %s",
+            event.kind.value,
+            event.sysid,
+            event.reason.value if event.reason else "",
+        )
         self.history.append(event)
         if len(self.history) > 10_000:
             del self.history[:5_000]

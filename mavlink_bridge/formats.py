@@ -82,8 +82,13 @@ def _home_from(items: Sequence[MissionItem], alt_amsl_m: float) -> tuple[float, 
     return (0.0, 0.0, alt_amsl_m)
 
 
-def convert_convention(items: Sequence[MissionItem], *, source: Firmware | str, target: Firmware | str,
-                       home_alt_amsl_m: float = 0.0) -> list[MissionItem]:
+def convert_convention(
+    items: Sequence[MissionItem],
+    *,
+    source: Firmware | str,
+    target: Firmware | str,
+    home_alt_amsl_m: float = 0.0,
+) -> list[MissionItem]:
     """The same mission in the other firmware's seq convention (adds or drops the home item)."""
     src, dst = Firmware.parse(source), Firmware.parse(target)
     items = list(items)
@@ -91,8 +96,15 @@ def convert_convention(items: Sequence[MissionItem], *, source: Firmware | str, 
         return items
     if dst is Firmware.ARDUPILOT:
         lat, lon, alt = _home_from(items, home_alt_amsl_m)
-        home = MissionItem(seq=0, command=int(MavCmd.NAV_WAYPOINT), frame=int(MavFrame.GLOBAL),
-                           x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=float(np.float32(alt)), current=1)
+        home = MissionItem(
+            seq=0,
+            command=int(MavCmd.NAV_WAYPOINT),
+            frame=int(MavFrame.GLOBAL),
+            x=int(round(lat * 1e7)),
+            y=int(round(lon * 1e7)),
+            z=float(np.float32(alt)),
+            current=1,
+        )
         return [home] + [replace(it, seq=it.seq + 1, current=0) for it in items]
     rest = items[1:]
     return [replace(it, seq=k, current=1 if k == 0 else 0) for k, it in enumerate(rest)]
@@ -101,10 +113,16 @@ def convert_convention(items: Sequence[MissionItem], *, source: Firmware | str, 
 # ---- QGroundControl .plan --------------------------------------------------------------------
 
 
-def to_qgc_plan(items: Sequence[MissionItem], *, firmware: Firmware | str, home: tuple[float, float, float] | None = None,
-                cruise_speed_m_s: float = 10.0, hover_speed_m_s: float | None = None,
-                home_alt_amsl_m: float = 0.0,
-                geofence: Sequence[Sequence[tuple[float, float]]] = ()) -> dict[str, Any]:
+def to_qgc_plan(
+    items: Sequence[MissionItem],
+    *,
+    firmware: Firmware | str,
+    home: tuple[float, float, float] | None = None,
+    cruise_speed_m_s: float = 10.0,
+    hover_speed_m_s: float | None = None,
+    home_alt_amsl_m: float = 0.0,
+    geofence: Sequence[Sequence[tuple[float, float]]] = (),
+) -> dict[str, Any]:
     """A QGroundControl ``.plan`` document (a JSON-ready dict) for ``items``.
 
     :param geofence: inclusion polygons, each a sequence of ``(lat_deg, lon_deg)`` vertices (a
@@ -128,7 +146,15 @@ def to_qgc_plan(items: Sequence[MissionItem], *, firmware: Firmware | str, home:
             "command": int(it.command),
             "doJumpId": k + 1,
             "frame": int(frame),
-            "params": [_num(it.param1), _num(it.param2), _num(it.param3), _num(it.param4), p5, p6, _num(it.z)],
+            "params": [
+                _num(it.param1),
+                _num(it.param2),
+                _num(it.param3),
+                _num(it.param4),
+                p5,
+                p6,
+                _num(it.z),
+            ],
             "type": "SimpleItem",
         }
         if glob and it.command in (16, 21, 22):
@@ -145,12 +171,18 @@ def to_qgc_plan(items: Sequence[MissionItem], *, firmware: Firmware | str, home:
             "firmwareType": fw.autopilot_id,
             "vehicleType": 2,
             "cruiseSpeed": float(cruise_speed_m_s),
-            "hoverSpeed": float(hover_speed_m_s if hover_speed_m_s is not None else cruise_speed_m_s),
+            "hoverSpeed": float(
+                hover_speed_m_s if hover_speed_m_s is not None else cruise_speed_m_s
+            ),
             "globalPlanAltitudeMode": 1,
             "plannedHomePosition": [float(home[0]), float(home[1]), float(home[2])],
             "items": out_items,
         },
-        "geoFence": {"circles": [], "polygons": [_fence_polygon(p) for p in geofence], "version": 2},
+        "geoFence": {
+            "circles": [],
+            "polygons": [_fence_polygon(p) for p in geofence],
+            "version": 2,
+        },
         "rallyPoints": {"points": [], "version": 2},
     }
 
@@ -176,14 +208,16 @@ def _read_fence(doc: dict[str, Any], source: str) -> tuple[tuple[tuple[float, fl
             raise MissionFileError(f"{where}.polygon: needs a list of [lat, lon] vertices")
         if not poly.get("inclusion", True):
             continue  # exclusion zones are not areas to fly
-        out.append(tuple((_val(p[0], f"{where}.polygon"), _val(p[1], f"{where}.polygon")) for p in pts))
+        out.append(
+            tuple((_val(p[0], f"{where}.polygon"), _val(p[1], f"{where}.polygon")) for p in pts)
+        )
     return tuple(out)
 
 
 def from_qgc_plan(doc: dict[str, Any], *, source: str = ".plan") -> MissionFile:
     """Items of a ``.plan`` document (only ``SimpleItem``s; complex items are refused)."""
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
-        raise MissionFileError(f"{source}: not a QGroundControl plan (fileType must be \"Plan\")")
+        raise MissionFileError(f'{source}: not a QGroundControl plan (fileType must be "Plan")')
     mission = doc.get("mission")
     if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
         raise MissionFileError(f"{source}: mission.items is missing")
@@ -191,21 +225,34 @@ def from_qgc_plan(doc: dict[str, Any], *, source: str = ".plan") -> MissionFile:
     home_raw = mission.get("plannedHomePosition")
     home = None
     if isinstance(home_raw, list) and len(home_raw) >= 2:
-        home = (_val(home_raw[0], f"{source}: plannedHomePosition[0]"),
-                _val(home_raw[1], f"{source}: plannedHomePosition[1]"),
-                _val(home_raw[2] if len(home_raw) > 2 else 0.0, f"{source}: plannedHomePosition[2]"))
+        home = (
+            _val(home_raw[0], f"{source}: plannedHomePosition[0]"),
+            _val(home_raw[1], f"{source}: plannedHomePosition[1]"),
+            _val(home_raw[2] if len(home_raw) > 2 else 0.0, f"{source}: plannedHomePosition[2]"),
+        )
     items: list[MissionItem] = []
     if fw is Firmware.ARDUPILOT:
         if home is None:
-            raise MissionFileError(f"{source}: an ArduPilot plan needs mission.plannedHomePosition [lat, lon, alt]")
-        items.append(MissionItem(seq=0, command=int(MavCmd.NAV_WAYPOINT), frame=int(MavFrame.GLOBAL),
-                                 x=int(round(home[0] * 1e7)), y=int(round(home[1] * 1e7)),
-                                 z=float(np.float32(home[2]))))
+            raise MissionFileError(
+                f"{source}: an ArduPilot plan needs mission.plannedHomePosition [lat, lon, alt]"
+            )
+        items.append(
+            MissionItem(
+                seq=0,
+                command=int(MavCmd.NAV_WAYPOINT),
+                frame=int(MavFrame.GLOBAL),
+                x=int(round(home[0] * 1e7)),
+                y=int(round(home[1] * 1e7)),
+                z=float(np.float32(home[2])),
+            )
+        )
     for k, entry in enumerate(mission["items"]):
         where = f"{source}: mission.items[{k}]"
         if not isinstance(entry, dict) or entry.get("type") != "SimpleItem":
-            raise MissionFileError(f"{where}: only SimpleItem is supported (got {entry.get('type') if isinstance(entry, dict) else entry!r});"
-                                   " convert complex items (surveys) to waypoints in QGroundControl first")
+            raise MissionFileError(
+                f"{where}: only SimpleItem is supported (got {entry.get('type') if isinstance(entry, dict) else entry!r});"
+                " convert complex items (surveys) to waypoints in QGroundControl first"
+            )
         params = entry.get("params")
         if not isinstance(params, list) or len(params) != 7:
             raise MissionFileError(f"{where}.params: needs 7 values [p1..p7]")
@@ -223,17 +270,31 @@ def from_qgc_plan(doc: dict[str, Any], *, source: str = ".plan") -> MissionFile:
         else:
             x = 0 if math.isnan(p[4]) else int(p[4])
             y = 0 if math.isnan(p[5]) else int(p[5])
-        items.append(MissionItem(seq=len(items), command=command, frame=frame,
-                                 param1=float(np.float32(p[0])), param2=float(np.float32(p[1])),
-                                 param3=float(np.float32(p[2])), param4=float(np.float32(p[3])),
-                                 x=x, y=y, z=float(np.float32(0.0 if math.isnan(p[6]) else p[6])),
-                                 autocontinue=1 if entry.get("autoContinue", True) else 0))
+        items.append(
+            MissionItem(
+                seq=len(items),
+                command=command,
+                frame=frame,
+                param1=float(np.float32(p[0])),
+                param2=float(np.float32(p[1])),
+                param3=float(np.float32(p[2])),
+                param4=float(np.float32(p[3])),
+                x=x,
+                y=y,
+                z=float(np.float32(0.0 if math.isnan(p[6]) else p[6])),
+                autocontinue=1 if entry.get("autoContinue", True) else 0,
+            )
+        )
     if items:
         items[0] = replace(items[0], current=1)
     speed = mission.get("cruiseSpeed")
-    return MissionFile(items=items, firmware=fw, home=home,
-                       cruise_speed_m_s=float(speed) if isinstance(speed, int | float) else None,
-                       geofence=_read_fence(doc, source))
+    return MissionFile(
+        items=items,
+        firmware=fw,
+        home=home,
+        cruise_speed_m_s=float(speed) if isinstance(speed, int | float) else None,
+        geofence=_read_fence(doc, source),
+    )
 
 
 # ---- Mission Planner .waypoints --------------------------------------------------------------
@@ -243,37 +304,63 @@ def _fmt(v: float) -> str:
     return "NaN" if math.isnan(v) else repr(float(v))
 
 
-def to_waypoints(items: Sequence[MissionItem], *, firmware: Firmware | str, home_alt_amsl_m: float = 0.0) -> str:
+def to_waypoints(
+    items: Sequence[MissionItem], *, firmware: Firmware | str, home_alt_amsl_m: float = 0.0
+) -> str:
     """A ``QGC WPL 110`` text; row 0 is home (see the module docstring)."""
     fw = Firmware.parse(firmware)
-    rows = list(items) if fw is Firmware.ARDUPILOT else convert_convention(
-        items, source=Firmware.PX4, target=Firmware.ARDUPILOT, home_alt_amsl_m=home_alt_amsl_m)
+    rows = (
+        list(items)
+        if fw is Firmware.ARDUPILOT
+        else convert_convention(
+            items, source=Firmware.PX4, target=Firmware.ARDUPILOT, home_alt_amsl_m=home_alt_amsl_m
+        )
+    )
     lines = ["QGC WPL 110"]
     for it in rows:
         frame = _TO_FILE_FRAME.get(it.frame, it.frame)
         glob = it.frame in _GLOBAL
         lat = repr(it.x / 1e7) if glob else str(int(it.x))
         lon = repr(it.y / 1e7) if glob else str(int(it.y))
-        lines.append("\t".join([
-            str(it.seq), str(it.current), str(frame), str(it.command),
-            _fmt(it.param1), _fmt(it.param2), _fmt(it.param3), _fmt(it.param4),
-            lat, lon, _fmt(it.z), str(it.autocontinue),
-        ]))
+        lines.append(
+            "\t".join(
+                [
+                    str(it.seq),
+                    str(it.current),
+                    str(frame),
+                    str(it.command),
+                    _fmt(it.param1),
+                    _fmt(it.param2),
+                    _fmt(it.param3),
+                    _fmt(it.param4),
+                    lat,
+                    lon,
+                    _fmt(it.z),
+                    str(it.autocontinue),
+                ]
+            )
+        )
     return "\n".join(lines) + "\n"
 
 
-def from_waypoints(text: str, *, firmware: Firmware | str = Firmware.ARDUPILOT, source: str = ".waypoints") -> MissionFile:
+def from_waypoints(
+    text: str, *, firmware: Firmware | str = Firmware.ARDUPILOT, source: str = ".waypoints"
+) -> MissionFile:
     """Items of a ``.waypoints`` text in ``firmware``'s convention (PX4 drops the home row)."""
     fw = Firmware.parse(firmware)
     lines = [ln for ln in text.splitlines() if ln.strip()]
     if not lines or not lines[0].startswith("QGC WPL 110"):
-        raise MissionFileError(f"{source}: line 1 must be 'QGC WPL 110' (a Mission Planner waypoint file)")
+        raise MissionFileError(
+            f"{source}: line 1 must be 'QGC WPL 110' (a Mission Planner waypoint file)"
+        )
     items: list[MissionItem] = []
     for lineno, line in enumerate(lines[1:], start=2):
         cols = line.split("\t") if "\t" in line else line.split()
         if len(cols) != 12:
-            raise MissionFileError(f"{source}: line {lineno} has {len(cols)} columns, expected 12 "
-                                   "(INDEX CURRENT FRAME COMMAND P1 P2 P3 P4 LAT LON ALT AUTOCONTINUE)")
+            raise MissionFileError(
+                f"{source}: line {lineno} has {len(cols)} columns, expected 12 "
+                "(INDEX CURRENT FRAME COMMAND P1 P2 P3 P4 LAT LON ALT AUTOCONTINUE)"
+            )
         try:
             idx, cur, frame, cmd = (int(c) for c in cols[:4])
             p = [float(c) for c in cols[4:11]]
@@ -281,15 +368,29 @@ def from_waypoints(text: str, *, firmware: Firmware | str = Firmware.ARDUPILOT, 
         except ValueError:
             raise MissionFileError(f"{source}: line {lineno}: a column is not a number") from None
         if idx != len(items):
-            raise MissionFileError(f"{source}: line {lineno}: index {idx}, expected {len(items)} (no gaps)")
+            raise MissionFileError(
+                f"{source}: line {lineno}: index {idx}, expected {len(items)} (no gaps)"
+            )
         wire_frame = _FROM_FILE_FRAME.get(frame, frame)
         glob = wire_frame in _GLOBAL
         x = int(round(p[4] * 1e7)) if glob else int(p[4])
         y = int(round(p[5] * 1e7)) if glob else int(p[5])
-        items.append(MissionItem(seq=idx, command=cmd, frame=wire_frame,
-                                 param1=float(np.float32(p[0])), param2=float(np.float32(p[1])),
-                                 param3=float(np.float32(p[2])), param4=float(np.float32(p[3])),
-                                 x=x, y=y, z=float(np.float32(p[6])), current=cur, autocontinue=auto))
+        items.append(
+            MissionItem(
+                seq=idx,
+                command=cmd,
+                frame=wire_frame,
+                param1=float(np.float32(p[0])),
+                param2=float(np.float32(p[1])),
+                param3=float(np.float32(p[2])),
+                param4=float(np.float32(p[3])),
+                x=x,
+                y=y,
+                z=float(np.float32(p[6])),
+                current=cur,
+                autocontinue=auto,
+            )
+        )
     if not items:
         raise MissionFileError(f"{source}: no rows after the header; row 0 must be home")
     home = (items[0].x / 1e7, items[0].y / 1e7, float(items[0].z))
@@ -301,21 +402,37 @@ def from_waypoints(text: str, *, firmware: Firmware | str = Firmware.ARDUPILOT, 
 # ---- files -----------------------------------------------------------------------------------
 
 
-def write_mission_file(path: str | Path, items: Sequence[MissionItem], *, firmware: Firmware | str,
-                       cruise_speed_m_s: float = 10.0, home_alt_amsl_m: float = 0.0,
-                       geofence: Sequence[Sequence[tuple[float, float]]] = ()) -> Path:
+def write_mission_file(
+    path: str | Path,
+    items: Sequence[MissionItem],
+    *,
+    firmware: Firmware | str,
+    cruise_speed_m_s: float = 10.0,
+    home_alt_amsl_m: float = 0.0,
+    geofence: Sequence[Sequence[tuple[float, float]]] = (),
+) -> Path:
     """Write ``.plan`` or ``.waypoints`` (by the suffix) after validating the items; a
     ``.plan`` holds ``geofence`` (see :func:`to_qgc_plan`)."""
     p = Path(path)
     validate_mission(items, firmware=firmware)
     if p.suffix == ".plan":
-        doc = to_qgc_plan(items, firmware=firmware, cruise_speed_m_s=cruise_speed_m_s, home_alt_amsl_m=home_alt_amsl_m,
-                          geofence=geofence)
+        doc = to_qgc_plan(
+            items,
+            firmware=firmware,
+            cruise_speed_m_s=cruise_speed_m_s,
+            home_alt_amsl_m=home_alt_amsl_m,
+            geofence=geofence,
+        )
         p.write_text(json.dumps(doc, indent=4, allow_nan=False) + "\n", encoding="utf-8")
     elif p.suffix == ".waypoints":
-        p.write_text(to_waypoints(items, firmware=firmware, home_alt_amsl_m=home_alt_amsl_m), encoding="utf-8")
+        p.write_text(
+            to_waypoints(items, firmware=firmware, home_alt_amsl_m=home_alt_amsl_m),
+            encoding="utf-8",
+        )
     else:
-        raise MissionFileError(f"{p}: unknown suffix {p.suffix!r}; use .plan (QGroundControl) or .waypoints (Mission Planner)")
+        raise MissionFileError(
+            f"{p}: unknown suffix {p.suffix!r}; use .plan (QGroundControl) or .waypoints (Mission Planner)"
+        )
     return p
 
 
@@ -334,10 +451,18 @@ def read_mission_file(path: str | Path, *, firmware: Firmware | str | None = Non
     elif p.suffix == ".waypoints" or text.startswith("QGC WPL"):
         mf = from_waypoints(text, firmware=firmware or Firmware.ARDUPILOT, source=str(p))
     else:
-        raise MissionFileError(f"{p}: unknown suffix {p.suffix!r}; use .plan (QGroundControl) or .waypoints (Mission Planner)")
+        raise MissionFileError(
+            f"{p}: unknown suffix {p.suffix!r}; use .plan (QGroundControl) or .waypoints (Mission Planner)"
+        )
     if firmware is not None and Firmware.parse(firmware) is not mf.firmware:
         alt = mf.home[2] if mf.home else 0.0
-        mf = MissionFile(items=convert_convention(mf.items, source=mf.firmware, target=firmware, home_alt_amsl_m=alt),
-                         firmware=Firmware.parse(firmware), home=mf.home, cruise_speed_m_s=mf.cruise_speed_m_s,
-                         geofence=mf.geofence)
+        mf = MissionFile(
+            items=convert_convention(
+                mf.items, source=mf.firmware, target=firmware, home_alt_amsl_m=alt
+            ),
+            firmware=Firmware.parse(firmware),
+            home=mf.home,
+            cruise_speed_m_s=mf.cruise_speed_m_s,
+            geofence=mf.geofence,
+        )
     return mf

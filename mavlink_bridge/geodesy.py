@@ -82,7 +82,9 @@ def e7_to_deg(e7: ArrayLike) -> NDArray[np.float64]:
     return np.asarray(e7, dtype=float) / 1e7
 
 
-def ground_distance_m(lat1_deg: ArrayLike, lon1_deg: ArrayLike, lat2_deg: ArrayLike, lon2_deg: ArrayLike) -> NDArray:
+def ground_distance_m(
+    lat1_deg: ArrayLike, lon1_deg: ArrayLike, lat2_deg: ArrayLike, lon2_deg: ArrayLike
+) -> NDArray:
     """Great-circle (haversine, mean Earth radius) distance between two positions (m)."""
     p1, p2 = np.radians(lat1_deg), np.radians(lat2_deg)
     dp = p2 - p1

@@ -26,7 +26,13 @@ from mavlink_bridge.errors import BridgeError, BridgeTimeoutError
 from mavlink_bridge.mission import MissionItem
 from mavlink_bridge.transport import LinkKind, parse_url
 
-__all__ = ["InteropError", "mavsdk_url", "mavsdk_list_systems", "mavsdk_download_mission", "mavsdk_import_qgc_plan"]
+__all__ = [
+    "InteropError",
+    "mavsdk_url",
+    "mavsdk_list_systems",
+    "mavsdk_download_mission",
+    "mavsdk_import_qgc_plan",
+]
 
 log = logging.getLogger(__name__)
 
@@ -34,13 +40,19 @@ log = logging.getLogger(__name__)
 class InteropError(BridgeError):
     """A MAVSDK call failed (``result`` is MAVSDK's result name)."""
 
-    def __init__(self, message: str, *, sysid: int | None = None, result: str | None = None) -> None:
+    def __init__(
+        self, message: str, *, sysid: int | None = None, result: str | None = None
+    ) -> None:
         super().__init__(message, sysid=sysid)
         self.result = result
 
 
-_SCHEME = {LinkKind.UDP_IN: "udpin", LinkKind.UDP_OUT: "udpout", LinkKind.TCP_OUT: "tcpout",
-           LinkKind.TCP_IN: "tcpin"}
+_SCHEME = {
+    LinkKind.UDP_IN: "udpin",
+    LinkKind.UDP_OUT: "udpout",
+    LinkKind.TCP_OUT: "tcpout",
+    LinkKind.TCP_IN: "tcpin",
+}
 
 
 def mavsdk_url(url: str) -> str:
@@ -62,8 +74,12 @@ def _route_mavsdk_logs() -> None:
         return
     from mavsdk import LogLevel, log_subscribe
 
-    levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING,
-              LogLevel.ERROR: logging.ERROR}
+    levels = {
+        LogLevel.DEBUG: logging.DEBUG,
+        LogLevel.INFO: logging.INFO,
+        LogLevel.WARN: logging.WARNING,
+        LogLevel.ERROR: logging.ERROR,
+    }
 
     def handler(level, message, file, line) -> bool:  # called on MAVSDK's threads
         _mavsdk_log.log(levels.get(level, logging.INFO), "%s", message)
@@ -100,9 +116,16 @@ async def mavsdk_list_systems(url: str, *, listen_s: float = 3.0) -> list[dict[s
         for s in await m.get_systems():
             ap = await s.autopilot_type()
             vt = await s.vehicle_type()
-            out.append({"sysid": await s.get_system_id(), "firmware": _AUTOPILOT.get(getattr(ap, "name", ""), None),
-                        "autopilot": getattr(ap, "name", str(ap)), "vehicle_type": getattr(vt, "name", str(vt)),
-                        "connected": await s.is_connected(), "has_autopilot": await s.has_autopilot()})
+            out.append(
+                {
+                    "sysid": await s.get_system_id(),
+                    "firmware": _AUTOPILOT.get(getattr(ap, "name", ""), None),
+                    "autopilot": getattr(ap, "name", str(ap)),
+                    "vehicle_type": getattr(vt, "name", str(vt)),
+                    "connected": await s.is_connected(),
+                    "has_autopilot": await s.has_autopilot(),
+                }
+            )
         return out
     finally:
         m.destroy()
@@ -115,17 +138,32 @@ async def _system(m, sysid: int, timeout_s: float):
             if await s.get_system_id() == sysid and await s.is_connected():
                 return s
         await asyncio.sleep(0.05)
-    raise BridgeTimeoutError(f"vehicle {sysid}: MAVSDK did not discover it within {timeout_s} s", sysid=sysid)
+    raise BridgeTimeoutError(
+        f"vehicle {sysid}: MAVSDK did not discover it within {timeout_s} s", sysid=sysid
+    )
 
 
 def _to_item(it) -> MissionItem:
-    return MissionItem(seq=int(it.seq), command=int(it.command), frame=int(it.frame), param1=float(it.param1),
-                       param2=float(it.param2), param3=float(it.param3), param4=float(it.param4), x=int(it.x),
-                       y=int(it.y), z=float(it.z), current=int(it.current), autocontinue=int(it.autocontinue),
-                       mission_type=int(it.mission_type))
+    return MissionItem(
+        seq=int(it.seq),
+        command=int(it.command),
+        frame=int(it.frame),
+        param1=float(it.param1),
+        param2=float(it.param2),
+        param3=float(it.param3),
+        param4=float(it.param4),
+        x=int(it.x),
+        y=int(it.y),
+        z=float(it.z),
+        current=int(it.current),
+        autocontinue=int(it.autocontinue),
+        mission_type=int(it.mission_type),
+    )
 
 
-async def mavsdk_download_mission(url: str, sysid: int, *, timeout_s: float = 10.0) -> list[MissionItem]:
+async def mavsdk_download_mission(
+    url: str, sysid: int, *, timeout_s: float = 10.0
+) -> list[MissionItem]:
     """``MissionRaw.download_mission`` of vehicle ``sysid`` (bounded by ``timeout_s``)."""
     from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
     from mavsdk.plugins.mission_raw import MissionRawError
@@ -137,11 +175,15 @@ async def mavsdk_download_mission(url: str, sysid: int, *, timeout_s: float = 10
         try:
             items = await asyncio.wait_for(plugin.download_mission(), timeout_s)
         except MissionRawError as err:
-            raise InteropError(f"vehicle {sysid}: MAVSDK mission download failed: {err}", sysid=sysid,
-                               result=str(getattr(err, "result", ""))) from None
+            raise InteropError(
+                f"vehicle {sysid}: MAVSDK mission download failed: {err}",
+                sysid=sysid,
+                result=str(getattr(err, "result", "")),
+            ) from None
         except TimeoutError:
-            raise BridgeTimeoutError(f"vehicle {sysid}: MAVSDK mission download took over {timeout_s} s",
-                                     sysid=sysid) from None
+            raise BridgeTimeoutError(
+                f"vehicle {sysid}: MAVSDK mission download took over {timeout_s} s", sysid=sysid
+            ) from None
         finally:
             plugin.destroy()
         return [_to_item(it) for it in items]
@@ -149,7 +191,9 @@ async def mavsdk_download_mission(url: str, sysid: int, *, timeout_s: float = 10
         m.destroy()
 
 
-async def mavsdk_import_qgc_plan(url: str, sysid: int, plan_text: str, *, timeout_s: float = 10.0) -> list[MissionItem]:
+async def mavsdk_import_qgc_plan(
+    url: str, sysid: int, plan_text: str, *, timeout_s: float = 10.0
+) -> list[MissionItem]:
     """MAVSDK's reading of a ``.plan`` text (its ``MissionRaw`` importer; needs a live system)."""
     from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
     from mavsdk.plugins.mission_raw import MissionRawError
@@ -159,9 +203,13 @@ async def mavsdk_import_qgc_plan(url: str, sysid: int, plan_text: str, *, timeou
         system = await _system(m, sysid, timeout_s)
         plugin = MissionRawAsync(system)
         try:
-            data = await asyncio.wait_for(plugin.import_qgroundcontrol_mission_from_string(plan_text), timeout_s)
+            data = await asyncio.wait_for(
+                plugin.import_qgroundcontrol_mission_from_string(plan_text), timeout_s
+            )
         except MissionRawError as err:
-            raise InteropError(f"MAVSDK could not import the plan: {err}", result=str(getattr(err, "result", ""))) from None
+            raise InteropError(
+                f"MAVSDK could not import the plan: {err}", result=str(getattr(err, "result", ""))
+            ) from None
         finally:
             plugin.destroy()
         return [_to_item(it) for it in data.mission_items]

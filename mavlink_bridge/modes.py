@@ -13,7 +13,14 @@ from enum import IntFlag, StrEnum
 
 from mavlink_bridge.mission import Firmware
 
-__all__ = ["FlightMode", "BaseModeFlag", "decode_mode", "set_mode_params", "PX4_MODES", "ARDUCOPTER_MODES"]
+__all__ = [
+    "FlightMode",
+    "BaseModeFlag",
+    "decode_mode",
+    "set_mode_params",
+    "PX4_MODES",
+    "ARDUCOPTER_MODES",
+]
 
 
 class FlightMode(StrEnum):

@@ -51,13 +51,17 @@ class SigningConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.key, bytes | bytearray) or len(self.key) != 32:
-            raise ConfigError("signing key: must be 32 bytes; give 64 hex digits or a passphrase (hashed with SHA-256)")
+            raise ConfigError(
+                "signing key: must be 32 bytes; give 64 hex digits or a passphrase (hashed with SHA-256)"
+            )
         if not 0 <= self.link_id <= 255:
             raise ConfigError(f"signing link_id: {self.link_id} is outside 0..255")
 
     def __repr__(self) -> str:
-        return (f"SigningConfig(key=<sha256 {self.fingerprint}>, link_id={self.link_id}, "
-                f"allow_unsigned={self.allow_unsigned}, timestamp_path={self.timestamp_path!r})")
+        return (
+            f"SigningConfig(key=<sha256 {self.fingerprint}>, link_id={self.link_id}, "
+            f"allow_unsigned={self.allow_unsigned}, timestamp_path={self.timestamp_path!r})"
+        )
 
     @property
     def fingerprint(self) -> str:
@@ -69,7 +73,9 @@ class SigningConfig:
         try:
             key = bytes.fromhex(text.strip())
         except ValueError:
-            raise ConfigError("signing key: not hexadecimal; give 64 hex digits (32 bytes)") from None
+            raise ConfigError(
+                "signing key: not hexadecimal; give 64 hex digits (32 bytes)"
+            ) from None
         return cls(key=key, **kwargs)
 
     @classmethod
@@ -86,7 +92,11 @@ class SigningConfig:
             try:
                 ts = max(ts, int(self.timestamp_path.read_text().strip()) + 1)
             except (OSError, ValueError) as err:
-                log.warning("signing timestamp file %s unreadable (%s); using the clock", self.timestamp_path, err)
+                log.warning(
+                    "signing timestamp file %s unreadable (%s); using the clock",
+                    self.timestamp_path,
+                    err,
+                )
         return ts
 
     def persist_timestamp(self, timestamp: int) -> None:
@@ -98,4 +108,6 @@ class SigningConfig:
             tmp.write_text(str(int(timestamp)))
             tmp.replace(self.timestamp_path)
         except OSError as err:
-            log.warning("could not persist the signing timestamp to %s: %s", self.timestamp_path, err)
+            log.warning(
+                "could not persist the signing timestamp to %s: %s", self.timestamp_path, err
+            )

@@ -73,8 +73,10 @@ _SCHEMES = {
     "tcpin": LinkKind.TCP_IN,
     "serial": LinkKind.SERIAL,
 }
-_FIX = ("give e.g. udpin://0.0.0.0:14550, udpout://HOST:PORT, tcpout://HOST:PORT or "
-        "serial:///dev/ttyUSB0:57600")
+_FIX = (
+    "give e.g. udpin://0.0.0.0:14550, udpout://HOST:PORT, tcpout://HOST:PORT or "
+    "serial:///dev/ttyUSB0:57600"
+)
 
 
 def parse_url(url: str) -> Endpoint:
@@ -96,14 +98,18 @@ def parse_url(url: str) -> Endpoint:
         return Endpoint(kind=kind, device=dev, baud=int(baud))
     host, sep, port = rest.rpartition(":")
     if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise ConnectionUrlError(f"--connect: {url!r}: needs HOST:PORT with a port 0..65535; {_FIX}")
+        raise ConnectionUrlError(
+            f"--connect: {url!r}: needs HOST:PORT with a port 0..65535; {_FIX}"
+        )
     host = host.strip("[]")
     if kind in (LinkKind.UDP_IN, LinkKind.TCP_IN):
         host = host or "0.0.0.0"
     elif not host:
         raise ConnectionUrlError(f"--connect: {url!r}: {kind.value} needs the remote host; {_FIX}")
     if kind in (LinkKind.UDP_OUT, LinkKind.TCP_OUT) and int(port) == 0:
-        raise ConnectionUrlError(f"--connect: {url!r}: {kind.value} needs the remote port (not 0); {_FIX}")
+        raise ConnectionUrlError(
+            f"--connect: {url!r}: {kind.value} needs the remote port (not 0); {_FIX}"
+        )
     return Endpoint(kind=kind, host=host, port=int(port))
 
 
@@ -170,10 +176,14 @@ class UdpTransport(Transport):
         loop = asyncio.get_running_loop()
         local = (self.endpoint.host, self.endpoint.port) if self._remote is None else ("0.0.0.0", 0)
         try:
-            self._t, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self), local_addr=local)
+            self._t, _ = await loop.create_datagram_endpoint(
+                lambda: _UdpProtocol(self), local_addr=local
+            )
         except OSError as err:
-            raise ConnectionUrlError(f"--connect: cannot bind UDP {local[0]}:{local[1]}: {err.strerror};"
-                                     " choose a free port or another address") from None
+            raise ConnectionUrlError(
+                f"--connect: cannot bind UDP {local[0]}:{local[1]}: {err.strerror};"
+                " choose a free port or another address"
+            ) from None
         if self._remote is not None:
             self._peers[self._remote] = None
         self._grow_receive_buffer(UDP_RECEIVE_BUFFER_BYTES)
@@ -231,14 +241,17 @@ class TcpTransport(Transport):
         ep = self.endpoint
         try:
             if ep.kind is LinkKind.TCP_OUT:
-                reader, writer = await asyncio.wait_for(asyncio.open_connection(ep.host, ep.port),
-                                                        self._connect_timeout_s)
+                reader, writer = await asyncio.wait_for(
+                    asyncio.open_connection(ep.host, ep.port), self._connect_timeout_s
+                )
                 self._add(reader, writer, "link")
             else:
                 self._server = await asyncio.start_server(self._client, ep.host, ep.port)
         except (OSError, TimeoutError) as err:
-            raise ConnectionUrlError(f"--connect: cannot open TCP {ep.host}:{ep.port}: "
-                                     f"{getattr(err, 'strerror', None) or err or 'timed out'}; is the vehicle or SITL running?") from None
+            raise ConnectionUrlError(
+                f"--connect: cannot open TCP {ep.host}:{ep.port}: "
+                f"{getattr(err, 'strerror', None) or err or 'timed out'}; is the vehicle or SITL running?"
+            ) from None
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         self._add(reader, writer, writer.get_extra_info("peername"))
@@ -310,14 +323,18 @@ class SerialTransport(Transport):
         try:
             fd = os.open(self.endpoint.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         except OSError as err:
-            raise ConnectionUrlError(f"--connect: cannot open {self.endpoint.device}: {err.strerror};"
-                                     " check the device path and permissions (group dialout)") from None
+            raise ConnectionUrlError(
+                f"--connect: cannot open {self.endpoint.device}: {err.strerror};"
+                " check the device path and permissions (group dialout)"
+            ) from None
         try:
             tty.setraw(fd)
             attrs = termios.tcgetattr(fd)
             speed = getattr(termios, f"B{self.endpoint.baud}", None)
             if speed is None:
-                raise ConnectionUrlError(f"--connect: baud {self.endpoint.baud} is not supported; use e.g. 57600 or 115200")
+                raise ConnectionUrlError(
+                    f"--connect: baud {self.endpoint.baud} is not supported; use e.g. 57600 or 115200"
+                )
             attrs[4] = attrs[5] = speed
             termios.tcsetattr(fd, termios.TCSANOW, attrs)
         except termios.error as err:

@@ -93,7 +93,9 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _experiment(args: argparse.Namespace) -> int:
-    problems = [f"--workers: {args.workers} must be >= 0 (0: in this process)"] if args.workers < 0 else []
+    problems = (
+        [f"--workers: {args.workers} must be >= 0 (0: in this process)"] if args.workers < 0 else []
+    )
     if args.experiment == "paper" and not 1 <= args.seeds <= 1000:
         problems.append(f"--seeds: {args.seeds} is outside 1..1000 (seeds per learner)")
     _refuse(problems)

@@ -156,7 +156,9 @@ def observe_kernel(
 
 
 @njit(cache=True)
-def action_mask_kernel(out, active, pos, move_target, occupancy, move_s, cell_ok, time_used_s, t_max_s):
+def action_mask_kernel(
+    out, active, pos, move_target, occupancy, move_s, cell_ok, time_used_s, t_max_s
+):
     """out (B, U, 5) bool: moves legal now (ignores UAVs moving earlier in the same slot)."""
     B, U, A = out.shape
     for b in range(B):

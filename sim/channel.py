@@ -70,7 +70,9 @@ def elevation_deg(horizontal_m: ArrayLike, altitude_m: ArrayLike) -> Float:
     device is on the ground, z = 0); asin(h/d) equals atan2(h, r), which is what is computed
     here because it stays exact at r = 0.
     """
-    return np.degrees(np.arctan2(np.asarray(altitude_m, dtype=float), np.asarray(horizontal_m, dtype=float)))
+    return np.degrees(
+        np.arctan2(np.asarray(altitude_m, dtype=float), np.asarray(horizontal_m, dtype=float))
+    )
 
 
 def los_probability(elevation_deg: ArrayLike, a: float, b: float) -> Float:
@@ -141,7 +143,12 @@ def noise_power_w(noise_dbm: float, bandwidth_hz: float, per_hz: bool) -> float:
 
 
 def max_altitude_m(
-    *, max_tx_power_w: float, min_snr_db: float, carrier_hz: float, noise_w: float, eta_los_db: float
+    *,
+    max_tx_power_w: float,
+    min_snr_db: float,
+    carrier_hz: float,
+    noise_w: float,
+    eta_los_db: float,
 ) -> float:
     """Eq. (7) with the square root the free-space model needs.
 

@@ -69,8 +69,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     model = sub.add_parser("model", help="the paper's system model")
     msub = model.add_subparsers(dest="model_cmd", metavar="WHAT", required=True)
     link = msub.add_parser("link", help="link budget of one device-UAV geometry (eqs. 1-7)")
-    link.add_argument("--horizontal-m", type=float, required=True, help="ground distance device-UAV (m)")
-    link.add_argument("--altitude-m", type=float, required=True, help="UAV altitude above the device (m)")
+    link.add_argument(
+        "--horizontal-m", type=float, required=True, help="ground distance device-UAV (m)"
+    )
+    link.add_argument(
+        "--altitude-m", type=float, required=True, help="UAV altitude above the device (m)"
+    )
     link.add_argument(
         "--environment",
         choices=["suburban", "urban", "dense-urban", "high-rise"],

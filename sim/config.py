@@ -75,7 +75,9 @@ class OriginConfig(_Strict):
 
     lat: float = Field(ge=-89.9, le=89.9, description="latitude (degrees, WGS84)")
     lon: float = Field(ge=-180, le=180, description="longitude (degrees, WGS84)")
-    alt_amsl_m: float = Field(0.0, ge=-500, le=9000, description="ground altitude above mean sea level (m)")
+    alt_amsl_m: float = Field(
+        0.0, ge=-500, le=9000, description="ground altitude above mean sea level (m)"
+    )
 
 
 LonLat = tuple[Annotated[float, Field(ge=-180, le=180)], Annotated[float, Field(ge=-90, le=90)]]
@@ -91,7 +93,8 @@ class AreaConfig(_Strict):
     width_m: float = Field(440.0, gt=0, le=100_000, description="east-west size of the area (m)")
     height_m: float = Field(440.0, gt=0, le=100_000, description="north-south size of the area (m)")
     origin: OriginConfig | None = Field(
-        None, description="WGS84 {lat, lon[, alt_amsl_m]} of the south-west corner; null: the default origin"
+        None,
+        description="WGS84 {lat, lon[, alt_amsl_m]} of the south-west corner; null: the default origin",
     )
     heading_deg: float = Field(
         0.0, ge=-360, le=360, description="grid rotation clockwise from north; only 0 is supported"
@@ -130,7 +133,9 @@ class DeviceConfig(_Strict):
         None, description="explicit device [x_m, y_m] positions (replace per_cell)"
     )
     tx_power_w: float = Field(0.1, gt=0, le=10, description="device transmit power P_i (W)")
-    packet_bits: float = Field(1e6, gt=0, le=1e12, description="data per device per visit K_i (bit), Table I")
+    packet_bits: float = Field(
+        1e6, gt=0, le=1e12, description="data per device per visit K_i (bit), Table I"
+    )
 
 
 class KinematicsConfig(_Strict):
@@ -143,29 +148,51 @@ class KinematicsConfig(_Strict):
     are ArduCopter's (WPNAV_ACCEL 2.5 m/s/s, WPNAV_SPEED_UP 2.5 m/s, WPNAV_RADIUS 2 m).
     """
 
-    model: Literal["paper", "copter"] = Field("paper", description="'paper' (point mass) or 'copter'")
+    model: Literal["paper", "copter"] = Field(
+        "paper", description="'paper' (point mass) or 'copter'"
+    )
     accel_m_s2: float = Field(2.5, gt=0, le=100, description="horizontal acceleration (copter)")
     climb_m_s: float = Field(2.5, gt=0, le=100, description="climb rate to the altitude (copter)")
-    acceptance_radius_m: float = Field(2.0, ge=0, le=1000, description="waypoint acceptance radius (copter)")
+    acceptance_radius_m: float = Field(
+        2.0, ge=0, le=1000, description="waypoint acceptance radius (copter)"
+    )
 
 
 class UavConfig(_Strict):
     count: int = Field(4, ge=1, le=64, description="UAVs active at the start (U)")
-    max_count: int = Field(8, ge=1, le=64, description="largest swarm the scenario allows (agent slots)")
+    max_count: int = Field(
+        8, ge=1, le=64, description="largest swarm the scenario allows (agent slots)"
+    )
     start_cells: list[Cell] | None = Field(
         None, description="launch cells by UAV index; default: along the south row, west to east"
     )
     altitude_m: float = Field(100.0, gt=0, le=10_000, description="flight altitude h (m)")
-    speed_m_s: float = Field(10.0, gt=0, le=100, description="average flight speed V (m/s), Table I")
-    p_oper_w: float = Field(300.0, ge=0, le=100_000, description="operating power P_oper (W), Table I")
-    p_comm_w: float = Field(5.0, ge=0, le=10_000, description="communication power P_comm (W), Table I")
-    max_tx_power_w: float = Field(0.2, gt=0, le=100, description="UAV maximum transmit power P_max (W), Table I")
-    battery_j: float = Field(360_000.0, gt=0, le=1e9, description="usable battery energy per UAV (J)")
+    speed_m_s: float = Field(
+        10.0, gt=0, le=100, description="average flight speed V (m/s), Table I"
+    )
+    p_oper_w: float = Field(
+        300.0, ge=0, le=100_000, description="operating power P_oper (W), Table I"
+    )
+    p_comm_w: float = Field(
+        5.0, ge=0, le=10_000, description="communication power P_comm (W), Table I"
+    )
+    max_tx_power_w: float = Field(
+        0.2, gt=0, le=100, description="UAV maximum transmit power P_max (W), Table I"
+    )
+    battery_j: float = Field(
+        360_000.0, gt=0, le=1e9, description="usable battery energy per UAV (J)"
+    )
     low_battery_fraction: float = Field(
-        0.2, ge=0, lt=1, description="a UAV leaves to recharge when its battery falls below this share"
+        0.2,
+        ge=0,
+        lt=1,
+        description="a UAV leaves to recharge when its battery falls below this share",
     )
     hover_s: float = Field(
-        0.0, ge=0, le=3600, description="airborne time a hover slot adds to D_com (paper: 0, travel only)"
+        0.0,
+        ge=0,
+        le=3600,
+        description="airborne time a hover slot adds to D_com (paper: 0, travel only)",
     )
     kinematics: KinematicsConfig = Field(
         KinematicsConfig(), description="completion-time model of a move: the paper's or a copter's"
@@ -176,14 +203,22 @@ class ChannelConfig(_Strict):
     environment: Literal["suburban", "urban", "dense-urban", "high-rise"] = Field(
         "urban", description="preset for a, b, eta_LoS, eta_NLoS"
     )
-    a: float | None = Field(None, gt=0, le=100, description="override of the LoS constant a (omega_1)")
-    b: float | None = Field(None, gt=0, le=10, description="override of the LoS constant b (omega_2)")
+    a: float | None = Field(
+        None, gt=0, le=100, description="override of the LoS constant a (omega_1)"
+    )
+    b: float | None = Field(
+        None, gt=0, le=10, description="override of the LoS constant b (omega_2)"
+    )
     eta_los_db: float | None = Field(None, ge=0, le=100, description="override of psi_LoS (dB)")
     eta_nlos_db: float | None = Field(None, ge=0, le=100, description="override of psi_NLoS (dB)")
     carrier_hz: float = Field(2e9, ge=1e6, le=1e12, description="carrier frequency f_c (Hz)")
     bandwidth_hz: float = Field(1e6, gt=0, le=1e10, description="bandwidth B (Hz), Table I")
-    noise_dbm: float = Field(-170.0, ge=-250, le=0, description="noise sigma^2 (dBm, or dBm/Hz), Table I")
-    noise_per_hz: bool = Field(True, description="noise_dbm is a density (dBm/Hz) times B; false: total")
+    noise_dbm: float = Field(
+        -170.0, ge=-250, le=0, description="noise sigma^2 (dBm, or dBm/Hz), Table I"
+    )
+    noise_per_hz: bool = Field(
+        True, description="noise_dbm is a density (dBm/Hz) times B; false: total"
+    )
     min_snr_db: float = Field(10.0, ge=-30, le=60, description="minimum SNR Gamma (dB)")
     min_rate_bps: float | None = Field(
         None, ge=0, le=1e12, description="minimum rate rho(lb); default B log2(1 + Gamma)"
@@ -202,16 +237,26 @@ class ChannelConfig(_Strict):
 
 class MissionConfig(_Strict):
     slots: int = Field(24, ge=1, le=10_000, description="time slots M in one time frame T")
-    t_max_s: float = Field(200.0, gt=0, le=1e6, description="completion-time budget T_max per UAV (s)")
+    t_max_s: float = Field(
+        200.0, gt=0, le=1e6, description="completion-time budget T_max per UAV (s)"
+    )
 
 
 class RewardWeights(_Strict):
     valid: float = Field(1.0, ge=0, le=1000, description="Algorithm 1 line 11: +1 for a legal move")
-    penalty: float = Field(1.0, ge=0, le=1000, description="off-grid, collision or constraint violation")
-    energy: float = Field(0.1, ge=0, le=1000, description="per energy of one cell move (normalised)")
-    strategic: float = Field(5.0, ge=0, le=1000, description="times R_Omega (eq. 17) on a strategic visit")
+    penalty: float = Field(
+        1.0, ge=0, le=1000, description="off-grid, collision or constraint violation"
+    )
+    energy: float = Field(
+        0.1, ge=0, le=1000, description="per energy of one cell move (normalised)"
+    )
+    strategic: float = Field(
+        5.0, ge=0, le=1000, description="times R_Omega (eq. 17) on a strategic visit"
+    )
     coverage: float = Field(0.2, ge=0, le=1000, description="first visit of a non-strategic cell")
-    unmet_demand: float = Field(1.0, ge=0, le=1000, description="end of frame, per unmet strategic visit")
+    unmet_demand: float = Field(
+        1.0, ge=0, le=1000, description="end of frame, per unmet strategic visit"
+    )
 
 
 class SwarmEvent(_Strict):
@@ -223,7 +268,9 @@ class SwarmEvent(_Strict):
 class SwarmDynamics(_Strict):
     schedule: list[SwarmEvent] = Field(default_factory=list, description="planned joins and leaves")
     join_prob: float = Field(0.0, ge=0, le=1, description="chance per slot that one UAV joins")
-    leave_prob: float = Field(0.0, ge=0, le=1, description="chance per slot that one UAV leaves (failure)")
+    leave_prob: float = Field(
+        0.0, ge=0, le=1, description="chance per slot that one UAV leaves (failure)"
+    )
     min_uavs: int = Field(1, ge=0, le=64, description="random leaves never go below this")
 
 
@@ -315,22 +362,32 @@ def _cross_problems(s: Scenario) -> list[str]:
                 f"strategic.{k}.cell: [{r}, {c}] is outside the grid; rows must be 0..{rows - 1}, cols 0..{cols - 1}"
             )
         if (r, c) in seen:
-            out.append(f"strategic.{k}.cell: [{r}, {c}] is listed twice; give each strategic cell once")
+            out.append(
+                f"strategic.{k}.cell: [{r}, {c}] is listed twice; give each strategic cell once"
+            )
         seen.add((r, c))
     out.extend(_area_problems(s))
     if s.uav.count > s.uav.max_count:
-        out.append(f"uav.count: {s.uav.count} exceeds uav.max_count {s.uav.max_count}; raise uav.max_count")
+        out.append(
+            f"uav.count: {s.uav.count} exceeds uav.max_count {s.uav.max_count}; raise uav.max_count"
+        )
     if s.uav.max_count > rows * cols:
-        out.append(f"uav.max_count: {s.uav.max_count} UAVs cannot fit on {rows * cols} cells; allowed 1..{rows * cols}")
+        out.append(
+            f"uav.max_count: {s.uav.max_count} UAVs cannot fit on {rows * cols} cells; allowed 1..{rows * cols}"
+        )
     if s.uav.start_cells is not None:
         starts = [tuple(c) for c in s.uav.start_cells]
         for k, (r, c) in enumerate(starts):
             if not (0 <= r < rows and 0 <= c < cols):
-                out.append(f"uav.start_cells.{k}: [{r}, {c}] is outside the grid; rows 0..{rows - 1}, cols 0..{cols - 1}")
+                out.append(
+                    f"uav.start_cells.{k}: [{r}, {c}] is outside the grid; rows 0..{rows - 1}, cols 0..{cols - 1}"
+                )
         if len(set(starts)) != len(starts):
             out.append("uav.start_cells: two UAVs share a start cell; give each UAV its own cell")
         if len(starts) > s.uav.max_count:
-            out.append(f"uav.start_cells: {len(starts)} cells for at most uav.max_count={s.uav.max_count} UAVs")
+            out.append(
+                f"uav.start_cells: {len(starts)} cells for at most uav.max_count={s.uav.max_count} UAVs"
+            )
     if s.devices.positions_m is not None:
         for k, (x, y) in enumerate(s.devices.positions_m):
             if not (0 <= x <= s.area.width_m and 0 <= y <= s.area.height_m):
@@ -339,7 +396,9 @@ def _cross_problems(s: Scenario) -> list[str]:
                 )
     for k, ev in enumerate(s.swarm.schedule):
         if ev.slot >= s.mission.slots:
-            out.append(f"swarm.schedule.{k}.slot: {ev.slot} is past the frame; allowed 0..{s.mission.slots - 1}")
+            out.append(
+                f"swarm.schedule.{k}.slot: {ev.slot} is past the frame; allowed 0..{s.mission.slots - 1}"
+            )
         if ev.join == 0 and ev.leave == 0:
             out.append(f"swarm.schedule.{k}: an event needs join or leave > 0")
     return out
@@ -379,11 +438,15 @@ def _area_problems(s: Scenario) -> list[str]:
     for k, sc in enumerate(s.strategic):
         r, c = sc.cell
         if 0 <= r < rows and 0 <= c < cols and not inside[r * cols + c]:
-            out.append(f"strategic.{k}.cell: [{r}, {c}] lies outside area.polygon (no-fly); pick a cell inside it")
+            out.append(
+                f"strategic.{k}.cell: [{r}, {c}] lies outside area.polygon (no-fly); pick a cell inside it"
+            )
     for k, cell in enumerate(s.uav.start_cells or []):
         r, c = cell
         if 0 <= r < rows and 0 <= c < cols and not inside[r * cols + c]:
-            out.append(f"uav.start_cells.{k}: [{r}, {c}] lies outside area.polygon (no-fly); launch from a cell inside it")
+            out.append(
+                f"uav.start_cells.{k}: [{r}, {c}] lies outside area.polygon (no-fly); launch from a cell inside it"
+            )
     n_in = int(inside.sum())
     if s.uav.max_count > n_in:
         out.append(
@@ -413,7 +476,9 @@ def parse_scenario(data: dict[str, Any] | None, source: str | None = None) -> Sc
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ScenarioError([f"scenario: the top level must be a mapping, got {type(data).__name__}"], source)
+        raise ScenarioError(
+            [f"scenario: the top level must be a mapping, got {type(data).__name__}"], source
+        )
     try:
         return Scenario.model_validate(data)
     except ValidationError as err:
@@ -440,7 +505,9 @@ def _problems_beyond(data: dict[str, Any], err: ValidationError) -> list[str]:
                     break
             if isinstance(node, dict) and loc and loc[-1] in node:
                 del node[loc[-1]]
-            elif isinstance(node, list) and loc and isinstance(loc[-1], int) and loc[-1] < len(node):
+            elif (
+                isinstance(node, list) and loc and isinstance(loc[-1], int) and loc[-1] < len(node)
+            ):
                 node[loc[-1]] = None
         try:
             Scenario.model_validate(trimmed)
@@ -455,14 +522,18 @@ def _problems_beyond(data: dict[str, Any], err: ValidationError) -> list[str]:
 
 def _read(path: Path) -> Any:
     if not path.exists():
-        raise ScenarioError([f"scenario: file {path} does not exist; give the path of a .yaml or .json file"])
+        raise ScenarioError(
+            [f"scenario: file {path} does not exist; give the path of a .yaml or .json file"]
+        )
     text = path.read_text(encoding="utf-8")
     try:
         if path.suffix.lower() == ".json":
             return json.loads(text)
         return yaml.safe_load(text)
     except (json.JSONDecodeError, yaml.YAMLError) as err:
-        raise ScenarioError([f"scenario: {path} is not valid {path.suffix.lstrip('.') or 'YAML'}: {err}"]) from None
+        raise ScenarioError(
+            [f"scenario: {path} is not valid {path.suffix.lstrip('.') or 'YAML'}: {err}"]
+        ) from None
 
 
 def load_scenario(path: str | Path | None = None) -> Scenario:

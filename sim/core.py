@@ -62,7 +62,9 @@ N_OBS_CHANNELS = len(OBS_CHANNELS)
 class SlotResult:
     """What :meth:`SwarmBatch.end_slot` reports, each of shape ``(B,)`` or ``(B, U)``."""
 
-    terminal_reward: NDArray[np.float64]  # (B, U) end of frame: hover bonus of an early end, unmet penalty
+    terminal_reward: NDArray[
+        np.float64
+    ]  # (B, U) end of frame: hover bonus of an early end, unmet penalty
     terminated: NDArray[np.bool_]  # (B,) mission complete, or no UAV can act
     truncated: NDArray[np.bool_]  # (B,) the frame's M slots are over
     joined: NDArray[np.bool_]  # (B, U) joined at the end of this slot
@@ -91,17 +93,23 @@ class SwarmBatch:
         self._hover_s = sc.uav.hover_s
         self._move_e = np.empty((self.n_cells, 5))  # energy of a legal move into cell c by action a
         for a in range(5):
-            self._move_e[:, a] = model.move_energy_j(np.full(self.n_cells, a), np.arange(self.n_cells))
+            self._move_e[:, a] = model.move_energy_j(
+                np.full(self.n_cells, a), np.arange(self.n_cells)
+            )
         self._move_s = model.action_travel_s[None, :] + model.cell_data_s[:, None]  # (n_cells, 5)
         self._move_s[:, 0] = self._hover_s
         self._move_e[:, 0] = self._hover_e
         self._cell_ok = model.cell_rate_ok & model.altitude_ok
         self._starts = model.start_cells
         if len(self._starts) < self.U:
-            raise ValueError(f"n_slots {self.U} exceeds the scenario's {len(self._starts)} start cells")
+            raise ValueError(
+                f"n_slots {self.U} exceeds the scenario's {len(self._starts)} start cells"
+            )
         self._ar = np.arange(self.B)
         w = sc.reward
-        self._weights = np.array([w.valid, w.penalty, w.energy, w.strategic, w.coverage], dtype=float)
+        self._weights = np.array(
+            [w.valid, w.penalty, w.energy, w.strategic, w.coverage], dtype=float
+        )
         self._schedule = {}
         for ev in sc.swarm.schedule:
             j, lv = self._schedule.get(ev.slot, (0, 0))
@@ -178,16 +186,26 @@ class SwarmBatch:
         k = np.broadcast_to(np.asarray(sc.uav.count if n_active is None else n_active), ids.shape)
         if np.any(k > self.U) or np.any(k < 0):
             raise ValueError(f"n_active must be 0..{self.U}")
-        dem = np.broadcast_to(self.model.demand if demand is None else np.asarray(demand), (len(ids), self.n_cells))
+        dem = np.broadcast_to(
+            self.model.demand if demand is None else np.asarray(demand), (len(ids), self.n_cells)
+        )
         slots = np.arange(self.U)[None, :]
         act = slots < k[:, None]
         self.active[ids] = act
         self.ever_active[ids] = act
         self.pos[ids] = np.where(act, self._starts[None, : self.U], -1)
         self.slot[ids] = 0
-        for arr in (self.time_used_s, self.data_s, self.energy_j, self.energy_strategic_j, self.energy_non_strategic_j):
+        for arr in (
+            self.time_used_s,
+            self.data_s,
+            self.energy_j,
+            self.energy_strategic_j,
+            self.energy_non_strategic_j,
+        ):
             arr[ids] = 0.0
-        self.battery_j[ids] = np.broadcast_to(battery_fraction, (len(ids), self.U)) * sc.uav.battery_j
+        self.battery_j[ids] = (
+            np.broadcast_to(battery_fraction, (len(ids), self.U)) * sc.uav.battery_j
+        )
         self.blocked_count[ids] = 0
         occ = np.zeros((len(ids), self.n_cells), dtype=np.int64)
         rows = np.repeat(np.arange(len(ids)), self.U)
@@ -226,7 +244,9 @@ class SwarmBatch:
         self.reset(env_ids=np.array([b]), n_active=0)
         for u, c in cells.items():
             if not (0 <= u < self.U and 0 <= c < self.n_cells):
-                raise ValueError(f"UAV {u} at cell {c}: slot must be 0..{self.U - 1}, cell 0..{self.n_cells - 1}")
+                raise ValueError(
+                    f"UAV {u} at cell {c}: slot must be 0..{self.U - 1}, cell 0..{self.n_cells - 1}"
+                )
             self.active[b, u] = True
             self.ever_active[b, u] = True
             self.pos[b, u] = c
@@ -266,7 +286,11 @@ class SwarmBatch:
         sc = self.model.scenario
         joined = np.zeros((self.B, self.U), dtype=bool)
         # low battery: leave to recharge
-        low = self.active & live[:, None] & (self.battery_j < sc.uav.low_battery_fraction * sc.uav.battery_j)
+        low = (
+            self.active
+            & live[:, None]
+            & (self.battery_j < sc.uav.low_battery_fraction * sc.uav.battery_j)
+        )
         left = low.copy()
         if low.any():
             self._deactivate(low)
@@ -278,17 +302,23 @@ class SwarmBatch:
         trunc = live & (self.slot >= self.M)
         n_act = self.active.sum(axis=1)
         complete = (self.remaining_total == 0) & self.covered.all(axis=1)
-        can_act = (self.active & (self.time_used_s + self._min_move_s() <= self.t_max_s)).any(axis=1)
+        can_act = (self.active & (self.time_used_s + self._min_move_s() <= self.t_max_s)).any(
+            axis=1
+        )
         term = live & (complete | (n_act == 0) | ~can_act) & ~trunc
         ending = term | trunc
-        pen = np.where(ending, self.w.unmet_demand * self.remaining_total / np.maximum(n_act, 1), 0.0)
+        pen = np.where(
+            ending, self.w.unmet_demand * self.remaining_total / np.maximum(n_act, 1), 0.0
+        )
         # an early end pays the legal hovers of the slots left, so that finishing early never
         # lowers the return: every frame's return is the fixed-horizon objective of M slots
         hover_r = self.w.valid - self.w.energy * self._hover_e / self.model.energy_ref_j
         bonus = np.where(term, np.maximum(self.M - self.slot, 0) * hover_r, 0.0)
         terminal = (bonus - pen)[:, None] * self.active
         self.done |= ending
-        return SlotResult(terminal_reward=terminal, terminated=term, truncated=trunc, joined=joined, left=left)
+        return SlotResult(
+            terminal_reward=terminal, terminated=term, truncated=trunc, joined=joined, left=left
+        )
 
     def step(self, actions: NDArray[np.int64]) -> tuple[NDArray[np.float64], SlotResult]:
         """One whole slot: every UAV's action ``(B, U)``; returns rewards ``(B, U)``."""
@@ -342,7 +372,9 @@ class SwarmBatch:
         self._deactivate(m)
         return u
 
-    def _apply_events(self, ids: NDArray[np.int64], slots: NDArray[np.int64]) -> tuple[NDArray, NDArray]:
+    def _apply_events(
+        self, ids: NDArray[np.int64], slots: NDArray[np.int64]
+    ) -> tuple[NDArray, NDArray]:
         sw = self.model.scenario.swarm
         joined = np.zeros((len(ids), self.U), dtype=bool)
         left = np.zeros((len(ids), self.U), dtype=bool)
@@ -370,7 +402,9 @@ class SwarmBatch:
         return joined, left
 
     # ------------------------------------------------------------------ observations
-    def observe(self, out: NDArray[np.float32] | None = None, only_uav: int = -1) -> NDArray[np.float32]:
+    def observe(
+        self, out: NDArray[np.float32] | None = None, only_uav: int = -1
+    ) -> NDArray[np.float32]:
         """Per-UAV observation ``(B, U, 7, rows, cols)`` in [0, 1], channels :data:`OBS_CHANNELS`.
 
         Inactive slots get all zeros; the shape does not depend on the swarm size. With

@@ -18,7 +18,9 @@ def reward_omega(remaining_demand: ArrayLike, axis: int = -1) -> NDArray[np.floa
     return 1.0 / (1.0 + np.sum(np.maximum(rem, 0.0), axis=axis))
 
 
-def demand_satisfaction(visits: ArrayLike, demand: ArrayLike, axis: int = -1) -> NDArray[np.float64] | float:
+def demand_satisfaction(
+    visits: ArrayLike, demand: ArrayLike, axis: int = -1
+) -> NDArray[np.float64] | float:
     """Mean over strategic locations of min(1, visits / demand) (the paper's 96 % at U = 7).
 
     ``visits`` and ``demand`` have the strategic locations along ``axis``. With no strategic

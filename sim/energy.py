@@ -83,9 +83,13 @@ def within_time_budget(d_tot_s: ArrayLike, t_max_s: float) -> NDArray[np.bool_]:
     return np.asarray(d_tot_s, dtype=float) <= t_max_s
 
 
-def uav_energy_j(*, p_oper_w: float, p_comm_w: float, d_tot_s: ArrayLike, d_data_s: ArrayLike) -> Float:
+def uav_energy_j(
+    *, p_oper_w: float, p_comm_w: float, d_tot_s: ArrayLike, d_data_s: ArrayLike
+) -> Float:
     """Eq. (12): eps_u = P_oper D_tot + P_comm D_data (J)."""
-    return p_oper_w * np.asarray(d_tot_s, dtype=float) + p_comm_w * np.asarray(d_data_s, dtype=float)
+    return p_oper_w * np.asarray(d_tot_s, dtype=float) + p_comm_w * np.asarray(
+        d_data_s, dtype=float
+    )
 
 
 def total_energy_j(energy_j: ArrayLike, delta: ArrayLike) -> Float:

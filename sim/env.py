@@ -255,7 +255,9 @@ class _SwarmEnvMixin:
     def _new_episode(self, rng: np.random.Generator) -> None:
         """Draw the episode's layout (``random_layout``) and hand ``rng`` to the core."""
         if self.random_layout:
-            self.episode_scenario, self.model = episode_layout(self.scenario, self._scenario_model, rng)
+            self.episode_scenario, self.model = episode_layout(
+                self.scenario, self._scenario_model, rng
+            )
             self.core = SwarmBatch(self.model, 1)
         self.core.rngs[0] = rng
 

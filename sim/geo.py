@@ -129,9 +129,7 @@ class GeoOrigin:
         if not (math.isfinite(self.alt_amsl_m) and -500.0 <= self.alt_amsl_m <= 9000.0):
             problems.append(f"origin altitude {self.alt_amsl_m} m is outside -500..9000 m AMSL")
         if problems:
-            raise GeoError(
-                "; ".join(problems) + "; give the area's south-west corner as LAT,LON"
-            )
+            raise GeoError("; ".join(problems) + "; give the area's south-west corner as LAT,LON")
 
     # equal by value whatever the subclass (mavlink_bridge.geodesy.GeoOrigin adapts the errors)
     def _key(self) -> tuple[float, float, float]:
@@ -177,7 +175,9 @@ class GeoOrigin:
         o = cls(float(lat), float(lon), alt_amsl_m)
         for _ in range(4):  # the projection is the corner's: correct the centre's residual
             clat, clon = local_to_wgs84(half_w, half_h, origin=o)
-            o = cls(o.lat_deg + lat_deg - float(clat), o.lon_deg + lon_deg - float(clon), alt_amsl_m)
+            o = cls(
+                o.lat_deg + lat_deg - float(clat), o.lon_deg + lon_deg - float(clon), alt_amsl_m
+            )
         return o
 
 
@@ -224,7 +224,9 @@ def _apply(
         return np.float64(p), np.float64(q)  # type: ignore[return-value]
     a2, b2 = _xy(a_arr, b_arr)
     p, q = t.transform(a2.ravel(), b2.ravel(), direction=direction)
-    return np.asarray(p, dtype=float).reshape(a2.shape), np.asarray(q, dtype=float).reshape(a2.shape)
+    return np.asarray(p, dtype=float).reshape(a2.shape), np.asarray(q, dtype=float).reshape(
+        a2.shape
+    )
 
 
 def local_to_wgs84(
@@ -262,7 +264,9 @@ def geodesic_distance_m(
 ) -> NDArray[np.float64]:
     """Geodesic distance on the WGS84 ellipsoid (Karney's algorithm, pyproj's ``Geod``);
     shapes broadcast."""
-    arrs = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (lat1_deg, lon1_deg, lat2_deg, lon2_deg)))
+    arrs = np.broadcast_arrays(
+        *(np.asarray(v, dtype=float) for v in (lat1_deg, lon1_deg, lat2_deg, lon2_deg))
+    )
     a, b, c, d = (np.ascontiguousarray(v).ravel() for v in arrs)
     _, _, dist = _geod().inv(b, a, d, c)
     return np.asarray(dist, dtype=float).reshape(arrs[0].shape)
@@ -321,9 +325,7 @@ def cell_center_wgs84(
     return local_to_wgs84(x, y, origin=origin)
 
 
-def cell_centers_wgs84(
-    scenario: Scenario, origin: GeoOrigin | None = None
-) -> NDArray[np.float64]:
+def cell_centers_wgs84(scenario: Scenario, origin: GeoOrigin | None = None) -> NDArray[np.float64]:
     """``[lon, lat]`` of every cell centre, shape ``(n_cells, 2)`` (GeoJSON order), row-major;
     ``origin`` defaults to :func:`scenario_origin`."""
     o = origin if origin is not None else scenario_origin(scenario)
@@ -332,9 +334,7 @@ def cell_centers_wgs84(
     return np.stack([lon, lat], axis=1)
 
 
-def cell_corners_wgs84(
-    scenario: Scenario, origin: GeoOrigin | None = None
-) -> NDArray[np.float64]:
+def cell_corners_wgs84(scenario: Scenario, origin: GeoOrigin | None = None) -> NDArray[np.float64]:
     """Each cell's outline as a closed ring ``[lon, lat]``, shape ``(n_cells, 5, 2)``: SW, SE,
     NE, NW, SW (counter-clockwise, as GeoJSON's right-hand rule wants)."""
     o = origin if origin is not None else scenario_origin(scenario)
@@ -366,9 +366,7 @@ def scenario_origin(scenario: Scenario) -> GeoOrigin:
     return GeoOrigin(o.lat, o.lon, o.alt_amsl_m)
 
 
-def area_ring_lonlat(
-    scenario: Scenario, origin: GeoOrigin | None = None
-) -> list[list[float]]:
+def area_ring_lonlat(scenario: Scenario, origin: GeoOrigin | None = None) -> list[list[float]]:
     """The area's outline as a closed GeoJSON ring ``[[lon, lat], ...]``: ``area.polygon``
     (closed if it was not), or the grid's rectangle SW, SE, NE, NW, SW."""
     poly = scenario.area.polygon
@@ -408,7 +406,9 @@ def polygon_problems(scenario: Scenario) -> list[str]:
         import shapely
 
         why = shapely.is_valid_reason(poly)
-        return [f"area.polygon: the ring is not a simple polygon ({why}); draw it without crossing edges"]
+        return [
+            f"area.polygon: the ring is not a simple polygon ({why}); draw it without crossing edges"
+        ]
     if not cells_in_area(scenario).any():
         return [
             "area.polygon: no cell centre lies inside it; check area.origin (the grid's south-west "
@@ -452,5 +452,7 @@ def area_from_polygon(
     width = float(x.max() - min(0.0, x.min()))
     height = float(y.max() - min(0.0, y.min()))
     if width <= 0.0 or height <= 0.0:
-        raise GeoError("area.polygon: the ring has no extent east-west or north-south; give a real area")
+        raise GeoError(
+            "area.polygon: the ring has no extent east-west or north-south; give a real area"
+        )
     return o, width, height

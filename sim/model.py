@@ -29,7 +29,9 @@ from sim.grid import (
 __all__ = ["SystemModel", "link_budget"]
 
 
-def link_budget(*, horizontal_m: float | NDArray, altitude_m: float | NDArray, scenario: Scenario) -> dict[str, Any]:
+def link_budget(
+    *, horizontal_m: float | NDArray, altitude_m: float | NDArray, scenario: Scenario
+) -> dict[str, Any]:
     """Eqs. (1)-(7) for one device-UAV geometry; the values ``swarmplan model link`` prints."""
     c = scenario.channel
     a, b, eta_los_db, eta_nlos_db = c.constants()
@@ -38,11 +40,17 @@ def link_budget(*, horizontal_m: float | NDArray, altitude_m: float | NDArray, s
     theta = ch.elevation_deg(horizontal_m, altitude_m)
     p_los = ch.los_probability(theta, a, b)
     loss = ch.mean_path_loss(
-        p_los, ch.path_loss_los(d, c.carrier_hz, eta_los_db), ch.path_loss_nlos(d, c.carrier_hz, eta_nlos_db)
+        p_los,
+        ch.path_loss_los(d, c.carrier_hz, eta_los_db),
+        ch.path_loss_nlos(d, c.carrier_hz, eta_nlos_db),
     )
     p_rx = ch.received_power_w(scenario.devices.tx_power_w, ch.channel_gain(loss))
     rate = ch.rate_bps(c.bandwidth_hz, p_rx, noise_w)
-    min_rate = c.min_rate_bps if c.min_rate_bps is not None else ch.min_rate_bps(c.bandwidth_hz, c.min_snr_db)
+    min_rate = (
+        c.min_rate_bps
+        if c.min_rate_bps is not None
+        else ch.min_rate_bps(c.bandwidth_hz, c.min_snr_db)
+    )
     h_max = ch.max_altitude_m(
         max_tx_power_w=scenario.uav.max_tx_power_w,
         min_snr_db=c.min_snr_db,
@@ -191,11 +199,15 @@ class SystemModel:
     def n_cells(self) -> int:
         return self.rows * self.cols
 
-    def move_energy_j(self, action: NDArray[np.int64], target: NDArray[np.int64]) -> NDArray[np.float64]:
+    def move_energy_j(
+        self, action: NDArray[np.int64], target: NDArray[np.int64]
+    ) -> NDArray[np.float64]:
         """Eq. (12) for one slot: P_oper (tau + D_data) + P_comm D_data, where D_data is the
         target cell's collection time on a move and 0 on a hover. Shapes broadcast."""
         u = self.scenario.uav
         moving = np.asarray(action) != 0
         d_data = np.where(moving, self.cell_data_s[np.maximum(target, 0)], 0.0)
         d_tot = self.action_travel_s[action] + d_data
-        return en.uav_energy_j(p_oper_w=u.p_oper_w, p_comm_w=u.p_comm_w, d_tot_s=d_tot, d_data_s=d_data)
+        return en.uav_energy_j(
+            p_oper_w=u.p_oper_w, p_comm_w=u.p_comm_w, d_tot_s=d_tot, d_data_s=d_data
+        )

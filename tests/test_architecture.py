@@ -40,9 +40,15 @@ def test_model_outside_emulator_never_imports_it():
             continue
         tree = ast.parse(f.read_text(encoding="utf-8"))
         for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("sim.emulator"):
+            if (
+                isinstance(node, ast.ImportFrom)
+                and node.module
+                and node.module.startswith("sim.emulator")
+            ):
                 bad.append(str(f))
-            if isinstance(node, ast.Import) and any(a.name.startswith(("sim.emulator", "pymavlink")) for a in node.names):
+            if isinstance(node, ast.Import) and any(
+                a.name.startswith(("sim.emulator", "pymavlink")) for a in node.names
+            ):
                 bad.append(str(f))
     assert not bad, bad
 
@@ -123,5 +129,7 @@ def test_no_split_class_grows_back_past_300_lines():
         tree = ast.parse((ROOT / rel).read_text(encoding="utf-8"))
         for node in ast.walk(tree):
             if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > 300:
-                big.append(f"{rel}: class {node.name} has {node.end_lineno - node.lineno + 1} lines")
+                big.append(
+                    f"{rel}: class {node.name} has {node.end_lineno - node.lineno + 1} lines"
+                )
     assert not big, big

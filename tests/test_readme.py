@@ -25,7 +25,9 @@ def test_a_bare_swarmplan_comes_after_the_venv_is_activated() -> None:
     lines = _bash_lines()
     bare = [k for k, line in enumerate(lines) if re.match(r"^(taskset -c \d+ )?swarmplan\b", line)]
     assert bare, "the README shows no swarmplan command"
-    activate = [k for k, line in enumerate(lines) if re.match(r"^(\.|source) \.venv/bin/activate\b", line)]
+    activate = [
+        k for k, line in enumerate(lines) if re.match(r"^(\.|source) \.venv/bin/activate\b", line)
+    ]
     assert activate and activate[0] < bare[0], (
         f"README line {lines[bare[0]]!r} runs swarmplan before any `. .venv/bin/activate`"
     )

@@ -31,7 +31,9 @@ async def create_mission(
     control: ControlDep,
     response: Response,
     _key: ApiKeyDep,
-    idempotency_key: Annotated[str | None, Header(max_length=200, description="makes retries safe")] = None,
+    idempotency_key: Annotated[
+        str | None, Header(max_length=200, description="makes retries safe")
+    ] = None,
 ) -> MissionPublic:
     """Plan a mission and, unless ``start`` is false, upload it and fly it."""
     mission, created = await control.create_mission(body, idempotency_key=idempotency_key)
@@ -50,7 +52,10 @@ async def list_missions(
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> MissionsPublic:
     rows = crud.list_missions(session=session, offset=offset, limit=limit, state=state)
-    return MissionsPublic(data=[crud.mission_public(m) for m in rows], count=crud.count_missions(session=session, state=state))
+    return MissionsPublic(
+        data=[crud.mission_public(m) for m in rows],
+        count=crud.count_missions(session=session, state=state),
+    )
 
 
 def _get(session: Any, mission_id: str) -> Any:
@@ -68,7 +73,9 @@ async def read_mission(session: SessionDep, mission_id: str) -> MissionPublic:
 
 
 @router.post("/{mission_id}/start", response_model=MissionPublic)
-async def start_mission(session: SessionDep, control: ControlDep, mission_id: str, _key: ApiKeyDep) -> MissionPublic:
+async def start_mission(
+    session: SessionDep, control: ControlDep, mission_id: str, _key: ApiKeyDep
+) -> MissionPublic:
     """Upload and fly a mission created with ``start: false``."""
     await control.start_mission(mission_id)
     session.expire_all()
@@ -84,15 +91,23 @@ async def abort_mission(control: ControlDep, mission_id: str, _key: ApiKeyDep) -
 
 @router.get(
     "/{mission_id}/plan",
-    responses={200: {"content": {"application/json": {}, "text/plain": {}}, "description": "the plan"}},
+    responses={
+        200: {"content": {"application/json": {}, "text/plain": {}}, "description": "the plan"}
+    },
 )
 async def mission_plan(
     session: SessionDep,
     settings: SettingsDep,
     mission_id: str,
-    format: Annotated[PlanFormat, Query(description="json, plan (QGroundControl) or waypoints (Mission Planner)")] = PlanFormat.JSON,
-    uav: Annotated[int | None, Query(ge=1, le=255, description="sysid for plan/waypoints (default: the first)")] = None,
-    version: Annotated[int | None, Query(ge=1, description="plan version (default: the latest)")] = None,
+    format: Annotated[
+        PlanFormat, Query(description="json, plan (QGroundControl) or waypoints (Mission Planner)")
+    ] = PlanFormat.JSON,
+    uav: Annotated[
+        int | None, Query(ge=1, le=255, description="sysid for plan/waypoints (default: the first)")
+    ] = None,
+    version: Annotated[
+        int | None, Query(ge=1, description="plan version (default: the latest)")
+    ] = None,
 ) -> Response:
     """The current plan: the planner's JSON, or one UAV's mission as a file QGroundControl or
     Mission Planner opens."""
@@ -105,18 +120,37 @@ async def mission_plan(
         raise Problem(404, f"mission {mission_id} has no plan version {version}", slug="not-found")
     roster = {int(k): v for k, v in rec.roster.items()}
     if format is PlanFormat.JSON:
-        return JSONResponse({"mission_id": mission_id, "version": rec.version, "reason": rec.reason,
-                             "base_slot": rec.base_slot, "roster": {str(k): v for k, v in roster.items()},
-                             "plan": rec.plan})
+        return JSONResponse(
+            {
+                "mission_id": mission_id,
+                "version": rec.version,
+                "reason": rec.reason,
+                "base_slot": rec.base_slot,
+                "roster": {str(k): v for k, v in roster.items()},
+                "plan": rec.plan,
+            }
+        )
     sysid = uav if uav is not None else min(roster)
     if sysid not in roster:
-        raise Problem(422, f"uav: vehicle {sysid} is not in plan v{rec.version} (vehicles: {sorted(roster)})",
-                      slug="validation-error", errors=[{"field": "uav", "message": "not in the plan"}])
-    text = export_mission(plan_json=rec.plan, uav_id=roster[sysid], origin=(m.origin_lat, m.origin_lon),
-                          scenario=parse_scenario(m.scenario), firmware=settings.firmware.value, fmt=format.value)
+        raise Problem(
+            422,
+            f"uav: vehicle {sysid} is not in plan v{rec.version} (vehicles: {sorted(roster)})",
+            slug="validation-error",
+            errors=[{"field": "uav", "message": "not in the plan"}],
+        )
+    text = export_mission(
+        plan_json=rec.plan,
+        uav_id=roster[sysid],
+        origin=(m.origin_lat, m.origin_lon),
+        scenario=parse_scenario(m.scenario),
+        firmware=settings.firmware.value,
+        fmt=format.value,
+    )
     fname = f"mission-{mission_id}-uav-{sysid}.{format.value}"
     media = "application/json" if format is PlanFormat.PLAN else "text/plain"
-    return PlainTextResponse(text, media_type=media, headers={"Content-Disposition": f'attachment; filename="{fname}"'})
+    return PlainTextResponse(
+        text, media_type=media, headers={"Content-Disposition": f'attachment; filename="{fname}"'}
+    )
 
 
 @router.get(
@@ -134,9 +168,13 @@ async def mission_export(
     mission_id: str,
     format: Annotated[
         ExportFormat,
-        Query(description="geojson, kml, or bundle (zip: a .plan and a .waypoints per UAV, GeoJSON, KML)"),
+        Query(
+            description="geojson, kml, or bundle (zip: a .plan and a .waypoints per UAV, GeoJSON, KML)"
+        ),
     ] = ExportFormat.BUNDLE,
-    version: Annotated[int | None, Query(ge=1, description="plan version (default: the latest)")] = None,
+    version: Annotated[
+        int | None, Query(ge=1, description="plan version (default: the latest)")
+    ] = None,
 ) -> Response:
     """The whole mission for a map or a ground station: the cells (``in_area``, strategic,
     demand), the area polygon, the strategic cells and each UAV's route; ``bundle`` adds a
@@ -156,14 +194,26 @@ async def mission_export(
     name = m.name or f"mission {mission_id}"
     try:
         if format is ExportFormat.GEOJSON:
-            body: bytes | str = json.dumps(plan_geojson(scenario, origin=origin, plan=plan, roster=roster, name=name))
+            body: bytes | str = json.dumps(
+                plan_geojson(scenario, origin=origin, plan=plan, roster=roster, name=name)
+            )
         elif format is ExportFormat.KML:
             body = plan_kml(scenario, origin=origin, plan=plan, roster=roster, name=name)
         else:
-            body = mission_bundle(scenario, origin=origin, plan=plan, roster=roster,
-                                  firmware=settings.firmware.value, name=name)
+            body = mission_bundle(
+                scenario,
+                origin=origin,
+                plan=plan,
+                roster=roster,
+                firmware=settings.firmware.value,
+                name=name,
+            )
     except BridgeError as err:
-        raise Problem(409, f"mission {mission_id}: its plan cannot be exported ({err})", slug="conflict") from None
+        raise Problem(
+            409, f"mission {mission_id}: its plan cannot be exported ({err})", slug="conflict"
+        ) from None
     media, suffix = MEDIA_TYPES[format]
     fname = f"mission-{mission_id}.{suffix}"
-    return Response(body, media_type=media, headers={"Content-Disposition": f'attachment; filename="{fname}"'})
+    return Response(
+        body, media_type=media, headers={"Content-Disposition": f'attachment; filename="{fname}"'}
+    )

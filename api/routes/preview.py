@@ -47,8 +47,9 @@ class PreviewPublic(BaseModel):
     )
 
 
-def preview_geojson(*, scenario: Any, origin: tuple[float, float], plan: dict[str, Any],
-                    roster: dict[int, int]) -> dict[str, Any]:
+def preview_geojson(
+    *, scenario: Any, origin: tuple[float, float], plan: dict[str, Any], roster: dict[int, int]
+) -> dict[str, Any]:
     """The area, the cells, the strategic cells and the routes of a plan as one GeoJSON
     FeatureCollection: :func:`api.export.plan_geojson`, the same as the mission's export."""
     from api.export import plan_geojson
@@ -78,8 +79,14 @@ def _public(p: Preview, body: MissionCreate) -> PreviewPublic:
     )
 
 
-@router.post("/preview", response_model=PreviewPublic, responses={429: {"description": "a preview is planning"}})
-async def preview_mission(body: MissionCreate, control: ControlDep, _key: ApiKeyDep) -> PreviewPublic:
+@router.post(
+    "/preview",
+    response_model=PreviewPublic,
+    responses={429: {"description": "a preview is planning"}},
+)
+async def preview_mission(
+    body: MissionCreate, control: ControlDep, _key: ApiKeyDep
+) -> PreviewPublic:
     """Plan the mission of this body (as ``POST /missions`` would; ``start`` is ignored) and
     answer its routes and predicted figures; nothing is stored, nothing flies."""
     p = await control.preview(body)

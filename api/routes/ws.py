@@ -20,7 +20,12 @@ async def stream(ws: WebSocket) -> None:
     await ws.accept()
     q = control.hub.subscribe()
     try:
-        await ws.send_json({"type": "hello", "vehicles": [control.vehicle_public(v) for v in control.fleet.vehicles().values()]})
+        await ws.send_json(
+            {
+                "type": "hello",
+                "vehicles": [control.vehicle_public(v) for v in control.fleet.vehicles().values()],
+            }
+        )
         while True:
             msg = await q.get()
             await asyncio.wait_for(ws.send_json(msg), timeout=5.0)

@@ -18,9 +18,7 @@ def _home(text: str) -> tuple[float, float]:
         lat_s, lon_s = text.split(",")
         lat, lon = float(lat_s), float(lon_s)
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not LAT,LON (e.g. 25.3,51.5)"
-        ) from None
+        raise argparse.ArgumentTypeError(f"{text!r} is not LAT,LON (e.g. 25.3,51.5)") from None
     if not (-89 <= lat <= 89 and -180 <= lon <= 180):
         raise argparse.ArgumentTypeError(
             f"{text!r} is not a position; latitude -89..89, longitude -180..180"
@@ -38,21 +36,33 @@ def _check_args(args: argparse.Namespace) -> None:
         problems.append(f"--vehicles: {n} is outside 1..255 (one MAVLink sysid each, from 1)")
     top = 65535 - max(n, 1) + 1
     if args.base_port != 0 and not 1 <= args.base_port <= top:
-        problems.append(f"--base-port: {args.base_port} leaves no room for {n} UDP ports; give 1..{top} or 0 (free ports)")
+        problems.append(
+            f"--base-port: {args.base_port} leaves no room for {n} UDP ports; give 1..{top} or 0 (free ports)"
+        )
     if not 0 <= args.gcs_port <= 65535:
         problems.append(f"--gcs-port: {args.gcs_port} is not a UDP port; give 1..65535 or 0 (none)")
     if args.control_port is not None and not 0 <= args.control_port <= 65535:
-        problems.append(f"--control-port: {args.control_port} is not a TCP port; give 1..65535 or 0 (any free port)")
+        problems.append(
+            f"--control-port: {args.control_port} is not a TCP port; give 1..65535 or 0 (any free port)"
+        )
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 10_000):
-        problems.append(f"--speedup: {args.speedup:g} must be in (0, 10000] simulated seconds per wall second")
+        problems.append(
+            f"--speedup: {args.speedup:g} must be in (0, 10000] simulated seconds per wall second"
+        )
     if not (math.isfinite(args.telemetry_hz) and 0 < args.telemetry_hz <= 100):
         problems.append(f"--telemetry-hz: {args.telemetry_hz:g} must be in (0, 100] Hz")
     if not math.isfinite(args.gcs_timeout_s):
-        problems.append(f"--gcs-timeout-s: {args.gcs_timeout_s} must be a number of seconds (0: off)")
+        problems.append(
+            f"--gcs-timeout-s: {args.gcs_timeout_s} must be a number of seconds (0: off)"
+        )
     if not math.isfinite(args.recharge_s):
-        problems.append(f"--recharge-s: {args.recharge_s} must be a number of seconds (<0: never rejoin)")
+        problems.append(
+            f"--recharge-s: {args.recharge_s} must be a number of seconds (<0: never rejoin)"
+        )
     if not (math.isfinite(args.estimator_ready_s) and args.estimator_ready_s >= 0):
-        problems.append(f"--estimator-ready-s: {args.estimator_ready_s:g} must be >= 0 simulated seconds")
+        problems.append(
+            f"--estimator-ready-s: {args.estimator_ready_s:g} must be >= 0 simulated seconds"
+        )
     if args.seed < 0:
         problems.append(f"--seed: {args.seed} must be >= 0")
     if problems:
@@ -149,7 +159,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--bind-host", default="127.0.0.1", help="address the vehicles bind to (0.0.0.0: all)"
     )
     p.add_argument(
-        "--home", type=_home, default=(DEFAULT_ORIGIN.lat_deg, DEFAULT_ORIGIN.lon_deg), help="LAT,LON of the area's south-west corner"
+        "--home",
+        type=_home,
+        default=(DEFAULT_ORIGIN.lat_deg, DEFAULT_ORIGIN.lon_deg),
+        help="LAT,LON of the area's south-west corner",
     )
     p.add_argument(
         "--speedup", type=float, default=1.0, help="simulated seconds per wall second (default 1)"

@@ -27,8 +27,13 @@ class HoverPlanner(Planner):
 
 
 def make_settings(tmp_path, **kw) -> Settings:
-    base = dict(database_url=f"sqlite:///{tmp_path / 'swarmplan.db'}", api_keys=[API_KEY], planner="greedy",
-                mavlink_url="udpin://127.0.0.1:0", _env_file=None)
+    base = dict(
+        database_url=f"sqlite:///{tmp_path / 'swarmplan.db'}",
+        api_keys=[API_KEY],
+        planner="greedy",
+        mavlink_url="udpin://127.0.0.1:0",
+        _env_file=None,
+    )
     base.update(kw)
     return Settings(**base)
 

@@ -28,15 +28,23 @@ def _cmd() -> list[str]:
 def _run(tmp_path: Path, *argv: str) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if not k.startswith("SWARMPLAN_")}
     # a loopback ground-station port of its own: never the default 0.0.0.0:14550
-    return subprocess.run(_cmd() + list(argv), capture_output=True, text=True, timeout=TIMEOUT_S, cwd=tmp_path,
-                          env=env)
+    return subprocess.run(
+        _cmd() + list(argv),
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S,
+        cwd=tmp_path,
+        env=env,
+    )
 
 
 def _errors(p: subprocess.CompletedProcess, n: int = 1) -> list[str]:
     text = p.stdout + p.stderr
     assert p.returncode not in (0, None), text
     assert "Traceback" not in text, text
-    assert "API key" not in text and "control center on" not in text, "printed the URL/key, then failed"
+    assert "API key" not in text and "control center on" not in text, (
+        "printed the URL/key, then failed"
+    )
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == n, text
     assert all(ln.startswith("swarmplan: error: ") for ln in lines), text
@@ -61,7 +69,10 @@ def test_serve_bad_database_url_fails_fast(tmp_path):
         (["--port", "70000"], ["--port"]),
         (["--emulate", "1000"], ["--emulate"]),
         (["--speedup", "-1"], ["--speedup"]),
-        (["--port", "70000", "--emulate", "1000", "--speedup", "0"], ["--port", "--emulate", "--speedup"]),
+        (
+            ["--port", "70000", "--emulate", "1000", "--speedup", "0"],
+            ["--port", "--emulate", "--speedup"],
+        ),
     ],
 )
 def test_serve_out_of_range_flags_one_line_each(tmp_path, argv, flags):
@@ -78,8 +89,17 @@ def test_serve_port_in_use_is_checked_before_printing(tmp_path):
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        (line,) = _errors(_serve(tmp_path, "--host", "127.0.0.1", "--port", str(port),
-                                 "--database-url", f"sqlite:///{tmp_path / 'x.db'}"))
+        (line,) = _errors(
+            _serve(
+                tmp_path,
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(port),
+                "--database-url",
+                f"sqlite:///{tmp_path / 'x.db'}",
+            )
+        )
     assert "--port" in line and str(port) in line and "in use" in line
 
 

@@ -13,8 +13,13 @@ from api.main import create_app
 
 @pytest.fixture
 def flying_app(settings_factory, wait_for):
-    settings = settings_factory(emulate=3, emulator_speedup=10.0, heartbeat_timeout_s=2.0,
-                             emulator_recharge_s=None, mission_timeout_s=60.0)
+    settings = settings_factory(
+        emulate=3,
+        emulator_speedup=10.0,
+        heartbeat_timeout_s=2.0,
+        emulator_recharge_s=None,
+        mission_timeout_s=60.0,
+    )
     app = create_app(settings)
     with TestClient(app) as client:
         wait_for("3 vehicles", lambda: client.get("/vehicles").json()["count"] >= 3, timeout_s=10)
@@ -32,15 +37,20 @@ def test_whole_mission_on_the_emulator(flying_app, auth, wait_for):
     r = client.post("/missions", json={"planner": "greedy", "n_vehicles": 3}, headers=auth)
     assert r.status_code == 201, r.text
     mid = r.json()["id"]
-    m = wait_for("the mission to end", lambda: (x := _mission(client, mid))["state"] in ("completed", "failed") and x,
-                 timeout_s=60)
+    m = wait_for(
+        "the mission to end",
+        lambda: (x := _mission(client, mid))["state"] in ("completed", "failed") and x,
+        timeout_s=60,
+    )
     assert m["state"] == "completed", m["reason"]
     kinds = [e["kind"] for e in m["events"]]
     for k in ("planned", "uploading", "flying", "finished", "completed"):
         assert k in kinds, kinds
     assert m["uploads"] >= 3
     assert m["demand_satisfaction"] > 0.5 and m["coverage"] > 0.5
-    assert m["energy_j"] > 0 and m["energy_j"] == pytest.approx(m["energy_strategic_j"] + m["energy_non_strategic_j"])
+    assert m["energy_j"] > 0 and m["energy_j"] == pytest.approx(
+        m["energy_strategic_j"] + m["energy_non_strategic_j"]
+    )
     assert sum(map(sum, m["visits"])) == sum(u["visits"] for u in m["uavs"])
     for s in m["strategic"]:
         assert s["remaining"] <= s["demand"]
@@ -53,7 +63,9 @@ def test_join_and_leave_each_replan_within_a_second(flying_app, auth, wait_for):
     app, client = flying_app
     emu = app.state.control.emulator
     mid = client.post("/missions", json={"planner": "greedy"}, headers=auth).json()["id"]
-    wait_for("visits", lambda: sum(u["visits"] for u in _mission(client, mid)["uavs"]) >= 3, timeout_s=20)
+    wait_for(
+        "visits", lambda: sum(u["visits"] for u in _mission(client, mid)["uavs"]) >= 3, timeout_s=20
+    )
     new = emu.add_vehicle()
 
     def replanned(text):
@@ -61,16 +73,22 @@ def test_join_and_leave_each_replan_within_a_second(flying_app, auth, wait_for):
         evs = m["events"]
         for k, e in enumerate(evs):
             if e["kind"] == "replanned" and text in e["reason"]:
-                up = next((x for x in evs[k + 1:] if x["kind"] in ("uploaded", "upload_failed")), None)
+                up = next(
+                    (x for x in evs[k + 1 :] if x["kind"] in ("uploaded", "upload_failed")), None
+                )
                 return up
         return None
 
     up = wait_for("the join replan", lambda: replanned(f"vehicle {new} joined"), timeout_s=10)
-    assert up["kind"] == "uploaded" and up["data"]["latency_s"] < 1.0 and new in up["data"]["vehicles"]
+    assert (
+        up["kind"] == "uploaded" and up["data"]["latency_s"] < 1.0 and new in up["data"]["vehicles"]
+    )
     m = _mission(client, mid)
     assert any(u["sysid"] == new for u in m["uavs"])
-    busy = sorted((u for u in m["uavs"] if u["state"] == "flying" and u["sysid"] != new),
-                  key=lambda u: u["plan_index"] - u["plan_len"])  # the most work left first
+    busy = sorted(
+        (u for u in m["uavs"] if u["state"] == "flying" and u["sysid"] != new),
+        key=lambda u: u["plan_index"] - u["plan_len"],
+    )  # the most work left first
     flying = [u["sysid"] for u in busy]
     assert flying, m["uavs"]
     t_kill = time.monotonic()
@@ -78,7 +96,9 @@ def test_join_and_leave_each_replan_within_a_second(flying_app, auth, wait_for):
     up = wait_for("the leave replan", lambda: replanned(f"vehicle {flying[0]} left"), timeout_s=15)
     assert up["kind"] == "uploaded" and up["data"]["latency_s"] < 1.0
     assert flying[0] not in up["data"]["vehicles"]
-    assert time.monotonic() - t_kill < 2.0 + 1.0 + 2.0  # heartbeat timeout + latency + polling slack
+    assert (
+        time.monotonic() - t_kill < 2.0 + 1.0 + 2.0
+    )  # heartbeat timeout + latency + polling slack
     m = _mission(client, mid)
     assert next(u for u in m["uavs"] if u["sysid"] == flying[0])["state"] == "left"
     assert m["replans"] >= 2
@@ -95,14 +115,22 @@ def test_shutdown_mid_mission_cancels_every_task(settings_factory, wait_for, aut
     with TestClient(app) as client:
         wait_for("2 vehicles", lambda: client.get("/vehicles").json()["count"] >= 2, timeout_s=10)
         mid = client.post("/missions", json={"planner": "greedy"}, headers=auth).json()["id"]
-        wait_for("flying", lambda: client.get(f"/missions/{mid}").json()["state"] == "flying", timeout_s=15)
+        wait_for(
+            "flying",
+            lambda: client.get(f"/missions/{mid}").json()["state"] == "flying",
+            timeout_s=15,
+        )
         control = app.state.control
         emu = control.emulator
     assert not control._tasks and not control._loops
     assert all(t.done() for t in control._loops)
     assert not emu.running
     assert control.fleet.gs._tasks == [] and control.fleet.gs._transport is None
-    assert not [t for t in threading.enumerate() if t.name.startswith(("swarmplan-db", "swarmplan-emulator"))]
+    assert not [
+        t
+        for t in threading.enumerate()
+        if t.name.startswith(("swarmplan-db", "swarmplan-emulator"))
+    ]
     # the mission is still in the database, flying, ready for a restart to reconcile
     again = create_app(settings_factory(emulate=0, reconcile_timeout_s=0.5))
     with TestClient(again) as client:

@@ -84,9 +84,12 @@ def test_database_on_a_volume(compose):
     api = compose["services"]["api"]
     url = api["environment"]["SWARMPLAN_DATABASE_URL"]
     assert url.startswith("sqlite:////")
-    db_path = url[len("sqlite:///"):]
+    db_path = url[len("sqlite:///") :]
     mounts = [v.split(":") for v in api["volumes"]]
-    assert any(db_path.startswith(target.rstrip("/") + "/") and vol in compose["volumes"] for vol, target in mounts)
+    assert any(
+        db_path.startswith(target.rstrip("/") + "/") and vol in compose["volumes"]
+        for vol, target in mounts
+    )
 
 
 def test_environment_names_are_settings(compose):
@@ -95,8 +98,11 @@ def test_environment_names_are_settings(compose):
         for k in svc.get("environment", {}):
             if k.startswith("SWARMPLAN_"):
                 assert k in fields, k
-    keys = [line.split("=", 1)[0].lstrip("# ").strip() for line in (ROOT / ".env.example").read_text().splitlines()
-            if re.match(r"^#?\s?SWARMPLAN_[A-Z_]+=", line)]
+    keys = [
+        line.split("=", 1)[0].lstrip("# ").strip()
+        for line in (ROOT / ".env.example").read_text().splitlines()
+        if re.match(r"^#?\s?SWARMPLAN_[A-Z_]+=", line)
+    ]
     assert keys and set(keys) <= fields, set(keys) - fields
     assert fields - {"SWARMPLAN_API_KEYS"} <= set(keys) | {"SWARMPLAN_API_KEYS"}, fields - set(keys)
     Settings(_env_file=str(ROOT / ".env.example"))  # the example itself is valid

@@ -15,8 +15,11 @@ import pytest
 CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="headless Chromium is not installed at /usr/bin/chromium "
-                       "(apt-get install -y chromium)"),
+    pytest.mark.skipif(
+        not CHROMIUM.exists(),
+        reason="headless Chromium is not installed at /usr/bin/chromium "
+        "(apt-get install -y chromium)",
+    ),
 ]
 
 
@@ -35,7 +38,9 @@ def live_server(settings_factory, wait_for):
     port = _free_port()
     settings = settings_factory(emulate=3, emulator_speedup=6.0, port=port, heartbeat_timeout_s=2.0)
     app = create_app(settings)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on"))
+    server = uvicorn.Server(
+        uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")
+    )
     thread = threading.Thread(target=server.run, name="dashboard-server", daemon=True)
     thread.start()
     wait_for("the server", lambda: server.started, timeout_s=30)
@@ -51,8 +56,14 @@ def test_dashboard_starts_a_mission_and_vehicles_move(live_server):
     base, key = live_server
     with sync_playwright() as pw:
         browser = pw.chromium.launch(
-            executable_path=str(CHROMIUM), headless=True,
-            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update"],
+            executable_path=str(CHROMIUM),
+            headless=True,
+            args=[
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-background-networking",
+                "--disable-component-update",
+            ],
         )
         try:
             page = browser.new_page()
@@ -62,28 +73,46 @@ def test_dashboard_starts_a_mission_and_vehicles_move(live_server):
             assert "swarmplan" in page.title()
             page.wait_for_selector("#map path.cell", timeout=15_000)
             assert page.locator("#map path.cell").count() == 25
-            page.wait_for_function("document.querySelectorAll('#map .uav').length >= 3", timeout=20_000)
-            page.wait_for_function("document.querySelectorAll('#vehicles tbody tr').length === 3", timeout=10_000)
-            assert page.locator("#vehicles tbody tr button.cmd").count() == 9  # RTL, land, hold each
+            page.wait_for_function(
+                "document.querySelectorAll('#map .uav').length >= 3", timeout=20_000
+            )
+            page.wait_for_function(
+                "document.querySelectorAll('#vehicles tbody tr').length === 3", timeout=10_000
+            )
+            assert (
+                page.locator("#vehicles tbody tr button.cmd").count() == 9
+            )  # RTL, land, hold each
             page.select_option("#planner", "greedy")
             page.click("#start")
             page.wait_for_selector("#confirm[open]", timeout=5_000)
             page.click("#confirm-ok")
-            page.wait_for_function("document.querySelector('#mission-state').dataset.state === 'flying'", timeout=30_000)
+            page.wait_for_function(
+                "document.querySelector('#mission-state').dataset.state === 'flying'",
+                timeout=30_000,
+            )
             assert page.locator("#map path.cell.strategic").count() == 3
-            before = page.eval_on_selector_all("#map .uav", "els => els.map(e => [e.dataset.sysid, e.dataset.lat, e.dataset.lon])")
+            before = page.eval_on_selector_all(
+                "#map .uav", "els => els.map(e => [e.dataset.sysid, e.dataset.lat, e.dataset.lon])"
+            )
             page.wait_for_function(
                 """(before) => {
                     const now = new Map([...document.querySelectorAll('#map .uav')].map(e => [e.dataset.sysid, [e.dataset.lat, e.dataset.lon]]));
                     return before.some(([s, lat, lon]) => now.has(s)
                         && Math.hypot(now.get(s)[0] - lat, now.get(s)[1] - lon) > 5e-5);
                 }""",
-                arg=before, timeout=60_000,
+                arg=before,
+                timeout=60_000,
             )
             page.wait_for_function(
-                "[...document.querySelectorAll('#map path.cell')].some(r => Number(r.dataset.visits) > 0)", timeout=60_000)
-            page.wait_for_function("document.querySelectorAll('#map path.track').length >= 1", timeout=5_000)
-            page.wait_for_function("document.querySelectorAll('#events li').length >= 3", timeout=10_000)
+                "[...document.querySelectorAll('#map path.cell')].some(r => Number(r.dataset.visits) > 0)",
+                timeout=60_000,
+            )
+            page.wait_for_function(
+                "document.querySelectorAll('#map path.track').length >= 1", timeout=5_000
+            )
+            page.wait_for_function(
+                "document.querySelectorAll('#events li').length >= 3", timeout=10_000
+            )
             kinds = page.eval_on_selector_all("#events li", "els => els.map(e => e.dataset.kind)")
             assert "flying" in kinds
             # a per-vehicle command from the page: vehicle 3 holds (asked first, answered by its ack)
@@ -91,16 +120,22 @@ def test_dashboard_starts_a_mission_and_vehicles_move(live_server):
             page.wait_for_selector("#confirm[open]", timeout=5_000)
             assert "Vehicle 3" in page.locator("#confirm-text").inner_text()
             page.click("#confirm-ok")
-            page.wait_for_function("document.querySelector('#notice').textContent.includes('vehicle 3: hold ACCEPTED')",
-                                   timeout=20_000)
-            page.wait_for_function("document.querySelector('#vehicles tbody tr[data-sysid=\"3\"]').dataset.mode === 'hold'",
-                                   timeout=10_000)
+            page.wait_for_function(
+                "document.querySelector('#notice').textContent.includes('vehicle 3: hold ACCEPTED')",
+                timeout=20_000,
+            )
+            page.wait_for_function(
+                "document.querySelector('#vehicles tbody tr[data-sysid=\"3\"]').dataset.mode === 'hold'",
+                timeout=10_000,
+            )
             if page.locator("#abort").is_enabled():
                 page.click("#abort")
                 page.wait_for_selector("#confirm[open]", timeout=5_000)
                 page.click("#confirm-ok")
-                page.wait_for_function("document.querySelector('#mission-state').dataset.state === 'aborted'",
-                                       timeout=20_000)
+                page.wait_for_function(
+                    "document.querySelector('#mission-state').dataset.state === 'aborted'",
+                    timeout=20_000,
+                )
             else:  # a fast machine may have flown it all already
                 assert page.locator("#mission-state").get_attribute("data-state") == "completed"
             assert not errors, errors

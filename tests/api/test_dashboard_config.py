@@ -19,8 +19,12 @@ def test_config_without_tiles(client):
     c = r.json()
     assert c["tiles_url"] is None and c["home"] == {"lat": 25.3, "lon": 51.5}
     assert c["planner"] == "greedy" and "pomo" in c["planners"] and c["firmware"] == "px4"
-    for path in ("/static/vendor/leaflet/leaflet.js", "/static/vendor/leaflet/leaflet.css",
-                 "/static/vendor/leaflet/LICENSE", "/static/vendor/leaflet/images/layers.png"):
+    for path in (
+        "/static/vendor/leaflet/leaflet.js",
+        "/static/vendor/leaflet/leaflet.css",
+        "/static/vendor/leaflet/LICENSE",
+        "/static/vendor/leaflet/images/layers.png",
+    ):
         assert client.get(path).status_code == 200, path
     page = client.get("/").text
     assert "/static/vendor/leaflet/leaflet.js" in page
@@ -30,9 +34,15 @@ def test_config_without_tiles(client):
 def test_tiles_setting(settings_factory):
     s = settings_factory(tiles_url="https://tiles.example/{z}/{x}/{y}.png")
     with TestClient(create_app(s, fleet_factory=lambda _: NullFleet())) as c:
-        assert c.get("/dashboard/config").json()["tiles_url"] == "https://tiles.example/{z}/{x}/{y}.png"
+        assert (
+            c.get("/dashboard/config").json()["tiles_url"]
+            == "https://tiles.example/{z}/{x}/{y}.png"
+        )
     assert Settings(tiles_url="  ", _env_file=None).tiles_url is None
-    for bad, word in (("tiles.example/{z}/{x}/{y}.png", "http(s)://"), ("https://tiles.example/{z}/{x}.png", "{y}")):
+    for bad, word in (
+        ("tiles.example/{z}/{x}/{y}.png", "http(s)://"),
+        ("https://tiles.example/{z}/{x}.png", "{y}"),
+    ):
         with pytest.raises(ValidationError) as e:
             Settings(tiles_url=bad, _env_file=None)
         assert "SWARMPLAN_TILES_URL" in str(e.value) and word in str(e.value)

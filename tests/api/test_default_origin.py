@@ -18,7 +18,10 @@ def _built_origin(tmp_path, capsys) -> tuple[float, float]:
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps({"grid": [5, 5], "uavs": [{"id": 0, "cells": [[4, 0], [3, 0]]}]}))
     capsys.readouterr()
-    assert main(["mission", "build", "--plan-json", str(plan), "--out", str(tmp_path / "m"), "--json"]) == 0
+    assert (
+        main(["mission", "build", "--plan-json", str(plan), "--out", str(tmp_path / "m"), "--json"])
+        == 0
+    )
     lat, lon, _ = json.loads(capsys.readouterr().out)["origin"]
     return (lat, lon)
 
@@ -42,10 +45,17 @@ def _defaults(monkeypatch, tmp_path, capsys) -> dict[str, tuple[float, float]]:
 def test_serve_emulate_and_scenarios_share_the_default_origin(monkeypatch, tmp_path, capsys):
     d = _defaults(monkeypatch, tmp_path, capsys)
     want = (geo.DEFAULT_ORIGIN.lat_deg, geo.DEFAULT_ORIGIN.lon_deg)
-    for name in ("emulate --home", "serve (SWARMPLAN_HOME_LAT/LON)", "scenario without area.origin"):
+    for name in (
+        "emulate --home",
+        "serve (SWARMPLAN_HOME_LAT/LON)",
+        "scenario without area.origin",
+    ):
         assert d[name] == want, name
 
 
 def test_mission_build_shares_the_default_origin(monkeypatch, tmp_path, capsys):
     d = _defaults(monkeypatch, tmp_path, capsys)
-    assert d["mission build --origin"] == (geo.DEFAULT_ORIGIN.lat_deg, geo.DEFAULT_ORIGIN.lon_deg), d
+    assert d["mission build --origin"] == (
+        geo.DEFAULT_ORIGIN.lat_deg,
+        geo.DEFAULT_ORIGIN.lon_deg,
+    ), d

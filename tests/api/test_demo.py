@@ -17,4 +17,6 @@ def test_demo_json_says_which_planner_flew(capsys):
     assert out["planner"] == "greedy"
     assert out["mission_id"] and out["state"] in ("completed", "failed"), out
     assert rc == (0 if out["state"] == "completed" else 1)
-    assert out["uploads"] >= 3 and out["replans"] >= 1, out  # 4 -> 5 -> 3 UAVs: joins and a leave replan
+    assert out["uploads"] >= 3 and out["replans"] >= 1, (
+        out
+    )  # 4 -> 5 -> 3 UAVs: joins and a leave replan

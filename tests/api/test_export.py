@@ -32,9 +32,17 @@ def l_ring() -> list[list[float]]:
 
 
 def _create(client, **body):
-    payload = {"start": False, "n_vehicles": 3, "planner": "greedy",
-               "area": {"polygon": {"type": "Polygon", "coordinates": [l_ring()]}},
-               "strategic": [{"cell": [0, 0], "demand": 2}, {"cell": [4, 4], "demand": 2}, {"cell": [3, 2], "demand": 1}]}
+    payload = {
+        "start": False,
+        "n_vehicles": 3,
+        "planner": "greedy",
+        "area": {"polygon": {"type": "Polygon", "coordinates": [l_ring()]}},
+        "strategic": [
+            {"cell": [0, 0], "demand": 2},
+            {"cell": [4, 4], "demand": 2},
+            {"cell": [3, 2], "demand": 1},
+        ],
+    }
     payload.update(body)
     r = client.post("/missions", json=payload, headers=AUTH)
     assert r.status_code == 201, r.text
@@ -70,14 +78,21 @@ def test_geojson_holds_cells_area_strategic_and_routes(client):
         ring = f["geometry"]["coordinates"][0]
         assert len(ring) == 5 and ring[0] == ring[-1]
     assert np.array_equal(in_area, L_CELLS)
-    demand = {(f["properties"]["row"], f["properties"]["col"]): f["properties"]["demand"] for f in cells
-              if f["properties"]["strategic"]}
+    demand = {
+        (f["properties"]["row"], f["properties"]["col"]): f["properties"]["demand"]
+        for f in cells
+        if f["properties"]["strategic"]
+    }
     assert demand == {(0, 0): 2, (4, 4): 2, (3, 2): 1}
-    assert {(f["properties"]["row"], f["properties"]["col"]) for f in by_kind["strategic"]} == set(demand)
+    assert {(f["properties"]["row"], f["properties"]["col"]) for f in by_kind["strategic"]} == set(
+        demand
+    )
     # one route per UAV, a LineString of the plan's cell centres, keyed by sysid and slot
     plan = _plan(client, m["id"])
     routes = by_kind["route"]
-    assert sorted(f["properties"]["sysid"] for f in routes) == sorted(int(k) for k in plan["roster"])
+    assert sorted(f["properties"]["sysid"] for f in routes) == sorted(
+        int(k) for k in plan["roster"]
+    )
     cells_by_slot = {u["id"]: u["cells"] for u in plan["plan"]["uavs"]}
     origin = geo.GeoOrigin(m["origin"]["lat"], m["origin"]["lon"])
     for f in routes:
@@ -157,7 +172,9 @@ def test_bundle_has_a_plan_and_waypoints_per_uav_with_the_area_as_geofence(clien
 
 
 def test_default_area_exports_the_grid_rectangle(client):
-    r = client.post("/missions", json={"start": False, "n_vehicles": 2, "planner": "greedy"}, headers=AUTH)
+    r = client.post(
+        "/missions", json={"start": False, "n_vehicles": 2, "planner": "greedy"}, headers=AUTH
+    )
     assert r.status_code == 201, r.text
     m = r.json()
     gj = client.get(f"/missions/{m['id']}/export", params={"format": "geojson"}).json()
@@ -166,8 +183,12 @@ def test_default_area_exports_the_grid_rectangle(client):
     ring = area["geometry"]["coordinates"][0]
     assert ring[0] == ring[-1] and len(ring) == 5
     assert ring[0] == pytest.approx([m["origin"]["lon"], m["origin"]["lat"]], abs=1e-12)
-    assert all(f["properties"]["in_area"] for f in gj["features"] if f["properties"]["kind"] == "cell")
-    z = zipfile.ZipFile(io.BytesIO(client.get(f"/missions/{m['id']}/export").content))  # bundle by default
+    assert all(
+        f["properties"]["in_area"] for f in gj["features"] if f["properties"]["kind"] == "cell"
+    )
+    z = zipfile.ZipFile(
+        io.BytesIO(client.get(f"/missions/{m['id']}/export").content)
+    )  # bundle by default
     doc = json.loads(z.read("qgc/uav-1.plan"))
     assert len(doc["geoFence"]["polygons"][0]["polygon"]) == 4
 
@@ -189,16 +210,29 @@ def test_export_problems(client):
 
 def test_polygon_problems_are_422_naming_the_field(client):
     # a strategic cell in the L's cut-away corner is no-fly: refused before planning
-    r = client.post("/missions", headers=AUTH, json={
-        "start": False, "n_vehicles": 2, "planner": "greedy",
-        "area": {"polygon": {"type": "Polygon", "coordinates": [l_ring()]}},
-        "strategic": [{"cell": [0, 4], "demand": 1}]})
+    r = client.post(
+        "/missions",
+        headers=AUTH,
+        json={
+            "start": False,
+            "n_vehicles": 2,
+            "planner": "greedy",
+            "area": {"polygon": {"type": "Polygon", "coordinates": [l_ring()]}},
+            "strategic": [{"cell": [0, 4], "demand": 1}],
+        },
+    )
     assert r.status_code == 422, r.text
     assert r.headers["content-type"].startswith("application/problem+json")
     assert "strategic.0.cell" in r.json()["detail"] and "outside area.polygon" in r.json()["detail"]
     hole = [[51.481, 25.371], [51.482, 25.371], [51.482, 25.372], [51.481, 25.371]]
-    r = client.post("/missions", headers=AUTH, json={
-        "start": False, "area": {"polygon": {"type": "Polygon", "coordinates": [l_ring(), hole]}}})
+    r = client.post(
+        "/missions",
+        headers=AUTH,
+        json={
+            "start": False,
+            "area": {"polygon": {"type": "Polygon", "coordinates": [l_ring(), hole]}},
+        },
+    )
     assert r.status_code == 422 and "holes" in r.text
 
 
@@ -216,7 +250,9 @@ def test_the_polygon_reaches_the_scenario(client):
     # and the mission says so: the ring and which cells fly
     assert m["area_polygon"] == l_ring()
     assert np.array_equal(np.array(m["in_area"]), L_CELLS)
-    plain = client.post("/missions", json={"start": False, "n_vehicles": 2, "planner": "greedy"}, headers=AUTH).json()
+    plain = client.post(
+        "/missions", json={"start": False, "n_vehicles": 2, "planner": "greedy"}, headers=AUTH
+    ).json()
     assert plain["area_polygon"] is None and np.array(plain["in_area"]).all()
 
 
@@ -237,5 +273,8 @@ def test_openapi_documents_the_export(client):
     if "$ref" in schema:
         schema = spec["components"]["schemas"][schema["$ref"].rsplit("/", 1)[1]]
     assert schema["enum"] == ["geojson", "kml", "bundle"]
-    assert {"application/geo+json", "application/vnd.google-earth.kml+xml", "application/zip"} <= set(
-        op["responses"]["200"]["content"])
+    assert {
+        "application/geo+json",
+        "application/vnd.google-earth.kml+xml",
+        "application/zip",
+    } <= set(op["responses"]["200"]["content"])

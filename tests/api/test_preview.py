@@ -70,8 +70,11 @@ def test_preview_plans_without_storing(client):
     gj = p["geojson"]
     assert gj["type"] == "FeatureCollection"
     assert len(_kinds(gj, "area")) == 1 and len(_kinds(gj, "cell")) == 25
-    strategic = {(f["properties"]["row"], f["properties"]["col"]): f["properties"]["demand"]
-                 for f in _kinds(gj, "cell") if f["properties"]["strategic"]}
+    strategic = {
+        (f["properties"]["row"], f["properties"]["col"]): f["properties"]["demand"]
+        for f in _kinds(gj, "cell")
+        if f["properties"]["strategic"]
+    }
     assert strategic == {(1, 1): 3, (3, 3): 2}
     routes = _kinds(gj, "route")
     assert sorted(f["properties"]["sysid"] for f in routes) == [1, 2, 3]
@@ -96,8 +99,15 @@ def test_preview_is_the_plan_post_missions_makes(client):
 
 def test_preview_of_a_polygon(client):
     ring = [[51.48, 25.37], [51.485, 25.37], [51.485, 25.374], [51.48, 25.374], [51.48, 25.37]]
-    r = client.post("/missions/preview", json={**BODY, "area": {"polygon": {"type": "Polygon", "coordinates": [ring]}},
-                                                "grid": {"rows": 4, "cols": 6}}, headers=AUTH)
+    r = client.post(
+        "/missions/preview",
+        json={
+            **BODY,
+            "area": {"polygon": {"type": "Polygon", "coordinates": [ring]}},
+            "grid": {"rows": 4, "cols": 6},
+        },
+        headers=AUTH,
+    )
     assert r.status_code == 200, r.text
     p = r.json()
     assert p["grid"] == [4, 6] and len(_kinds(p["geojson"], "cell")) == 24
@@ -105,19 +115,30 @@ def test_preview_of_a_polygon(client):
     (area,) = _kinds(p["geojson"], "area")
     lons = [q[0] for q in area["geometry"]["coordinates"][0]]
     lats = [q[1] for q in area["geometry"]["coordinates"][0]]
-    assert min(lons) == pytest.approx(51.48, abs=5e-5) and max(lons) == pytest.approx(51.485, abs=5e-5)
-    assert min(lats) == pytest.approx(25.37, abs=5e-5) and max(lats) == pytest.approx(25.374, abs=5e-5)
+    assert min(lons) == pytest.approx(51.48, abs=5e-5) and max(lons) == pytest.approx(
+        51.485, abs=5e-5
+    )
+    assert min(lats) == pytest.approx(25.37, abs=5e-5) and max(lats) == pytest.approx(
+        25.374, abs=5e-5
+    )
     if area["properties"].get("source") == "polygon":  # the scenario carries the polygon itself
         assert area["geometry"]["coordinates"][0] == ring
 
 
 def test_preview_needs_the_key_and_a_valid_body(client):
     assert client.post("/missions/preview", json=BODY).status_code == 401
-    assert client.post("/missions/preview", json=BODY, headers={"Authorization": "Bearer wrong-key-1234"}).status_code == 401
-    for patch, field in (({"strategic": [{"cell": [7, 1], "demand": 2}]}, "strategic"),
-                         ({"planner": "no-such-planner"}, "planner"),
-                         ({"grid": {"rows": 65, "cols": 5}}, "grid.rows"),
-                         ({"n_vehicles": 0}, "n_vehicles")):
+    assert (
+        client.post(
+            "/missions/preview", json=BODY, headers={"Authorization": "Bearer wrong-key-1234"}
+        ).status_code
+        == 401
+    )
+    for patch, field in (
+        ({"strategic": [{"cell": [7, 1], "demand": 2}]}, "strategic"),
+        ({"planner": "no-such-planner"}, "planner"),
+        ({"grid": {"rows": 65, "cols": 5}}, "grid.rows"),
+        ({"n_vehicles": 0}, "n_vehicles"),
+    ):
         r = client.post("/missions/preview", json={**BODY, **patch}, headers=AUTH)
         assert r.status_code == 422, r.text
         assert r.headers["content-type"].startswith("application/problem+json")
@@ -156,9 +177,18 @@ def test_a_preview_and_a_mission_never_plan_at_once_on_one_planner(client):
     themselves, so two plans on one cached planner run one after the other."""
     body = {**BODY, "planner": "test-probe", "slots": 40, "t_max_s": 100_000}
     codes: list[int] = []
-    threads = [threading.Thread(target=lambda: codes.append(client.post("/missions/preview", json=body, headers=AUTH).status_code)),
-               threading.Thread(target=lambda: codes.append(client.post("/missions", json={**body, "start": False},
-                                                                        headers=AUTH).status_code))]
+    threads = [
+        threading.Thread(
+            target=lambda: codes.append(
+                client.post("/missions/preview", json=body, headers=AUTH).status_code
+            )
+        ),
+        threading.Thread(
+            target=lambda: codes.append(
+                client.post("/missions", json={**body, "start": False}, headers=AUTH).status_code
+            )
+        ),
+    ]
     for t in threads:
         t.start()
     for t in threads:

@@ -26,10 +26,25 @@ def _free_port(kind: int) -> int:
 
 
 def _serve(*, http_port: int, mav_port: int, db: str, key: str, log) -> subprocess.Popen:
-    env = {**os.environ, "SWARMPLAN_API_KEYS": key, "SWARMPLAN_PLANNER": "greedy",
-           "SWARMPLAN_HEARTBEAT_TIMEOUT_S": "2", "SWARMPLAN_RECONCILE_TIMEOUT_S": "5"}
-    cmd = [sys.executable, "-m", "api.cli", "serve", "--port", str(http_port),
-           "--mavlink-url", f"udpin://127.0.0.1:{mav_port}", "--database-url", f"sqlite:///{db}"]
+    env = {
+        **os.environ,
+        "SWARMPLAN_API_KEYS": key,
+        "SWARMPLAN_PLANNER": "greedy",
+        "SWARMPLAN_HEARTBEAT_TIMEOUT_S": "2",
+        "SWARMPLAN_RECONCILE_TIMEOUT_S": "5",
+    }
+    cmd = [
+        sys.executable,
+        "-m",
+        "api.cli",
+        "serve",
+        "--port",
+        str(http_port),
+        "--mavlink-url",
+        f"udpin://127.0.0.1:{mav_port}",
+        "--database-url",
+        f"sqlite:///{db}",
+    ]
     return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=os.getcwd())
 
 
@@ -58,7 +73,9 @@ def _wait_progressing(what, done, progress, *, stall_s: float, cap_s: float, per
         if p != last:
             last, last_t = p, now
         if now - last_t > stall_s:
-            raise AssertionError(f"no progress for {stall_s} s waiting for {what} (progress {last})")
+            raise AssertionError(
+                f"no progress for {stall_s} s waiting for {what} (progress {last})"
+            )
         if now - t0 > cap_s:
             raise AssertionError(f"timed out after {cap_s} s waiting for {what} (progress {last})")
         time.sleep(period_s)
@@ -66,7 +83,11 @@ def _wait_progressing(what, done, progress, *, stall_s: float, cap_s: float, per
 
 def _progress(m: dict) -> tuple[int, int, int]:
     """What moves while a mission flies: cells visited, plan items passed, events."""
-    return sum(u["visits"] for u in m["uavs"]), sum(u["plan_index"] for u in m["uavs"]), len(m["events"])
+    return (
+        sum(u["visits"] for u in m["uavs"]),
+        sum(u["plan_index"] for u in m["uavs"]),
+        len(m["events"]),
+    )
 
 
 @pytest.mark.slow
@@ -78,11 +99,20 @@ def test_kill_and_restart_mid_mission(tmp_path, wait_for):
     auth = {"Authorization": f"Bearer {key}"}
     db = str(tmp_path / "svc.db")
     base = f"http://127.0.0.1:{http_port}"
-    emu = EmulatorSwarm(3, base_port=0, gcs_port=mav_port, home_lat_lon=(25.3, 51.5), speedup=10.0, recharge_s=None, gcs_timeout_s=30.0)
+    emu = EmulatorSwarm(
+        3,
+        base_port=0,
+        gcs_port=mav_port,
+        home_lat_lon=(25.3, 51.5),
+        speedup=10.0,
+        recharge_s=None,
+        gcs_timeout_s=30.0,
+    )
     emu.start()
     procs = []
     log = open(tmp_path / "serve.log", "wb")  # noqa: SIM115
     try:
+
         def up():
             try:
                 return httpx.get(f"{base}/health", timeout=1.0).json()["vehicles"] >= 3
@@ -98,7 +128,11 @@ def test_kill_and_restart_mid_mission(tmp_path, wait_for):
         def mission():
             return httpx.get(f"{base}/missions/{mid}", timeout=5).json()
 
-        wait_for("a few visits", lambda: sum(u["visits"] for u in mission()["uavs"]) >= 3, timeout_s=STALL_S)
+        wait_for(
+            "a few visits",
+            lambda: sum(u["visits"] for u in mission()["uavs"]) >= 3,
+            timeout_s=STALL_S,
+        )
         before = mission()
         assert before["state"] == "flying"
         procs[0].send_signal(signal.SIGKILL)
@@ -109,10 +143,15 @@ def test_kill_and_restart_mid_mission(tmp_path, wait_for):
         after = mission()
         assert after["id"] == mid and after["created_at"] == before["created_at"]
         assert len(after["events"]) >= len(before["events"])
-        assert [e["id"] for e in after["events"][: len(before["events"])]] == [e["id"] for e in before["events"]]
-        assert sum(map(sum, after["visits"])) >= sum(map(sum, before["visits"])) - 1  # at most the last unsaved visit
+        assert [e["id"] for e in after["events"][: len(before["events"])]] == [
+            e["id"] for e in before["events"]
+        ]
+        assert (
+            sum(map(sum, after["visits"])) >= sum(map(sum, before["visits"])) - 1
+        )  # at most the last unsaved visit
         plan = httpx.get(f"{base}/missions/{mid}/plan", timeout=5).json()
         assert plan["version"] >= before["plan_version"]
+
         def reconciled():
             x = mission()
             return x if any(e["kind"] == "reconciled" for e in x["events"]) else None
@@ -123,9 +162,13 @@ def test_kill_and_restart_mid_mission(tmp_path, wait_for):
         rec = [e for e in m["events"] if e["kind"] == "reconciled"]
         assert rec and all(e["data"].get("items", 0) > 0 for e in rec if "items" in e["data"])
         print("RECONCILED", [e["reason"] for e in rec])
-        end = _wait_progressing("the mission to end",
-                                lambda: (x := mission())["state"] in ("completed", "failed", "aborted") and x,
-                                lambda: _progress(mission()), stall_s=STALL_S, cap_s=FLIGHT_CAP_S)
+        end = _wait_progressing(
+            "the mission to end",
+            lambda: (x := mission())["state"] in ("completed", "failed", "aborted") and x,
+            lambda: _progress(mission()),
+            stall_s=STALL_S,
+            cap_s=FLIGHT_CAP_S,
+        )
         assert end["state"] == "completed", end["reason"]
         assert sum(map(sum, end["visits"])) > sum(map(sum, before["visits"]))
     finally:

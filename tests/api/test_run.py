@@ -22,8 +22,18 @@ def _run() -> MissionRun:
 
 def _at(run: MissionRun, r: float, c: float, alt: float = 100.0) -> VehicleView:
     lat, lon = cell_center_wgs84(r, c, origin=ORIGIN, scenario=run.scenario)
-    return VehicleView(sysid=1, lat_deg=float(lat), lon_deg=float(lon), relative_alt_m=alt, battery_fraction=1.0,
-                       mode="mission", armed=True, in_air=True, last_heartbeat_s=0.1, healthy=True)
+    return VehicleView(
+        sysid=1,
+        lat_deg=float(lat),
+        lon_deg=float(lon),
+        relative_alt_m=alt,
+        battery_fraction=1.0,
+        mode="mission",
+        armed=True,
+        in_air=True,
+        last_heartbeat_s=0.1,
+        healthy=True,
+    )
 
 
 def test_a_fast_pass_over_three_cells_counts_each_once():
@@ -47,7 +57,9 @@ def test_demand_and_energy_by_hand():
     run.observe(t, _at(run, 2, 0))  # (2, 0) is strategic with demand 2
     k = run.flat(2, 0)
     assert run.remaining[k] == 1
-    e = float(m.move_energy_j(np.array(1), np.array(run.flat(3, 0)))) + float(m.move_energy_j(np.array(1), np.array(k)))
+    e = float(m.move_energy_j(np.array(1), np.array(run.flat(3, 0)))) + float(
+        m.move_energy_j(np.array(1), np.array(k))
+    )
     assert t.energy_j == pytest.approx(e)
     assert t.energy_strategic_j == pytest.approx(float(m.move_energy_j(np.array(1), np.array(k))))
     met = run.metrics()
@@ -74,7 +86,10 @@ def test_swarm_state_and_progress_round_trip():
     views = {1: _at(run, 3, 0), 2: _at(run, 3, 0, alt=0.0)}  # both report the same cell
     state, roster = run.swarm_state(views)
     assert roster == {1: 0, 2: 1}
-    assert state.cells[0] == (3, 0) and state.cells[1] != (3, 0)  # the second is moved to a free cell
+    assert state.cells[0] == (3, 0) and state.cells[1] != (
+        3,
+        0,
+    )  # the second is moved to a free cell
     assert (3, 0) in state.visited and state.remaining_demand[(2, 0)] == 2
     again = MissionRun(mission_id="m", scenario=Scenario(), origin=ORIGIN, planner_name="greedy")
     again.load_progress(run.to_progress())

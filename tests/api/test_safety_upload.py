@@ -16,36 +16,58 @@ def _mission(client, mid):
     return client.get(f"/missions/{mid}").json()
 
 
-def test_a_mission_far_from_the_vehicles_is_refused_naming_the_items(settings_factory, auth, wait_for):
-    settings = settings_factory(emulate=2, emulator_speedup=10.0, emulator_recharge_s=None, mission_timeout_s=60.0)
+def test_a_mission_far_from_the_vehicles_is_refused_naming_the_items(
+    settings_factory, auth, wait_for
+):
+    settings = settings_factory(
+        emulate=2, emulator_speedup=10.0, emulator_recharge_s=None, mission_timeout_s=60.0
+    )
     with TestClient(create_app(settings)) as client:
         wait_for("2 vehicles", lambda: client.get("/vehicles").json()["count"] >= 2, timeout_s=15)
         # the area 4,000 km from the vehicles' home (a mission without the right origin)
-        body = {"planner": "greedy", "n_vehicles": 2,
-                "area": {"origin": {"lat": 47.397742, "lon": 8.545594}, "width_m": 440, "height_m": 440}}
+        body = {
+            "planner": "greedy",
+            "n_vehicles": 2,
+            "area": {
+                "origin": {"lat": 47.397742, "lon": 8.545594},
+                "width_m": 440,
+                "height_m": 440,
+            },
+        }
         r = client.post("/missions", json=body, headers=auth)
         assert r.status_code == 201, r.text
         mid = r.json()["id"]
-        m = wait_for("failed", lambda: (x := _mission(client, mid))["state"] in ("failed", "flying") and x,
-                     timeout_s=30)
+        m = wait_for(
+            "failed",
+            lambda: (x := _mission(client, mid))["state"] in ("failed", "flying") and x,
+            timeout_s=30,
+        )
         assert m["state"] == "failed", m
         refused = [e for e in m["events"] if e["kind"] == "upload_failed"]
         assert len(refused) == 2, m["events"]
-        assert all("unsafe mission: item" in e["reason"] and "km from the vehicle's home" in e["reason"]
-                   for e in refused), refused
+        assert all(
+            "unsafe mission: item" in e["reason"] and "km from the vehicle's home" in e["reason"]
+            for e in refused
+        ), refused
         emu = client.app.state.control.emulator
         # nothing was sent: no mission stored, nobody armed
         assert all(not s.mission_items and not s.armed for s in emu.states().values())
 
 
 def test_the_area_is_uploaded_as_a_fence_with_the_mission(settings_factory, auth, wait_for):
-    settings = settings_factory(emulate=1, emulator_speedup=10.0, emulator_recharge_s=None, mission_timeout_s=60.0)
+    settings = settings_factory(
+        emulate=1, emulator_speedup=10.0, emulator_recharge_s=None, mission_timeout_s=60.0
+    )
     with TestClient(create_app(settings)) as client:
         wait_for("1 vehicle", lambda: client.get("/vehicles").json()["count"] >= 1, timeout_s=15)
         r = client.post("/missions", json={"planner": "greedy", "n_vehicles": 1}, headers=auth)
         assert r.status_code == 201, r.text
         mid = r.json()["id"]
-        wait_for("flying", lambda: _mission(client, mid)["state"] in ("flying", "completed"), timeout_s=30)
+        wait_for(
+            "flying",
+            lambda: _mission(client, mid)["state"] in ("flying", "completed"),
+            timeout_s=30,
+        )
         emu = client.app.state.control.emulator
         fence = emu.stored_plan(1, MissionType.FENCE)
         assert len(fence) == 4 and {it.command for it in fence} == {5001}
@@ -59,7 +81,9 @@ def test_firmware_kinematics_plans_with_the_copter_timing(settings_factory, auth
     fw = personality(firmware)
     settings = settings_factory(emulate=0, firmware=firmware, kinematics="firmware")
     with TestClient(create_app(settings)) as client:
-        r = client.post("/missions", json={"planner": "greedy", "n_vehicles": 2, "start": False}, headers=auth)
+        r = client.post(
+            "/missions", json={"planner": "greedy", "n_vehicles": 2, "start": False}, headers=auth
+        )
         assert r.status_code == 201, r.text
         plan = client.get(f"/missions/{r.json()['id']}/plan").json()["plan"]
     # the climb (100 m at the firmware's climb rate) counts, and T_max still bounds the whole

@@ -19,16 +19,25 @@ except ImportError:  # pragma: no cover
 def test_signed_link_flies_and_drops_strangers(tmp_path, settings_factory, wait_for, auth):
     key_file = tmp_path / "mavlink.key"
     key_file.write_text("correct horse battery staple\n")
-    settings = settings_factory(emulate=2, emulator_speedup=20.0, signing_key_file=key_file,
-                                heartbeat_timeout_s=2.0, emulator_recharge_s=None)
+    settings = settings_factory(
+        emulate=2,
+        emulator_speedup=20.0,
+        signing_key_file=key_file,
+        heartbeat_timeout_s=2.0,
+        emulator_recharge_s=None,
+    )
     assert settings.signing_key() == hashlib.sha256(b"correct horse battery staple").digest()
     app = create_app(settings)
     with TestClient(app) as client:
-        wait_for("2 signed vehicles", lambda: client.get("/vehicles").json()["count"] >= 2, timeout_s=10)
+        wait_for(
+            "2 signed vehicles", lambda: client.get("/vehicles").json()["count"] >= 2, timeout_s=10
+        )
         port = app.state.control.fleet.port
         strangers = [
             EmulatorSwarm(1, base_port=0, gcs_port=port, home_lat_lon=(25.3, 51.5)),  # unsigned
-            EmulatorSwarm(1, base_port=0, gcs_port=port, home_lat_lon=(25.3, 51.5), signing_key=b"x" * 32),  # forged
+            EmulatorSwarm(
+                1, base_port=0, gcs_port=port, home_lat_lon=(25.3, 51.5), signing_key=b"x" * 32
+            ),  # forged
         ]
         # the strangers reuse sysid 1: were they accepted, vehicle 1 would see two talkers
         for s in strangers:
@@ -37,9 +46,14 @@ def test_signed_link_flies_and_drops_strangers(tmp_path, settings_factory, wait_
             r = client.post("/missions", json={"planner": "greedy", "n_vehicles": 2}, headers=auth)
             assert r.status_code == 201, r.text
             mid = r.json()["id"]
-            m = wait_for("the signed mission to end",
-                         lambda: (x := client.get(f"/missions/{mid}").json())["state"] in ("completed", "failed") and x,
-                         timeout_s=40)
+            m = wait_for(
+                "the signed mission to end",
+                lambda: (
+                    (x := client.get(f"/missions/{mid}").json())["state"] in ("completed", "failed")
+                    and x
+                ),
+                timeout_s=40,
+            )
             assert m["state"] == "completed", m["reason"]
             assert sum(u["visits"] for u in m["uavs"]) > 0
             assert client.get("/vehicles").json()["count"] == 2

@@ -28,8 +28,20 @@ class _AckFleet(NullFleet):
         self.calls: list[tuple[int, str]] = []
 
     def vehicles(self):
-        return {7: VehicleView(sysid=7, lat_deg=25.3, lon_deg=51.5, relative_alt_m=30.0, battery_fraction=0.8,
-                               mode="mission", armed=True, in_air=True, last_heartbeat_s=0.1, healthy=True)}
+        return {
+            7: VehicleView(
+                sysid=7,
+                lat_deg=25.3,
+                lon_deg=51.5,
+                relative_alt_m=30.0,
+                battery_fraction=0.8,
+                mode="mission",
+                armed=True,
+                in_air=True,
+                last_heartbeat_s=0.1,
+                healthy=True,
+            )
+        }
 
     async def command(self, sysid: int, action: str) -> None:
         from mavlink_bridge.errors import CommandDeniedError, CommandTimeoutError
@@ -39,14 +51,21 @@ class _AckFleet(NullFleet):
         if action == "land":
             raise CommandDeniedError(sysid=sysid, command=21, result=4)  # MAV_RESULT_FAILED
         if action == "hold":
-            raise CommandTimeoutError(f"vehicle {sysid}: no COMMAND_ACK for command 176 after 3 tries in 4.50 s",
-                                      sysid=sysid, command=176, elapsed_s=4.5, retries=2)
+            raise CommandTimeoutError(
+                f"vehicle {sysid}: no COMMAND_ACK for command 176 after 3 tries in 4.50 s",
+                sysid=sysid,
+                command=176,
+                elapsed_s=4.5,
+                retries=2,
+            )
 
 
 def test_needs_the_key_and_a_known_vehicle_and_action(client):
     body = {"action": "rtl"}
     assert client.post("/vehicles/1/command", json=body).status_code == 401
-    r = client.post("/vehicles/1/command", json=body, headers={"Authorization": "Bearer wrong-key-123456"})
+    r = client.post(
+        "/vehicles/1/command", json=body, headers={"Authorization": "Bearer wrong-key-123456"}
+    )
     assert r.status_code == 401 and r.headers["www-authenticate"].startswith("Bearer")
     r = client.post("/vehicles/9/command", json=body, headers=AUTH)
     assert r.status_code == 404 and r.headers["content-type"].startswith("application/problem+json")
@@ -68,15 +87,29 @@ def test_answers_the_command_ack(settings):
     with TestClient(create_app(settings, fleet_factory=lambda s: fleet)) as c:
         r = c.post("/vehicles/7/command", json={"action": "rtl"}, headers=AUTH)
         assert r.status_code == 200, r.text
-        assert r.json() == {"sysid": 7, "action": "rtl", "accepted": True, "result": "ACCEPTED",
-                            "detail": "vehicle 7: rtl accepted", "mission_id": None}
+        assert r.json() == {
+            "sysid": 7,
+            "action": "rtl",
+            "accepted": True,
+            "result": "ACCEPTED",
+            "detail": "vehicle 7: rtl accepted",
+            "mission_id": None,
+        }
         r = c.post("/vehicles/7/command", json={"action": "land"}, headers=AUTH)
         assert r.status_code == 200
         out = r.json()
-        assert out["accepted"] is False and out["result"] == "FAILED" and "MAV_RESULT_FAILED" in out["detail"]
+        assert (
+            out["accepted"] is False
+            and out["result"] == "FAILED"
+            and "MAV_RESULT_FAILED" in out["detail"]
+        )
         r = c.post("/vehicles/7/command", json={"action": "hold"}, headers=AUTH)
-        assert r.status_code == 504 and r.headers["content-type"].startswith("application/problem+json")
-        assert r.json()["detail"].startswith("vehicle 7 did not acknowledge hold: vehicle 7: no COMMAND_ACK")
+        assert r.status_code == 504 and r.headers["content-type"].startswith(
+            "application/problem+json"
+        )
+        assert r.json()["detail"].startswith(
+            "vehicle 7 did not acknowledge hold: vehicle 7: no COMMAND_ACK"
+        )
     assert fleet.calls == [(7, "rtl"), (7, "land"), (7, "hold")]
 
 
@@ -89,13 +122,21 @@ def test_a_link_without_commands_says_so(settings):
 
     with TestClient(create_app(settings, fleet_factory=lambda s: _Mute())) as c:
         r = c.post("/vehicles/7/command", json={"action": "rtl"}, headers=AUTH)
-        assert r.status_code == 501 and r.json()["detail"] == "the link fake://mute takes no vehicle commands"
+        assert (
+            r.status_code == 501
+            and r.json()["detail"] == "the link fake://mute takes no vehicle commands"
+        )
 
 
 @pytest.fixture
 def flying(settings_factory, wait_for):
-    settings = settings_factory(emulate=2, emulator_speedup=6.0, heartbeat_timeout_s=2.0,
-                                emulator_recharge_s=None, mission_timeout_s=120.0)
+    settings = settings_factory(
+        emulate=2,
+        emulator_speedup=6.0,
+        heartbeat_timeout_s=2.0,
+        emulator_recharge_s=None,
+        mission_timeout_s=120.0,
+    )
     app = create_app(settings)
     with TestClient(app) as client:
         wait_for("2 vehicles", lambda: client.get("/vehicles").json()["count"] >= 2, timeout_s=20)
@@ -116,21 +157,42 @@ def test_operator_hold_and_land_during_a_mission(flying, wait_for):
     r = client.post("/missions", json=body, headers=AUTH)
     assert r.status_code == 201, r.text
     mid = r.json()["id"]
-    wait_for("both in the air", lambda: all((v["relative_alt_m"] or 0) > 20 and v["mode"] == "mission"
-                                            for v in client.get("/vehicles").json()["data"]), timeout_s=60)
+    wait_for(
+        "both in the air",
+        lambda: all(
+            (v["relative_alt_m"] or 0) > 20 and v["mode"] == "mission"
+            for v in client.get("/vehicles").json()["data"]
+        ),
+        timeout_s=60,
+    )
     assert _mission(client, mid)["state"] == "flying"
 
     # hold vehicle 1: it leaves the swarm, vehicle 2 is replanned, nobody commands 1 again
     r = client.post("/vehicles/1/command", json={"action": "hold"}, headers=AUTH)
     assert r.status_code == 200, r.text
-    assert r.json()["accepted"] is True and r.json()["result"] == "ACCEPTED" and r.json()["mission_id"] == mid
+    assert (
+        r.json()["accepted"] is True
+        and r.json()["result"] == "ACCEPTED"
+        and r.json()["mission_id"] == mid
+    )
     wait_for("vehicle 1 in hold", lambda: _vehicle(client, 1)["mode"] == "hold", timeout_s=10)
-    m = wait_for("the replan", lambda: (x := _mission(client, mid)) and any(
-        e["kind"] == "replanned" and "operator hold" in e["reason"] for e in x["events"]) and x, timeout_s=15)
+    m = wait_for(
+        "the replan",
+        lambda: (
+            (x := _mission(client, mid))
+            and any(
+                e["kind"] == "replanned" and "operator hold" in e["reason"] for e in x["events"]
+            )
+            and x
+        ),
+        timeout_s=15,
+    )
     assert {u["sysid"]: u["state"] for u in m["uavs"]}[1] == "left"
     kinds = [e["kind"] for e in m["events"]]
     assert "handed_over" in kinds and "operator_command" in kinds
-    t_end = time.monotonic() + 5.0  # longer than the home keeper's retry (3 s): it must not RTL vehicle 1
+    t_end = (
+        time.monotonic() + 5.0
+    )  # longer than the home keeper's retry (3 s): it must not RTL vehicle 1
     while time.monotonic() < t_end:
         assert _vehicle(client, 1)["mode"] == "hold"
         time.sleep(0.2)
@@ -147,8 +209,11 @@ def test_operator_hold_and_land_during_a_mission(flying, wait_for):
 
     wait_for("vehicle 2 on the ground", landed, timeout_s=60)
     assert "rtl" not in modes, modes
-    m = wait_for("the mission to end", lambda: (x := _mission(client, mid))["state"] not in ("flying", "uploading") and x,
-                 timeout_s=20)
+    m = wait_for(
+        "the mission to end",
+        lambda: (x := _mission(client, mid))["state"] not in ("flying", "uploading") and x,
+        timeout_s=20,
+    )
     kinds = [e["kind"] for e in m["events"]]
     assert "followed" in kinds and "landed" in kinds
     assert _vehicle(client, 1)["mode"] == "hold"  # the operator still has it
@@ -161,17 +226,31 @@ def test_operator_hold_and_land_during_a_mission(flying, wait_for):
 
 def test_abort_brings_a_held_vehicle_home(flying, wait_for):
     app, client = flying
-    mid = client.post("/missions", json={"planner": "greedy", "t_max_s": 600, "slots": 60}, headers=AUTH).json()["id"]
-    wait_for("both in the air", lambda: all((v["relative_alt_m"] or 0) > 20 and v["mode"] == "mission"
-                                            for v in client.get("/vehicles").json()["data"]), timeout_s=60)
-    assert client.post("/vehicles/2/command", json={"action": "hold"}, headers=AUTH).json()["accepted"] is True
+    mid = client.post(
+        "/missions", json={"planner": "greedy", "t_max_s": 600, "slots": 60}, headers=AUTH
+    ).json()["id"]
+    wait_for(
+        "both in the air",
+        lambda: all(
+            (v["relative_alt_m"] or 0) > 20 and v["mode"] == "mission"
+            for v in client.get("/vehicles").json()["data"]
+        ),
+        timeout_s=60,
+    )
+    assert (
+        client.post("/vehicles/2/command", json={"action": "hold"}, headers=AUTH).json()["accepted"]
+        is True
+    )
     wait_for("vehicle 2 in hold", lambda: _vehicle(client, 2)["mode"] == "hold", timeout_s=10)
     r = client.post(f"/missions/{mid}/abort", headers=AUTH)
     assert r.status_code == 200 and r.json()["state"] == "aborted"
     ev = next(e for e in _mission(client, mid)["events"] if e["kind"] == "aborted")
     assert sorted(ev["data"]["rtl"]) == [1, 2]
-    wait_for("both in RTL", lambda: all(v["mode"] == "rtl" for v in client.get("/vehicles").json()["data"]),
-             timeout_s=10)
+    wait_for(
+        "both in RTL",
+        lambda: all(v["mode"] == "rtl" for v in client.get("/vehicles").json()["data"]),
+        timeout_s=10,
+    )
 
 
 def test_get_vehicles_reports_the_heading(settings):

@@ -25,8 +25,15 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 
 class LossyUdpProxy:
-    def __init__(self, upstream: tuple[str, int], *, loss: float = 0.0, duplicate: float = 0.0,
-                 reorder: float = 0.0, seed: int = 0) -> None:
+    def __init__(
+        self,
+        upstream: tuple[str, int],
+        *,
+        loss: float = 0.0,
+        duplicate: float = 0.0,
+        reorder: float = 0.0,
+        seed: int = 0,
+    ) -> None:
         self.upstream = upstream
         self.loss = loss
         self.duplicate = duplicate
@@ -46,7 +53,13 @@ class LossyUdpProxy:
         self._thread = threading.Thread(target=self._run, name="lossy-proxy", daemon=True)
         self.counts = {"in": 0, "dropped": 0, "duplicated": 0, "reordered": 0}
 
-    def set(self, *, loss: float | None = None, duplicate: float | None = None, reorder: float | None = None) -> None:
+    def set(
+        self,
+        *,
+        loss: float | None = None,
+        duplicate: float | None = None,
+        reorder: float | None = None,
+    ) -> None:
         if loss is not None:
             self.loss = loss
         if duplicate is not None:
@@ -84,7 +97,16 @@ class LossyUdpProxy:
             if r[2] < self.reorder:
                 self.counts["reordered"] += 1
                 self._n += 1
-                heapq.heappush(self._held, (time.monotonic() + float(self.rng.uniform(0.005, 0.03)), self._n, sock, data, dest))
+                heapq.heappush(
+                    self._held,
+                    (
+                        time.monotonic() + float(self.rng.uniform(0.005, 0.03)),
+                        self._n,
+                        sock,
+                        data,
+                        dest,
+                    ),
+                )
             else:
                 try:
                     sock.sendto(data, dest)

@@ -59,7 +59,9 @@ class FakeVehicle(asyncio.DatagramProtocol):
     # -- plumbing ---------------------------------------------------------------------------
     async def start(self) -> FakeVehicle:
         loop = asyncio.get_running_loop()
-        self.transport, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=("127.0.0.1", 0))
+        self.transport, _ = await loop.create_datagram_endpoint(
+            lambda: self, local_addr=("127.0.0.1", 0)
+        )
         self.tasks = [loop.create_task(self._heartbeat()), loop.create_task(self._timer())]
         return self
 
@@ -81,9 +83,16 @@ class FakeVehicle(asyncio.DatagramProtocol):
         while True:
             if self.cfg.heartbeats and k % max(int(self.cfg.telemetry_hz), 1) == 0:
                 autopilot = 3 if self.cfg.ardupilot else 12
-                self.send(self.mav.heartbeat_encode(2, autopilot, 1 | (128 if self.cfg.armed else 0),
-                                                         self.cfg.custom_mode, 3))
-            self.send(self.mav.sys_status_encode(0, 0, 0, 500, 12600, -1, self.cfg.battery_pct, 0, 0, 0, 0, 0, 0))
+                self.send(
+                    self.mav.heartbeat_encode(
+                        2, autopilot, 1 | (128 if self.cfg.armed else 0), self.cfg.custom_mode, 3
+                    )
+                )
+            self.send(
+                self.mav.sys_status_encode(
+                    0, 0, 0, 500, 12600, -1, self.cfg.battery_pct, 0, 0, 0, 0, 0, 0
+                )
+            )
             k += 1
             await asyncio.sleep(1.0 / self.cfg.telemetry_hz)
 
@@ -173,8 +182,22 @@ class FakeVehicle(asyncio.DatagramProtocol):
         if self.cfg.ardupilot:  # ArduPilot: NaN params come back as 0.0, current 0
             p = [0.0 if math.isnan(x) else x for x in p]
             cur = 0
-        self.send(self.mav.mission_item_int_encode(255, 190, it.seq, it.frame, it.command, cur, it.autocontinue,
-                                                   *p, it.x, it.y, it.z, 0))
+        self.send(
+            self.mav.mission_item_int_encode(
+                255,
+                190,
+                it.seq,
+                it.frame,
+                it.command,
+                cur,
+                it.autocontinue,
+                *p,
+                it.x,
+                it.y,
+                it.z,
+                0,
+            )
+        )
 
     def _on_mission_clear_all(self, m) -> None:
         self.mission = []
@@ -185,7 +208,11 @@ class FakeVehicle(asyncio.DatagramProtocol):
         if m.command == 400 and self.cfg.command_result == 0:
             self.cfg.armed = m.param1 == 1.0
         if m.command == 176:
-            self.cfg.custom_mode = int(m.param2) if self.cfg.ardupilot else (int(m.param2) << 16) | (int(m.param3) << 24)
+            self.cfg.custom_mode = (
+                int(m.param2)
+                if self.cfg.ardupilot
+                else (int(m.param2) << 16) | (int(m.param3) << 24)
+            )
         self.send(self.mav.command_ack_encode(m.command, self.cfg.command_result, 0, 0, 255, 190))
 
 

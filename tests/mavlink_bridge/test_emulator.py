@@ -29,7 +29,10 @@ _SNAKE = [(r, c if (4 - r) % 2 == 0 else 4 - c) for r in range(4, -1, -1) for c 
 
 
 def _plan(n: int) -> dict:
-    return {"grid": [5, 5], "uavs": [{"id": u, "cells": [list(x) for x in _SNAKE[u:u + 24]]} for u in range(n)]}
+    return {
+        "grid": [5, 5],
+        "uavs": [{"id": u, "cells": [list(x) for x in _SNAKE[u : u + 24]]} for u in range(n)],
+    }
 
 
 def run(coro, timeout_s: float = 60.0):
@@ -38,14 +41,22 @@ def run(coro, timeout_s: float = 60.0):
 
 def test_7_vehicles_25_items_each_at_20pct_loss(lossy_proxy, scenario, origin):
     plan = _plan(2)
-    missions = {s: build_mission(plan, (s - 1) % 2, origin=origin, scenario=scenario) for s in range(1, 8)}
+    missions = {
+        s: build_mission(plan, (s - 1) % 2, origin=origin, scenario=scenario) for s in range(1, 8)
+    }
     assert all(len(m) == 25 for m in missions.values())
 
     async def go():
         async with GroundStation("udpin://127.0.0.1:0") as gs:
             proxy = lossy_proxy(gs.local_address[1], loss=0.2, duplicate=0.05, reorder=0.05, seed=7)
-            async with EmulatorSwarm(7, base_port=0, gcs_port=proxy.port, home_lat_lon=HOME, speedup=50.0,
-                                     scenario=scenario) as swarm:
+            async with EmulatorSwarm(
+                7,
+                base_port=0,
+                gcs_port=proxy.port,
+                home_lat_lon=HOME,
+                speedup=50.0,
+                scenario=scenario,
+            ) as swarm:
                 await gs.wait_vehicles(7, timeout_s=10)
                 t0 = time.monotonic()
                 await asyncio.gather(*[gs.upload_mission(s, missions[s]) for s in range(1, 8)])
@@ -54,8 +65,9 @@ def test_7_vehicles_25_items_each_at_20pct_loss(lossy_proxy, scenario, origin):
                 for s in range(1, 8):
                     assert missions_equal(missions[s], backs[s - 1]), f"vehicle {s}"
                     stored = swarm.vehicle_state(s).mission_items
-                    assert [(i.seq, i.command, i.x, i.y) for i in stored] == \
-                        [(i.seq, i.command, i.x, i.y) for i in missions[s]]
+                    assert [(i.seq, i.command, i.x, i.y) for i in stored] == [
+                        (i.seq, i.command, i.x, i.y) for i in missions[s]
+                    ]
                 assert proxy.counts["dropped"] > 50 and proxy.counts["duplicated"] > 0
                 return upload_s
 
@@ -69,7 +81,9 @@ def test_dead_link_gives_a_typed_timeout_within_the_spec_bound(lossy_proxy, scen
     async def go():
         async with GroundStation("udpin://127.0.0.1:0") as gs:
             proxy = lossy_proxy(gs.local_address[1])
-            async with EmulatorSwarm(1, base_port=0, gcs_port=proxy.port, home_lat_lon=HOME, speedup=50.0):
+            async with EmulatorSwarm(
+                1, base_port=0, gcs_port=proxy.port, home_lat_lon=HOME, speedup=50.0
+            ):
                 await gs.wait_vehicles(sysids=[1], timeout_s=10)
                 proxy.set(loss=1.0)
                 t0 = time.monotonic()
@@ -90,8 +104,9 @@ def test_stopped_heartbeats_give_left_within_3_s_and_a_new_vehicle_joins(scenari
         async with GroundStation("udpin://127.0.0.1:0") as gs:
             events = []
             gs.on_event(events.append)
-            async with EmulatorSwarm(2, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME,
-                                     speedup=50.0) as swarm:
+            async with EmulatorSwarm(
+                2, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME, speedup=50.0
+            ) as swarm:
                 await gs.wait_vehicles(2, timeout_s=10)
                 await asyncio.sleep(0.3)
                 swarm.kill(2)
@@ -116,7 +131,9 @@ def test_error_ack_keeps_the_old_mission_and_the_next_upload_works(scenario, ori
 
     async def go():
         async with GroundStation("udpin://127.0.0.1:0") as gs:
-            async with EmulatorSwarm(1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME, speedup=50.0):
+            async with EmulatorSwarm(
+                1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME, speedup=50.0
+            ):
                 await gs.wait_vehicles(sysids=[1], timeout_s=10)
                 await gs.upload_mission(1, good)
                 with pytest.raises(MissionUnsupportedError) as info:
@@ -135,8 +152,14 @@ def test_legacy_requests_ardupilot_style(scenario, origin):
 
     async def go():
         async with GroundStation("udpin://127.0.0.1:0") as gs:
-            async with EmulatorSwarm(1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME, speedup=50.0,
-                                     vehicle_options={"legacy_mission_requests": True}):
+            async with EmulatorSwarm(
+                1,
+                base_port=0,
+                gcs_port=gs.local_address[1],
+                home_lat_lon=HOME,
+                speedup=50.0,
+                vehicle_options={"legacy_mission_requests": True},
+            ):
                 await gs.wait_vehicles(sysids=[1], timeout_s=10)
                 await gs.upload_mission(1, items)
                 assert missions_equal(items, await gs.download_mission(1))
@@ -145,14 +168,25 @@ def test_legacy_requests_ardupilot_style(scenario, origin):
 
 
 def test_fly_two_missions_to_the_end(scenario, origin):
-    plan = {"grid": [5, 5], "uavs": [{"id": 0, "cells": [[4, 0], [3, 0], [2, 0], [2, 1]]},
-                                     {"id": 1, "cells": [[4, 1], [3, 1], [2, 1], [1, 1], [1, 2], [1, 3]]}]}
+    plan = {
+        "grid": [5, 5],
+        "uavs": [
+            {"id": 0, "cells": [[4, 0], [3, 0], [2, 0], [2, 1]]},
+            {"id": 1, "cells": [[4, 1], [3, 1], [2, 1], [1, 1], [1, 2], [1, 3]]},
+        ],
+    }
     missions = build_missions(plan, origin=origin, scenario=scenario)
 
     async def go():
         async with GroundStation("udpin://127.0.0.1:0", scenario=scenario, origin=origin) as gs:
-            async with EmulatorSwarm(2, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=(origin.lat_deg, origin.lon_deg),
-                                     speedup=100.0, scenario=scenario):
+            async with EmulatorSwarm(
+                2,
+                base_port=0,
+                gcs_port=gs.local_address[1],
+                home_lat_lon=(origin.lat_deg, origin.lon_deg),
+                speedup=100.0,
+                scenario=scenario,
+            ):
                 await gs.wait_vehicles(2, timeout_s=10)
                 await asyncio.sleep(0.3)
                 assert gs.vehicle_state(1).cell == (4, 0) and gs.vehicle_state(2).cell == (4, 1)
@@ -174,7 +208,9 @@ def test_fly_two_missions_to_the_end(scenario, origin):
                 assert snap.vehicles[1].cells_visited == ((3, 0), (2, 0), (2, 1))
                 assert snap.vehicles[2].cells_visited == ((3, 1), (2, 1), (1, 1), (1, 2), (1, 3))
                 assert snap.visits[(2, 1)] == 2
-                assert snap.demand_served[(2, 0)] == 1 and snap.remaining_demand[(1, 3)] == 2  # demands 2 and 3
+                assert (
+                    snap.demand_served[(2, 0)] == 1 and snap.remaining_demand[(1, 3)] == 2
+                )  # demands 2 and 3
                 ps = snap.planner_state()
                 assert ps["visited"] >= {(2, 1), (1, 3)} and set(ps["cells"]) <= {0, 1}
                 json.dumps(snap.to_json())
@@ -191,12 +227,15 @@ def test_low_battery_failure_makes_the_vehicle_leave_and_rejoin(scenario, origin
         async with GroundStation("udpin://127.0.0.1:0", scenario=scenario) as gs:
             events = []
             gs.on_event(events.append)
-            async with EmulatorSwarm(1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME,
-                                     speedup=50.0) as swarm:
+            async with EmulatorSwarm(
+                1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME, speedup=50.0
+            ) as swarm:
                 await gs.wait_vehicles(1, timeout_s=10)
                 await gs.upload_mission(1, items)
                 await gs.fly_mission(1)
-                await asyncio.to_thread(swarm.wait_until, 1, lambda s: s.relative_alt_m > 20, timeout_s=10)
+                await asyncio.to_thread(
+                    swarm.wait_until, 1, lambda s: s.relative_alt_m > 20, timeout_s=10
+                )
                 swarm.inject(1, Fault.battery_failure(0.1))
                 t0 = time.monotonic()
                 # bounds for a loaded 2-core machine (alone it leaves in ~0.1 s; 5 s missed by 7 ms
@@ -204,7 +243,9 @@ def test_low_battery_failure_makes_the_vehicle_leave_and_rejoin(scenario, origin
                 while not any(e.kind is EventKind.LEFT for e in events):
                     assert time.monotonic() - t0 < 20.0
                     await asyncio.sleep(0.02)
-                assert [e.reason for e in events if e.kind is EventKind.LEFT][0] is LeaveReason.LOW_BATTERY
+                assert [e.reason for e in events if e.kind is EventKind.LEFT][
+                    0
+                ] is LeaveReason.LOW_BATTERY
                 # it lands, recharges (60 s simulated = 1.2 s here) and comes back
                 while not any(e.kind is EventKind.REJOINED for e in events):
                     assert time.monotonic() - t0 < 40.0, [e.to_json() for e in events]
@@ -212,7 +253,9 @@ def test_low_battery_failure_makes_the_vehicle_leave_and_rejoin(scenario, origin
                 assert gs.vehicle_state(1).in_swarm and gs.vehicle_state(1).battery_fraction > 0.5
                 rejoined = [e for e in events if e.kind is EventKind.REJOINED][0]
                 assert rejoined.reason is LeaveReason.LOW_BATTERY
-                assert [e.kind for e in events].count(EventKind.LEFT) == 1  # its RTL was no new leave
+                assert [e.kind for e in events].count(
+                    EventKind.LEFT
+                ) == 1  # its RTL was no new leave
 
     run(go())
 
@@ -225,8 +268,14 @@ def test_signed_link_with_the_emulator(scenario, origin):
 
     async def go():
         async with GroundStation("udpin://127.0.0.1:0", signing=SigningConfig(key=key)) as gs:
-            async with EmulatorSwarm(1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME, speedup=50.0,
-                                     signing_key=key) as swarm:
+            async with EmulatorSwarm(
+                1,
+                base_port=0,
+                gcs_port=gs.local_address[1],
+                home_lat_lon=HOME,
+                speedup=50.0,
+                signing_key=key,
+            ) as swarm:
                 await gs.wait_vehicles(1, timeout_s=10)
                 await gs.upload_mission(1, items)
                 assert missions_equal(items, await gs.download_mission(1))
@@ -248,7 +297,9 @@ def test_mavsdk_reads_what_we_uploaded_and_wrote(scenario, origin):
     frame = {3: 6, 0: 5}
 
     async def go():
-        async with EmulatorSwarm(1, base_port=0, gcs_port=None, home_lat_lon=HOME, speedup=50.0) as swarm:
+        async with EmulatorSwarm(
+            1, base_port=0, gcs_port=None, home_lat_lon=HOME, speedup=50.0
+        ) as swarm:
             url = f"udpout://127.0.0.1:{swarm.ports[1]}"
             async with GroundStation(url) as gs:
                 await gs.wait_vehicles(sysids=[1], timeout_s=10)
@@ -256,7 +307,9 @@ def test_mavsdk_reads_what_we_uploaded_and_wrote(scenario, origin):
             assert missions_equal(items, await mavsdk_download_mission(url, 1, timeout_s=10))
             doc = json.dumps(to_qgc_plan(items, firmware="px4"))
             imported = await mavsdk_import_qgc_plan(url, 1, doc, timeout_s=10)
-            imported = [replace(i, frame=frame.get(i.frame, i.frame)) for i in imported]  # MAVSDK keeps 3 for 6
+            imported = [
+                replace(i, frame=frame.get(i.frame, i.frame)) for i in imported
+            ]  # MAVSDK keeps 3 for 6
             assert missions_equal(items, imported)
             systems = await mavsdk_list_systems(url, listen_s=1.0)
             assert [(s["sysid"], s["firmware"]) for s in systems] == [(1, "px4")]
@@ -273,12 +326,21 @@ def test_gcs_link_loss_failsafe_and_reconcile(scenario, origin):
         async with GroundStation("udpin://127.0.0.1:0", scenario=scenario) as gs:
             events = []
             gs.on_event(events.append)
-            async with EmulatorSwarm(1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME, speedup=10.0,
-                                     gcs_timeout_s=1.6, scenario=scenario) as swarm:
+            async with EmulatorSwarm(
+                1,
+                base_port=0,
+                gcs_port=gs.local_address[1],
+                home_lat_lon=HOME,
+                speedup=10.0,
+                gcs_timeout_s=1.6,
+                scenario=scenario,
+            ) as swarm:
                 await gs.wait_vehicles(1, timeout_s=10)
                 await gs.upload_mission(1, items)
                 await gs.fly_mission(1)
-                await asyncio.to_thread(swarm.wait_until, 1, lambda s: s.current_seq >= 6, timeout_s=15)
+                await asyncio.to_thread(
+                    swarm.wait_until, 1, lambda s: s.current_seq >= 6, timeout_s=15
+                )
                 t0 = time.monotonic()
                 swarm.inject(1, Fault.link_cut(3.5))
                 while not any(e.kind is EventKind.LEFT for e in events):
@@ -308,8 +370,9 @@ def test_corrupted_datagrams_are_counted_and_uploads_still_succeed(scenario, ori
 
     async def go():
         async with GroundStation("udpin://127.0.0.1:0") as gs:
-            async with EmulatorSwarm(1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME,
-                                     speedup=50.0) as swarm:
+            async with EmulatorSwarm(
+                1, base_port=0, gcs_port=gs.local_address[1], home_lat_lon=HOME, speedup=50.0
+            ) as swarm:
                 await gs.wait_vehicles(1, timeout_s=10)
                 swarm.inject(1, Fault.corruption(30))
                 await gs.upload_mission(1, items)

@@ -19,12 +19,17 @@ from mavlink_bridge.formats import (
 )
 from mavlink_bridge.mission import Firmware, build_mission, missions_equal
 
-PLAN = {"grid": [5, 5], "uavs": [{"id": 0, "cells": [[4, 0], [3, 0], [2, 0], [2, 1], [1, 1], [1, 2], [1, 3]]}]}
+PLAN = {
+    "grid": [5, 5],
+    "uavs": [{"id": 0, "cells": [[4, 0], [3, 0], [2, 0], [2, 1], [1, 1], [1, 2], [1, 3]]}],
+}
 
 
 @pytest.fixture(params=["px4", "ardupilot"])
 def built(request, scenario, origin):
-    return request.param, build_mission(PLAN, 0, origin=origin, scenario=scenario, firmware=request.param)
+    return request.param, build_mission(
+        PLAN, 0, origin=origin, scenario=scenario, firmware=request.param
+    )
 
 
 def test_plan_document_structure(built, origin):
@@ -33,7 +38,11 @@ def test_plan_document_structure(built, origin):
     text = json.dumps(doc, allow_nan=False)  # NaN must be null
     assert doc["fileType"] == "Plan" and doc["version"] == 1
     m = doc["mission"]
-    assert m["version"] == 2 and m["firmwareType"] == (12 if fw == "px4" else 3) and m["vehicleType"] == 2
+    assert (
+        m["version"] == 2
+        and m["firmwareType"] == (12 if fw == "px4" else 3)
+        and m["vehicleType"] == 2
+    )
     assert m["cruiseSpeed"] == 10.0 and len(m["plannedHomePosition"]) == 3
     assert {"geoFence", "rallyPoints", "groundStation"} <= set(doc)
     first = m["items"][0]
@@ -104,14 +113,18 @@ def test_bad_files(tmp_path):
 
 
 def test_reads_a_mission_planner_file_with_spaces_and_nan():
-    text = ("QGC WPL 110\n"
-            "0 1 0 16 0 0 0 0 47.1 8.1 400 1\n"
-            "1 0 3 22 0 0 0 NaN 47.1 8.1 30 1\n"
-            "2 0 3 16 2.5 3 0 0 47.2 8.2 30 1\n"
-            "3 0 2 20 0 0 0 0 0 0 0 1\n")
+    text = (
+        "QGC WPL 110\n"
+        "0 1 0 16 0 0 0 0 47.1 8.1 400 1\n"
+        "1 0 3 22 0 0 0 NaN 47.1 8.1 30 1\n"
+        "2 0 3 16 2.5 3 0 0 47.2 8.2 30 1\n"
+        "3 0 2 20 0 0 0 0 0 0 0 1\n"
+    )
     mf = from_waypoints(text, firmware="ardupilot")
     assert [it.command for it in mf.items] == [16, 22, 16, 20]
-    assert mf.items[2].x == 472_000_000 and mf.items[2].frame == 6 and math.isnan(mf.items[1].param4)
+    assert (
+        mf.items[2].x == 472_000_000 and mf.items[2].frame == 6 and math.isnan(mf.items[1].param4)
+    )
     px4 = from_waypoints(text, firmware="px4")
     assert [it.seq for it in px4.items] == [0, 1, 2] and px4.items[0].current == 1
 
@@ -124,23 +137,45 @@ def test_random_missions_round_trip_through_both_formats(seed, tmp_path):
     from mavlink_bridge.mission import MissionItem
 
     rng = np.random.default_rng(seed)
-    items = [MissionItem(seq=0, command=16, frame=0, x=int(rng.integers(-900_000_000, 900_000_000)),
-                         y=int(rng.integers(-1_800_000_000, 1_800_000_000)), z=float(np.float32(rng.uniform(0, 500))),
-                         current=1)]
+    items = [
+        MissionItem(
+            seq=0,
+            command=16,
+            frame=0,
+            x=int(rng.integers(-900_000_000, 900_000_000)),
+            y=int(rng.integers(-1_800_000_000, 1_800_000_000)),
+            z=float(np.float32(rng.uniform(0, 500))),
+            current=1,
+        )
+    ]
     for k in range(1, 40):
         frame = int(rng.choice([2, 6, 11]))
-        cmd = int(rng.choice([16, 21, 22, 19])) if frame != 2 else int(rng.choice([20, 177, 178, 112]))
+        cmd = (
+            int(rng.choice([16, 21, 22, 19]))
+            if frame != 2
+            else int(rng.choice([20, 177, 178, 112]))
+        )
         p = [float(np.float32(v)) for v in rng.uniform(0, 100, 4)]
         if rng.random() < 0.3:
             p[3] = math.nan
         if cmd == 177:
             p[0] = float(rng.integers(0, k))
         glob = frame != 2
-        items.append(MissionItem(
-            seq=k, command=cmd, frame=frame, param1=p[0], param2=p[1], param3=p[2], param4=p[3],
-            x=int(rng.integers(-900_000_000, 900_000_001)) if glob else 0,
-            y=int(rng.integers(-1_800_000_000, 1_800_000_001)) if glob else 0,
-            z=float(np.float32(rng.uniform(1, 1000))), autocontinue=int(rng.integers(0, 2))))
+        items.append(
+            MissionItem(
+                seq=k,
+                command=cmd,
+                frame=frame,
+                param1=p[0],
+                param2=p[1],
+                param3=p[2],
+                param4=p[3],
+                x=int(rng.integers(-900_000_000, 900_000_001)) if glob else 0,
+                y=int(rng.integers(-1_800_000_000, 1_800_000_001)) if glob else 0,
+                z=float(np.float32(rng.uniform(1, 1000))),
+                autocontinue=int(rng.integers(0, 2)),
+            )
+        )
     for suffix in (".plan", ".waypoints"):
         path = write_mission_file(tmp_path / f"r{seed}{suffix}", items, firmware="ardupilot")
         back = read_mission_file(path, firmware="ardupilot").items
@@ -162,7 +197,9 @@ def test_plan_geofence_is_the_area_and_reads_back(built, scenario, origin, tmp_p
     path = write_mission_file(tmp_path / "f.plan", items, firmware=fw, geofence=[fence])
     assert read_mission_file(path).geofence == (tuple(fence[:-1]),)
     assert to_qgc_plan(items, firmware=fw)["geoFence"]["polygons"] == []  # none by default
-    doc["geoFence"]["polygons"].append({"inclusion": False, "polygon": [[1, 2], [3, 4], [5, 6]], "version": 1})
+    doc["geoFence"]["polygons"].append(
+        {"inclusion": False, "polygon": [[1, 2], [3, 4], [5, 6]], "version": 1}
+    )
     assert len(from_qgc_plan(doc).geofence) == 1  # an exclusion zone is not the area
     with pytest.raises(MissionFileError, match="at least 3 vertices"):
         to_qgc_plan(items, firmware=fw, geofence=[fence[:2]])

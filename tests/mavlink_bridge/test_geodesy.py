@@ -34,17 +34,27 @@ def test_one_kilometre_north_and_east(origin):
     lat, lon = local_to_wgs84(0.0, 1000.0, origin=origin)
     # 1 km of latitude at 47.4 deg: 1000 / M(47.4) rad
     assert float(lat) - origin.lat_deg == pytest.approx(np.degrees(1000 / 6_367_000), rel=2e-3)
-    assert ground_distance_m(origin.lat_deg, origin.lon_deg, lat, lon) == pytest.approx(1000.0, rel=3e-3)
+    assert ground_distance_m(origin.lat_deg, origin.lon_deg, lat, lon) == pytest.approx(
+        1000.0, rel=3e-3
+    )
     # the transverse Mercator is exact along the origin's meridian: 1 km north is 1 km of arc
-    assert geodesic_distance_m(origin.lat_deg, origin.lon_deg, lat, lon) == pytest.approx(1000.0, abs=1e-6)
+    assert geodesic_distance_m(origin.lat_deg, origin.lon_deg, lat, lon) == pytest.approx(
+        1000.0, abs=1e-6
+    )
     lat, lon = local_to_wgs84(1000.0, 0.0, origin=origin)
     # 1 km east along the projection's x axis (a straight line, not the parallel) ends
     # x^2 tan(lat) / (2 N) = 8.5 cm south of the origin's parallel (was 0 on the old tangent plane)
     m_lat, n_lat = radii_of_curvature_m(origin.lat_deg)
     south_m = 1000.0**2 * np.tan(np.radians(origin.lat_deg)) / (2 * float(n_lat))
-    assert (float(lat) - origin.lat_deg) * np.radians(1) * float(m_lat) == pytest.approx(-south_m, rel=1e-3)
-    assert ground_distance_m(origin.lat_deg, origin.lon_deg, lat, lon) == pytest.approx(1000.0, rel=3e-3)
-    assert geodesic_distance_m(origin.lat_deg, origin.lon_deg, lat, lon) == pytest.approx(1000.0, abs=1e-4)
+    assert (float(lat) - origin.lat_deg) * np.radians(1) * float(m_lat) == pytest.approx(
+        -south_m, rel=1e-3
+    )
+    assert ground_distance_m(origin.lat_deg, origin.lon_deg, lat, lon) == pytest.approx(
+        1000.0, rel=3e-3
+    )
+    assert geodesic_distance_m(origin.lat_deg, origin.lon_deg, lat, lon) == pytest.approx(
+        1000.0, abs=1e-4
+    )
 
 
 def test_local_round_trip_is_exact_to_micrometres(origin):
@@ -81,12 +91,16 @@ def test_every_cell_centre_maps_back_to_its_cell(scenario, origin):
     r2, c2 = wgs84_to_cell(lat, lon, origin=origin, scenario=scenario)
     assert np.array_equal(r, r2) and np.array_equal(c, c2)
     # and the e7 rounding MISSION_ITEM_INT applies does not move any centre out of its cell
-    r3, c3 = wgs84_to_cell(deg_to_e7(lat) / 1e7, deg_to_e7(lon) / 1e7, origin=origin, scenario=scenario)
+    r3, c3 = wgs84_to_cell(
+        deg_to_e7(lat) / 1e7, deg_to_e7(lon) / 1e7, origin=origin, scenario=scenario
+    )
     assert np.array_equal(r, r3) and np.array_equal(c, c3)
 
 
 def test_outside_the_area_is_minus_one(scenario, origin):
-    lat, lon = local_to_wgs84(np.array([-10.0, 450.0, 10.0]), np.array([10.0, 10.0, 10.0]), origin=origin)
+    lat, lon = local_to_wgs84(
+        np.array([-10.0, 450.0, 10.0]), np.array([10.0, 10.0, 10.0]), origin=origin
+    )
     r, c = wgs84_to_cell(lat, lon, origin=origin, scenario=scenario)
     assert r.tolist() == [-1, -1, 4] and c.tolist() == [-1, -1, 0]
 
@@ -94,7 +108,9 @@ def test_outside_the_area_is_minus_one(scenario, origin):
 def test_from_center_puts_the_centre_in_the_middle(scenario):
     o = GeoOrigin.from_center(47.0, 8.0, scenario=scenario)
     lat, lon = local_to_wgs84(220.0, 220.0, origin=o)
-    assert float(lat) == pytest.approx(47.0, abs=1e-7) and float(lon) == pytest.approx(8.0, abs=1e-7)
+    assert float(lat) == pytest.approx(47.0, abs=1e-7) and float(lon) == pytest.approx(
+        8.0, abs=1e-7
+    )
 
 
 @pytest.mark.parametrize("text", ["91,0", "0,181", "abc", "1", "1,2,3,4", "0,0,99999"])

@@ -25,7 +25,10 @@ from mavlink_bridge.mission import build_mission, missions_equal
 from mavlink_bridge.modes import FlightMode, px4_custom_mode
 from mavlink_bridge.signing import SigningConfig
 
-PLAN = {"grid": [5, 5], "uavs": [{"id": 0, "cells": [[4, 0], [3, 0], [2, 0], [2, 1], [1, 1], [1, 2]]}]}
+PLAN = {
+    "grid": [5, 5],
+    "uavs": [{"id": 0, "cells": [[4, 0], [3, 0], [2, 0], [2, 1], [1, 1], [1, 2]]}],
+}
 
 
 def run(coro, timeout_s: float = 30.0):
@@ -79,7 +82,9 @@ def test_each_error_ack_is_its_typed_error_and_the_next_upload_works(code, scena
                 with pytest.raises(MissionResultError) as info:
                     await gs.upload_mission(2, items)
                 err = info.value
-                assert type(err) is type(mission_result_error(sysid=2, item=3, result=int(code), operation="upload"))
+                assert type(err) is type(
+                    mission_result_error(sysid=2, item=3, result=int(code), operation="upload")
+                )
                 assert (err.sysid, err.item, err.result, err.operation) == (2, 3, code, "upload")
                 assert "vehicle 2" in str(err) and "item 3" in str(err) and code.name in str(err)
                 if 6 <= code <= 12:
@@ -120,7 +125,9 @@ def test_invalid_missions_are_never_sent(scenario, origin):
 
 def test_commands_ack_deny_and_timeout():
     async def go():
-        async with GroundStation("udpin://127.0.0.1:0", timeouts=TransferTimeouts(command_s=0.2, command_retries=2)) as gs:
+        async with GroundStation(
+            "udpin://127.0.0.1:0", timeouts=TransferTimeouts(command_s=0.2, command_retries=2)
+        ) as gs:
             fv = await start_fake(FakeConfig(sysid=4), gs.local_address[1])
             try:
                 await gs.wait_vehicles(sysids=[4], timeout_s=5)
@@ -154,7 +161,9 @@ def test_events_join_low_battery_uncommanded_rtl_and_rejoin():
             seen = []
             gs.on_event(seen.append)
             stream = gs.events()
-            fv = await start_fake(FakeConfig(sysid=5, telemetry_hz=10.0, armed=True), gs.local_address[1])
+            fv = await start_fake(
+                FakeConfig(sysid=5, telemetry_hz=10.0, armed=True), gs.local_address[1]
+            )
             try:
                 first = await asyncio.wait_for(stream.__anext__(), 5)
                 assert first.kind is EventKind.JOINED and first.sysid == 5
@@ -174,14 +183,19 @@ def test_events_join_low_battery_uncommanded_rtl_and_rejoin():
                 # an RTL we asked for is not a leave
                 await gs.set_mode(5, FlightMode.RTL)
                 await asyncio.sleep(1.3)
-                assert gs.vehicle_state(5).mode is FlightMode.RTL and seen[-1].kind is EventKind.REJOINED
+                assert (
+                    gs.vehicle_state(5).mode is FlightMode.RTL
+                    and seen[-1].kind is EventKind.REJOINED
+                )
                 fv.cfg.heartbeats = False
                 t0 = time.monotonic()
                 await _until(lambda: seen[-1].kind is EventKind.LEFT, 3.0)
                 assert seen[-1].reason is LeaveReason.HEARTBEAT_LOST and time.monotonic() - t0 < 3.0
                 fv.cfg.heartbeats = True
                 await _until(lambda: seen[-1].kind is EventKind.REJOINED, 3.0)
-                kinds = [(e.kind.value, e.reason.value if e.reason else None) for e in gs.event_history]
+                kinds = [
+                    (e.kind.value, e.reason.value if e.reason else None) for e in gs.event_history
+                ]
                 assert kinds[0] == ("joined", None)
             finally:
                 await fv.stop()
@@ -373,9 +387,25 @@ def test_tcp_links(direction, scenario, origin):
                     send(veh.mission_count_encode(255, 190, len(stored), 0))
                 elif t == "MISSION_REQUEST_INT":
                     it = stored[m.seq]
-                    send(veh.mission_item_int_encode(255, 190, it.seq, it.frame, it.command, it.current,
-                                                     it.autocontinue, it.param1, it.param2, it.param3, it.param4,
-                                                     it.x, it.y, it.z, 0))
+                    send(
+                        veh.mission_item_int_encode(
+                            255,
+                            190,
+                            it.seq,
+                            it.frame,
+                            it.command,
+                            it.current,
+                            it.autocontinue,
+                            it.param1,
+                            it.param2,
+                            it.param3,
+                            it.param4,
+                            it.x,
+                            it.y,
+                            it.z,
+                            0,
+                        )
+                    )
                 elif t == "HEARTBEAT":
                     send(veh.heartbeat_encode(2, 3, 1, 5, 3))
 
@@ -418,7 +448,9 @@ def test_duplicate_and_out_of_order_requests_are_answered(scenario, origin):
                 await gs.wait_vehicles(sysids=[1], timeout_s=5)
                 await gs.upload_mission(1, items)
                 assert [m.seq for m in fv.mission] == list(range(len(items)))
-                assert fv.cfg.received.count("MISSION_ITEM_INT") > len(items)  # re-asked items were resent
+                assert fv.cfg.received.count("MISSION_ITEM_INT") > len(
+                    items
+                )  # re-asked items were resent
             finally:
                 await fv.stop()
 
@@ -465,8 +497,14 @@ def test_a_silent_vehicle_times_out_within_the_bound(operation, scenario, origin
                 elapsed = time.monotonic() - t0
                 assert to.dead_link_bound_s - 0.1 <= elapsed <= to.dead_link_bound_s + 0.3
                 assert info.value.sysid == 1
-                assert {"upload": "upload", "download": "download", "clear": "MISSION_CLEAR_ALL"}[operation] in str(info.value)
-                names = {"upload": "MISSION_COUNT", "download": "MISSION_REQUEST_LIST", "clear": "MISSION_CLEAR_ALL"}
+                assert {"upload": "upload", "download": "download", "clear": "MISSION_CLEAR_ALL"}[
+                    operation
+                ] in str(info.value)
+                names = {
+                    "upload": "MISSION_COUNT",
+                    "download": "MISSION_REQUEST_LIST",
+                    "clear": "MISSION_CLEAR_ALL",
+                }
                 assert fv.cfg.received.count(names[operation]) == 6  # the first send and 5 retries
             finally:
                 await fv.stop()

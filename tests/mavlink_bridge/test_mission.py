@@ -26,7 +26,12 @@ from mavlink_bridge.mission import (
 from sim.model import SystemModel
 
 PLAN = {
-    "algo": "test", "n_uav": 2, "grid": [5, 5], "strategic": [], "predicted": {}, "decision_ms": 0.0,
+    "algo": "test",
+    "n_uav": 2,
+    "grid": [5, 5],
+    "strategic": [],
+    "predicted": {},
+    "decision_ms": 0.0,
     "uavs": [
         {"id": 0, "cells": [[4, 0], [3, 0], [3, 0], [2, 0], [2, 1], [1, 1]]},
         {"id": 1, "cells": [[4, 1], [4, 2], [3, 2]]},
@@ -56,7 +61,9 @@ def test_holds_are_the_cells_data_collection_time(scenario, origin):
     expect = [d[3 * cols + 0], d[2 * cols + 0], d[2 * cols + 1], d[1 * cols + 1]]
     holds = [it.param1 for it in items if it.command == MavCmd.NAV_WAYPOINT]
     assert holds == [float(np.float32(v)) for v in expect]
-    assert all(it.param2 == 5.0 for it in items if it.command == MavCmd.NAV_WAYPOINT)  # min(5, 88/10)
+    assert all(
+        it.param2 == 5.0 for it in items if it.command == MavCmd.NAV_WAYPOINT
+    )  # min(5, 88/10)
 
 
 def test_hover_slots_add_hover_time(origin):
@@ -69,7 +76,10 @@ def test_hover_slots_add_hover_time(origin):
     plan = {"grid": [5, 5], "uavs": [{"id": 0, "cells": [[4, 0], [4, 0], [4, 0], [3, 0]]}]}
     items = build_mission(plan, 0, origin=origin, scenario=sc)
     assert [it.command for it in items] == [22, 16, 16, 20]
-    assert items[1].param1 == 8.0 and (items[1].x, items[1].y) == (items[0].x, items[0].y)  # hold over start
+    assert items[1].param1 == 8.0 and (items[1].x, items[1].y) == (
+        items[0].x,
+        items[0].y,
+    )  # hold over start
 
 
 def test_ardupilot_mission_has_home_at_seq_0(scenario, origin):
@@ -103,16 +113,29 @@ def test_build_missions_and_plan_like_objects(scenario, origin):
 
 def test_waypoint_cells_map_items_back_to_the_plan(scenario, origin):
     items = build_mission(PLAN, 0, origin=origin, scenario=scenario)
-    assert list(waypoint_cells(items, origin=origin, scenario=scenario).values()) == [(3, 0), (2, 0), (2, 1), (1, 1)]
+    assert list(waypoint_cells(items, origin=origin, scenario=scenario).values()) == [
+        (3, 0),
+        (2, 0),
+        (2, 1),
+        (1, 1),
+    ]
     ap = build_mission(PLAN, 0, origin=origin, scenario=scenario, firmware="ardupilot")
-    assert sorted(waypoint_cells(ap, origin=origin, scenario=scenario)) == [2, 3, 4, 5]  # home excluded
+    assert sorted(waypoint_cells(ap, origin=origin, scenario=scenario)) == [
+        2,
+        3,
+        4,
+        5,
+    ]  # home excluded
 
 
 @pytest.mark.parametrize(
     ("plan", "match"),
     [
         ({"grid": [4, 4], "uavs": [{"id": 0, "cells": [[0, 0]]}]}, "plan.grid.*--scenario"),
-        ({"grid": [5, 5], "uavs": [{"id": 0, "cells": [[5, 0]]}]}, r"plan.uavs.0.cells.0: \[5, 0\] is outside"),
+        (
+            {"grid": [5, 5], "uavs": [{"id": 0, "cells": [[5, 0]]}]},
+            r"plan.uavs.0.cells.0: \[5, 0\] is outside",
+        ),
         ({"grid": [5, 5], "uavs": []}, "plan.uavs: missing or empty"),
         ({"grid": [5, 5], "uavs": [{"id": 0}]}, "needs 'id' and 'cells'"),
         ({"grid": [5, 5], "uavs": [{"id": 0, "cells": []}]}, "empty"),
@@ -167,12 +190,16 @@ def test_validation_catches_each_problem(scenario, origin):
 def test_firmware_conventions_are_checked(scenario, origin):
     px4 = _good(scenario, origin)
     ap = build_mission(PLAN, 0, origin=origin, scenario=scenario, firmware="ardupilot")
-    assert any("ArduPilot reads seq 0 as home" in p for p in mission_problems(px4, firmware="ardupilot"))
+    assert any(
+        "ArduPilot reads seq 0 as home" in p for p in mission_problems(px4, firmware="ardupilot")
+    )
     assert any("PX4 flies seq 0" in p for p in mission_problems(ap, firmware="px4"))
 
 
 def test_same_as_treats_nan_and_float32():
-    a = MissionItem(seq=0, command=16, frame=6, param1=0.1, param4=math.nan, x=1, y=2, z=10.0, current=1)
+    a = MissionItem(
+        seq=0, command=16, frame=6, param1=0.1, param4=math.nan, x=1, y=2, z=10.0, current=1
+    )
     b = replace(a, param1=float(np.float32(0.1)), current=0)
     assert a.same_as(b) and not a.same_as(b, ignore_current=False)
     c = replace(a, param4=0.0)

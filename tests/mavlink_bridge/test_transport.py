@@ -20,8 +20,14 @@ from mavlink_bridge.transport import Endpoint, LinkKind, parse_url
         ("tcpout://127.0.0.1:5760", Endpoint(LinkKind.TCP_OUT, "127.0.0.1", 5760)),
         ("tcp:127.0.0.1:5770", Endpoint(LinkKind.TCP_OUT, "127.0.0.1", 5770)),
         ("tcpin://0.0.0.0:5760", Endpoint(LinkKind.TCP_IN, "0.0.0.0", 5760)),
-        ("serial:///dev/ttyUSB0:57600", Endpoint(LinkKind.SERIAL, device="/dev/ttyUSB0", baud=57600)),
-        ("serial:/dev/ttyACM0:115200", Endpoint(LinkKind.SERIAL, device="/dev/ttyACM0", baud=115200)),
+        (
+            "serial:///dev/ttyUSB0:57600",
+            Endpoint(LinkKind.SERIAL, device="/dev/ttyUSB0", baud=57600),
+        ),
+        (
+            "serial:/dev/ttyACM0:115200",
+            Endpoint(LinkKind.SERIAL, device="/dev/ttyACM0", baud=115200),
+        ),
         ("/dev/ttyUSB1,921600", Endpoint(LinkKind.SERIAL, device="/dev/ttyUSB1", baud=921600)),
     ],
 )
@@ -29,8 +35,19 @@ def test_parse(url, expect):
     assert parse_url(url) == expect
 
 
-@pytest.mark.parametrize("url", ["", "http://x:1", "udpin://0.0.0.0", "udpout://:14550", "udpout://h:0",
-                                 "udpin://h:99999", "serial:///dev/ttyUSB0:fast", "tcpout://host:port"])
+@pytest.mark.parametrize(
+    "url",
+    [
+        "",
+        "http://x:1",
+        "udpin://0.0.0.0",
+        "udpout://:14550",
+        "udpout://h:0",
+        "udpin://h:99999",
+        "serial:///dev/ttyUSB0:fast",
+        "tcpout://host:port",
+    ],
+)
 def test_bad_urls_name_the_flag_and_the_fix(url):
     with pytest.raises(ConnectionUrlError, match="--connect.*give e.g. udpin://"):
         parse_url(url)

@@ -50,15 +50,56 @@ def test_train_and_experiment_refuse_out_of_range_flags(tmp_path, capsys):
     # issue 13 (numeric flags): train --seed -1 and experiment paper --seeds 0 were tracebacks,
     # train --episodes 0 wrote an empty run, --workers -1 ran as 0
     out = str(tmp_path / "runs")
-    line = _one_line_error(capsys, ["train", "--algo", "meta", "--episodes", "0", "--seed", "-1", "--out", out,
-                                    "--no-progress"])
+    line = _one_line_error(
+        capsys,
+        [
+            "train",
+            "--algo",
+            "meta",
+            "--episodes",
+            "0",
+            "--seed",
+            "-1",
+            "--out",
+            out,
+            "--no-progress",
+        ],
+    )
     assert "--episodes" in line and "--seed" in line
     assert not (tmp_path / "runs").exists()
-    line = _one_line_error(capsys, ["experiment", "paper", "--seeds", "0", "--workers", "-1", "--out",
-                                    str(tmp_path / "ex"), "--no-progress"])
+    line = _one_line_error(
+        capsys,
+        [
+            "experiment",
+            "paper",
+            "--seeds",
+            "0",
+            "--workers",
+            "-1",
+            "--out",
+            str(tmp_path / "ex"),
+            "--no-progress",
+        ],
+    )
     assert "--seeds" in line and "--workers" in line
-    line = _one_line_error(capsys, ["experiment", "heldout", "--scale", "smoke", "--cases", "0", "--algos", "greedy",
-                                    "--workers", "-1", "--out", str(tmp_path / "ho"), "--no-progress"])
+    line = _one_line_error(
+        capsys,
+        [
+            "experiment",
+            "heldout",
+            "--scale",
+            "smoke",
+            "--cases",
+            "0",
+            "--algos",
+            "greedy",
+            "--workers",
+            "-1",
+            "--out",
+            str(tmp_path / "ho"),
+            "--no-progress",
+        ],
+    )
     assert "--workers" in line
 
 

@@ -343,6 +343,8 @@ def test_a_short_call_takes_pomos_bounded_search_as_its_hint(monkeypatch, limit_
         real_init(self, scenario, *args, samples=samples, **kw)
 
     monkeypatch.setattr(pomo.PomoPlanner, "__init__", spy)
-    monkeypatch.setattr(ex, "_rollout", lambda core, b, planner: [])  # the hint itself is not the point
+    monkeypatch.setattr(
+        ex, "_rollout", lambda core, b, planner: []
+    )  # the hint itself is not the point
     ex._pomo_plan(core_of(Scenario()), 0, limit_s)
     assert len(asked) == 1 and (asked[0] is not None) == wide, asked

@@ -14,7 +14,9 @@ def test_elevation_is_degrees_and_exact_overhead():
     assert ch.elevation_deg(100.0, 100.0) == pytest.approx(45.0)
     assert ch.elevation_deg(0.0, 50.0) == pytest.approx(90.0)
     # asin(h/d) with d the 3-D distance, as the paper writes it
-    assert ch.elevation_deg(300.0, 100.0) == pytest.approx(math.degrees(math.asin(100 / math.hypot(300, 100))))
+    assert ch.elevation_deg(300.0, 100.0) == pytest.approx(
+        math.degrees(math.asin(100 / math.hypot(300, 100)))
+    )
     # a radians slip would give 0.785
     assert ch.elevation_deg(100.0, 100.0) > 1.0
 
@@ -74,7 +76,9 @@ def test_max_altitude_has_the_square_root():
     f0 = 4 * math.pi * 2e9 / C
     by_hand = math.sqrt(0.2 / (10.0 * f0**2 * 1e-14 * 10**0.3))
     assert by_hand == pytest.approx(11942.5, abs=0.5)
-    h = ch.max_altitude_m(max_tx_power_w=0.2, min_snr_db=10.0, carrier_hz=2e9, noise_w=1e-14, eta_los_db=3.0)
+    h = ch.max_altitude_m(
+        max_tx_power_w=0.2, min_snr_db=10.0, carrier_hz=2e9, noise_w=1e-14, eta_los_db=3.0
+    )
     assert h == pytest.approx(by_hand)
     # at the ceiling the LoS SNR straight below equals Gamma
     snr = 0.2 / (10**0.3 * (f0 * h) ** 2) / 1e-14

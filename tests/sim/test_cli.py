@@ -26,7 +26,19 @@ def test_model_link_json(capsys):
 
 
 def test_model_link_environment_changes_constants(capsys):
-    main(["model", "link", "--horizontal-m", "200", "--altitude-m", "50", "--environment", "high-rise", "--json"])
+    main(
+        [
+            "model",
+            "link",
+            "--horizontal-m",
+            "200",
+            "--altitude-m",
+            "50",
+            "--environment",
+            "high-rise",
+            "--json",
+        ]
+    )
     out = json.loads(capsys.readouterr().out)
     assert (out["inputs"]["a"], out["inputs"]["b"]) == (27.23, 0.08)
 
@@ -42,12 +54,16 @@ def test_scenario_show_and_validate(tmp_path, capsys):
     shown = json.loads(capsys.readouterr().out)
     assert shown["grid"] == {"rows": 5, "cols": 5} and len(shown["strategic"]) == 3
     bad = tmp_path / "bad.yaml"
-    bad.write_text("grid: {rows: 3, cols: 3}\nstrategic: [{cell: [3, 0], demand: 0}]\nuav: {count: 0}\n")
+    bad.write_text(
+        "grid: {rows: 3, cols: 3}\nstrategic: [{cell: [3, 0], demand: 0}]\nuav: {count: 0}\n"
+    )
     assert main(["scenario", "validate", str(bad)]) == 1
     err = capsys.readouterr().err
     assert "strategic.0.demand" in err and "uav.count" in err
     good = tmp_path / "good.yaml"
-    good.write_text("grid: {rows: 3, cols: 3}\nstrategic: [{cell: [2, 0], demand: 2}]\nuav: {count: 2, max_count: 4}\n")
+    good.write_text(
+        "grid: {rows: 3, cols: 3}\nstrategic: [{cell: [2, 0], demand: 2}]\nuav: {count: 2, max_count: 4}\n"
+    )
     assert main(["scenario", "validate", str(good)]) == 0
 
 
@@ -72,7 +88,29 @@ def test_emulate_rejects_out_of_range_flags():
     # issue 13: `emulate --vehicles 0` ran "0 vehicles (sysid 1..0)"
     line = _cli_error("emulate", "--vehicles", "0")
     assert "--vehicles" in line and "1..255" in line
-    line = _cli_error("emulate", "--vehicles", "2", "--speedup", "-1", "--telemetry-hz", "0", "--seed", "-3",
-                      "--gcs-port", "70000", "--base-port", "65535", "--estimator-ready-s", "-1")
-    for flag in ("--speedup", "--telemetry-hz", "--seed", "--gcs-port", "--base-port", "--estimator-ready-s"):
+    line = _cli_error(
+        "emulate",
+        "--vehicles",
+        "2",
+        "--speedup",
+        "-1",
+        "--telemetry-hz",
+        "0",
+        "--seed",
+        "-3",
+        "--gcs-port",
+        "70000",
+        "--base-port",
+        "65535",
+        "--estimator-ready-s",
+        "-1",
+    )
+    for flag in (
+        "--speedup",
+        "--telemetry-hz",
+        "--seed",
+        "--gcs-port",
+        "--base-port",
+        "--estimator-ready-s",
+    ):
         assert flag in line, flag

@@ -22,7 +22,11 @@ def test_default_is_the_paper():
     assert s.channel.environment == "urban" and s.channel.constants() == (11.95, 0.14, 3.0, 23.0)
     u = s.uav
     assert (u.max_tx_power_w, u.speed_m_s, u.p_oper_w, u.p_comm_w) == (0.2, 10.0, 300.0, 5.0)
-    assert (s.channel.noise_dbm, s.channel.bandwidth_hz, s.devices.packet_bits) == (-170.0, 1e6, 1e6)
+    assert (s.channel.noise_dbm, s.channel.bandwidth_hz, s.devices.packet_bits) == (
+        -170.0,
+        1e6,
+        1e6,
+    )
     assert (s.learning.gamma, s.learning.learning_rate) == (0.85, 1e-4)
 
 
@@ -33,11 +37,17 @@ def test_presets_table():
 
 
 def test_yaml_and_json_round_trip(tmp_path):
-    data = {"grid": {"rows": 4, "cols": 6}, "strategic": [{"cell": [3, 5], "demand": 4}], "uav": {"count": 3}}
+    data = {
+        "grid": {"rows": 4, "cols": 6},
+        "strategic": [{"cell": [3, 5], "demand": 4}],
+        "uav": {"count": 3},
+    }
     pj = tmp_path / "s.json"
     pj.write_text(json.dumps(data))
     py = tmp_path / "s.yaml"
-    py.write_text("grid: {rows: 4, cols: 6}\nstrategic:\n  - {cell: [3, 5], demand: 4}\nuav: {count: 3}\n")
+    py.write_text(
+        "grid: {rows: 4, cols: 6}\nstrategic:\n  - {cell: [3, 5], demand: 4}\nuav: {count: 3}\n"
+    )
     a, b = load_scenario(pj), load_scenario(py)
     assert a == b and a.grid.cols == 6 and a.strategic[0].demand == 4
     assert SystemModel.from_scenario(a).n_cells == 24
@@ -51,7 +61,11 @@ def test_yaml_and_json_round_trip(tmp_path):
         ({"strategic": [{"cell": [5, 0], "demand": 1}]}, "strategic.0.cell", "rows must be 0..4"),
         ({"channel": {"environment": "rural"}}, "channel.environment", "suburban"),
         ({"uav": {"speed_m_s": -1}}, "uav.speed_m_s", "greater than 0"),
-        ({"mission": {"slots": 10}, "swarm": {"schedule": [{"slot": 12, "join": 1}]}}, "swarm.schedule.0.slot", "0..9"),
+        (
+            {"mission": {"slots": 10}, "swarm": {"schedule": [{"slot": 12, "join": 1}]}},
+            "swarm.schedule.0.slot",
+            "0..9",
+        ),
         ({"bogus": 1}, "bogus", "Extra inputs"),
     ],
 )

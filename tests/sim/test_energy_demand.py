@@ -16,7 +16,9 @@ def test_travel_and_completion_eqs_9_to_11():
     assert energy.travel_time_s(88.0, 10.0) == pytest.approx(8.8)
     assert energy.mission_time_s([8.8, 8.8, 0.0]) == pytest.approx(17.6)
     assert energy.completion_time_s(0.5, 17.6) == pytest.approx(18.1)
-    np.testing.assert_array_equal(energy.within_time_budget([199.0, 200.0, 201.0], 200.0), [True, True, False])
+    np.testing.assert_array_equal(
+        energy.within_time_budget([199.0, 200.0, 201.0], 200.0), [True, True, False]
+    )
 
 
 def test_energy_eq12_eq13():

@@ -311,7 +311,9 @@ def _fly(env, seed, n_steps=40):
 def test_registered_spec_has_the_frame_bound():
     spec = gym.spec(sim.ENV_ID)
     sc = Scenario()
-    assert spec.max_episode_steps == sim.PAPER_MAX_EPISODE_STEPS == sc.mission.slots * sc.uav.max_count
+    assert (
+        spec.max_episode_steps == sim.PAPER_MAX_EPISODE_STEPS == sc.mission.slots * sc.uav.max_count
+    )
     env = gym.make(sim.ENV_ID)
     assert env.spec.max_episode_steps == env.unwrapped.max_frame_steps == 192
     assert env.unwrapped.random_layout is True
@@ -354,8 +356,13 @@ def test_seed_changes_the_episode_and_same_seed_repeats_it():
 
 
 def test_seed_leaves_what_the_scenario_fixes():
-    fixed = {"uav": {"count": 2, "start_cells": [[4, 0], [4, 1], [4, 2], [4, 3], [4, 4], [3, 0], [3, 1], [3, 2]]},
-             "devices": {"positions_m": [[44.0, 44.0], [132.0, 44.0]]}}
+    fixed = {
+        "uav": {
+            "count": 2,
+            "start_cells": [[4, 0], [4, 1], [4, 2], [4, 3], [4, 4], [3, 0], [3, 1], [3, 2]],
+        },
+        "devices": {"positions_m": [[44.0, 44.0], [132.0, 44.0]]},
+    }
     env = StrategicCoverageEnv(scenario=fixed, random_layout=True)
     assert _fly(env, 42) == _fly(env, 43)  # nothing left to draw
     # the class's default keeps the scenario's layout (what planner/ trains on)
@@ -378,7 +385,11 @@ def test_human_render_prints_the_frame(capsys):
 
 
 def test_larger_scenario_needs_its_own_time_limit():
-    big = {"grid": {"rows": 8, "cols": 8}, "area": {"width_m": 704, "height_m": 704}, "mission": {"slots": 40}}
+    big = {
+        "grid": {"rows": 8, "cols": 8},
+        "area": {"width_m": 704, "height_m": 704},
+        "mission": {"slots": 40},
+    }
     bound = StrategicCoverageEnv(scenario=big).max_frame_steps
     assert bound == 40 * 8
     env = gym.make(sim.ENV_ID, scenario=big, max_episode_steps=bound)

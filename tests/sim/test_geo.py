@@ -92,8 +92,15 @@ def l_ring(origin: geo.GeoOrigin, local=L_LOCAL) -> list[list[float]]:
 
 def l_scenario(origin: geo.GeoOrigin = ORIGINS[0], **extra):
     data = {
-        "area": {"origin": {"lat": origin.lat_deg, "lon": origin.lon_deg}, "polygon": l_ring(origin)},
-        "strategic": [{"cell": [0, 0], "demand": 2}, {"cell": [4, 4], "demand": 2}, {"cell": [3, 2], "demand": 1}],
+        "area": {
+            "origin": {"lat": origin.lat_deg, "lon": origin.lon_deg},
+            "polygon": l_ring(origin),
+        },
+        "strategic": [
+            {"cell": [0, 0], "demand": 2},
+            {"cell": [4, 4], "demand": 2},
+            {"cell": [3, 2], "demand": 1},
+        ],
     }
     data.update(extra)
     return parse_scenario(data)
@@ -150,7 +157,9 @@ def test_from_center_puts_the_centre_in_the_middle():
     sc = parse_scenario({})
     o = geo.GeoOrigin.from_center(47.0, 8.0, scenario=sc)
     lat, lon = geo.local_to_wgs84(220.0, 220.0, origin=o)
-    assert float(lat) == pytest.approx(47.0, abs=1e-9) and float(lon) == pytest.approx(8.0, abs=1e-9)
+    assert float(lat) == pytest.approx(47.0, abs=1e-9) and float(lon) == pytest.approx(
+        8.0, abs=1e-9
+    )
 
 
 # ---- the scenario's origin and polygon ------------------------------------------------------------
@@ -187,16 +196,32 @@ def test_area_problems_name_the_field(change, field):
 
 def test_polygon_refusals():
     o = ORIGINS[0]
-    with pytest.raises(ScenarioError, match=r"strategic\.0\.cell: \[0, 4\] lies outside area\.polygon"):
+    with pytest.raises(
+        ScenarioError, match=r"strategic\.0\.cell: \[0, 4\] lies outside area\.polygon"
+    ):
         l_scenario(strategic=[{"cell": [0, 4], "demand": 1}])
     with pytest.raises(ScenarioError, match=r"uav\.start_cells\.0: \[0, 4\] lies outside"):
         l_scenario(uav={"start_cells": [[0, 4]]})
     with pytest.raises(ScenarioError, match="not a simple polygon"):  # a bow tie crosses itself
-        parse_scenario({"area": {"origin": {"lat": 25.3, "lon": 51.5},
-                                 "polygon": l_ring(o, [(0, 0), (440, 440), (440, 0), (0, 440)])}, "strategic": []})
+        parse_scenario(
+            {
+                "area": {
+                    "origin": {"lat": 25.3, "lon": 51.5},
+                    "polygon": l_ring(o, [(0, 0), (440, 440), (440, 0), (0, 440)]),
+                },
+                "strategic": [],
+            }
+        )
     with pytest.raises(ScenarioError, match="no cell centre lies inside"):  # 10 km away
-        parse_scenario({"area": {"origin": {"lat": 25.3, "lon": 51.5},
-                                 "polygon": l_ring(o, [(10_000, 0), (10_400, 0), (10_400, 400)])}, "strategic": []})
+        parse_scenario(
+            {
+                "area": {
+                    "origin": {"lat": 25.3, "lon": 51.5},
+                    "polygon": l_ring(o, [(10_000, 0), (10_400, 0), (10_400, 400)]),
+                },
+                "strategic": [],
+            }
+        )
     with pytest.raises(ScenarioError, match=r"uav\.max_count: 17 UAVs cannot fit on the 16 cells"):
         l_scenario(uav={"count": 4, "max_count": 17})
 
