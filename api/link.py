@@ -239,9 +239,10 @@ class BridgeFleet:
         from mavlink_bridge.errors import MissionResultError
         from mavlink_bridge.geodesy import GeoOrigin
         from mavlink_bridge.mission import MissionType
-        from mavlink_bridge.safety import fence_items, fence_ring_lonlat
+        from mavlink_bridge.safety import fence_items
+        from sim.geo import area_ring_lonlat
 
-        items = fence_items(fence_ring_lonlat(scenario, GeoOrigin(*origin)))
+        items = fence_items(area_ring_lonlat(scenario, GeoOrigin(*origin)))
         try:
             await self.gs.upload_mission(sysid, items, mission_type=MissionType.FENCE)
         except MissionResultError as err:

@@ -41,7 +41,6 @@ __all__ = [
     "DEFAULT_FENCE_MARGIN_M",
     "DEFAULT_MAX_DISTANCE_FROM_HOME_M",
     "NAV_FENCE_POLYGON_VERTEX_INCLUSION",
-    "fence_ring_lonlat",
     "fence_items",
     "mission_safety_problems",
     "check_mission_safety",
@@ -66,12 +65,6 @@ _FLOWN = frozenset(
         MavCmd.NAV_LOITER_TURNS,
     }
 )
-
-
-def fence_ring_lonlat(scenario: Scenario, origin: GeoOrigin | None = None) -> list[list[float]]:
-    """The fence's outline, a closed GeoJSON ring ``[[lon, lat], ...]``: the area's outline
-    (the polygon, or the grid's rectangle from ``origin``, default the scenario's)."""
-    return area_ring_lonlat(scenario, origin)
 
 
 def fence_items(ring_lonlat: Sequence[Sequence[float]]) -> list[MissionItem]:
@@ -128,7 +121,7 @@ def mission_safety_problems(
         return []
     lat = np.array([it.x / 1e7 for it in flown])
     lon = np.array([it.y / 1e7 for it in flown])
-    ring = np.asarray(fence_ring_lonlat(scenario, o), dtype=float)
+    ring = np.asarray(area_ring_lonlat(scenario, o), dtype=float)
     rx, ry = wgs84_to_local(ring[:, 1], ring[:, 0], origin=o)
     fence = shapely.Polygon(np.stack([rx, ry], axis=1)).buffer(margin_m)
     x, y = wgs84_to_local(lat, lon, origin=o)

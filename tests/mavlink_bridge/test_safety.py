@@ -14,11 +14,10 @@ from mavlink_bridge.safety import (
     NAV_FENCE_POLYGON_VERTEX_INCLUSION,
     check_mission_safety,
     fence_items,
-    fence_ring_lonlat,
     mission_safety_problems,
 )
 from sim.config import Scenario
-from sim.geo import GeoOrigin, local_to_wgs84
+from sim.geo import GeoOrigin, area_ring_lonlat, local_to_wgs84
 
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
 PLAN = {"grid": [5, 5], "uavs": [{"id": 0, "cells": [[4, 0], [3, 0], [3, 1], [2, 1], [2, 2]]}]}
@@ -113,7 +112,7 @@ def test_a_polygon_area_is_the_fence() -> None:
             "strategic": [{"cell": [4, 0], "demand": 1}],
         }
     )
-    assert fence_ring_lonlat(sc)[:3] == ring
+    assert area_ring_lonlat(sc)[:3] == ring
     # east along the south row, then north: (2, 3) is 62 m and (1, 3) 124 m past the hypotenuse
     route = [[4, 0], [4, 1], [4, 2], [4, 3], [3, 3], [2, 3], [1, 3]]
     items = build_mission(
@@ -130,7 +129,7 @@ def test_a_polygon_area_is_the_fence() -> None:
 
 
 def test_fence_items_are_an_inclusion_polygon() -> None:
-    ring = fence_ring_lonlat(_scenario(), ORIGIN)
+    ring = area_ring_lonlat(_scenario(), ORIGIN)
     items = fence_items(ring)
     assert len(items) == 4  # the rectangle, closing vertex dropped
     assert {it.command for it in items} == {NAV_FENCE_POLYGON_VERTEX_INCLUSION}
@@ -146,7 +145,7 @@ def test_fence_items_are_an_inclusion_polygon() -> None:
 def test_the_fence_uploads_as_a_fence_mission_and_downloads_equal(firmware) -> None:
     from sim.emulator import EmulatorSwarm
 
-    items = fence_items(fence_ring_lonlat(_scenario(), ORIGIN))
+    items = fence_items(area_ring_lonlat(_scenario(), ORIGIN))
 
     async def go():
         async with GroundStation("udpin://127.0.0.1:0") as gs:
