@@ -97,7 +97,11 @@ class AreaConfig(_Strict):
         description="WGS84 {lat, lon[, alt_amsl_m]} of the south-west corner; null: the default origin",
     )
     heading_deg: float = Field(
-        0.0, ge=-360, le=360, description="grid rotation clockwise from north; only 0 is supported"
+        0.0,
+        ge=-360,
+        le=360,
+        description="grid turn clockwise from true north about the SW corner (origin): row 0's "
+        "edge faces this bearing, the rows run along heading + 90",
     )
     polygon: list[LonLat] | None = Field(
         None,
@@ -412,14 +416,9 @@ class _AllTrue:
 
 
 def _area_problems(s: Scenario) -> list[str]:
-    """Heading, origin and polygon; with a polygon, strategic and start cells must lie in it."""
+    """Origin and polygon; with a polygon, strategic and start cells must lie in it."""
     a = s.area
     out: list[str] = []
-    if a.heading_deg % 360.0 != 0.0:
-        out.append(
-            f"area.heading_deg: {a.heading_deg} is not supported; only 0 (rows run west-east, row 0 is "
-            "the north edge): set 0 and shape the area with area.polygon"
-        )
     if a.polygon is None:
         return out
     if a.origin is None:

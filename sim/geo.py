@@ -10,8 +10,12 @@ MAVLink emulator (its vehicles' positions, :mod:`sim.emulator.kinematics`), the 
   ``row * cols + col`` (row-major).
 * *Local*: ``x`` east, ``y`` north, metres, origin at the area's **south-west corner**; cell
   ``(row, col)`` has its centre at ``((col + 0.5) w, (rows - row - 0.5) h)`` for cells ``h`` m
-  high and ``w`` m wide. The grid's rows run west-east (``area.heading_deg`` 0; other headings
-  are refused by :mod:`sim.config`).
+  high and ``w`` m wide. The local frame is the grid's own: ``x`` runs along its rows (col 0 to
+  the last col), ``y`` from its south edge to row 0. With ``area.heading_deg`` 0 that is true
+  east and north; with a heading ``θ`` the grid is turned ``θ`` clockwise about its south-west
+  corner: ``y`` points at bearing ``θ`` and ``x`` at ``θ + 90``. Every planner and the model
+  see only the grid; the heading lives in the local <-> WGS84 step (:class:`GeoOrigin`'s
+  ``heading_deg``), so cells, routes, fences and exports turn together.
 * *WGS84*: latitude and longitude in degrees (EPSG:4326). GeoJSON and KML order is
   ``[lon, lat]``; the functions here take and return ``lat`` and ``lon`` as separate arrays,
   named.
@@ -43,7 +47,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -75,6 +79,7 @@ __all__ = [
     "cell_corners_wgs84",
     "wgs84_to_cell",
     "scenario_origin",
+    "oriented_origin",
     "area_ring_lonlat",
     "area_polygon_local_m",
     "polygon_problems",
@@ -114,11 +119,14 @@ class GeoOrigin:
     :param lon_deg: longitude, -180..180.
     :param alt_amsl_m: ground altitude above mean sea level at the origin (the home altitude of
         ArduPilot's item 0); mission altitudes are relative to home.
+    :param heading_deg: the local frame's turn, clockwise from true north (the grid's
+        ``area.heading_deg``); 0: ``x`` east, ``y`` north.
     """
 
     lat_deg: float
     lon_deg: float
     alt_amsl_m: float = 0.0
+    heading_deg: float = 0.0
 
     def __post_init__(self) -> None:
         problems = []
@@ -128,12 +136,25 @@ class GeoOrigin:
             problems.append(f"origin longitude {self.lon_deg} is outside -180..180 degrees")
         if not (math.isfinite(self.alt_amsl_m) and -500.0 <= self.alt_amsl_m <= 9000.0):
             problems.append(f"origin altitude {self.alt_amsl_m} m is outside -500..9000 m AMSL")
+        if not (math.isfinite(self.heading_deg) and -360.0 <= self.heading_deg <= 360.0):
+            problems.append(f"origin heading {self.heading_deg} is outside -360..360 degrees")
         if problems:
             raise GeoError("; ".join(problems) + "; give the area's south-west corner as LAT,LON")
 
     # equal by value whatever the subclass (mavlink_bridge.geodesy.GeoOrigin adapts the errors)
-    def _key(self) -> tuple[float, float, float]:
-        return (float(self.lat_deg), float(self.lon_deg), float(self.alt_amsl_m))
+    def _key(self) -> tuple[float, float, float, float]:
+        return (
+            float(self.lat_deg),
+            float(self.lon_deg),
+            float(self.alt_amsl_m),
+            float(self.heading_deg) % 360.0,
+        )
+
+    def turned(self, heading_deg: float) -> GeoOrigin:
+        """The same place with the local frame turned to ``heading_deg`` (same class)."""
+        if float(heading_deg) % 360.0 == float(self.heading_deg) % 360.0:
+            return self
+        return replace(self, heading_deg=float(heading_deg))
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, GeoOrigin):
@@ -169,14 +190,19 @@ class GeoOrigin:
     def from_center(
         cls, lat_deg: float, lon_deg: float, *, scenario: Scenario, alt_amsl_m: float = 0.0
     ) -> GeoOrigin:
-        """The SW-corner origin of an area whose centre is at ``(lat_deg, lon_deg)``."""
+        """The SW-corner origin of an area whose centre is at ``(lat_deg, lon_deg)`` (turned
+        by the scenario's ``area.heading_deg``)."""
+        hd = float(scenario.area.heading_deg)
         half_w, half_h = scenario.area.width_m / 2.0, scenario.area.height_m / 2.0
-        lat, lon = local_to_wgs84(-half_w, -half_h, origin=cls(lat_deg, lon_deg, alt_amsl_m))
-        o = cls(float(lat), float(lon), alt_amsl_m)
+        lat, lon = local_to_wgs84(-half_w, -half_h, origin=cls(lat_deg, lon_deg, alt_amsl_m, hd))
+        o = cls(float(lat), float(lon), alt_amsl_m, hd)
         for _ in range(4):  # the projection is the corner's: correct the centre's residual
             clat, clon = local_to_wgs84(half_w, half_h, origin=o)
             o = cls(
-                o.lat_deg + lat_deg - float(clat), o.lon_deg + lon_deg - float(clon), alt_amsl_m
+                o.lat_deg + lat_deg - float(clat),
+                o.lon_deg + lon_deg - float(clon),
+                alt_amsl_m,
+                hd,
             )
         return o
 
@@ -229,14 +255,29 @@ def _apply(
     )
 
 
+def _turn(heading_deg: float) -> tuple[float, float] | None:
+    """``(cos, sin)`` of a frame's heading, ``None`` for heading 0 (no work to do)."""
+    h = float(heading_deg) % 360.0
+    if h == 0.0:
+        return None
+    r = math.radians(h)
+    return math.cos(r), math.sin(r)
+
+
 def local_to_wgs84(
     x_m: ArrayLike, y_m: ArrayLike, *, origin: GeoOrigin
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Local (x east, y north) metres from ``origin`` -> (lat_deg, lon_deg); shapes broadcast
-    (scalars in, numpy scalars out).
+    """Local metres from ``origin`` -> (lat_deg, lon_deg); shapes broadcast (scalars in, numpy
+    scalars out). ``x``/``y`` are east/north turned by ``origin.heading_deg`` (see the module
+    docstring).
 
     Longitudes are wrapped to -180..180 (an area may straddle the antimeridian)."""
     t = _transformer(float(origin.lat_deg), float(origin.lon_deg))
+    cs = _turn(origin.heading_deg)
+    if cs is not None:
+        x, y = _xy(x_m, y_m)
+        c, s = cs
+        x_m, y_m = x * c + y * s, y * c - x * s  # the grid's axes -> east, north
     lon, lat = _apply(t, x_m, y_m, inverse=True)
     return lat, (lon + 180.0) % 360.0 - 180.0
 
@@ -244,11 +285,16 @@ def local_to_wgs84(
 def wgs84_to_local(
     lat_deg: ArrayLike, lon_deg: ArrayLike, *, origin: GeoOrigin
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(lat_deg, lon_deg) -> local (x_m east, y_m north) from ``origin``; the inverse of
+    """(lat_deg, lon_deg) -> local ``(x_m, y_m)`` from ``origin``; the inverse of
     :func:`local_to_wgs84` (round trip below 1 um within 100 km); shapes broadcast."""
     dlon = (np.asarray(lon_deg, dtype=float) - origin.lon_deg + 180.0) % 360.0 - 180.0
     t = _transformer(float(origin.lat_deg), float(origin.lon_deg))
-    return _apply(t, origin.lon_deg + dlon, lat_deg, inverse=False)
+    e, n = _apply(t, origin.lon_deg + dlon, lat_deg, inverse=False)
+    cs = _turn(origin.heading_deg)
+    if cs is None:
+        return e, n
+    c, s = cs
+    return e * c - n * s, e * s + n * c  # east, north -> the grid's axes
 
 
 def radii_of_curvature_m(lat_deg: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -320,15 +366,16 @@ def local_to_cell(
 def cell_center_wgs84(
     row: ArrayLike, col: ArrayLike, *, origin: GeoOrigin, scenario: Scenario
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """WGS84 ``(lat_deg, lon_deg)`` of the centre of cell ``(row, col)``; shapes broadcast."""
+    """WGS84 ``(lat_deg, lon_deg)`` of the centre of cell ``(row, col)``; shapes broadcast.
+    The grid is turned by the scenario's ``area.heading_deg`` (:func:`oriented_origin`)."""
     x, y = cell_center_local_m(row, col, scenario=scenario)
-    return local_to_wgs84(x, y, origin=origin)
+    return local_to_wgs84(x, y, origin=oriented_origin(origin, scenario))
 
 
 def cell_centers_wgs84(scenario: Scenario, origin: GeoOrigin | None = None) -> NDArray[np.float64]:
     """``[lon, lat]`` of every cell centre, shape ``(n_cells, 2)`` (GeoJSON order), row-major;
     ``origin`` defaults to :func:`scenario_origin`."""
-    o = origin if origin is not None else scenario_origin(scenario)
+    o = oriented_origin(origin, scenario)
     xy = cell_centers_local_m(scenario)
     lat, lon = local_to_wgs84(xy[:, 0], xy[:, 1], origin=o)
     return np.stack([lon, lat], axis=1)
@@ -337,7 +384,7 @@ def cell_centers_wgs84(scenario: Scenario, origin: GeoOrigin | None = None) -> N
 def cell_corners_wgs84(scenario: Scenario, origin: GeoOrigin | None = None) -> NDArray[np.float64]:
     """Each cell's outline as a closed ring ``[lon, lat]``, shape ``(n_cells, 5, 2)``: SW, SE,
     NE, NW, SW (counter-clockwise, as GeoJSON's right-hand rule wants)."""
-    o = origin if origin is not None else scenario_origin(scenario)
+    o = oriented_origin(origin, scenario)
     ch, cw = scenario.cell_size_m
     xy = cell_centers_local_m(scenario)
     d = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5]])
@@ -351,7 +398,7 @@ def wgs84_to_cell(
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """(row, col) of the cell holding each position, ``-1`` for both outside the grid's
     rectangle (see :func:`local_to_cell`); int64 arrays."""
-    x, y = wgs84_to_local(lat_deg, lon_deg, origin=origin)
+    x, y = wgs84_to_local(lat_deg, lon_deg, origin=oriented_origin(origin, scenario))
     return local_to_cell(x, y, scenario=scenario)
 
 
@@ -359,11 +406,21 @@ def wgs84_to_cell(
 
 
 def scenario_origin(scenario: Scenario) -> GeoOrigin:
-    """The scenario's ``area.origin``, or :data:`DEFAULT_ORIGIN` when it has none."""
+    """The scenario's ``area.origin`` (or :data:`DEFAULT_ORIGIN` when it has none), turned by
+    its ``area.heading_deg``."""
     o = scenario.area.origin
+    hd = float(scenario.area.heading_deg)
     if o is None:
-        return DEFAULT_ORIGIN
-    return GeoOrigin(o.lat, o.lon, o.alt_amsl_m)
+        return DEFAULT_ORIGIN.turned(hd)
+    return GeoOrigin(o.lat, o.lon, o.alt_amsl_m, hd)
+
+
+def oriented_origin(origin: GeoOrigin | None, scenario: Scenario) -> GeoOrigin:
+    """``origin`` (default :func:`scenario_origin`) with the scenario's grid heading: the frame
+    every cell <-> WGS84 step of that scenario uses, whoever built the origin."""
+    if origin is None:
+        return scenario_origin(scenario)
+    return origin.turned(scenario.area.heading_deg)
 
 
 def area_ring_lonlat(scenario: Scenario, origin: GeoOrigin | None = None) -> list[list[float]]:
@@ -375,7 +432,7 @@ def area_ring_lonlat(scenario: Scenario, origin: GeoOrigin | None = None) -> lis
         if ring[0] != ring[-1]:
             ring.append(list(ring[0]))
         return ring
-    o = origin if origin is not None else scenario_origin(scenario)
+    o = oriented_origin(origin, scenario)
     w, h = scenario.area.width_m, scenario.area.height_m
     lat, lon = local_to_wgs84([0.0, w, w, 0.0, 0.0], [0.0, 0.0, h, h, 0.0], origin=o)
     return [[float(a), float(b)] for a, b in zip(lon, lat, strict=True)]
@@ -431,23 +488,27 @@ def cells_in_area(scenario: Scenario) -> NDArray[np.bool_]:
 
 
 def area_from_polygon(
-    ring_lonlat: Sequence[Sequence[float]], *, alt_amsl_m: float = 0.0
+    ring_lonlat: Sequence[Sequence[float]], *, alt_amsl_m: float = 0.0, heading_deg: float = 0.0
 ) -> tuple[GeoOrigin, float, float]:
     """The grid that covers a polygon: ``(origin, width_m, height_m)`` of its bounding box in
-    the local frame, the origin being the box's south-west corner.
+    the local frame (turned by ``heading_deg``), the origin being the box's south-west corner
+    (the corner the grid's rows start from, whatever the heading).
 
     The first guess is the ring's smallest latitude and longitude; where the projection bends
     the ring below or west of it (south of the equator the parallels curve south) the origin
     moves to the local box's corner. ``ring_lonlat`` is ``[[lon, lat], ...]`` (GeoJSON)."""
     pts = np.asarray(ring_lonlat, dtype=float).reshape(-1, 2)
-    o = GeoOrigin(float(pts[:, 1].min()), float(pts[:, 0].min()), alt_amsl_m)
-    for _ in range(3):
+    hd = float(heading_deg)
+    o = GeoOrigin(float(pts[:, 1].min()), float(pts[:, 0].min()), alt_amsl_m, hd)
+    for _ in range(6):
         x, y = wgs84_to_local(pts[:, 1], pts[:, 0], origin=o)
         x0, y0 = float(x.min()), float(y.min())
-        if x0 >= -1e-6 and y0 >= -1e-6:
-            break
-        lat, lon = local_to_wgs84(min(x0, 0.0), min(y0, 0.0), origin=o)
-        o = GeoOrigin(float(lat), float(lon), alt_amsl_m)
+        if x0 >= -1e-6 and y0 >= -1e-6 and (hd % 360.0 == 0.0 or max(x0, y0) < 1e-3):
+            break  # turned, the first guess is no corner at all: go to the box's own
+        lat, lon = local_to_wgs84(
+            x0 if hd % 360.0 else min(x0, 0.0), y0 if hd % 360.0 else min(y0, 0.0), origin=o
+        )
+        o = GeoOrigin(float(lat), float(lon), alt_amsl_m, hd)
     x, y = wgs84_to_local(pts[:, 1], pts[:, 0], origin=o)
     width = float(x.max() - min(0.0, x.min()))
     height = float(y.max() - min(0.0, y.min()))

@@ -182,7 +182,6 @@ def test_start_cells_are_inside_the_polygon():
 @pytest.mark.parametrize(
     ("change", "field"),
     [
-        ({"heading_deg": 30.0}, "area.heading_deg"),
         ({"origin": None}, "area.polygon: needs area.origin"),
         ({"polygon": [[51.5, 25.3], [51.5, 25.3], [51.5, 25.3]]}, "area.polygon"),
     ],
