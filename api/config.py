@@ -124,6 +124,13 @@ class Settings(BaseSettings):
     mission_timeout_s: float = Field(
         600.0, gt=0, le=86_400, description="wall-time bound of one mission before it fails"
     )
+    plan_timeout_s: float = Field(
+        120.0,
+        gt=0,
+        le=3600,
+        description="wall-time bound of one planner call (a new mission, a preview, a replan); "
+        "past it the request is refused (422 plan-timeout) and a replan keeps the current plan",
+    )
     telemetry_ws_hz: float = Field(
         5.0, gt=0, le=50, description="rate of telemetry frames on the /ws WebSocket"
     )
