@@ -13,6 +13,7 @@ from __future__ import annotations
 from enum import IntEnum
 
 from sim.errors import SwarmplanError
+from sim.mavlink_enums import CommandResult, MissionResult
 
 
 def _known(enum: type[IntEnum], code: int) -> tuple[IntEnum | int, str]:
@@ -109,27 +110,6 @@ class PlanJsonError(BridgeError, ValueError):
 # ---- mission results -------------------------------------------------------------------------
 
 
-class MissionResult(IntEnum):
-    """``MAV_MISSION_RESULT`` (common.xml)."""
-
-    ACCEPTED = 0
-    ERROR = 1
-    UNSUPPORTED_FRAME = 2
-    UNSUPPORTED = 3
-    NO_SPACE = 4
-    INVALID = 5
-    INVALID_PARAM1 = 6
-    INVALID_PARAM2 = 7
-    INVALID_PARAM3 = 8
-    INVALID_PARAM4 = 9
-    INVALID_PARAM5_X = 10
-    INVALID_PARAM6_Y = 11
-    INVALID_PARAM7 = 12
-    INVALID_SEQUENCE = 13
-    DENIED = 14
-    OPERATION_CANCELLED = 15
-
-
 class MissionResultError(BridgeError):
     """A vehicle answered a mission transfer with an error ``MISSION_ACK``.
 
@@ -176,7 +156,7 @@ class MissionInvalidParamError(MissionResultError):
 
     @property
     def param_index(self) -> int:
-        return int(self.result) - 5
+        return int(self.result) - MissionResult.INVALID_PARAM1 + 1
 
 
 class MissionInvalidSequenceError(MissionResultError):
@@ -192,15 +172,18 @@ class MissionCancelledError(MissionResultError):
 
 
 _RESULT_CLASSES: dict[int, type[MissionResultError]] = {
-    1: MissionGenericError,
-    2: MissionUnsupportedFrameError,
-    3: MissionUnsupportedError,
-    4: MissionNoSpaceError,
-    5: MissionInvalidError,
-    **{code: MissionInvalidParamError for code in range(6, 13)},
-    13: MissionInvalidSequenceError,
-    14: MissionDeniedError,
-    15: MissionCancelledError,
+    MissionResult.ERROR: MissionGenericError,
+    MissionResult.UNSUPPORTED_FRAME: MissionUnsupportedFrameError,
+    MissionResult.UNSUPPORTED: MissionUnsupportedError,
+    MissionResult.NO_SPACE: MissionNoSpaceError,
+    MissionResult.INVALID: MissionInvalidError,
+    **{
+        code: MissionInvalidParamError
+        for code in range(MissionResult.INVALID_PARAM1, MissionResult.INVALID_PARAM7 + 1)
+    },
+    MissionResult.INVALID_SEQUENCE: MissionInvalidSequenceError,
+    MissionResult.DENIED: MissionDeniedError,
+    MissionResult.OPERATION_CANCELLED: MissionCancelledError,
 }
 
 
@@ -213,20 +196,6 @@ def mission_result_error(
 
 
 # ---- commands --------------------------------------------------------------------------------
-
-
-class CommandResult(IntEnum):
-    """``MAV_RESULT`` (common.xml)."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-    IN_PROGRESS = 5
-    CANCELLED = 6
-    COMMAND_LONG_ONLY = 7
-    COMMAND_INT_ONLY = 8
 
 
 class CommandDeniedError(BridgeError):

@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 
 from mavlink_bridge.errors import MissionFileError
-from mavlink_bridge.mission import Firmware, MavCmd, MavFrame, MissionItem, validate_mission
+from mavlink_bridge.mission import MissionItem, validate_mission
+from sim.mavlink_enums import GLOBAL_FRAMES, Autopilot, Firmware, MavCmd, MavFrame
 
 __all__ = [
     "MissionFile",
@@ -45,9 +46,21 @@ __all__ = [
     "convert_convention",
 ]
 
-_TO_FILE_FRAME = {6: 3, 11: 10, 5: 0}
-_FROM_FILE_FRAME = {3: 6, 10: 11}
-_GLOBAL = {0, 3, 5, 6, 10, 11}
+_TO_FILE_FRAME = {
+    MavFrame.GLOBAL_RELATIVE_ALT_INT: MavFrame.GLOBAL_RELATIVE_ALT,
+    MavFrame.GLOBAL_TERRAIN_ALT_INT: MavFrame.GLOBAL_TERRAIN_ALT,
+    MavFrame.GLOBAL_INT: MavFrame.GLOBAL,
+}
+_FROM_FILE_FRAME = {
+    MavFrame.GLOBAL_RELATIVE_ALT: MavFrame.GLOBAL_RELATIVE_ALT_INT,
+    MavFrame.GLOBAL_TERRAIN_ALT: MavFrame.GLOBAL_TERRAIN_ALT_INT,
+}
+_GLOBAL = GLOBAL_FRAMES
+#: commands whose position QGC shows with an altitude (and that give a mission's home)
+_ALTITUDE_COMMANDS = frozenset({MavCmd.NAV_WAYPOINT, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF})
+#: QGC's ``AltitudeMode`` (``QGroundControlQmlGlobal::AltMode``) of a file frame
+_QGC_ALTITUDE_MODE = {MavFrame.GLOBAL_RELATIVE_ALT: 1, MavFrame.GLOBAL_TERRAIN_ALT: 3}
+_QGC_ALTITUDE_MODE_AMSL = 2
 
 
 @dataclass(frozen=True)
@@ -77,7 +90,7 @@ def _val(v: Any, where: str) -> float:
 
 def _home_from(items: Sequence[MissionItem], alt_amsl_m: float) -> tuple[float, float, float]:
     for it in items:
-        if it.frame in _GLOBAL and it.command in (16, 21, 22):
+        if it.frame in _GLOBAL and it.command in _ALTITUDE_COMMANDS:
             return (it.x / 1e7, it.y / 1e7, alt_amsl_m)
     return (0.0, 0.0, alt_amsl_m)
 
@@ -157,9 +170,9 @@ def to_qgc_plan(
             ],
             "type": "SimpleItem",
         }
-        if glob and it.command in (16, 21, 22):
+        if glob and it.command in _ALTITUDE_COMMANDS:
             entry["Altitude"] = _num(it.z)
-            entry["AltitudeMode"] = 1 if frame == 3 else (3 if frame == 10 else 2)
+            entry["AltitudeMode"] = _QGC_ALTITUDE_MODE.get(frame, _QGC_ALTITUDE_MODE_AMSL)
             entry["AMSLAltAboveTerrain"] = None
         out_items.append(entry)
     return {
@@ -221,7 +234,7 @@ def from_qgc_plan(doc: dict[str, Any], *, source: str = ".plan") -> MissionFile:
     mission = doc.get("mission")
     if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
         raise MissionFileError(f"{source}: mission.items is missing")
-    fw = Firmware.from_autopilot(int(mission.get("firmwareType", 12))) or Firmware.PX4
+    fw = Firmware.from_autopilot(int(mission.get("firmwareType", Autopilot.PX4))) or Firmware.PX4
     home_raw = mission.get("plannedHomePosition")
     home = None
     if isinstance(home_raw, list) and len(home_raw) >= 2:
@@ -262,7 +275,7 @@ def from_qgc_plan(doc: dict[str, Any], *, source: str = ".plan") -> MissionFile:
             command = int(entry["command"])
         except (KeyError, TypeError, ValueError):
             raise MissionFileError(f"{where}: needs integer 'command' and 'frame'") from None
-        frame = _FROM_FILE_FRAME.get(file_frame, file_frame)
+        frame = int(_FROM_FILE_FRAME.get(file_frame, file_frame))
         glob = frame in _GLOBAL
         if glob:
             x = 0 if math.isnan(p[4]) else int(round(p[4] * 1e7))
@@ -327,8 +340,8 @@ def to_waypoints(
                 [
                     str(it.seq),
                     str(it.current),
-                    str(frame),
-                    str(it.command),
+                    str(int(frame)),
+                    str(int(it.command)),
                     _fmt(it.param1),
                     _fmt(it.param2),
                     _fmt(it.param3),
@@ -371,7 +384,7 @@ def from_waypoints(
             raise MissionFileError(
                 f"{source}: line {lineno}: index {idx}, expected {len(items)} (no gaps)"
             )
-        wire_frame = _FROM_FILE_FRAME.get(frame, frame)
+        wire_frame = int(_FROM_FILE_FRAME.get(frame, frame))
         glob = wire_frame in _GLOBAL
         x = int(round(p[4] * 1e7)) if glob else int(p[4])
         y = int(round(p[5] * 1e7)) if glob else int(p[5])

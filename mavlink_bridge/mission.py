@@ -38,7 +38,7 @@ import logging
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from enum import IntEnum, StrEnum
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -46,6 +46,16 @@ import numpy as np
 from mavlink_bridge.errors import MissionValidationError, PlanJsonError
 from mavlink_bridge.geodesy import GeoOrigin, cell_center_wgs84, deg_to_e7, wgs84_to_cell
 from sim.config import Scenario
+from sim.mavlink_enums import (
+    ABSOLUTE_FRAMES,
+    GLOBAL_FRAMES,
+    POSITION_COMMANDS,
+    RELATIVE_FRAMES,
+    Firmware,
+    MavCmd,
+    MavFrame,
+    MissionType,
+)
 
 log = logging.getLogger(__name__)
 
@@ -67,79 +77,6 @@ __all__ = [
     "sysid_for_uav",
     "uav_for_sysid",
 ]
-
-
-class MavCmd(IntEnum):
-    """The ``MAV_CMD`` values the bridge builds or sends (others pass through as ints)."""
-
-    NAV_WAYPOINT = 16
-    NAV_LOITER_UNLIM = 17
-    NAV_LOITER_TURNS = 18
-    NAV_LOITER_TIME = 19
-    NAV_RETURN_TO_LAUNCH = 20
-    NAV_LAND = 21
-    NAV_TAKEOFF = 22
-    NAV_DELAY = 93
-    CONDITION_DELAY = 112
-    DO_SET_MODE = 176
-    DO_JUMP = 177
-    DO_CHANGE_SPEED = 178
-    DO_SET_HOME = 179
-    DO_SET_MISSION_CURRENT = 224
-    MISSION_START = 300
-    COMPONENT_ARM_DISARM = 400
-    SET_MESSAGE_INTERVAL = 511
-    REQUEST_MESSAGE = 512
-
-
-class MavFrame(IntEnum):
-    """``MAV_FRAME`` values that mission items use."""
-
-    GLOBAL = 0
-    MISSION = 2
-    GLOBAL_RELATIVE_ALT = 3
-    GLOBAL_INT = 5
-    GLOBAL_RELATIVE_ALT_INT = 6
-    GLOBAL_TERRAIN_ALT = 10
-    GLOBAL_TERRAIN_ALT_INT = 11
-
-
-GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
-#: commands whose p5..p7 are a position
-POSITION_COMMANDS = frozenset({16, 17, 18, 19, 21, 22, 82, 84, 85})
-
-
-class MissionType(IntEnum):
-    """``MAV_MISSION_TYPE``."""
-
-    MISSION = 0
-    FENCE = 1
-    RALLY = 2
-
-
-class Firmware(StrEnum):
-    """Flight stack, which decides what seq 0 means (see the module docstring)."""
-
-    PX4 = "px4"
-    ARDUPILOT = "ardupilot"
-
-    @property
-    def autopilot_id(self) -> int:
-        """``MAV_AUTOPILOT`` of the firmware (QGC ``firmwareType``)."""
-        return 12 if self is Firmware.PX4 else 3
-
-    @classmethod
-    def from_autopilot(cls, autopilot: int) -> Firmware | None:
-        return {12: cls.PX4, 3: cls.ARDUPILOT}.get(int(autopilot))
-
-    @classmethod
-    def parse(cls, value: str | Firmware) -> Firmware:
-        if isinstance(value, Firmware):
-            return value
-        try:
-            return cls(str(value).lower())
-        except ValueError:
-            raise PlanJsonError(f"firmware {value!r} is unknown; use px4 or ardupilot") from None
 
 
 class MissionEnd(StrEnum):
@@ -171,7 +108,7 @@ class MissionItem:
     z: float = 0.0
     current: int = 0
     autocontinue: int = 1
-    mission_type: int = 0
+    mission_type: int = MissionType.MISSION
 
     @property
     def lat_deg(self) -> float:
@@ -504,7 +441,7 @@ def mission_problems(
         w = f"item {k}"
         if it.seq != k:
             out.append(f"{w}: seq {it.seq}, expected {k} (seq must count from 0 without gaps)")
-        if it.mission_type not in (0, 1, 2):
+        if it.mission_type not in (MissionType.MISSION, MissionType.FENCE, MissionType.RALLY):
             out.append(
                 f"{w}: mission_type {it.mission_type} is not 0 (mission), 1 (fence) or 2 (rally)"
             )
@@ -514,7 +451,7 @@ def mission_problems(
             out.append(f"{w}: autocontinue {it.autocontinue} must be 0 or 1")
         if not 0 <= it.command <= 65535:
             out.append(f"{w}: command {it.command} is not a uint16 MAV_CMD")
-        if it.frame not in MavFrame.__members__.values() and it.frame not in {1, 4, 7, 8, 9}:
+        if it.frame not in MavFrame._value2member_map_:
             out.append(f"{w}: frame {it.frame} is not a MAV_FRAME")
         if it.command in POSITION_COMMANDS and it.frame not in GLOBAL_FRAMES:
             out.append(
@@ -529,11 +466,11 @@ def mission_problems(
             out.append(f"{w}: altitude z is {it.z}; give a finite value in metres")
         elif (
             it.command in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_TAKEOFF)
-            and it.frame in (3, 6)
+            and it.frame in RELATIVE_FRAMES
             and not 0 < it.z <= 10_000
         ):
             out.append(f"{w}: relative altitude {it.z} m must be in (0, 10000]")
-        if it.command == MavCmd.NAV_WAYPOINT and it.frame not in (0, 5):
+        if it.command == MavCmd.NAV_WAYPOINT and it.frame not in ABSOLUTE_FRAMES:
             if not (math.isnan(it.param1) or it.param1 >= 0):
                 out.append(f"{w}: hold time param1 {it.param1} s is negative")
             if not (math.isnan(it.param2) or it.param2 >= 0):
@@ -544,13 +481,13 @@ def mission_problems(
         fw = Firmware.parse(firmware)
         first = items[0]
         if fw is Firmware.ARDUPILOT:
-            if first.command != MavCmd.NAV_WAYPOINT or first.frame not in (0, 5):
+            if first.command != MavCmd.NAV_WAYPOINT or first.frame not in ABSOLUTE_FRAMES:
                 out.append(
                     "item 0: ArduPilot reads seq 0 as home; it must be NAV_WAYPOINT (16) in frame 0"
                 )
         elif (
             first.command == MavCmd.NAV_WAYPOINT
-            and first.frame in (0, 5)
+            and first.frame in ABSOLUTE_FRAMES
             and n > 1
             and items[1].command == MavCmd.NAV_TAKEOFF
         ):
@@ -580,7 +517,7 @@ def waypoint_cells(
     reaching such an item means its cell's data was collected."""
     seqs, lats, lons = [], [], []
     for it in items:
-        if it.command == MavCmd.NAV_WAYPOINT and it.frame in (3, 6, 10, 11):
+        if it.command == MavCmd.NAV_WAYPOINT and it.frame in GLOBAL_FRAMES - ABSOLUTE_FRAMES:
             seqs.append(it.seq)
             lats.append(it.x / 1e7)
             lons.append(it.y / 1e7)
