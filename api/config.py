@@ -31,14 +31,30 @@ class Settings(BaseSettings):
     """The service's configuration (one field per ``SWARMPLAN_*`` variable)."""
 
     model_config = SettingsConfigDict(
-        env_prefix="SWARMPLAN_", env_file=".env", env_file_encoding="utf-8", extra="ignore"
+        env_prefix="SWARMPLAN_",
+        env_file=".env",
+        env_file_encoding="utf-8",
+        extra="ignore",
+        hide_input_in_errors=True,  # a bad SWARMPLAN_API_KEYS must not print the keys
     )
 
     host: str = Field("127.0.0.1", description="address the HTTP server binds")
     port: int = Field(8000, ge=0, le=65535, description="HTTP port (0: any free port)")
     mavlink_url: str = Field(
-        "udpin://0.0.0.0:14550",
-        description="where the ground station listens for vehicles (udpin://, udpout://, tcpout://, serial://)",
+        "udpin://127.0.0.1:14550",
+        description="where the ground station listens for vehicles (udpin://, udpout://, tcpout://, serial://); "
+        "loopback by default: give udpin://0.0.0.0:14550 to take vehicles from other machines",
+    )
+    vehicles: Annotated[list[int], NoDecode] = Field(
+        default_factory=list,
+        description="allow-list of vehicle system ids, e.g. 1,2,3 or 1-10 (empty: any vehicle); each admitted "
+        "vehicle is pinned to the address of its first heartbeat",
+    )
+    mavlink_signing: Literal["auto", "on", "off"] = Field(
+        "auto",
+        description="MAVLink 2 signing. auto: on with SWARMPLAN_SIGNING_KEY_FILE, and on with a generated key "
+        "(mode 0600, beside the database) when the built-in emulator runs; on: always (a key is generated if no "
+        "file is given: load it into the autopilots); off: unsigned, e.g. real autopilots without a key",
     )
     database_url: str = Field(
         "sqlite:///swarmplan.db",
@@ -46,8 +62,8 @@ class Settings(BaseSettings):
     )
     api_keys: Annotated[list[str], NoDecode] = Field(
         default_factory=list,
-        description="comma-separated keys accepted as 'Authorization: Bearer KEY' on mutating routes; "
-        "empty: one random key is made at start and logged",
+        description="comma-separated keys accepted as 'Authorization: Bearer KEY' (every change, and every read "
+        "unless SWARMPLAN_PUBLIC_READS); empty: one random key is made at start and printed once, never logged",
     )
     planner: str = Field(
         "pomo", description="default planner of new missions (swarmplan plan --algo names)"
@@ -139,6 +155,33 @@ class Settings(BaseSettings):
         description="map tiles of the dashboard, an XYZ template such as https://tiles.example/{z}/{x}/{y}.png "
         "(unset: no tiles, a plain background with a scale bar and the cursor's coordinates; offline use)",
     )
+    public_reads: bool = Field(
+        False,
+        description="let anyone read missions, plans, vehicles and /ws without a key (default: every route "
+        "but /health's status, the page and its assets needs 'Authorization: Bearer KEY')",
+    )
+    max_body_bytes: int = Field(
+        1_048_576,
+        ge=1024,
+        le=1_073_741_824,
+        description="largest request body accepted (bytes); a larger one is a 413 before it is read whole",
+    )
+    max_plan_size: int = Field(
+        50_000,
+        ge=1,
+        le=100_000_000,
+        description="largest planning problem accepted, cells x slots x UAVs (the paper's is 25 x 24 x 4 = 2,400); "
+        "a larger mission or preview is a 422 before any planning",
+    )
+    cors_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="comma-separated origins allowed to call the API from a browser page elsewhere, e.g. "
+        "https://ops.example (empty: no CORS headers, only the service's own page)",
+    )
+    docs: bool = Field(
+        True,
+        description="serve the OpenAPI pages /docs and /redoc (swagger-ui is vendored: nothing loads from a CDN)",
+    )
 
     @field_validator("api_keys", mode="before")
     @classmethod
@@ -153,6 +196,51 @@ class Settings(BaseSettings):
         for k in v:
             if len(k) < 8:
                 raise ValueError("SWARMPLAN_API_KEYS: every key needs at least 8 characters")
+        return v
+
+    @field_validator("vehicles", mode="before")
+    @classmethod
+    def _split_vehicles(cls, v: object) -> object:
+        if not isinstance(v, str):
+            return v
+        out: list[int] = []
+        for part in (p.strip() for p in v.split(",")):
+            if not part:
+                continue
+            lo, sep, hi = part.partition("-")
+            if not lo.strip().isdigit() or (sep and not hi.strip().isdigit()):
+                raise ValueError(
+                    f"SWARMPLAN_VEHICLES: {part!r} is not a system id or a range; write e.g. 1,2,3 or 1-10"
+                )
+            a, b = int(lo), int(hi) if sep else int(lo)
+            out.extend(range(a, b + 1) if a <= b else range(b, a + 1))
+        return out
+
+    @field_validator("vehicles")
+    @classmethod
+    def _check_vehicles(cls, v: list[int]) -> list[int]:
+        bad = sorted({s for s in v if not 1 <= s <= 255})
+        if bad:
+            raise ValueError(
+                f"SWARMPLAN_VEHICLES: {bad} outside 1..255; vehicle system ids are 1..255"
+            )
+        return sorted(set(v))
+
+    @field_validator("cors_origins", mode="before")
+    @classmethod
+    def _split_origins(cls, v: object) -> object:
+        if isinstance(v, str):
+            return [o.strip().rstrip("/") for o in v.split(",") if o.strip()]
+        return v
+
+    @field_validator("cors_origins")
+    @classmethod
+    def _check_origins(cls, v: list[str]) -> list[str]:
+        for o in v:
+            if o != "*" and not o.startswith(("http://", "https://")):
+                raise ValueError(
+                    f"SWARMPLAN_CORS_ORIGINS: {o!r} is not an origin; write e.g. https://ops.example"
+                )
         return v
 
     @field_validator("tiles_url", mode="before")

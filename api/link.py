@@ -13,7 +13,15 @@ from api.config import Settings
 from api.fleet import ARM_READY_TIMEOUT_S, FleetEvent, FleetEventKind, VehicleView
 from sim.config import Scenario
 
-__all__ = ["export_mission", "mission_items", "BridgeFleet", "start_emulator", "VEHICLE_ACTIONS"]
+__all__ = [
+    "export_mission",
+    "mission_items",
+    "BridgeFleet",
+    "start_emulator",
+    "resolve_signing",
+    "generated_key_path",
+    "VEHICLE_ACTIONS",
+]
 
 #: operator commands to one vehicle (``POST /vehicles/{sysid}/command``)
 VEHICLE_ACTIONS = ("rtl", "land", "hold")
@@ -73,20 +81,89 @@ def export_mission(
     return to_waypoints(items, firmware=firmware)
 
 
+#: the key file made when signing is on and no SWARMPLAN_SIGNING_KEY_FILE is given
+GENERATED_KEY_NAME = "swarmplan-mavlink.key"
+
+
+def generated_key_path(settings: Settings) -> Path:
+    """Where a generated signing key lives: beside a SQLite database file, else the working
+    directory."""
+    url = settings.database_url
+    if url.startswith("sqlite:///") and not url.endswith(":memory:"):
+        return Path(url[len("sqlite:///") :].split("?")[0]).parent / GENERATED_KEY_NAME
+    return Path(GENERATED_KEY_NAME)
+
+
+def _ensure_key_file(path: Path) -> bool:
+    """Create ``path`` with a random 32-byte key (64 hex digits), mode 0600, unless it exists;
+    returns whether it was made. The key is never logged."""
+    import os
+    import secrets
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        mode = path.stat().st_mode & 0o077
+        if mode:
+            log.warning(
+                "MAVLink signing key %s is readable by others (mode %o); chmod 600 it",
+                path,
+                path.stat().st_mode & 0o777,
+            )
+        return False
+    with os.fdopen(fd, "w") as f:
+        f.write(secrets.token_hex(32) + "\n")
+    return True
+
+
+def resolve_signing(settings: Settings) -> Path | None:
+    """The signing key file the link uses, per ``settings.mavlink_signing`` (``None``: unsigned).
+
+    ``auto``: the configured file; without one, a generated key when the built-in emulator
+    runs (both ends are ours). ``on``: the configured file, or a generated one (load it into
+    the autopilots). ``off``: none. A generated key is written once (mode 0600) and reused;
+    ``settings.signing_key_file`` is set to it so the built-in emulator signs with it too.
+    """
+    mode = settings.mavlink_signing
+    if mode == "off":
+        return None
+    path = settings.signing_key_file
+    if path is None and (mode == "on" or settings.emulate > 0):
+        path = generated_key_path(settings)
+        if _ensure_key_file(path):
+            log.warning("MAVLink signing: generated a key in %s (mode 0600)", path)
+        settings.signing_key_file = path
+    return path
+
+
 class BridgeFleet:
     """:class:`~api.fleet.Fleet` over :class:`mavlink_bridge.link.GroundStation`.
 
     The ground station maps nothing to cells here (the control center does, per mission, since
     each mission has its own area); it supplies heartbeats, telemetry, transfers, commands and
     the joined/left/rejoined/finished events, which are translated into :class:`FleetEvent` s.
+
+    Telemetry first: the ground station runs in its own thread, on its own event loop
+    (:class:`~mavlink_bridge.link_thread.LinkThread`), so no HTTP load can delay its heartbeats;
+    every call here is awaited across (cancelling the caller cancels it there), events come
+    back on the service's loop, and reads (:meth:`vehicles`, :meth:`link_counters`) are
+    lock-free snapshots of records only the link thread writes.
     """
 
     def __init__(self, settings: Settings) -> None:
+        from mavlink_bridge.link_thread import LinkThread
+
         self.settings = settings
         self.description = settings.mavlink_url
         self.gs: Any = None
+        self.signing_on = False
         self._events: asyncio.Queue[FleetEvent] = asyncio.Queue(maxsize=10_000)
         self._unsubscribe: Any = None
+        self._link = LinkThread(name="mavlink-link")
+        self._loop: asyncio.AbstractEventLoop | None = None
+        #: events of the link that are not fleet events (an address refused), newest last
+        self.link_events: list[dict[str, Any]] = []
 
     @property
     def port(self) -> int:
@@ -99,42 +176,81 @@ class BridgeFleet:
         from mavlink_bridge.link import GroundStation
         from mavlink_bridge.signing import SigningConfig
 
-        key = self.settings.signing_key()
+        key_path = resolve_signing(self.settings)
         signing = None
-        if key is not None:
-            ts = Path(str(self.settings.signing_key_file) + ".timestamp")
+        if key_path is not None:
+            from sim.emulator.wire import load_signing_key
+
+            key = load_signing_key(key_path)
+            ts = Path(str(key_path) + ".timestamp")
             signing = SigningConfig(key=key, timestamp_path=ts)
+        self.signing_on = signing is not None
+        self._loop = asyncio.get_running_loop()
+        await asyncio.to_thread(self._link.start)
         self.gs = GroundStation(
             self.settings.mavlink_url,
             heartbeat_timeout_s=self.settings.heartbeat_timeout_s,
             signing=signing,
+            admit_sysids=self.settings.vehicles or None,
         )
-        await self.gs.start()
-        self._unsubscribe = self.gs.on_event(self._on_event)
+        self._unsubscribe = self.gs.on_event(self._on_event)  # before start: no join missed
+        try:
+            await self._link.call(self.gs.start)
+        except BaseException:
+            await asyncio.to_thread(self._link.stop)
+            raise
         addr = self.gs.local_address
         if addr:
             self.description = f"{self.settings.mavlink_url.split('://')[0]}://{addr[0]}:{addr[1]}"
         log.info(
-            "ground station listening on %s (signing %s)",
+            "ground station listening on %s (signing %s%s; vehicles %s)",
             self.description,
-            "on" if signing else "off",
+            "on, key sha256 " if signing else "off",
+            signing.fingerprint if signing else "",
+            self.settings.vehicles or "any",
         )
+        host = addr[0] if addr else ""
+        if not signing and host not in ("127.0.0.1", "::1", "localhost", ""):
+            log.warning(
+                "the MAVLink link listens on %s unsigned: anyone who can reach it can send "
+                "heartbeats; set SWARMPLAN_SIGNING_KEY_FILE (and SWARMPLAN_VEHICLES)",
+                host,
+            )
 
     async def close(self) -> None:
         if self._unsubscribe is not None:
             self._unsubscribe()
-        if self.gs is not None:
-            await self.gs.close()
+            self._unsubscribe = None
+        if self.gs is not None and self._link.running:
+            try:
+                await self._link.call(self.gs.close)
+            finally:
+                await asyncio.to_thread(self._link.stop)
 
     def _on_event(self, ev: Any) -> None:
+        """In the link thread: hand the event to the service's loop."""
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        try:
+            loop.call_soon_threadsafe(self._deliver, ev)
+        except RuntimeError:  # the service's loop closed in between
+            pass
+
+    def _deliver(self, ev: Any) -> None:
         from mavlink_bridge.events import EventKind
 
-        kind = {
+        kinds = {
             EventKind.JOINED: FleetEventKind.JOINED,
             EventKind.LEFT: FleetEventKind.LEFT,
             EventKind.REJOINED: FleetEventKind.REJOINED,
             EventKind.MISSION_FINISHED: FleetEventKind.FINISHED,
-        }[ev.kind]
+        }
+        kind = kinds.get(ev.kind)
+        if kind is None:  # not a membership change: kept for /health and the log
+            self.link_events.append(ev.to_json())
+            del self.link_events[:-100]
+            return
         reason = ev.reason.value if ev.reason is not None else ""
         try:
             self._events.put_nowait(
@@ -145,6 +261,16 @@ class BridgeFleet:
 
     async def next_event(self) -> FleetEvent:
         return await self._events.get()
+
+    def link_counters(self) -> dict[str, Any]:
+        """The link's counters (whole link and per vehicle; see
+        :meth:`mavlink_bridge.link.GroundStation.link_counters`) and its recent refusals."""
+        if self.gs is None:
+            return {"link": {}, "vehicles": {}, "events": []}
+        out = self.gs.link_counters()
+        out["signing"] = self.signing_on
+        out["events"] = list(self.link_events[-20:])
+        return out
 
     def vehicles(self) -> dict[int, VehicleView]:
         if self.gs is None:
@@ -200,11 +326,12 @@ class BridgeFleet:
         )
         self._check_safety(sysid, items, origin=origin, scenario=scenario)
         if airborne:
-            await self.gs.upload_replan(sysid, items)  # held first: no item numbers acted on
+            # held first: no item numbers acted on
+            await self._link.call(self.gs.upload_replan, sysid, items)
         else:
             if self.settings.upload_fence:
                 await self._upload_fence(sysid, origin=origin, scenario=scenario)
-            await self.gs.upload_mission(sysid, items)
+            await self._link.call(self.gs.upload_mission, sysid, items)
         return len(items)
 
     def _check_safety(
@@ -244,20 +371,34 @@ class BridgeFleet:
 
         items = fence_items(area_ring_lonlat(scenario, GeoOrigin(*origin)))
         try:
-            await self.gs.upload_mission(sysid, items, mission_type=MissionType.FENCE)
+            await self._link.call(
+                self.gs.upload_mission, sysid, items, mission_type=MissionType.FENCE
+            )
         except MissionResultError as err:
             log.warning("vehicle %d refused the area's fence: %s", sysid, err)
 
     async def fly(self, sysid: int, *, airborne: bool) -> None:
         if airborne:
-            await self.gs.fly_replanned(
-                sysid
-            )  # MISSION_START alone: ArduCopter goes on from its old item
+            # MISSION_START alone: ArduCopter goes on from its old item
+            await self._link.call(self.gs.fly_replanned, sysid)
         else:
-            await self.gs.fly_mission(sysid, ready_timeout_s=ARM_READY_TIMEOUT_S)
+            await self._link.call(self.gs.fly_mission, sysid, ready_timeout_s=ARM_READY_TIMEOUT_S)
 
     async def return_to_launch(self, sysid: int) -> None:
-        await self.gs.return_to_launch(sysid)
+        await self._link.call(self.gs.return_to_launch, sysid)
+
+    async def return_all(self, sysids: list[int], *, timeout_s: float = 10.0) -> dict[int, Any]:
+        """RTL to every vehicle in ``sysids`` at once; each one's acknowledged outcome
+        (:class:`~mavlink_bridge.operations.CommandOutcome`: ``.confirmed``, ``.kind``,
+        ``.detail``, ``.to_json()``), by sysid -- abort reports which vehicles did not confirm."""
+        if self.gs is None:
+            from mavlink_bridge.operations import CommandOutcome, OutcomeKind
+
+            return {s: CommandOutcome(s, OutcomeKind.NOT_ON_LINK, "no link") for s in sysids}
+        result: dict[int, Any] = await self._link.call(
+            self.gs.return_all, sysids, timeout_s=timeout_s
+        )
+        return result
 
     async def command(self, sysid: int, action: str) -> None:
         """An operator's command through the ground station's command functions: ``rtl``
@@ -268,18 +409,18 @@ class BridgeFleet:
         from mavlink_bridge.modes import FlightMode
 
         if action == "rtl":
-            await self.gs.return_to_launch(sysid)
+            await self._link.call(self.gs.return_to_launch, sysid)
         elif action == "land":
-            await self.gs.land(sysid)
+            await self._link.call(self.gs.land, sysid)
         elif action == "hold":
-            await self.gs.set_mode(sysid, FlightMode.HOLD)
+            await self._link.call(self.gs.set_mode, sysid, FlightMode.HOLD)
         else:
             raise ValueError(f"action: {action!r} is not one of {', '.join(VEHICLE_ACTIONS)}")
 
     async def download(self, sysid: int) -> list[tuple[float, float, float]]:
         from mavlink_bridge.mission import MavFrame
 
-        items = await self.gs.download_mission(sysid)
+        items = await self._link.call(self.gs.download_mission, sysid)
         return [
             (it.lat_deg, it.lon_deg, float(it.z))
             for it in items
@@ -295,7 +436,8 @@ async def start_emulator(settings: Settings, *, gcs_port: int) -> Any:
     except ImportError:  # the package's __init__ has not landed yet
         from sim.emulator.swarm import EmulatorSwarm
 
-    key = settings.signing_key()
+    # the key the ground station uses (BridgeFleet.start resolved it: generated when needed)
+    key = settings.signing_key() if settings.mavlink_signing != "off" else None
     emu = EmulatorSwarm(
         settings.emulate,
         base_port=0,

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge.signing import SigningConfig
 
-__all__ = ["LinkStats", "split_datagram", "SignatureCheck"]
+__all__ = ["LinkStats", "VehicleLinkCounters", "split_datagram", "SignatureCheck"]
 
 M = mavlink
 _STX_V2 = 0xFD
@@ -30,16 +30,49 @@ _REPLAY_WINDOW = 6_000_000
 
 @dataclass
 class LinkStats:
-    """Counters of the whole link."""
+    """Counters of the whole link (every field a count since the link opened)."""
 
     rx_bytes: int = 0
-    rx_msgs: int = 0
+    rx_datagrams: int = 0  #: datagrams (UDP) or reads (TCP, serial) received
+    rx_msgs: int = 0  #: messages accepted (signature good, from an admitted vehicle)
     tx_msgs: int = 0
-    bad_packets: int = 0  # garbage, truncated, bad CRC (pymavlink BAD_DATA)
+    bad_packets: int = 0  #: garbage, truncated, bad CRC (pymavlink BAD_DATA)
     unsigned_dropped: int = 0
     forged_dropped: int = 0
     replayed_dropped: int = 0
+    #: messages of a system id not (yet) in the swarm, dropped: not a heartbeat, not on the
+    #: allow-list, not a vehicle, or our own id
     unknown_sysid_msgs: int = 0
+    #: messages of an admitted vehicle's system id from an address it is not pinned to, dropped
+    foreign_address_msgs: int = 0
+    #: datagrams from an address no admitted vehicle is pinned to
+    stranger_datagrams: int = 0
+    #: frames in a stranger's datagram skipped unread (only a HEARTBEAT can admit a stranger)
+    stranger_frames_skipped: int = 0
+
+    @property
+    def bad_signatures(self) -> int:
+        return self.unsigned_dropped + self.forged_dropped + self.replayed_dropped
+
+    def to_json(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class VehicleLinkCounters:
+    """Drop counters of one admitted vehicle (with its ``msgs`` and ``lost_msgs``, what
+    ``/metrics`` and ``/health`` show of it).
+
+    :param datagrams: datagrams (or stream reads) from its pinned address.
+    :param parse_errors: bad frames (garbage, truncated, bad CRC) in datagrams from its address.
+    :param bad_signatures: messages with its system id dropped as unsigned, forged or replayed.
+    :param dropped: messages with its system id dropped for coming from another address.
+    """
+
+    datagrams: int = 0
+    parse_errors: int = 0
+    bad_signatures: int = 0
+    dropped: int = 0
 
     def to_json(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -51,49 +84,70 @@ def split_datagram(
     decode: Callable[[bytearray], Any],
     stats: LinkStats,
     on_message: Callable[[Any], None],
-) -> None:
-    """Cut every frame out of one datagram and hand each decoded message to ``on_message``.
+    only_msgid: int | None = None,
+) -> int:
+    """Cut every frame out of one datagram and hand each decoded message to ``on_message``;
+    returns the number of bad frames (also added to ``stats.bad_packets``).
 
     A datagram holds whole frames, so they are cut out here and handed to pymavlink's
     ``decode`` (CRC, unpacking) directly: pymavlink's byte-by-byte stream parser is not needed,
     and a truncated frame cannot spill into the next datagram. Garbage, truncated frames and bad
-    CRCs are counted in ``stats.bad_packets`` and skipped.
+    CRCs are counted in ``stats.bad_packets`` and skipped; a run of garbage is skipped with
+    ``bytes.find`` (C speed), not byte by byte.
 
     :param decode: ``MAVLink.decode`` of a decoder used for nothing else.
+    :param only_msgid: decode only frames with this message id (the header says it before any
+        CRC is computed); others are counted in ``stats.stranger_frames_skipped``. A stranger's
+        datagram is read so: nothing but a HEARTBEAT can admit it, and a flood of it costs a
+        header peek per frame, not a CRC.
     """
     n = len(data)
     i = 0
+    bad = 0
     while i < n:
         b = data[i]
         if b == _STX_V2:
             if i + 10 > n:
-                stats.bad_packets += 1
-                return
+                bad += 1
+                break
             total = 12 + data[i + 1] + (_SIGNATURE_LEN if data[i + 2] & _FLAG_SIGNED else 0)
+            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
         elif b == _STX_V1:
             if i + 6 > n:
-                stats.bad_packets += 1
-                return
+                bad += 1
+                break
             total = 8 + data[i + 1]
+            msgid = data[i + 5]
         else:
-            j = i + 1
-            while j < n and data[j] != _STX_V2 and data[j] != _STX_V1:
-                j += 1
-            stats.bad_packets += 1
+            j2 = data.find(b"\xfd", i + 1)
+            j1 = data.find(b"\xfe", i + 1)
+            if j2 < 0:
+                j = j1 if j1 >= 0 else n
+            else:
+                j = j2 if j1 < 0 or j2 < j1 else j1
+            bad += 1
             i = j
             continue
         if i + total > n:
-            stats.bad_packets += 1
+            bad += 1
+            i += 1
+            continue
+        if only_msgid is not None and msgid != only_msgid:
+            # not decoded, so it may be garbage that only looks like a header: go on one byte
+            # later (the next marker is found with bytes.find), never miss a frame behind it
+            stats.stranger_frames_skipped += 1
             i += 1
             continue
         try:
             m = decode(bytearray(data) if total == n else bytearray(data[i : i + total]))
         except M.MAVError:
-            stats.bad_packets += 1
+            bad += 1
             i += 1
             continue
         i += total
         on_message(m)
+    stats.bad_packets += bad
+    return bad
 
 
 class SignatureCheck:

@@ -1,4 +1,5 @@
-"""Swarm events for the service: a vehicle joined, left, rejoined, or finished its mission.
+"""Swarm events for the service: a vehicle joined, left, rejoined, or finished its mission, or
+another address spoke with its system id.
 
 :class:`EventHub` delivers each :class:`SwarmEvent` to every subscriber: callbacks (called in
 the event loop, errors logged, never raised into the link) and async iterators, each with its
@@ -25,6 +26,9 @@ class EventKind(StrEnum):
     LEFT = "left"  # see LeaveReason
     REJOINED = "rejoined"  # a vehicle that left is back (heartbeat again / recharged)
     MISSION_FINISHED = "mission_finished"  # last item reached or mission state COMPLETE
+    #: messages with an admitted vehicle's sysid came from an address it is not pinned to
+    #: (refused, not switched to: a vehicle is pinned to the address of its first heartbeat)
+    ADDRESS_REFUSED = "address_refused"
 
 
 class LeaveReason(StrEnum):

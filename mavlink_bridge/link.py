@@ -31,6 +31,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import Collection
 from dataclasses import dataclass
 from typing import Any
 
@@ -42,7 +43,7 @@ from mavlink_bridge.errors import ConfigError, LinkClosedError, VehicleNotFoundE
 from mavlink_bridge.events import EventHub
 from mavlink_bridge.geodesy import GeoOrigin
 from mavlink_bridge.ingest import LinkIngest
-from mavlink_bridge.membership import Membership, VehicleRecord
+from mavlink_bridge.membership import Membership, VehicleRecord, address_text
 from mavlink_bridge.operations import VehicleOperations
 from mavlink_bridge.roster import RosterView
 from mavlink_bridge.signing import SigningConfig, signing_timestamp_now
@@ -104,6 +105,9 @@ class GroundStation(LinkIngest, RosterView, VehicleOperations):
     :param signing: MAVLink 2 signing (:class:`~mavlink_bridge.signing.SigningConfig`).
     :param timeouts: transfer and command timeouts.
     :param request_streams_hz: telemetry rate asked of ArduPilot vehicles on join (0: none).
+    :param admit_sysids: the allow-list of vehicle system ids (``None``: any vehicle). Each
+        admitted vehicle is pinned to the source address of its first heartbeat
+        (:class:`~mavlink_bridge.ingest.LinkIngest`).
     """
 
     def __init__(
@@ -121,6 +125,7 @@ class GroundStation(LinkIngest, RosterView, VehicleOperations):
         signing: SigningConfig | None = None,
         timeouts: TransferTimeouts | None = None,
         request_streams_hz: float = 4.0,
+        admit_sysids: Collection[int] | None = None,
     ) -> None:
         if not 1 <= sysid <= 255:
             raise ConfigError(
@@ -132,7 +137,16 @@ class GroundStation(LinkIngest, RosterView, VehicleOperations):
             )
         if heartbeat_hz <= 0 or heartbeat_timeout_s <= 0 or watch_hz <= 0:
             raise ConfigError("heartbeat_hz, heartbeat_timeout_s and watch_hz must be > 0")
+        if admit_sysids is not None:
+            bad = sorted(s for s in admit_sysids if not 1 <= int(s) <= 255)
+            if bad:
+                raise ConfigError(
+                    f"admit_sysids: {bad} outside 1..255; list vehicle system ids such as 1,2,3"
+                )
         self.endpoint: Endpoint = parse_url(url)
+        self.admit_sysids: frozenset[int] | None = (
+            frozenset(int(s) for s in admit_sysids) if admit_sysids is not None else None
+        )
         self.sysid = sysid
         self.compid = compid
         self.heartbeat_hz = heartbeat_hz
@@ -166,6 +180,7 @@ class GroundStation(LinkIngest, RosterView, VehicleOperations):
         self._parsers: dict[Any, M.MAVLink] = {}
         self._decoder = M.MAVLink(None)  # decode() only: datagrams are framed by split_datagram
         self._peer_of: dict[int, Any] = {}
+        self._sysids_at: dict[Any, list[int]] = {}
         self._tasks: list[asyncio.Task] = []
         self._hub = EventHub()
         self._membership = Membership(
@@ -270,6 +285,35 @@ class GroundStation(LinkIngest, RosterView, VehicleOperations):
                 f"vehicle {sysid}: no heartbeat seen on {self.endpoint.url}", sysid=sysid
             )
         self._transport.send_to(buf, peer)
+
+    def repin(self, sysid: int) -> None:
+        """Forget the address vehicle ``sysid`` is pinned to: its next heartbeat, from whatever
+        address, pins it again (an operator's decision after an ``address_refused`` event, e.g.
+        a vehicle that restarted behind a NAT)."""
+        v = self._vehicle(sysid)
+        self._unpin(sysid, v.peer)
+        v.foreign_peers.clear()
+        v.peer = None
+
+    def link_counters(self) -> dict[str, Any]:
+        """The link's counters: ``link`` (:class:`~mavlink_bridge.codec.LinkStats`, whole
+        link) and ``vehicles`` (per admitted sysid: datagrams, messages, parse errors, bad
+        signatures, dropped, lost)."""
+        vehicles = {}
+        for sysid, v in list(self._vehicles.items()):
+            c = v.counters
+            vehicles[sysid] = {
+                "datagrams": c.datagrams,
+                "messages": v.msgs,
+                "parse_errors": c.parse_errors,
+                "bad_signatures": c.bad_signatures,
+                "dropped": c.dropped,
+                "lost": v.lost_msgs,
+                "address": address_text(v.peer),
+            }
+        link = self.stats.to_json()
+        link["bad_signatures"] = self.stats.bad_signatures
+        return {"link": link, "vehicles": vehicles}
 
     @property
     def encoder(self) -> M.MAVLink:

@@ -26,11 +26,12 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_bridge.codec import VehicleLinkCounters
 from mavlink_bridge.events import EventKind, LeaveReason, SwarmEvent
 from mavlink_bridge.mission import Firmware, MavCmd, MissionItem
 from mavlink_bridge.modes import FlightMode
 
-__all__ = ["VehicleRecord", "Membership", "is_vehicle", "COMMANDED_GRACE_S"]
+__all__ = ["VehicleRecord", "Membership", "is_vehicle", "address_text", "COMMANDED_GRACE_S"]
 
 log = logging.getLogger(__name__)
 M = mavlink
@@ -61,6 +62,13 @@ _NON_VEHICLE_TYPES = frozenset(
     }
 )
 _HOME_COMMANDS = (MavCmd.NAV_RETURN_TO_LAUNCH, MavCmd.NAV_LAND)
+
+
+def address_text(peer: Any) -> str:
+    """A peer key as text: ``host:port`` for an address, else its ``str``."""
+    if isinstance(peer, tuple) and len(peer) >= 2:
+        return f"{peer[0]}:{peer[1]}"
+    return str(peer)
 
 
 def is_vehicle(mav_type: int, autopilot: int) -> bool:
@@ -109,8 +117,13 @@ class VehicleRecord:
     lost: bool = False
     left_reason: LeaveReason | None = None
     commanded: dict[FlightMode, float] = field(default_factory=dict)
-    msgs: int = 0
-    lost_msgs: int = 0
+    msgs: int = 0  #: messages acted on
+    lost_msgs: int = 0  #: gaps in its packet sequence numbers
+    #: the source address of its first heartbeat: only what comes from there is used
+    peer: Any = None
+    #: other addresses that sent messages with its system id (refused; bounded)
+    foreign_peers: set[Any] = field(default_factory=set)
+    counters: VehicleLinkCounters = field(default_factory=VehicleLinkCounters)
     last_seq: dict[int, int] = field(default_factory=dict)
     rate_count: int = 0
     rate_t0_s: float = 0.0
@@ -153,13 +166,26 @@ class Membership:
     # ---- join and heartbeats -----------------------------------------------------------------
 
     def join(
-        self, *, sysid: int, compid: int, mav_type: int, autopilot: int, now_s: float
+        self,
+        *,
+        sysid: int,
+        compid: int,
+        mav_type: int,
+        autopilot: int,
+        now_s: float,
+        peer: Any = None,
     ) -> VehicleRecord | None:
-        """A first heartbeat: the new record, or ``None`` if it is not a vehicle."""
+        """A first heartbeat (from ``peer``, the address the vehicle is pinned to): the new
+        record, or ``None`` if it is not a vehicle."""
         if not is_vehicle(mav_type, autopilot):
             return None
         v = VehicleRecord(
-            sysid=sysid, compid=compid, first_seen_s=now_s, last_heartbeat_s=now_s, rate_t0_s=now_s
+            sysid=sysid,
+            compid=compid,
+            first_seen_s=now_s,
+            last_heartbeat_s=now_s,
+            rate_t0_s=now_s,
+            peer=peer,
         )
         v.firmware = Firmware.from_autopilot(autopilot)
         self.records[sysid] = v
@@ -251,6 +277,29 @@ class Membership:
         if v.left_reason is not None:
             return
         self.leave(v, reason, now_s, mode=new.value)
+
+    #: foreign addresses remembered per vehicle (each reported once); beyond, only counted
+    FOREIGN_PEERS_KEPT = 16
+
+    def foreign_address(self, v: VehicleRecord, peer: Any, now_s: float) -> None:
+        """A message with ``v``'s system id from ``peer``, not the address it is pinned to:
+        dropped (counted in ``v.counters.dropped``); the first from each address is an
+        :attr:`~mavlink_bridge.events.EventKind.ADDRESS_REFUSED` event."""
+        v.counters.dropped += 1
+        if peer in v.foreign_peers or len(v.foreign_peers) >= self.FOREIGN_PEERS_KEPT:
+            return
+        v.foreign_peers.add(peer)
+        log.warning(
+            "vehicle %d is pinned to %s; refused its system id from %s", v.sysid, v.peer, peer
+        )
+        self.publish(
+            SwarmEvent(
+                EventKind.ADDRESS_REFUSED,
+                v.sysid,
+                now_s,
+                detail={"pinned": address_text(v.peer), "refused": address_text(peer)},
+            )
+        )
 
     # ---- leave and rejoin --------------------------------------------------------------------
 

@@ -4,18 +4,63 @@ and the flows built of them: arm when ready, fly a mission, fly a replan from it
 
 from __future__ import annotations
 
+import asyncio
 import logging
 from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import StrEnum
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_bridge.errors import (
+    BridgeTimeoutError,
+    CommandDeniedError,
+    LinkClosedError,
+    VehicleNotFoundError,
+)
 from mavlink_bridge.mission import Firmware, MissionItem, first_flight_seq, waypoint_cells
 from mavlink_bridge.modes import FlightMode
 
-__all__ = ["VehicleOperations"]
+__all__ = ["VehicleOperations", "CommandOutcome", "OutcomeKind"]
 
 log = logging.getLogger(__name__)
 M = mavlink
+
+
+class OutcomeKind(StrEnum):
+    """How one vehicle answered a command sent to several."""
+
+    ACCEPTED = "accepted"  #: COMMAND_ACK ACCEPTED
+    DENIED = "denied"  #: COMMAND_ACK with another result (``detail`` names it)
+    NO_ACK = "no_ack"  #: no COMMAND_ACK within the timeout and retries
+    NOT_ON_LINK = "not_on_link"  #: never heard, or not admitted
+    FAILED = "failed"  #: the command could not be sent (``detail`` says why)
+
+
+@dataclass(frozen=True)
+class CommandOutcome:
+    """One vehicle's acknowledged outcome of a command (:meth:`VehicleOperations.return_all`).
+
+    :param sysid: the vehicle. :param kind: what it answered.
+    :param detail: the result's name or the error, for people.
+    """
+
+    sysid: int
+    kind: OutcomeKind
+    detail: str = ""
+
+    @property
+    def confirmed(self) -> bool:
+        """Whether the vehicle acknowledged the command as accepted."""
+        return self.kind is OutcomeKind.ACCEPTED
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "sysid": self.sysid,
+            "outcome": self.kind.value,
+            "confirmed": self.confirmed,
+            "detail": self.detail,
+        }
 
 
 class VehicleOperations:
@@ -110,6 +155,32 @@ class VehicleOperations:
 
     async def land(self, sysid: int) -> None:
         await self.commands.land(sysid)
+
+    async def return_all(
+        self, sysids: Sequence[int], *, timeout_s: float = 10.0
+    ) -> dict[int, CommandOutcome]:
+        """NAV_RETURN_TO_LAUNCH to every vehicle at once; each one's acknowledged outcome
+        (abort: which vehicles confirmed they are coming home, and which did not). Each
+        vehicle's command has its own ack timeout and retries, and the whole call is bounded by
+        ``timeout_s``: a vehicle still unanswered then is ``NO_ACK``."""
+
+        async def one(sysid: int) -> CommandOutcome:
+            try:
+                await asyncio.wait_for(self.return_to_launch(sysid), timeout_s)
+            except CommandDeniedError as err:
+                name = getattr(err.result, "name", str(err.result))
+                return CommandOutcome(sysid, OutcomeKind.DENIED, f"MAV_RESULT_{name}")
+            except (BridgeTimeoutError, TimeoutError):
+                return CommandOutcome(sysid, OutcomeKind.NO_ACK, f"no COMMAND_ACK in {timeout_s} s")
+            except VehicleNotFoundError as err:
+                return CommandOutcome(sysid, OutcomeKind.NOT_ON_LINK, str(err))
+            except (LinkClosedError, OSError) as err:
+                return CommandOutcome(sysid, OutcomeKind.FAILED, str(err))
+            return CommandOutcome(sysid, OutcomeKind.ACCEPTED, "MAV_RESULT_ACCEPTED")
+
+        unique = list(dict.fromkeys(int(s) for s in sysids))
+        results = await asyncio.gather(*(one(s) for s in unique))
+        return {r.sysid: r for r in results}
 
     async def set_current(
         self, sysid: int, seq: int, *, attempts: int = 3, confirm_s: float = 1.5

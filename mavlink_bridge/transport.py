@@ -27,6 +27,7 @@ import asyncio
 import logging
 import os
 import re
+import socket
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
@@ -131,8 +132,14 @@ class Transport:
         raise NotImplementedError
 
     def broadcast(self, data: bytes) -> None:
-        """Send to every peer known (a connected transport: its one peer)."""
+        """Send to every admitted peer (a connected transport: its one peer)."""
         raise NotImplementedError
+
+    def admit(self, peer: Any) -> None:
+        """Make ``peer`` a target of :meth:`broadcast` (a connected transport: nothing to do)."""
+
+    def forget(self, peer: Any) -> None:
+        """``peer`` is no longer a target of :meth:`broadcast`."""
 
     @property
     def local_address(self) -> tuple[str, int] | None:
@@ -142,87 +149,133 @@ class Transport:
         raise NotImplementedError
 
 
-class _UdpProtocol(asyncio.DatagramProtocol):
-    def __init__(self, owner: UdpTransport) -> None:
-        self.owner = owner
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.owner._on_datagram(data, addr)
-
-    def error_received(self, exc: Exception) -> None:  # ICMP port unreachable and the like
-        log.debug("udp error: %s", exc)
-
-
 #: UDP receive buffer asked for: a swarm's telemetry arrives in bursts (every vehicle ticks at
 #: once) and the default buffer (about 200 small datagrams) overflows at 100 vehicles x 10 Hz.
 #: The kernel caps it at ``net.core.rmem_max``.
 UDP_RECEIVE_BUFFER_BYTES = 4 << 20
+#: datagrams read per wake-up of the event loop at most (then other callbacks get their turn)
+UDP_DRAIN_MAX = 256
+_UDP_MAX_BYTES = 65535
 
 
 class UdpTransport(Transport):
-    """``udpin`` (bind, answer peers where they send from) or ``udpout`` (fixed remote)."""
+    """``udpin`` (bind, answer peers where they send from) or ``udpout`` (fixed remote).
+
+    A received datagram registers nothing: :meth:`broadcast` reaches only the peers the ground
+    station has :meth:`admit` ted (the pinned address of each admitted vehicle), so a stranger's
+    datagram -- one byte or a forged heartbeat -- never makes its sender a target. The socket is
+    read with ``loop.add_reader`` and drained (at most :data:`UDP_DRAIN_MAX` datagrams a wake-up),
+    which costs far less per datagram than one ``datagram_received`` call per event-loop turn: a
+    flood of garbage is read and counted quickly, so the vehicles' heartbeats are not left
+    waiting in the kernel buffer.
+    """
 
     datagrams = True
 
     def __init__(self, endpoint: Endpoint) -> None:
         self.endpoint = endpoint
-        self._t: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
         self._peers: dict[Any, None] = {}
         self._on_data: OnData | None = None
         self._remote = (endpoint.host, endpoint.port) if endpoint.kind is LinkKind.UDP_OUT else None
+        #: datagrams not sent because the socket's send buffer was full
+        self.send_dropped = 0
 
     async def open(self, on_data: OnData) -> None:
         self._on_data = on_data
         loop = asyncio.get_running_loop()
         local = (self.endpoint.host, self.endpoint.port) if self._remote is None else ("0.0.0.0", 0)
         try:
-            self._t, _ = await loop.create_datagram_endpoint(
-                lambda: _UdpProtocol(self), local_addr=local
+            infos = await loop.getaddrinfo(
+                local[0], local[1], type=socket.SOCK_DGRAM, proto=socket.IPPROTO_UDP
             )
+            family, _, _, _, addr = infos[0]
+            sock = socket.socket(family, socket.SOCK_DGRAM)
+            try:
+                sock.setblocking(False)
+                sock.bind(addr)
+            except OSError:
+                sock.close()
+                raise
         except OSError as err:
             raise ConnectionUrlError(
-                f"--connect: cannot bind UDP {local[0]}:{local[1]}: {err.strerror};"
-                " choose a free port or another address"
+                f"--connect: cannot bind UDP {local[0]}:{local[1]}: "
+                f"{getattr(err, 'strerror', None) or err}; choose a free port or another address"
             ) from None
+        self._sock = sock
+        self._loop = loop
         if self._remote is not None:
             self._peers[self._remote] = None
         self._grow_receive_buffer(UDP_RECEIVE_BUFFER_BYTES)
+        loop.add_reader(sock.fileno(), self._readable)
 
     def _grow_receive_buffer(self, size: int) -> None:
-        import socket
-
-        sock = self._t.get_extra_info("socket") if self._t is not None else None
-        if sock is None:
+        if self._sock is None:
             return
         try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
         except OSError as err:
             log.warning("could not grow the UDP receive buffer to %d bytes: %s", size, err)
 
-    def _on_datagram(self, data: bytes, addr: Any) -> None:
-        if self._remote is None and addr not in self._peers:
-            self._peers[addr] = None
-        self._on_data(data, addr if self._remote is None else self._remote)  # type: ignore[misc]
+    def _readable(self) -> None:
+        sock = self._sock
+        on_data = self._on_data
+        if sock is None or on_data is None:
+            return
+        remote = self._remote
+        for _ in range(UDP_DRAIN_MAX):
+            try:
+                data, addr = sock.recvfrom(_UDP_MAX_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as err:  # ICMP port unreachable and the like
+                log.debug("udp receive error: %s", err)
+                return
+            on_data(data, addr if remote is None else remote)
+
+    def admit(self, peer: Any) -> None:
+        """Make ``peer`` a target of :meth:`broadcast` (an admitted vehicle's address)."""
+        self._peers[peer] = None
+
+    def forget(self, peer: Any) -> None:
+        if peer != self._remote:
+            self._peers.pop(peer, None)
+
+    @property
+    def peers(self) -> list[Any]:
+        """The broadcast targets."""
+        return list(self._peers)
 
     def send_to(self, data: bytes, peer: Any) -> None:
-        if self._t is None:
+        if self._sock is None:
             raise LinkClosedError("the link is closed")
-        self._t.sendto(data, self._remote or peer)
+        try:
+            self._sock.sendto(data, self._remote or peer)
+        except (BlockingIOError, InterruptedError):
+            self.send_dropped += 1
+        except OSError as err:  # an unreachable peer must not break the link
+            log.debug("udp send to %s failed: %s", peer, err)
 
     def broadcast(self, data: bytes) -> None:
-        if self._t is None:
+        if self._sock is None:
             raise LinkClosedError("the link is closed")
-        for p in self._peers:
-            self._t.sendto(data, p)
+        for p in list(self._peers):
+            self.send_to(data, p)
 
     @property
     def local_address(self) -> tuple[str, int] | None:
-        return self._t.get_extra_info("sockname")[:2] if self._t is not None else None
+        if self._sock is None:
+            return None
+        host, port = self._sock.getsockname()[:2]
+        return (str(host), int(port))
 
     async def close(self) -> None:
-        if self._t is not None:
-            self._t.close()
-            self._t = None
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            if self._loop is not None and not self._loop.is_closed():
+                self._loop.remove_reader(sock.fileno())
+            sock.close()
 
 
 class TcpTransport(Transport):
@@ -235,6 +288,7 @@ class TcpTransport(Transport):
         self._server: asyncio.base_events.Server | None = None
         self._connect_timeout_s = connect_timeout_s
         self._on_data: OnData | None = None
+        self._admitted: set[Any] = {"link"}
 
     async def open(self, on_data: OnData) -> None:
         self._on_data = on_data
@@ -282,9 +336,18 @@ class TcpTransport(Transport):
             raise LinkClosedError(f"tcp peer {peer} is not connected")
         w.write(data)
 
+    def admit(self, peer: Any) -> None:
+        self._admitted.add(peer)
+
+    def forget(self, peer: Any) -> None:
+        if peer != "link":
+            self._admitted.discard(peer)
+
     def broadcast(self, data: bytes) -> None:
-        for w in list(self._writers.values()):
-            w.write(data)
+        # tcpin: only clients that an admitted vehicle spoke from; tcpout: the one connection
+        for peer, w in list(self._writers.items()):
+            if peer in self._admitted:
+                w.write(data)
 
     @property
     def local_address(self) -> tuple[str, int] | None:
