@@ -12,12 +12,30 @@ import sys
 __all__ = ["register"]
 
 
+#: serve's link flags -> the Settings field each sets
+_LINK_FLAGS = {"vehicles": "vehicles", "mavlink_signing": "mavlink_signing"}
+
+
+def _link_flags_as_env(args: argparse.Namespace) -> None:
+    """``--vehicles`` and ``--mavlink-signing`` reach the settings through their
+    ``SWARMPLAN_*`` variables where :data:`api.preflight.SERVE_FLAGS` does not list them."""
+    import os
+
+    from api.preflight import SERVE_FLAGS
+
+    for arg, field in _LINK_FLAGS.items():
+        value = getattr(args, arg, None)
+        if value is not None and field not in SERVE_FLAGS:
+            os.environ[f"SWARMPLAN_{field.upper()}"] = str(value)
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from api.main import create_app, quiet_startup_errors
     from api.preflight import check_serve
 
+    _link_flags_as_env(args)
     # settings, planners, ports and the database, checked before anything is printed: one
     # line per problem naming the flag or SWARMPLAN_* variable (api.preflight)
     settings = check_serve(args)
@@ -80,7 +98,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--database-url", default=None, help="SQLAlchemy URL (default sqlite:///swarmplan.db)"
     )
     p.add_argument(
-        "--mavlink-url", default=None, help="ground-station link (default udpin://0.0.0.0:14550)"
+        "--mavlink-url",
+        default=None,
+        help="ground-station link (default udpin://127.0.0.1:14550, loopback only; "
+        "udpin://0.0.0.0:14550 takes vehicles from other machines)",
+    )
+    p.add_argument(
+        "--vehicles",
+        default=None,
+        metavar="IDS",
+        help="allow-list of vehicle system ids, e.g. 1,2,3 or 1-10 (default: any vehicle); "
+        "each is pinned to the address of its first heartbeat",
+    )
+    p.add_argument(
+        "--mavlink-signing",
+        default=None,
+        choices=["auto", "on", "off"],
+        help="MAVLink 2 signing (default auto: on with --emulate, with a key generated beside "
+        "the database, mode 0600, or with SWARMPLAN_SIGNING_KEY_FILE; off for real autopilots "
+        "that have no key)",
     )
     p.add_argument(
         "--firmware",

@@ -52,6 +52,7 @@ class CellMap:
     :param origin_lat_deg: :param origin_lon_deg: the area's SW corner.
     :param m_per_deg_lat: :param m_per_deg_lon: metres per degree there (WGS84 radii).
     :param cell_h_m: :param cell_w_m: cell size; :param rows: :param cols: grid size.
+    :param heading_deg: the grid's turn clockwise from true north (``area.heading_deg``).
     """
 
     origin_lat_deg: float
@@ -62,6 +63,7 @@ class CellMap:
     cell_w_m: float
     rows: int
     cols: int
+    heading_deg: float = 0.0
 
     @classmethod
     def of(cls, scenario: Scenario, origin: GeoOrigin) -> CellMap:
@@ -76,12 +78,17 @@ class CellMap:
             cw,
             scenario.grid.rows,
             scenario.grid.cols,
+            float(getattr(scenario.area, "heading_deg", 0.0) or 0.0),
         )
 
     def cell(self, lat_deg: float, lon_deg: float) -> tuple[int, int] | None:
         """(row, col) of a position, ``None`` outside the area."""
         y = (lat_deg - self.origin_lat_deg) * self.m_per_deg_lat
         x = (((lon_deg - self.origin_lon_deg + 180.0) % 360.0) - 180.0) * self.m_per_deg_lon
+        if self.heading_deg:  # east/north -> the turned grid's frame (sim.geo)
+            h = math.radians(self.heading_deg)
+            c, s = math.cos(h), math.sin(h)
+            x, y = x * c - y * s, x * s + y * c
         cw, ch = self.cell_w_m, self.cell_h_m
         if -1e-6 <= x <= cw * self.cols + 1e-6 and -1e-6 <= y <= ch * self.rows + 1e-6:
             c = min(int(x // cw), self.cols - 1)
