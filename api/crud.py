@@ -1,21 +1,31 @@
 """Data functions: read and write missions, plans and events. They know nothing of HTTP;
-every argument is keyword-only."""
+every argument is keyword-only (but the session of :func:`list_missions`, which may also come
+first).
+
+Every query here is served by an index of :mod:`api.models`: lists newest first (all, or of one
+state), a mission's plans by version, its events in order, idempotency keys by key."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from typing import Any
 
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import defer
 from sqlmodel import Session, col, func, select
 
 from api.models import EventRecord, IdempotencyRecord, Mission, MissionState, PlanRecord, utcnow
 from api.schemas import EventPublic, LatLon, MissionPublic, UavProgress
+from sim.errors import SwarmplanError
 
 __all__ = [
+    "IdempotencyKeyReused",
     "request_hash",
     "find_idempotent",
     "save_new_mission",
+    "create_mission_once",
     "get_mission",
     "list_missions",
     "count_missions",
@@ -30,11 +40,32 @@ __all__ = [
 ]
 
 
+class IdempotencyKeyReused(SwarmplanError):
+    """An ``Idempotency-Key`` already names a mission made from a different request body.
+
+    :param key: the key; :param mission_id: the mission it names."""
+
+    def __init__(self, key: str, mission_id: str) -> None:
+        self.key = key
+        self.mission_id = mission_id
+        super().__init__(
+            f"Idempotency-Key {key!r} was used with a different body (mission {mission_id}); "
+            "use a new key"
+        )
+
+
+def _storable(value: str | None) -> bool:
+    """PostgreSQL text cannot hold NUL: no stored key, id or state contains one."""
+    return value is None or "\x00" not in value
+
+
 def request_hash(body: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def find_idempotent(*, session: Session, key: str) -> IdempotencyRecord | None:
+    if not _storable(key):
+        return None
     return session.get(IdempotencyRecord, key)
 
 
@@ -47,7 +78,93 @@ def save_new_mission(
     idempotency_key: str | None,
     reason: str,
 ) -> Mission:
-    """Store a new mission, its first plan and its ``planned`` event in one transaction."""
+    """Store a new mission, its first plan and its ``planned`` event in one transaction.
+
+    With an ``idempotency_key`` that another request stored first (a race: both looked the key
+    up before either stored it), nothing is stored and the mission that key names is returned;
+    :func:`create_mission_once` says which of the two happened."""
+    return create_mission_once(
+        session=session,
+        mission=mission,
+        plan=plan,
+        roster=roster,
+        idempotency_key=idempotency_key,
+        reason=reason,
+    )[0]
+
+
+def create_mission_once(
+    *,
+    session: Session,
+    mission: Mission,
+    plan: dict[str, Any],
+    roster: dict[int, int],
+    idempotency_key: str | None,
+    reason: str,
+) -> tuple[Mission, bool]:
+    """Store a new mission, its first plan and its ``planned`` event in one transaction, unless
+    ``idempotency_key`` already names a mission: get-or-create, safe under concurrent requests
+    with one key on SQLite and PostgreSQL alike (the key's primary key decides; the loser's
+    transaction is rolled back whole, so it leaves no orphan mission, plan or event).
+
+    Returns ``(mission, created)``: the new mission and True, or the one the key names and
+    False. Raises :class:`IdempotencyKeyReused` when the key names a mission made from another
+    body (``mission.request["_hash"]`` differs from the stored one)."""
+    if idempotency_key:
+        if not _storable(idempotency_key):
+            raise ValueError("idempotency_key: NUL characters cannot be stored")
+        existing = _replay(session=session, key=idempotency_key, mission=mission)
+        if existing is not None:
+            return existing, False
+    try:
+        return _insert_new_mission(
+            session=session,
+            mission=mission,
+            plan=plan,
+            roster=roster,
+            idempotency_key=idempotency_key,
+            reason=reason,
+        ), True
+    except IntegrityError:
+        session.rollback()
+        if not idempotency_key:
+            raise
+        existing = _replay(session=session, key=idempotency_key, mission=mission)
+        if existing is None:  # not the key's uniqueness that failed
+            raise
+        return existing, False
+
+
+def _replay(*, session: Session, key: str, mission: Mission) -> Mission | None:
+    """The mission ``key`` names (None: the key is unused), if made from the same body."""
+    rec = session.get(IdempotencyRecord, key, populate_existing=True)
+    if rec is None:
+        return None
+    if rec.request_hash != mission.request.get("_hash", ""):
+        raise IdempotencyKeyReused(key, rec.mission_id)
+    stored = session.get(Mission, rec.mission_id, populate_existing=True)
+    return stored
+
+
+def _insert_new_mission(
+    *,
+    session: Session,
+    mission: Mission,
+    plan: dict[str, Any],
+    roster: dict[int, int],
+    idempotency_key: str | None,
+    reason: str,
+) -> Mission:
+    if idempotency_key:
+        # the key first: a concurrent twin fails here, before anything else is written
+        session.add(
+            IdempotencyRecord(
+                key=idempotency_key,
+                request_hash=mission.request.get("_hash", ""),
+                mission_id=mission.id,
+            )
+        )
+        session.flush()
     session.add(mission)
     session.flush()
     session.add(
@@ -71,34 +188,47 @@ def save_new_mission(
             },
         )
     )
-    if idempotency_key:
-        session.add(
-            IdempotencyRecord(
-                key=idempotency_key,
-                request_hash=mission.request.get("_hash", ""),
-                mission_id=mission.id,
-            )
-        )
     session.commit()
     session.refresh(mission)
     return mission
 
 
 def get_mission(*, session: Session, mission_id: str) -> Mission | None:
+    if not _storable(mission_id):
+        return None
     return session.get(Mission, mission_id)
 
 
+#: the largest page :func:`list_missions` returns
+MAX_LIST_LIMIT = 500
+
+
 def list_missions(
-    *, session: Session, offset: int = 0, limit: int = 100, state: str | None = None
+    session: Session, *, limit: int = 100, offset: int = 0, state: str | None = None
 ) -> list[Mission]:
-    q = select(Mission)
+    """One page of missions, newest first (ties by id, so pages never overlap or skip), all or
+    those in ``state``: ``limit`` rows (at most :data:`MAX_LIST_LIMIT`) after skipping
+    ``offset``. Served by the index on ``(created_at, id)`` or ``(state, created_at, id)``; the
+    rows carry every column :func:`mission_public` reads, and not the stored request body.
+    ``session`` may be given by position or by keyword."""
+    if not _storable(state):
+        return []
+    limit = max(0, min(int(limit), MAX_LIST_LIMIT))
+    q = select(Mission).options(defer(Mission.request))  # type: ignore[arg-type]  # a column
     if state:
         q = q.where(Mission.state == state)
-    q = q.order_by(col(Mission.created_at).desc()).offset(offset).limit(limit)
+    q = (
+        q.order_by(col(Mission.created_at).desc(), col(Mission.id).desc())
+        .offset(max(0, int(offset)))
+        .limit(limit)
+    )
     return list(session.exec(q).all())
 
 
 def count_missions(*, session: Session, state: str | None = None) -> int:
+    """How many missions (in ``state``) are stored: counted on the index, not the rows."""
+    if not _storable(state):
+        return 0
     q = select(func.count()).select_from(Mission)
     if state:
         q = q.where(Mission.state == state)
@@ -113,7 +243,7 @@ def active_missions(*, session: Session) -> list[Mission]:
 
 
 def update_mission(*, session: Session, mission_id: str, **fields: Any) -> Mission | None:
-    m = session.get(Mission, mission_id)
+    m = get_mission(session=session, mission_id=mission_id)
     if m is None:
         return None
     for k, v in fields.items():
@@ -179,6 +309,8 @@ def plan_version(
     *, session: Session, mission_id: str, version: int | None = None
 ) -> PlanRecord | None:
     """Plan ``version`` of a mission, or its latest with ``version=None``."""
+    if not _storable(mission_id):
+        return None
     if version is None:
         return latest_plan(session=session, mission_id=mission_id)
     q = select(PlanRecord).where(PlanRecord.mission_id == mission_id, PlanRecord.version == version)
@@ -188,6 +320,8 @@ def plan_version(
 def list_events(
     *, session: Session, mission_id: str | None = None, limit: int = 500
 ) -> list[EventRecord]:
+    if not _storable(mission_id):
+        return []
     q = select(EventRecord)
     if mission_id is not None:
         q = q.where(EventRecord.mission_id == mission_id)
@@ -205,6 +339,16 @@ def event_public(ev: EventRecord) -> EventPublic:
         reason=ev.reason,
         data=ev.data,
     )
+
+
+@functools.lru_cache(maxsize=256)
+def _in_area_mask(scenario_json: str) -> tuple[bool, ...]:
+    """Which cells of a stored scenario fly (its polygon is fixed once stored): computed once
+    per scenario, not once per list row."""
+    from sim.config import parse_scenario
+    from sim.geo import cells_in_area
+
+    return tuple(bool(x) for x in cells_in_area(parse_scenario(json.loads(scenario_json))))
 
 
 def mission_public(mission: Mission, *, events: list[EventRecord] | None = None) -> MissionPublic:
@@ -231,11 +375,8 @@ def mission_public(mission: Mission, *, events: list[EventRecord] | None = None)
     polygon = sc["area"].get("polygon")
     in_area = [[True] * cols for _ in range(rows)]
     if polygon is not None:
-        from sim.config import parse_scenario
-        from sim.geo import cells_in_area
-
-        mask = cells_in_area(parse_scenario(sc)).tolist()
-        in_area = [mask[r * cols : (r + 1) * cols] for r in range(rows)]
+        mask = _in_area_mask(json.dumps(sc, sort_keys=True))
+        in_area = [list(mask[r * cols : (r + 1) * cols]) for r in range(rows)]
         polygon = [[float(lon), float(lat)] for lon, lat in polygon]
     return MissionPublic(
         id=mission.id,

@@ -12,7 +12,7 @@ from datetime import UTC, datetime
 from enum import StrEnum
 from typing import Any
 
-from sqlalchemy import JSON, Column
+from sqlalchemy import JSON, Column, Index
 from sqlmodel import Field, SQLModel
 
 __all__ = [
@@ -21,6 +21,7 @@ __all__ = [
     "PlanRecord",
     "EventRecord",
     "IdempotencyRecord",
+    "ServiceLock",
     "utcnow",
     "ACTIVE_STATES",
 ]
@@ -45,6 +46,13 @@ ACTIVE_STATES = (MissionState.UPLOADING, MissionState.FLYING)
 
 
 class Mission(SQLModel, table=True):
+    #: lists go newest first, all or of one state (``api.crud.list_missions``): both orders come
+    #: straight from an index, ``id`` breaking ties so that pages never overlap
+    __table_args__ = (
+        Index("ix_mission_created_at_id", "created_at", "id"),
+        Index("ix_mission_state_created_at_id", "state", "created_at", "id"),
+    )
+
     id: str = Field(default_factory=lambda: uuid.uuid4().hex[:12], primary_key=True)
     name: str = Field(default="", max_length=120)
     state: str = Field(default=MissionState.PLANNED.value, index=True)
@@ -65,6 +73,9 @@ class Mission(SQLModel, table=True):
 
 
 class PlanRecord(SQLModel, table=True):
+    #: a mission's plan by version, or its latest (``api.crud.plan_version``)
+    __table_args__ = (Index("ix_planrecord_mission_id_version", "mission_id", "version"),)
+
     id: int | None = Field(default=None, primary_key=True)
     mission_id: str = Field(foreign_key="mission.id", index=True)
     version: int
@@ -78,6 +89,9 @@ class PlanRecord(SQLModel, table=True):
 
 
 class EventRecord(SQLModel, table=True):
+    #: a mission's events in order (``api.crud.list_events``)
+    __table_args__ = (Index("ix_eventrecord_mission_id_id", "mission_id", "id"),)
+
     id: int | None = Field(default=None, primary_key=True)
     mission_id: str | None = Field(default=None, index=True)
     at: datetime = Field(default_factory=utcnow)
@@ -92,3 +106,15 @@ class IdempotencyRecord(SQLModel, table=True):
     request_hash: str
     mission_id: str
     created_at: datetime = Field(default_factory=utcnow)
+
+
+class ServiceLock(SQLModel, table=True):
+    """Who holds the database: one row per lock name, written by the service that holds it
+    (``api.db.acquire_service_lock``), read to name the owner when a second one is refused.
+    The lock itself is a PostgreSQL advisory lock or, on SQLite, a lock on a file beside the
+    database; this row only describes it."""
+
+    name: str = Field(primary_key=True, max_length=64)
+    pid: int
+    host: str = Field(max_length=255)
+    started_at: datetime = Field(default_factory=utcnow)
