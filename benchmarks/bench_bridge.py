@@ -125,10 +125,13 @@ async def _upload_times(*, repeats: int, scenario, origin) -> list[float]:
     assert len(items) == 25
     times = []
     async with GroundStation("udpin://127.0.0.1:0") as gs:
+        listening = gs.local_address
+        if listening is None:  # udpin always binds; None would be a ground station bug
+            raise RuntimeError("bench_bridge: the ground station did not bind a port")
         async with EmulatorSwarm(
             7,
             base_port=0,
-            gcs_port=gs.local_address[1],
+            gcs_port=listening[1],
             home_lat_lon=(origin.lat_deg, origin.lon_deg),
             speedup=50.0,
             scenario=scenario,

@@ -52,10 +52,10 @@ def _sb3(algo: str, seconds: float) -> float:
     from sim.config import Scenario
 
     r = train_sb3(Scenario(), SB3Config(episodes=3), algo=algo, out=None)
-    per_ep = r["wall_s"] / 3
+    per_ep = r.wall_s / 3
     n = max(3, int(seconds / max(per_ep, 1e-6)))
     r = train_sb3(Scenario(), SB3Config(episodes=n), algo=algo, out=None)
-    return r["samples"] / r["wall_s"]
+    return r.samples / r.wall_s
 
 
 def _decision_ms(name: str, repeats: int = 30) -> float:
@@ -147,7 +147,7 @@ def run(
         sps[algo] = round(_batched(algo, seconds), 1)
     for algo in ("ppo", "a2c", "dqn"):
         sps[algo] = round(_sb3(algo, seconds), 1)
-    decision = {}
+    decision: dict[str, float | str] = {}
     for name in planners:
         try:
             decision[name] = round(_decision_ms(name), 3)

@@ -90,7 +90,9 @@ def _routes(
     for slot, cells in tracks.items():
         if roster is not None and slot not in by_slot:
             continue  # a plan slot no vehicle flies
-        out.append((slot, by_slot.get(slot, sysid_for_uav(slot)), [tuple(c) for c in cells]))
+        out.append(
+            (slot, by_slot.get(slot, sysid_for_uav(slot)), [(int(r), int(c)) for r, c in cells])
+        )
     return sorted(out, key=lambda t: t[1])
 
 

@@ -46,12 +46,12 @@ __all__ = [
     "convert_convention",
 ]
 
-_TO_FILE_FRAME = {
+_TO_FILE_FRAME: dict[int, int] = {
     MavFrame.GLOBAL_RELATIVE_ALT_INT: MavFrame.GLOBAL_RELATIVE_ALT,
     MavFrame.GLOBAL_TERRAIN_ALT_INT: MavFrame.GLOBAL_TERRAIN_ALT,
     MavFrame.GLOBAL_INT: MavFrame.GLOBAL,
 }
-_FROM_FILE_FRAME = {
+_FROM_FILE_FRAME: dict[int, int] = {
     MavFrame.GLOBAL_RELATIVE_ALT: MavFrame.GLOBAL_RELATIVE_ALT_INT,
     MavFrame.GLOBAL_TERRAIN_ALT: MavFrame.GLOBAL_TERRAIN_ALT_INT,
 }
@@ -59,7 +59,7 @@ _GLOBAL = GLOBAL_FRAMES
 #: commands whose position QGC shows with an altitude (and that give a mission's home)
 _ALTITUDE_COMMANDS = frozenset({MavCmd.NAV_WAYPOINT, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF})
 #: QGC's ``AltitudeMode`` (``QGroundControlQmlGlobal::AltMode``) of a file frame
-_QGC_ALTITUDE_MODE = {MavFrame.GLOBAL_RELATIVE_ALT: 1, MavFrame.GLOBAL_TERRAIN_ALT: 3}
+_QGC_ALTITUDE_MODE: dict[int, int] = {MavFrame.GLOBAL_RELATIVE_ALT: 1, MavFrame.GLOBAL_TERRAIN_ALT: 3}
 _QGC_ALTITUDE_MODE_AMSL = 2
 
 

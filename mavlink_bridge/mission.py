@@ -44,8 +44,9 @@ from typing import Any
 import numpy as np
 
 from mavlink_bridge.errors import MissionValidationError, PlanJsonError
-from mavlink_bridge.geodesy import GeoOrigin, cell_center_wgs84, deg_to_e7, wgs84_to_cell
+from mavlink_bridge.geodesy import cell_center_wgs84, deg_to_e7, wgs84_to_cell
 from sim.config import Scenario
+from sim.geo import GeoOrigin
 from sim.mavlink_enums import (
     ABSOLUTE_FRAMES,
     GLOBAL_FRAMES,
@@ -262,7 +263,7 @@ def build_mission(
     """The mission of UAV ``uav_id`` of ``plan`` (see the module docstring for its items).
 
     :param plan: the JSON dict of ``swarmplan plan --json`` (or an object with ``to_json()``).
-    :param origin: WGS84 of the area's SW corner (:class:`~mavlink_bridge.geodesy.GeoOrigin`).
+    :param origin: WGS84 of the area's SW corner (:class:`~sim.geo.GeoOrigin`, or the bridge's subclass).
     :param scenario: the scenario the plan was made for (grid, area, altitude, hover time).
     :param firmware: ``px4`` (items from seq 0) or ``ardupilot`` (seq 0 is home).
     :param end: ``rtl`` or ``land`` after the last waypoint.

@@ -110,7 +110,7 @@ class SwarmBatch:
         self._weights = np.array(
             [w.valid, w.penalty, w.energy, w.strategic, w.coverage], dtype=float
         )
-        self._schedule = {}
+        self._schedule: dict[int, tuple[int, int]] = {}
         for ev in sc.swarm.schedule:
             j, lv = self._schedule.get(ev.slot, (0, 0))
             self._schedule[ev.slot] = (j + ev.join, lv + ev.leave)

@@ -259,6 +259,7 @@ class CopterMode(IntEnum):
     RTL = _apm.COPTER_MODE_RTL
     LAND = _apm.COPTER_MODE_LAND
     POSHOLD = _apm.COPTER_MODE_POSHOLD
+    BRAKE = _apm.COPTER_MODE_BRAKE
     SMART_RTL = _apm.COPTER_MODE_SMART_RTL
 
 

@@ -146,7 +146,7 @@ class SystemModel:
             )
             launch_s = float(en.climb_time_s(u.altitude_m, kin.climb_m_s))
         else:
-            travel = en.travel_time_s(action_distance_m(scenario), u.speed_m_s)
+            travel = np.asarray(en.travel_time_s(action_distance_m(scenario), u.speed_m_s))
             launch_s = 0.0
         travel[0] = u.hover_s
         if launch_s >= scenario.mission.t_max_s:
@@ -208,6 +208,9 @@ class SystemModel:
         moving = np.asarray(action) != 0
         d_data = np.where(moving, self.cell_data_s[np.maximum(target, 0)], 0.0)
         d_tot = self.action_travel_s[action] + d_data
-        return en.uav_energy_j(
-            p_oper_w=u.p_oper_w, p_comm_w=u.p_comm_w, d_tot_s=d_tot, d_data_s=d_data
+        return np.asarray(
+            en.uav_energy_j(
+                p_oper_w=u.p_oper_w, p_comm_w=u.p_comm_w, d_tot_s=d_tot, d_data_s=d_data
+            ),
+            dtype=np.float64,
         )

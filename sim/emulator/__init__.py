@@ -19,7 +19,7 @@ Python API (thread form; every call is thread-safe and bounded in time)::
         swarm.inject(None, Fault.link_cut(5.0))     # every vehicle, 5 wall-clock seconds
         swarm.inject(4, Fault.battery_failure(0.1)) # charge to 10 %: low-battery RTL
         swarm.inject(2, Fault.clear())
-        s = swarm.vehicle_state(1)      # VehicleSnapshot: lat_deg, lon_deg, relative_alt_m,
+        s = swarm.vehicle_state(1)      # VehicleSnapshot: lat_deg, lon_deg, relative_altitude_m,
                                         # armed, mode (FlightMode), battery_fraction,
                                         # mission_items, current_seq, reached_seqs, landed,
                                         # phase (VehiclePhase), counters (LinkCounters: bad_crc,

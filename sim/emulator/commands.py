@@ -10,16 +10,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator.kinematics import geodetic_to_local
 from sim.emulator.telemetry import STREAMS, autopilot_version, home_position
 from sim.emulator.types import FlightMode, LandedState
-
-if TYPE_CHECKING:
-    from sim.emulator.vehicle import Vehicle
+from sim.emulator.vehicle_state import VehicleState
 
 __all__ = ["COMMANDS", "FORCE_DISARM_MAGIC"]
 
@@ -27,7 +24,7 @@ M = mavlink
 FORCE_DISARM_MAGIC = 21196
 
 
-def cmd_arm(v: Vehicle, p: tuple, frame: int | None) -> int:
+def cmd_arm(v: VehicleState, p: tuple, frame: int | None) -> int:
     if p[0] >= 0.5:
         return v.arm()
     airborne = v.landed_state is not LandedState.ON_GROUND
@@ -37,7 +34,7 @@ def cmd_arm(v: Vehicle, p: tuple, frame: int | None) -> int:
     return M.MAV_RESULT_ACCEPTED
 
 
-def cmd_takeoff(v: Vehicle, p: tuple, frame: int | None) -> int:
+def cmd_takeoff(v: VehicleState, p: tuple, frame: int | None) -> int:
     if not v.armed:
         return M.MAV_RESULT_DENIED
     alt = float(p[6])
@@ -57,17 +54,17 @@ def cmd_takeoff(v: Vehicle, p: tuple, frame: int | None) -> int:
     return M.MAV_RESULT_ACCEPTED
 
 
-def cmd_land(v: Vehicle, p: tuple, frame: int | None) -> int:
+def cmd_land(v: VehicleState, p: tuple, frame: int | None) -> int:
     v.enter_mode(FlightMode.LAND)
     return M.MAV_RESULT_ACCEPTED
 
 
-def cmd_rtl(v: Vehicle, p: tuple, frame: int | None) -> int:
+def cmd_rtl(v: VehicleState, p: tuple, frame: int | None) -> int:
     v.enter_mode(FlightMode.RTL)
     return M.MAV_RESULT_ACCEPTED
 
 
-def cmd_mission_start(v: Vehicle, p: tuple, frame: int | None) -> int:
+def cmd_mission_start(v: VehicleState, p: tuple, frame: int | None) -> int:
     n = len(v.mission.mission)
     if n == 0:
         return M.MAV_RESULT_DENIED
@@ -83,7 +80,7 @@ def cmd_mission_start(v: Vehicle, p: tuple, frame: int | None) -> int:
     return M.MAV_RESULT_ACCEPTED
 
 
-def cmd_set_mode(v: Vehicle, p: tuple, frame: int | None) -> int:
+def cmd_set_mode(v: VehicleState, p: tuple, frame: int | None) -> int:
     base = int(p[0])
     if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return M.MAV_RESULT_DENIED
@@ -93,7 +90,7 @@ def cmd_set_mode(v: Vehicle, p: tuple, frame: int | None) -> int:
     return v.request_mode(mode)
 
 
-def cmd_request_message(v: Vehicle, p: tuple, frame: int | None) -> int | tuple:
+def cmd_request_message(v: VehicleState, p: tuple, frame: int | None) -> int | tuple:
     msgid = int(p[0])
     build = STREAMS.get(msgid)
     if build is None:
@@ -104,7 +101,7 @@ def cmd_request_message(v: Vehicle, p: tuple, frame: int | None) -> int | tuple:
     return M.MAV_RESULT_ACCEPTED, lambda: v.send(msg)
 
 
-def cmd_message_interval(v: Vehicle, p: tuple, frame: int | None) -> int:
+def cmd_message_interval(v: VehicleState, p: tuple, frame: int | None) -> int:
     msgid, interval_us = int(p[0]), float(p[1])
     if msgid not in STREAMS or msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
         return M.MAV_RESULT_UNSUPPORTED
@@ -125,19 +122,19 @@ def cmd_message_interval(v: Vehicle, p: tuple, frame: int | None) -> int:
     return M.MAV_RESULT_ACCEPTED
 
 
-def cmd_capabilities(v: Vehicle, p: tuple, frame: int | None) -> tuple:
+def cmd_capabilities(v: VehicleState, p: tuple, frame: int | None) -> tuple:
     return M.MAV_RESULT_ACCEPTED, lambda: v.send(autopilot_version(v))
 
 
-def cmd_home(v: Vehicle, p: tuple, frame: int | None) -> tuple:
+def cmd_home(v: VehicleState, p: tuple, frame: int | None) -> tuple:
     return M.MAV_RESULT_ACCEPTED, lambda: v.send(home_position(v))
 
 
-def cmd_set_current(v: Vehicle, p: tuple, frame: int | None) -> int:
+def cmd_set_current(v: VehicleState, p: tuple, frame: int | None) -> int:
     return M.MAV_RESULT_ACCEPTED if v.set_current(int(p[0])) else M.MAV_RESULT_DENIED
 
 
-def cmd_change_speed(v: Vehicle, p: tuple, frame: int | None) -> int:
+def cmd_change_speed(v: VehicleState, p: tuple, frame: int | None) -> int:
     speed = float(p[1])
     if not math.isfinite(speed) or speed > 100:
         return M.MAV_RESULT_DENIED
@@ -146,7 +143,7 @@ def cmd_change_speed(v: Vehicle, p: tuple, frame: int | None) -> int:
     return M.MAV_RESULT_ACCEPTED
 
 
-def cmd_reposition(v: Vehicle, p: tuple, frame: int | None) -> int:
+def cmd_reposition(v: VehicleState, p: tuple, frame: int | None) -> int:
     if not v.armed or v.landed_state is LandedState.ON_GROUND:
         return M.MAV_RESULT_DENIED
     lat, lon, alt = p[4], p[5], float(p[6])
@@ -170,7 +167,7 @@ def cmd_reposition(v: Vehicle, p: tuple, frame: int | None) -> int:
     return M.MAV_RESULT_ACCEPTED
 
 
-COMMANDS: dict[int, Callable[[Vehicle, tuple, int | None], int | tuple]] = {
+COMMANDS: dict[int, Callable[[VehicleState, tuple, int | None], int | tuple]] = {
     M.MAV_CMD_COMPONENT_ARM_DISARM: cmd_arm,
     M.MAV_CMD_NAV_TAKEOFF: cmd_takeoff,
     M.MAV_CMD_NAV_LAND: cmd_land,

@@ -136,7 +136,7 @@ async def _client(
         writer.close()
 
 
-async def serve_control(swarm: EmulatorSwarm, *, host: str, port: int) -> asyncio.AbstractServer:
+async def serve_control(swarm: EmulatorSwarm, *, host: str, port: int) -> asyncio.Server:
     """Start the control port on the running loop (the swarm's); the caller closes it."""
 
     async def client(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:

@@ -30,10 +30,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pymavlink.dialects.v20 import common as mavlink
-
 from sim.config import Scenario, parse_scenario
-from sim.emulator.types import FlightMode, MissionEndAction
+from sim.emulator.types import MissionEndAction
+from sim.mavlink_enums import (
+    PX4_MODES,
+    Autopilot,
+    CommandResult,
+    CopterMode,
+    Firmware,
+    FlightMode,
+    Px4MainMode,
+    px4_custom_mode,
+)
 from sim.model import SystemModel
 
 __all__ = [
@@ -42,44 +50,26 @@ __all__ = [
     "ARDUPILOT",
     "PERSONALITIES",
     "personality",
-    "ArduCopterMode",
     "calibrated_scenario",
 ]
 
-M = mavlink
-
-
-class ArduCopterMode:
-    """ArduCopter ``custom_mode`` numbers (``Copter::Mode::Number``)."""
-
-    STABILIZE = 0
-    ALT_HOLD = 2
-    AUTO = 3
-    GUIDED = 4
-    LOITER = 5
-    RTL = 6
-    LAND = 9
-    POSHOLD = 16
-    BRAKE = 17
-
-
-_AP_TO_MODE = {
-    ArduCopterMode.AUTO: FlightMode.MISSION,
-    ArduCopterMode.GUIDED: FlightMode.GUIDED,
-    ArduCopterMode.LOITER: FlightMode.HOLD,
-    ArduCopterMode.POSHOLD: FlightMode.HOLD,
-    ArduCopterMode.BRAKE: FlightMode.HOLD,
-    ArduCopterMode.ALT_HOLD: FlightMode.HOLD,
-    ArduCopterMode.RTL: FlightMode.RTL,
-    ArduCopterMode.LAND: FlightMode.LAND,
+_AP_TO_MODE: dict[int, FlightMode] = {
+    CopterMode.AUTO: FlightMode.MISSION,
+    CopterMode.GUIDED: FlightMode.GUIDED,
+    CopterMode.LOITER: FlightMode.HOLD,
+    CopterMode.POSHOLD: FlightMode.HOLD,
+    CopterMode.BRAKE: FlightMode.HOLD,
+    CopterMode.ALT_HOLD: FlightMode.HOLD,
+    CopterMode.RTL: FlightMode.RTL,
+    CopterMode.LAND: FlightMode.LAND,
 }
 _MODE_TO_AP = {
-    FlightMode.MISSION: ArduCopterMode.AUTO,
-    FlightMode.GUIDED: ArduCopterMode.GUIDED,
-    FlightMode.TAKEOFF: ArduCopterMode.GUIDED,  # ArduCopter takes off in GUIDED
-    FlightMode.HOLD: ArduCopterMode.LOITER,
-    FlightMode.RTL: ArduCopterMode.RTL,
-    FlightMode.LAND: ArduCopterMode.LAND,
+    FlightMode.MISSION: CopterMode.AUTO,
+    FlightMode.GUIDED: CopterMode.GUIDED,
+    FlightMode.TAKEOFF: CopterMode.GUIDED,  # ArduCopter takes off in GUIDED
+    FlightMode.HOLD: CopterMode.LOITER,
+    FlightMode.RTL: CopterMode.RTL,
+    FlightMode.LAND: CopterMode.LAND,
 }
 
 
@@ -123,15 +113,15 @@ class Personality:
         ``navigator`` parameter files).
     """
 
-    name: str
-    autopilot: int
+    name: Firmware
+    autopilot: Autopilot
     first_seq: int
     keeps_index_on_mission_change: bool
     mission_start_ignored_while_running: bool
     mission_end: MissionEndAction
     hovers_in_auto: bool
     legacy_mission_requests: bool
-    not_ready_result: int
+    not_ready_result: CommandResult
     not_ready_text: str
     position_before_ready: bool
     cruise_m_s: float
@@ -142,36 +132,61 @@ class Personality:
     def wire_param(self, name: str) -> tuple[str | None, float]:
         """The firmware's name of the emulator's parameter ``name`` (PX4's) and the factor from
         PX4's unit to the firmware's; ``(None, 1)``: the firmware has no such parameter."""
-        if self.autopilot != M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        if self.autopilot != Autopilot.ARDUPILOTMEGA:
             return name, 1.0
         return _AP_PARAMS.get(name, (None, 1.0))
 
     def custom_mode(self, mode: FlightMode) -> int:
         """HEARTBEAT.custom_mode of ``mode``."""
-        if self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        if self.autopilot == Autopilot.ARDUPILOTMEGA:
             return _MODE_TO_AP[mode]
         if mode is FlightMode.GUIDED:
-            return FlightMode.HOLD.custom_mode
-        return mode.custom_mode
+            return px4_custom_mode(FlightMode.HOLD)
+        return px4_custom_mode(mode)
 
     def mode_of(self, custom: int, sub: int = 0) -> FlightMode | None:
         """The mode a DO_SET_MODE (p2 = ``custom``, p3 = ``sub``) or SET_MODE asks for;
         ``None`` where the emulator has none."""
-        if self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        if self.autopilot == Autopilot.ARDUPILOTMEGA:
             return _AP_TO_MODE.get(custom)
-        return FlightMode.from_px4(custom, sub)
+        return _px4_flown_mode(custom, sub)
+
+
+def _px4_flown_mode(main: int, sub: int) -> FlightMode | None:
+    """The mode the emulator flies for a PX4 (main, sub) pair; ``None`` where it has none.
+
+    POSCTL and ALTCTL (manual position/altitude hold) are flown as HOLD; OFFBOARD (GUIDED)
+    needs setpoints the emulator does not take.
+    """
+    if main in (Px4MainMode.POSCTL, Px4MainMode.ALTCTL):
+        return FlightMode.HOLD
+    for mode in _PX4_FLOWN:
+        m, s = PX4_MODES[mode]
+        if (int(m), int(s)) == (main, sub):
+            return mode
+    return None
+
+
+#: the modes the emulator flies on PX4 (DO_SET_MODE to any other is refused)
+_PX4_FLOWN = (
+    FlightMode.TAKEOFF,
+    FlightMode.HOLD,
+    FlightMode.MISSION,
+    FlightMode.RTL,
+    FlightMode.LAND,
+)
 
 
 PX4 = Personality(
-    name="px4",
-    autopilot=M.MAV_AUTOPILOT_PX4,
+    name=Firmware.PX4,
+    autopilot=Autopilot.PX4,
     first_seq=0,
     keeps_index_on_mission_change=False,
     mission_start_ignored_while_running=False,
     mission_end=MissionEndAction.HOLD,
     hovers_in_auto=False,
     legacy_mission_requests=False,
-    not_ready_result=M.MAV_RESULT_DENIED,
+    not_ready_result=CommandResult.DENIED,
     not_ready_text="Preflight Fail: no global position estimate",
     position_before_ready=False,
     cruise_m_s=5.0,
@@ -180,15 +195,15 @@ PX4 = Personality(
     acceptance_radius_m=10.0,
 )
 ARDUPILOT = Personality(
-    name="ardupilot",
-    autopilot=M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+    name=Firmware.ARDUPILOT,
+    autopilot=Autopilot.ARDUPILOTMEGA,
     first_seq=1,
     keeps_index_on_mission_change=True,
     mission_start_ignored_while_running=True,
     mission_end=MissionEndAction.HOLD,
     hovers_in_auto=True,
     legacy_mission_requests=True,
-    not_ready_result=M.MAV_RESULT_FAILED,
+    not_ready_result=CommandResult.FAILED,
     not_ready_text="PreArm: Need Position Estimate",
     position_before_ready=True,
     cruise_m_s=10.0,
@@ -196,15 +211,13 @@ ARDUPILOT = Personality(
     climb_m_s=2.5,
     acceptance_radius_m=2.0,
 )
-PERSONALITIES: dict[str, Personality] = {p.name: p for p in (PX4, ARDUPILOT)}
+PERSONALITIES: dict[Firmware, Personality] = {p.name: p for p in (PX4, ARDUPILOT)}
 
 
-def personality(name: str) -> Personality:
-    """The personality called ``name``; raises ``ValueError`` naming the choices."""
-    try:
-        return PERSONALITIES[name.lower()]
-    except KeyError:
-        raise ValueError(f"firmware {name!r}: choose one of {sorted(PERSONALITIES)}") from None
+def personality(name: str | Firmware) -> Personality:
+    """The personality of firmware ``name`` (case-insensitive); raises
+    :class:`~sim.mavlink_enums.FirmwareError` (a ``ValueError``) naming the choices."""
+    return PERSONALITIES[Firmware.parse(name)]
 
 
 def calibrated_scenario(scenario: Scenario, firmware: str) -> Scenario:

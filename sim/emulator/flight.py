@@ -14,17 +14,14 @@ from sim.emulator.fleet import (
     NavState,
     RtlStage,
 )
-from sim.emulator.types import (
-    FlightMode,
-    LandedState,
-    VehiclePhase,
-)
+from sim.emulator.types import FlightMode, LandedState, VehiclePhase
+from sim.emulator.vehicle_state import VehicleState
 
 log = logging.getLogger(__name__)
 M = mavlink
 
 
-class FlightModes:
+class FlightModes(VehicleState):
     """Modes and failsafes (a part of :class:`~sim.emulator.vehicle.Vehicle`).
 
     Owns ``mode``, ``armed``, ``landed_state``, ``phase``, ``low_battery_rtl``,
@@ -32,13 +29,6 @@ class FlightModes:
     ``fleet`` (targets and speeds). The mission items are sequenced by
     :class:`~sim.emulator.sequencer.MissionSequencer`.
     """
-
-    takeoff_alt_m = 10.0
-
-    @property
-    def estimator_ready(self) -> bool:
-        """Whether the position estimate is ready (``estimator_ready_s`` after boot)."""
-        return self.sim_s - self.boot_sim_s >= self.cfg.estimator_ready_s
 
     def arm(self) -> int:
         if not self.armed and not self.estimator_ready:
@@ -217,7 +207,3 @@ class FlightModes:
         self.phase = VehiclePhase.ACTIVE
         self._boot(wall_s=self.now_wall_s, sim_s=sim_s)
         self.statustext("Battery replaced; ready")
-
-    sim_s = 0.0
-
-    _used_at_leave_j = 0.0

@@ -309,7 +309,7 @@ class MissionProtocol:
             if item is None
             else validate_item(item, mission_type=mtype, count=up.count)
         )
-        if code != M.MAV_MISSION_ACCEPTED:
+        if item is None or code != M.MAV_MISSION_ACCEPTED:
             log.info("mission item %d rejected with MAV_MISSION_RESULT %d", seq, code)
             self._upload = None
             self._ack(peer, code, mtype)
@@ -354,6 +354,8 @@ class MissionProtocol:
             self._ack(peer, M.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
         it = items[seq]
+        x: float
+        y: float
         if msg.get_msgId() == M.MAVLINK_MSG_ID_MISSION_REQUEST_INT:
             encode, x, y = self._enc.mission_item_int_encode, it.x, it.y
         else:  # legacy MISSION_ITEM: float degrees

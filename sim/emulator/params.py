@@ -9,15 +9,14 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim.emulator.types import (
-    LandedState,
-)
+from sim.emulator.types import LandedState
+from sim.emulator.vehicle_state import VehicleState
 
 log = logging.getLogger(__name__)
 M = mavlink
 
 
-class ParamServer:
+class ParamServer(VehicleState):
     """Parameters (a part of :class:`~sim.emulator.vehicle.Vehicle`).
 
     Parameters are stored under PX4's names in PX4's units (``self.params``); on the wire each
@@ -26,7 +25,7 @@ class ParamServer:
     """
 
     def _wire_names(self) -> list[str]:
-        return [self.fw.wire_param(k)[0] for k in self.params if self.fw.wire_param(k)[0]]
+        return [name for k in self.params if (name := self.fw.wire_param(k)[0])]
 
     def _internal_name(self, wire: str) -> str | None:
         for k in self.params:

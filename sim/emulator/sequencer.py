@@ -18,18 +18,14 @@ from sim.emulator.fleet import (
 )
 from sim.emulator.kinematics import geodetic_to_local
 from sim.emulator.mission import NAV_COMMANDS
-from sim.emulator.types import (
-    FlightMode,
-    LandedState,
-    MissionEndAction,
-    MissionItem,
-)
+from sim.emulator.types import FlightMode, LandedState, MissionEndAction, MissionItem
+from sim.emulator.vehicle_state import VehicleState
 
 log = logging.getLogger(__name__)
 M = mavlink
 
 
-class MissionSequencer:
+class MissionSequencer(VehicleState):
     """Mission items in flight (a part of :class:`~sim.emulator.vehicle.Vehicle`).
 
     Owns ``current_seq``, ``reached``, ``mission_finished`` and the navigator state

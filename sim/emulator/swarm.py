@@ -221,7 +221,7 @@ class EmulatorSwarm:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._loop_thread_id: int | None = None
         self._tick_task: asyncio.Task | None = None
-        self._control_server: asyncio.AbstractServer | None = None
+        self._control_server: asyncio.Server | None = None
         self._thread: threading.Thread | None = None
         self._stop_evt: asyncio.Event | None = None
         self._ready = threading.Event()
@@ -316,7 +316,7 @@ class EmulatorSwarm:
                 )
             except socket.gaierror as err:
                 raise EmulatorError(f"gcs_host: cannot resolve {self.gcs_host!r}: {err}") from None
-            self._gcs_addr = (infos[0][4][0], self.gcs_port)
+            self._gcs_addr = (str(infos[0][4][0]), self.gcs_port)
         self._last_tick_wall = loop.time()
         self._running = True
         try:

@@ -213,7 +213,7 @@ class RawGcs:
                     else self.mav.mission_request_int_encode
                 )
                 self.send(sysid, enc(sysid, 1, seq, 0))
-                item = self.recv(want, sysid=sysid, timeout_s=0.3, cond=lambda m, s=seq: m.seq == s)
+                item = self.recv(want, sysid=sysid, timeout_s=0.3, cond=_seq_is(seq))
             if item is None:
                 return None
             out.append(item)
@@ -246,3 +246,8 @@ def waypoints(
             )
         )
     return items
+
+
+def _seq_is(seq: int) -> Callable[[mavlink.MAVLink_message], bool]:
+    """A ``recv`` condition: the message is about mission item ``seq``."""
+    return lambda m: bool(m.seq == seq)

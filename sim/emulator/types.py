@@ -1,4 +1,5 @@
-"""Public value types of the emulator: flight modes, faults, vehicle snapshots, errors.
+"""Public value types of the emulator: faults, vehicle snapshots, errors (and, re-exported from
+:mod:`sim.mavlink_enums`, the one MAVLink vocabulary, the flight modes and landed states).
 
 Nothing here touches sockets or the event loop, so the bridge and the service can import these
 types cheaply.
@@ -7,9 +8,10 @@ types cheaply.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum, IntEnum
+from enum import Enum
 
 from sim.errors import SwarmplanError
+from sim.mavlink_enums import FlightMode, LandedState, Px4AutoSubMode, Px4MainMode
 
 __all__ = [
     "EmulatorError",
@@ -52,72 +54,6 @@ class EmulatorNotRunningError(EmulatorError):
 
 class SigningKeyError(EmulatorError, ValueError):
     """A signing key that is not 32 bytes (or a key file that cannot be read)."""
-
-
-class Px4MainMode(IntEnum):
-    """PX4 ``custom_mode`` main modes (bits 16-23 of HEARTBEAT.custom_mode)."""
-
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-
-
-class Px4AutoSubMode(IntEnum):
-    """PX4 AUTO sub modes (bits 24-31 of HEARTBEAT.custom_mode)."""
-
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
-
-
-class FlightMode(Enum):
-    """The flight modes the emulator flies; the value is PX4's (main mode, sub mode)."""
-
-    TAKEOFF = (Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)
-    HOLD = (Px4MainMode.AUTO, Px4AutoSubMode.LOITER)
-    MISSION = (Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
-    RTL = (Px4MainMode.AUTO, Px4AutoSubMode.RTL)
-    LAND = (Px4MainMode.AUTO, Px4AutoSubMode.LAND)
-    #: ArduCopter GUIDED (holds its position until given a target); PX4 OFFBOARD, which the
-    #: PX4 personality refuses
-    GUIDED = (Px4MainMode.OFFBOARD, 0)
-
-    @property
-    def custom_mode(self) -> int:
-        """HEARTBEAT.custom_mode as PX4 packs it: ``sub << 24 | main << 16``."""
-        main, sub = self.value
-        return (int(sub) << 24) | (int(main) << 16)
-
-    @classmethod
-    def from_px4(cls, main: int, sub: int) -> FlightMode | None:
-        """The mode for a DO_SET_MODE (main, sub) pair; ``None`` where the emulator has none.
-
-        POSCTL and ALTCTL (manual position/altitude hold) are flown as HOLD.
-        """
-        if main in (Px4MainMode.POSCTL, Px4MainMode.ALTCTL):
-            return cls.HOLD
-        for mode in cls:
-            if mode is cls.GUIDED:
-                continue  # OFFBOARD needs setpoints the emulator does not take
-            if (int(mode.value[0]), int(mode.value[1])) == (main, sub):
-                return mode
-        return None
-
-
-class LandedState(IntEnum):
-    """MAV_LANDED_STATE, as sent in EXTENDED_SYS_STATE."""
-
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
 
 
 class VehiclePhase(Enum):
@@ -280,7 +216,7 @@ class VehicleSnapshot:
     port: int
     lat_deg: float
     lon_deg: float
-    relative_alt_m: float
+    relative_altitude_m: float
     home_lat_deg: float
     home_lon_deg: float
     armed: bool
@@ -304,3 +240,9 @@ class VehicleSnapshot:
     @property
     def landed(self) -> bool:
         return self.landed_state is LandedState.ON_GROUND
+
+    @property
+    def relative_alt_m(self) -> float:
+        """Old name of :attr:`relative_altitude_m` (one name per quantity, issue 14); kept while
+        tests/api still read it."""
+        return self.relative_altitude_m

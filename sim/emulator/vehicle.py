@@ -182,16 +182,6 @@ class Vehicle(VehicleIO, ParamServer, FlightModes, MissionSequencer):
         f.airborne[self.slot] = False
         f.collecting[self.slot] = False
 
-    @property
-    def on_link(self) -> bool:
-        if self.phase is VehiclePhase.ACTIVE:
-            return True
-        return self.phase is VehiclePhase.RECHARGING and not self.cfg.recharge_silent
-
-    @property
-    def battery_fraction(self) -> float:
-        return max(0.0, 1.0 - float(self.fleet.used_j[self.slot]) / self.cfg.battery_j)
-
     def signing_record(self) -> dict:
         """Signing timestamps to persist (never the key)."""
         if self.signing is None:
@@ -270,7 +260,7 @@ class Vehicle(VehicleIO, ParamServer, FlightModes, MissionSequencer):
             port=self.port,
             lat_deg=float(lat),
             lon_deg=float(lon),
-            relative_alt_m=float(f.pos_m[s, 2]),
+            relative_altitude_m=float(f.pos_m[s, 2]),
             home_lat_deg=self.home_lat_deg,
             home_lon_deg=self.home_lon_deg,
             armed=self.armed,

@@ -12,9 +12,8 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator.commands import COMMANDS
-from sim.emulator.fleet import (
-    Addr,
-)
+from sim.emulator.fleet import Addr
+from sim.emulator.vehicle_state import VehicleState
 from sim.emulator.wire import parse_datagram, signing_timestamp_now
 
 log = logging.getLogger(__name__)
@@ -24,7 +23,7 @@ M = mavlink
 MAX_PEERS = 8
 
 
-class VehicleIO:
+class VehicleIO(VehicleState):
     """The vehicle's link (a part of :class:`~sim.emulator.vehicle.Vehicle`).
 
     Uses the vehicle's ``enc``/``dec`` (pymavlink encoder and decoder), ``signing``, ``peers``,
@@ -45,8 +44,6 @@ class VehicleIO:
         for addr in self.peers:
             if addr != self.gcs_addr:
                 self._down(buf, addr, now)
-
-    now_wall_s = 0.0
 
     def _down(self, buf: bytes, addr: Addr, now: float) -> None:
         if not self.link.downlink((buf, addr), now, self.sendto):

@@ -64,7 +64,7 @@ async def _flown_s(scenario: Scenario, firmware: str, origin) -> float:
             deadline = time.monotonic() + 90
             while time.monotonic() < deadline:
                 s = swarm.vehicle_state(1)
-                if t0 is None and s.armed and s.relative_alt_m > 0.05:
+                if t0 is None and s.armed and s.relative_altitude_m > 0.05:
                     t0 = s.sim_time_s
                 if t0 is not None and (
                     s.current_seq > last_wp or s.mission_finished or s.mode is FlightMode.RTL

@@ -234,7 +234,7 @@ def test_low_battery_failure_makes_the_vehicle_leave_and_rejoin(scenario, origin
                 await gs.upload_mission(1, items)
                 await gs.fly_mission(1)
                 await asyncio.to_thread(
-                    swarm.wait_until, 1, lambda s: s.relative_alt_m > 20, timeout_s=10
+                    swarm.wait_until, 1, lambda s: s.relative_altitude_m > 20, timeout_s=10
                 )
                 swarm.inject(1, Fault.battery_failure(0.1))
                 t0 = time.monotonic()

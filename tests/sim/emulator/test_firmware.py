@@ -6,14 +6,15 @@ from __future__ import annotations
 
 import pytest
 
-from sim.emulator.firmware import ARDUPILOT, PX4, ArduCopterMode, personality
+from sim.emulator.firmware import ARDUPILOT, PX4, personality
 from sim.emulator.testing import M, waypoints
 from sim.emulator.types import FlightMode
+from sim.mavlink_enums import CopterMode
 
 pytestmark = pytest.mark.timeout(90)
 
-_AP_GUIDED = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ArduCopterMode.GUIDED)
-_AP_AUTO = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ArduCopterMode.AUTO)
+_AP_GUIDED = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, CopterMode.GUIDED)
+_AP_AUTO = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, CopterMode.AUTO)
 
 
 def _home_item() -> dict:
@@ -51,7 +52,7 @@ def test_ardupilot_heartbeat_and_modes(gcs, make_swarm) -> None:
     hb = gcs.recv("HEARTBEAT", sysid=1)
     assert hb is not None and hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
     assert gcs.command(1, M.MAV_CMD_DO_SET_MODE, *_AP_GUIDED) == M.MAV_RESULT_ACCEPTED
-    hb = gcs.recv("HEARTBEAT", sysid=1, cond=lambda m: m.custom_mode == ArduCopterMode.GUIDED)
+    hb = gcs.recv("HEARTBEAT", sysid=1, cond=lambda m: m.custom_mode == CopterMode.GUIDED)
     assert hb is not None
     assert gcs.command(1, M.MAV_CMD_DO_SET_MODE, *_AP_AUTO) == M.MAV_RESULT_DENIED  # no mission
     # CIRCLE (7) is an ArduCopter mode the emulator does not fly
@@ -109,7 +110,7 @@ def test_mission_end_hovers_in_auto_or_loiters(gcs, make_swarm, firmware) -> Non
     assert done is not None
     gcs.drain(0.3)
     s = swarm.vehicle_state(1)
-    assert s.armed and s.relative_alt_m > 20.0  # still up there: nobody brought it home
+    assert s.armed and s.relative_altitude_m > 20.0  # still up there: nobody brought it home
     want = FlightMode.MISSION if firmware == "ardupilot" else FlightMode.HOLD
     assert s.mode is want
 

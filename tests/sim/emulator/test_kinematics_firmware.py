@@ -116,7 +116,7 @@ def test_an_emulated_vehicle_climbs_at_the_firmware_rate(gcs, fw) -> None:
             deadline = time.monotonic() + 20
             while time.monotonic() < deadline:
                 s = swarm.vehicle_state(1)
-                if s.relative_alt_m >= alt_m:
+                if s.relative_altitude_m >= alt_m:
                     return s.sim_time_s
                 time.sleep(0.005)
             raise AssertionError(f"never reached {alt_m} m")

@@ -122,7 +122,7 @@ async def _scenario(port: int, swarm: EmulatorSwarm) -> None:
         assert await _first(telemetry.subscribe_in_air(), 10, cond=bool)
         await asyncio.sleep(0.3)
         snap = swarm.vehicle_state(3)
-        assert snap.relative_alt_m > 1 and not snap.landed
+        assert snap.relative_altitude_m > 1 and not snap.landed
         await asyncio.wait_for(action.return_to_launch(), 5)
         assert swarm.vehicle_state(3).mode is FlightMode.RTL
         for _ in range(100):

@@ -15,6 +15,7 @@ from sim.emulator.fleet import FleetArrays, VehicleConfig
 from sim.emulator.kinematics import geodetic_to_local, local_to_geodetic, step_toward
 from sim.emulator.testing import HOME, M, waypoints
 from sim.emulator.vehicle import Vehicle
+from sim.mavlink_enums import PX4_MODES
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -189,7 +190,7 @@ def test_set_current_clear_and_fence_rally(gcs, make_swarm) -> None:
     cur = gcs.recv("MISSION_CURRENT", sysid=1, timeout_s=2, cond=lambda m: m.seq == 3)
     assert cur is not None and cur.total == 5
     assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
-    mission = FlightMode.MISSION.value
+    mission = PX4_MODES[FlightMode.MISSION]
     assert gcs.command(1, M.MAV_CMD_DO_SET_MODE, 1, mission[0], mission[1]) == M.MAV_RESULT_ACCEPTED
     s = swarm.wait_until(1, lambda s: s.mission_finished, timeout_s=10)
     assert s.reached_seqs == (3, 4)  # started at the current item

@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator import Fault, FlightMode, LinkCounters, MissionItem
 from sim.emulator.faults import LinkImpairment
+from sim.emulator.firmware import PX4
 from sim.emulator.kinematics import (
     battery_drain_j,
     geodetic_to_local,
@@ -71,11 +72,13 @@ def test_geodesy_round_trip_and_scale() -> None:
 
 
 def test_px4_custom_modes() -> None:
-    assert FlightMode.MISSION.custom_mode == (4 << 24) | (4 << 16)
-    assert FlightMode.RTL.custom_mode == (5 << 24) | (4 << 16)
-    assert FlightMode.from_px4(4, 3) is FlightMode.HOLD
-    assert FlightMode.from_px4(3, 0) is FlightMode.HOLD  # POSCTL flown as hold
-    assert FlightMode.from_px4(6, 0) is None
+    assert PX4.custom_mode(FlightMode.MISSION) == (4 << 24) | (4 << 16)
+    assert PX4.custom_mode(FlightMode.RTL) == (5 << 24) | (4 << 16)
+    assert PX4.custom_mode(FlightMode.GUIDED) == PX4.custom_mode(FlightMode.HOLD)  # refused
+    assert PX4.mode_of(4, 3) is FlightMode.HOLD
+    assert PX4.mode_of(3, 0) is FlightMode.HOLD  # POSCTL flown as hold
+    assert PX4.mode_of(6, 0) is None  # OFFBOARD
+    assert PX4.mode_of(1, 0) is None  # MANUAL
 
 
 def _frames(n: int = 2) -> tuple[mavlink.MAVLink, list[bytes]]:

@@ -11,6 +11,7 @@ from pymavlink import mavutil
 
 from sim.emulator import EmulatorSwarm, FlightMode, MissionEndAction
 from sim.emulator.testing import HOME, M, waypoints
+from sim.mavlink_enums import PX4_MODES, px4_custom_mode
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -132,7 +133,7 @@ def test_full_mission_with_mavutil(link) -> None:
             link,
             "HEARTBEAT",
             sysid=sysid,
-            cond=lambda m: m.custom_mode == FlightMode.RTL.custom_mode,
+            cond=lambda m: m.custom_mode == px4_custom_mode(FlightMode.RTL),
         )
         assert hb is not None, "no RTL after the mission (mission_end_action rtl)"
         assert mavutil.mode_string_v10(hb) == "RTL"
@@ -165,13 +166,13 @@ def test_takeoff_modes_streams_and_unsupported(gcs, make_swarm) -> None:
         == M.MAV_RESULT_ACCEPTED
     )
     snap = swarm.wait_until(
-        1, lambda s: s.mode is FlightMode.HOLD and s.relative_alt_m > 14.5, timeout_s=5
+        1, lambda s: s.mode is FlightMode.HOLD and s.relative_altitude_m > 14.5, timeout_s=5
     )
     assert snap.armed and not snap.landed
     # DO_SET_MODE with PX4 custom modes
-    hold = FlightMode.HOLD.value
+    hold = PX4_MODES[FlightMode.HOLD]
     assert gcs.command(1, M.MAV_CMD_DO_SET_MODE, 1, hold[0], hold[1]) == M.MAV_RESULT_ACCEPTED
-    mission = FlightMode.MISSION.value
+    mission = PX4_MODES[FlightMode.MISSION]
     assert (
         gcs.command(1, M.MAV_CMD_DO_SET_MODE, 1, mission[0], mission[1]) == M.MAV_RESULT_DENIED
     )  # no mission
@@ -181,7 +182,7 @@ def test_takeoff_modes_streams_and_unsupported(gcs, make_swarm) -> None:
     assert gcs.command(1, 31337) == M.MAV_RESULT_UNSUPPORTED
     # disarm in the air needs the force magic
     assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_DENIED
-    land = FlightMode.LAND.value
+    land = PX4_MODES[FlightMode.LAND]
     assert gcs.command(1, M.MAV_CMD_DO_SET_MODE, 1, land[0], land[1]) == M.MAV_RESULT_ACCEPTED
     swarm.wait_until(1, lambda s: s.landed and not s.armed, timeout_s=5)
     # vehicle 2 untouched by all of this
@@ -259,9 +260,9 @@ def test_parameters_list_read_set(gcs, make_swarm) -> None:
         gcs.command(1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, nan) == M.MAV_RESULT_ACCEPTED
     )
     snap = swarm.wait_until(
-        1, lambda s: s.mode is FlightMode.HOLD and s.relative_alt_m > 24.5, timeout_s=5
+        1, lambda s: s.mode is FlightMode.HOLD and s.relative_altitude_m > 24.5, timeout_s=5
     )
-    assert snap.relative_alt_m == pytest.approx(25.0, abs=0.5)
+    assert snap.relative_altitude_m == pytest.approx(25.0, abs=0.5)
     gcs.send(1, gcs.mav.param_set_encode(1, 1, b"MPC_XY_CRUISE", 4.0, M.MAV_PARAM_TYPE_REAL32))
     assert (
         gcs.recv("PARAM_VALUE", sysid=1, cond=lambda m: m.param_id == "MPC_XY_CRUISE") is not None
