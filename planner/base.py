@@ -21,6 +21,7 @@ from sim.config import Scenario
 from sim.core import SwarmBatch
 from sim.errors import SwarmplanError
 from sim.model import SystemModel
+from sim.plan_types import StrategicDemand, UavRoute
 
 __all__ = [
     "SwarmState",
@@ -66,17 +67,33 @@ class SwarmState:
     def initial(cls, scenario: Scenario, n_uav: int | None = None) -> SwarmState:
         n = scenario.uav.count if n_uav is None else n_uav
         starts = scenario.start_cells()
-        return cls(cells={u: tuple(starts[u]) for u in range(n)})
+        cells: dict[int, tuple[int, int]] = {}
+        for u in range(n):
+            r, c = starts[u]
+            cells[u] = (r, c)
+        return cls(cells=cells)
 
 
 @dataclass
 class Plan:
-    """Each UAV's cell sequence: ``cells[0]`` is the start cell, each later entry one slot."""
+    """A planner's output: each UAV's route over the rest of the frame and what the model
+    predicts for it. Satisfies :class:`sim.plan_types.RoutePlan` (what the bridge reads).
+
+    :param algo: the planner's registered name.
+    :param grid: ``(rows, cols)`` of the scenario's grid.
+    :param strategic: the strategic cells and demands the plan was made for.
+    :param uavs: one route per UAV, by id (``cells[0]`` the start cell, each later entry one slot).
+    :param predicted: the model's metrics of the rolled-out plan (``demand_satisfaction``,
+        ``coverage``, ``energy_j``, ``energy_strategic_j``, ``energy_non_strategic_j``,
+        ``completion_time_s``).
+    :param decision_ms: mean wall time of one :meth:`Planner.actions` call.
+    :param extra: planner-specific entries, merged into :meth:`to_json` (``solve_ms``, ...).
+    """
 
     algo: str
     grid: tuple[int, int]
-    strategic: list[dict[str, Any]]
-    uavs: list[dict[str, Any]]  # {"id": int, "cells": [[r, c], ...]}
+    strategic: tuple[StrategicDemand, ...]
+    uavs: tuple[UavRoute, ...]
     predicted: dict[str, float]
     decision_ms: float
     extra: dict[str, Any] = field(default_factory=dict)
@@ -85,13 +102,21 @@ class Plan:
     def n_uav(self) -> int:
         return len(self.uavs)
 
+    def route(self, uav_id: int) -> UavRoute:
+        """The route of UAV ``uav_id``; ``KeyError`` if the plan has none."""
+        for u in self.uavs:
+            if u.id == uav_id:
+                return u
+        raise KeyError(uav_id)
+
     def to_json(self) -> dict[str, Any]:
+        """The JSON object of ``swarmplan plan --json`` (the service stores it as is)."""
         out = {
             "algo": self.algo,
             "n_uav": self.n_uav,
             "grid": list(self.grid),
-            "strategic": self.strategic,
-            "uavs": self.uavs,
+            "strategic": [s.to_json() for s in self.strategic],
+            "uavs": [u.to_json() for u in self.uavs],
             "predicted": self.predicted,
             "decision_ms": self.decision_ms,
         }
@@ -205,8 +230,13 @@ def plan_from_core(
     return Plan(
         algo=algo,
         grid=(model.rows, model.cols),
-        strategic=[{"cell": list(s.cell), "demand": s.demand} for s in model.scenario.strategic],
-        uavs=[{"id": u, "cells": cells} for u, cells in tracks.items()],
+        strategic=tuple(
+            StrategicDemand(cell=(int(s.cell[0]), int(s.cell[1])), demand=int(s.demand))
+            for s in model.scenario.strategic
+        ),
+        uavs=tuple(
+            UavRoute(id=u, cells=tuple((r, c) for r, c in cells)) for u, cells in tracks.items()
+        ),
         predicted={
             "demand_satisfaction": m["demand_satisfaction"],
             "coverage": m["coverage"],

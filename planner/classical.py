@@ -100,7 +100,7 @@ class LawnmowerPlanner(Planner):
         key = (b, u)
         if key not in self._routes:
             order = snake_order(core.model.rows, core.model.cols)
-            act = list(np.flatnonzero(core.active[b]))
+            act = [int(k) for k in np.flatnonzero(core.active[b])]
             k = act.index(u) if u in act else 0
             strips = np.array_split(np.array(order), max(len(act), 1))
             strip = [int(c) for c in strips[k]]
@@ -118,8 +118,7 @@ class LawnmowerPlanner(Planner):
             if core.done[b]:
                 continue
             occ = {int(p) for p in core.pos[b] if p >= 0}
-            for u in np.flatnonzero(core.active[b]):
-                u = int(u)
+            for u in (int(k) for k in np.flatnonzero(core.active[b])):
                 p = int(core.pos[b, u])
                 occ.discard(p)
                 route = self._route(core, b, u)

@@ -42,9 +42,7 @@ def _train(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         args=args,
     )
-    print(
-        f"{res['run']}: {res['samples']} samples in {res['wall_s']:.1f} s -> {Path(res['path']) / 'policy.pt'}"
-    )
+    print(f"{res.run}: {res.samples} samples in {res.wall_s:.1f} s -> {res.policy_file}")
     return 0
 
 
@@ -88,7 +86,7 @@ def _plan(args: argparse.Namespace) -> int:
         for k, v in p.items():
             print(f"  {k:24s} {v:.4g}")
         for u in plan.uavs:
-            print(f"  uav {u['id']}: " + " ".join(f"{r},{c}" for r, c in u["cells"]))
+            print(f"  uav {u.id}: " + " ".join(f"{r},{c}" for r, c in u.cells))
     return 0
 
 

@@ -13,7 +13,12 @@ import dataclasses
 import inspect
 import textwrap
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+_T = TypeVar("_T", bound="DataclassInstance")
 
 __all__ = [
     "MetaConfig",
@@ -172,7 +177,7 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str,
             group.add_argument(flag, dest=f.name, type=typ, default=None, help=help_)
 
 
-def config_from_args(cls: type, args: argparse.Namespace, **overrides: Any) -> Any:
+def config_from_args(cls: type[_T], args: argparse.Namespace, **overrides: Any) -> _T:
     """The dataclass with every flag the user gave, then ``overrides``."""
     kw = {
         f.name: getattr(args, f.name)

@@ -405,10 +405,10 @@ def solve_cpsat(
         full = prog.complete_hint(fixed, min(10.0, 0.2 * left))
         if full is not None:
             for i, v in full.items():
-                prog.m.AddHint(prog.m.GetIntVarFromProtoIndex(i), v)
+                prog.m.add_hint(prog.m.get_int_var_from_proto_index(i), v)
         else:  # not completed in time: hint the positions and moves only
             for v, k in fixed.items():
-                prog.m.AddHint(v, k)
+                prog.m.add_hint(v, k)
             notes.append(f"the {name} hint covers the moves only")
         hint_j, hint_from = j, name
         break
@@ -423,8 +423,8 @@ def solve_cpsat(
     gap_j = 0.5 * PROOF_REL_GAP * hint_j - 2 * prog.err if hint_j is not None else 0.0
     if gap_j > 0:  # stop once proven within the tolerance (the rounding included)
         p.absolute_gap_limit = gap_j * objective_scale
-    status = solver.Solve(prog.m)
-    name = solver.StatusName(status)
+    status = solver.solve(prog.m)
+    name = solver.status_name(status)
     solve_s = time.perf_counter() - t_start
     if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
         if scored:
@@ -436,10 +436,10 @@ def solve_cpsat(
                 s, j, bnd, False, name, solve_s, float("nan"), 2 * prog.err, j, hname, notes
             )
         raise SwarmplanError(f"exact: CP-SAT found no plan ({name}) within {time_limit_s} s")
-    seq = prog.seq_from(lambda v: solver.BooleanValue(v))
-    model_j = prog.j_of(lambda v: solver.Value(v))
+    seq = prog.seq_from(lambda v: solver.boolean_value(v))
+    model_j = prog.j_of(lambda v: solver.value(v))
     j, blocked, _ = replay(core, b, seq)
-    bound = prog.const + solver.BestObjectiveBound() / objective_scale + prog.err
+    bound: float | None = prog.const + solver.best_objective_bound / objective_scale + prog.err
     proven = status == cp_model.OPTIMAL
     if abs(model_j - j) > 1e-6 or blocked:
         notes.append(
@@ -448,7 +448,7 @@ def solve_cpsat(
         if status == cp_model.OPTIMAL:
             log.warning("exact: %s", notes[-1])
         proven = False
-    if walk_bound is not None and walk_bound < bound:
+    if walk_bound is not None and bound is not None and walk_bound < bound:
         bound = walk_bound
     if walk_bound is not None and not blocked:
         proven = proven or j >= walk_bound - 2 * max(prog.err, relax.err) - 1e-9

@@ -73,7 +73,7 @@ class _WalkRelaxation:
                     j = int(tgt[i, a])
                     if j < 0 or j not in cells or not cell_ok[j]:
                         continue
-                    v = md.NewIntVar(0, lmax, f"n{u}_{i}_{a}")
+                    v = md.new_int_var(0, lmax, f"n{u}_{i}_{a}")
                     self.n[(u, i, a)] = v
                     out[i].append(v)
                     inn[j].append(v)
@@ -85,38 +85,38 @@ class _WalkRelaxation:
                         obj.append((v, coef))
                         u_err = max(u_err, abs(round(coef * scale) - coef * scale))
             mv_err += lmax * u_err  # at most lmax move units, each off by at most u_err
-            md.Add(sum(moves) <= lmax)
+            md.add(sum(moves) <= lmax)
             used = 0.0 if fs.start[u] < 0 else float(core.time_used_s[b, u])
             cap = int(math.floor((core.t_max_s - used) * K + 1e-3))
-            md.Add(sum(time_terms) <= max(cap, 0))
+            md.add(sum(time_terms) <= max(cap, 0))
             const += hover_c * slots  # every slot without a move is a hover
-            st = {c: md.NewBoolVar(f"s{u}_{c}") for c in starts}
-            md.AddExactlyOne(st.values())
-            en = {c: md.NewBoolVar(f"e{u}_{c}") for c in cells}
-            md.AddExactlyOne(en.values())
+            st = {c: md.new_bool_var(f"s{u}_{c}") for c in starts}
+            md.add_exactly_one(st.values())
+            en = {c: md.new_bool_var(f"e{u}_{c}") for c in cells}
+            md.add_exactly_one(en.values())
             for c in cells:
-                md.Add(sum(out[c]) - sum(inn[c]) == st.get(c, 0) - en[c])
+                md.add(sum(out[c]) - sum(inn[c]) == st.get(c, 0) - en[c])
                 self.start[(u, c)] = st.get(c)
             # connectivity: one unit of flow from the start to every entered cell
-            vis = {c: md.NewBoolVar(f"v{u}_{c}") for c in cells}
+            vis = {c: md.new_bool_var(f"v{u}_{c}") for c in cells}
             flow_in: dict[int, list[Any]] = {c: [] for c in cells}
             flow_out: dict[int, list[Any]] = {c: [] for c in cells}
             for (uu, i, a), v in self.n.items():
                 if uu != u:
                     continue
                 j = int(tgt[i, a])
-                f = md.NewIntVar(0, len(cells), f"f{u}_{i}_{a}")
-                md.Add(f <= len(cells) * v)
+                f = md.new_int_var(0, len(cells), f"f{u}_{i}_{a}")
+                md.add(f <= len(cells) * v)
                 flow_out[i].append(f)
                 flow_in[j].append(f)
             for c in cells:
-                md.Add(sum(inn[c]) <= lmax * vis[c])
-                src = md.NewIntVar(0, len(cells), f"src{u}_{c}")
+                md.add(sum(inn[c]) <= lmax * vis[c])
+                src = md.new_int_var(0, len(cells), f"src{u}_{c}")
                 if c in st:
-                    md.Add(src <= len(cells) * st[c])
+                    md.add(src <= len(cells) * st[c])
                 else:
-                    md.Add(src == 0)
-                md.Add(src + sum(flow_in[c]) - sum(flow_out[c]) == vis[c])
+                    md.add(src == 0)
+                md.add(src + sum(flow_in[c]) - sum(flow_out[c]) == vis[c])
         self.entries = entries
         if order_cuts:
             self._add_order_cuts()
@@ -125,25 +125,25 @@ class _WalkRelaxation:
         for c in range(core.n_cells):
             if strategic[c] or core.covered[b, c] or c not in entries or w.coverage == 0:
                 continue
-            cv = md.NewBoolVar(f"cov{c}")
-            md.Add(cv <= sum(entries[c]))
+            cv = md.new_bool_var(f"cov{c}")
+            md.add(cv <= sum(entries[c]))
             obj.append((cv, w.coverage))
             groups.append([w.coverage])
         R0 = int(rem.sum())
         served = []
-        for c in np.flatnonzero(rem > 0):
-            sv = md.NewIntVar(0, int(rem[c]), f"srv{c}")
-            md.Add(sv <= sum(entries.get(int(c), [])))
+        for c in (int(k) for k in np.flatnonzero(rem > 0)):
+            sv = md.new_int_var(0, int(rem[c]), f"srv{c}")
+            md.add(sv <= sum(entries.get(c, [])))
             served.append(sv)
-        z = [md.NewBoolVar(f"unmet{k}") for k in range(R0 + 1)]
-        md.AddExactlyOne(z)
-        md.Add(sum(k * z[k] for k in range(R0 + 1)) == R0 - sum(served))
+        z = [md.new_bool_var(f"unmet{k}") for k in range(R0 + 1)]
+        md.add_exactly_one(z)
+        md.add(sum(k * z[k] for k in range(R0 + 1)) == R0 - sum(served))
         pen = not fs.ends_empty
         zc = []
         for k in range(R0 + 1):
-            c = w.strategic * (_harmonic(R0) - _harmonic(k)) - (w.unmet_demand * k if pen else 0)
-            obj.append((z[k], c))
-            zc.append(c)
+            coef = w.strategic * (_harmonic(R0) - _harmonic(k)) - (w.unmet_demand * k if pen else 0)
+            obj.append((z[k], coef))
+            zc.append(coef)
         groups.append(zc)
         self.err = (
             sum(max((abs(round(c * scale) - c * scale) for c in g), default=0.0) for g in groups)
@@ -151,7 +151,7 @@ class _WalkRelaxation:
         ) / scale
         self.const = const
         self.obj = obj
-        md.Maximize(sum(int(round(c * scale)) * v for v, c in obj))
+        md.maximize(sum(int(round(c * scale)) * v for v, c in obj))
 
     def _add_order_cuts(self) -> None:
         """Valid cuts from the start cells, which are held until their UAV leaves them.
@@ -173,30 +173,30 @@ class _WalkRelaxation:
         for u in fixed:
             s = fs.start[u]
             outs = {a: self.n[(u, s, a)] for a in range(1, 5) if (u, s, a) in self.n}
-            mv = md.NewBoolVar(f"moved{u}")
+            mv = md.new_bool_var(f"moved{u}")
             moves = [v for (uu, _i, _a), v in self.n.items() if uu == u]
-            md.Add(sum(moves) >= 1).OnlyEnforceIf(mv)
-            md.Add(sum(moves) == 0).OnlyEnforceIf(mv.Not())
+            md.add(sum(moves) >= 1).only_enforce_if(mv)
+            md.add(sum(moves) == 0).only_enforce_if(mv.negated())
             moved[u] = mv
-            F[u] = md.NewIntVar(0, max(fs.t_out[u] - 1, 0), f"F{u}")
+            F[u] = md.new_int_var(0, max(fs.t_out[u] - 1, 0), f"F{u}")
             fl = []
             for a, v in outs.items():
-                f = md.NewBoolVar(f"first{u}_{a}")
-                md.Add(v >= 1).OnlyEnforceIf(f)
+                f = md.new_bool_var(f"first{u}_{a}")
+                md.add(v >= 1).only_enforce_if(f)
                 first[(u, a)] = f
                 fl.append(f)
-            md.Add(sum(fl) == mv)
+            md.add(sum(fl) == mv)
         for v in whole:
             sv = fs.start[v]
             for (u, i, a), n in self.n.items():
                 if u != v and int(tgt[i, a]) == sv:
-                    md.Add(n == 0).OnlyEnforceIf(moved[v].Not())
+                    md.add(n == 0).only_enforce_if(moved[v].negated())
         for (u, a), f in first.items():
             v = holder.get(int(tgt[fs.start[u], a]))
             if v is None or v == u or v not in whole:
                 continue
-            md.AddImplication(f, moved[v])
-            md.Add(F[u] >= F[v] + (1 if u < v else 0)).OnlyEnforceIf(f)
+            md.add_implication(f, moved[v])
+            md.add(F[u] >= F[v] + (1 if u < v else 0)).only_enforce_if(f)
         self.moved, self.first, self.F = moved, first, F
 
     def add_distance(self, want: dict[int, int], *, lo: int = 0, hi: int | None = None) -> None:
@@ -210,20 +210,20 @@ class _WalkRelaxation:
             if not lits:
                 continue  # never entered: no deviation the walks can change
             if hi == 0:
-                md.Add(sum(lits) == k)
+                md.add(sum(lits) == k)
                 continue
-            dv = md.NewIntVar(0, max(len(lits) * self.lmax, k), f"dev{c}")
-            md.Add(dv >= sum(lits) - k)
-            md.Add(dv >= k - sum(lits))
+            dv = md.new_int_var(0, max(len(lits) * self.lmax, k), f"dev{c}")
+            md.add(dv >= sum(lits) - k)
+            md.add(dv >= k - sum(lits))
             if lo:  # dv is |entries - k| exactly where the lower bound needs it
-                up = md.NewBoolVar(f"devup{c}")
-                md.Add(dv <= sum(lits) - k).OnlyEnforceIf(up)
-                md.Add(dv <= k - sum(lits)).OnlyEnforceIf(up.Not())
+                up = md.new_bool_var(f"devup{c}")
+                md.add(dv <= sum(lits) - k).only_enforce_if(up)
+                md.add(dv <= k - sum(lits)).only_enforce_if(up.negated())
             devs.append(dv)
         if hi is not None and hi > 0:
-            md.Add(sum(devs) <= hi)
+            md.add(sum(devs) <= hi)
         if lo:
-            md.Add(sum(devs) >= lo)
+            md.add(sum(devs) >= lo)
 
     def assignment_of(
         self, counts: dict[tuple[int, int, int], int], time_s: float
@@ -232,39 +232,39 @@ class _WalkRelaxation:
         with them fixed: the flows, first moves and coverage follow), or None."""
         cp = self.cp
         fx = self.md.clone()
-        fx.ClearHints()
+        fx.clear_hints()
         for k, v in self.n.items():
-            fx.Add(fx.GetIntVarFromProtoIndex(v.index) == counts.get(k, 0))
+            fx.add(fx.get_int_var_from_proto_index(v.index) == counts.get(k, 0))
         s = cp.CpSolver()
         s.parameters.max_time_in_seconds = max(time_s, 0.1)
         s.parameters.num_workers = 1
-        if s.Solve(fx) not in (cp.OPTIMAL, cp.FEASIBLE):
+        if s.solve(fx) not in (cp.OPTIMAL, cp.FEASIBLE):
             return None
-        n_vars = len(self.md.Proto().variables)
-        return [int(s.Value(fx.GetIntVarFromProtoIndex(i))) for i in range(n_vars)]
+        n_vars = len(self.md.proto.variables)
+        return [int(s.value(fx.get_int_var_from_proto_index(i))) for i in range(n_vars)]
 
     def hint(self, counts: dict[tuple[int, int, int], int], time_s: float) -> None:
         """Warm-start the relaxation from a plan's move counts: every variable when their full
         assignment is found in ``time_s``, the counts only otherwise."""
         full = self.assignment_of(counts, time_s)
-        self.md.ClearHints()
+        self.md.clear_hints()
         if full is None:
             for k, v in self.n.items():
-                self.md.AddHint(v, counts.get(k, 0))
+                self.md.add_hint(v, counts.get(k, 0))
             return
         for i, val in enumerate(full):
-            self.md.AddHint(self.md.GetIntVarFromProtoIndex(i), val)
+            self.md.add_hint(self.md.get_int_var_from_proto_index(i), val)
 
     def exclude_counts(self, counts: dict[tuple[int, int, int], int]) -> None:
         """A no-good: the move counts ``counts`` (an unschedulable set of walks) are excluded."""
         md = self.md
         diff = []
         for k, v in self.n.items():
-            b = md.NewBoolVar("")
-            md.Add(v != counts.get(k, 0)).OnlyEnforceIf(b)
-            md.Add(v == counts.get(k, 0)).OnlyEnforceIf(b.Not())
+            b = md.new_bool_var("")
+            md.add(v != counts.get(k, 0)).only_enforce_if(b)
+            md.add(v == counts.get(k, 0)).only_enforce_if(b.negated())
             diff.append(b)
-        md.AddBoolOr(diff)
+        md.add_bool_or(diff)
 
     def solve(
         self,
@@ -288,7 +288,7 @@ class _WalkRelaxation:
         s.parameters.interleave_search = workers == 1 and interleave
         s.parameters.linearization_level = 2
         s.parameters.random_seed = 0
-        st = s.Solve(self.md)
+        st = s.solve(self.md)
         walks: dict[int, list[int]] = {}
         self.proven = st == self.cp.OPTIMAL
         self.infeasible = st == self.cp.INFEASIBLE
@@ -296,18 +296,18 @@ class _WalkRelaxation:
         self.value_j = float("nan")
         if st not in (self.cp.OPTIMAL, self.cp.FEASIBLE):
             return None, walks  # CP-SAT's bound is not meaningful without a solution
-        bound = self.const + s.BestObjectiveBound() / self.prog.scale + self.err
-        self.value_j = self.const + s.ObjectiveValue() / self.prog.scale
-        self.counts = {k: int(s.Value(v)) for k, v in self.n.items()}
+        bound = self.const + s.best_objective_bound / self.prog.scale + self.err
+        self.value_j = self.const + s.objective_value / self.prog.scale
+        self.counts = {k: int(s.value(v)) for k, v in self.n.items()}
         tgt = self.prog.model.move_target
         for u in self.prog.fs.uavs:
             adj: dict[int, list[int]] = {}
             start = None
             for (uu, i, a), v in self.n.items():
                 if uu == u:
-                    adj.setdefault(i, []).extend([int(tgt[i, a])] * int(s.Value(v)))
+                    adj.setdefault(i, []).extend([int(tgt[i, a])] * int(s.value(v)))
             for (uu, c), lit in self.start.items():
-                if uu == u and lit is not None and s.BooleanValue(lit):
+                if uu == u and lit is not None and s.boolean_value(lit):
                     start = c
             walks[u] = _euler_walk(adj, start) if start is not None else []
         return bound, walks
@@ -517,7 +517,7 @@ def _walk_lns(
     if _meets(best_j, bound_j, prog):
         return
     relax = _WalkRelaxation(prog)
-    n_vars = len(relax.md.Proto().variables)
+    n_vars = len(relax.md.proto.variables)
     cols = prog.model.cols
     rng = np.random.default_rng(0)
     uavs = list(fs.uavs)
@@ -552,22 +552,24 @@ def _walk_lns(
         }
         group = {u0, *sorted(near, key=near.__getitem__)[: LNS_GROUP - 1]}
         md = relax.md.clone()
-        md.ClearHints()
+        md.clear_hints()
         for i in range(n_vars):
-            md.AddHint(md.GetIntVarFromProtoIndex(i), full[i])
+            md.add_hint(md.get_int_var_from_proto_index(i), full[i])
         for (u, i, a), v in relax.n.items():
             if u not in group:
-                md.Add(md.GetIntVarFromProtoIndex(v.index) == counts.get((u, i, a), 0))
+                md.add(md.get_int_var_from_proto_index(v.index) == counts.get((u, i, a), 0))
         s = cp.CpSolver()
         s.parameters.max_time_in_seconds = min(step_s, deadline - time.perf_counter())
         s.parameters.num_workers = 1
         s.parameters.random_seed = 0
-        if s.Solve(md) not in (cp.OPTIMAL, cp.FEASIBLE):
+        if s.solve(md) not in (cp.OPTIMAL, cp.FEASIBLE):
             continue
-        value = relax.const + s.ObjectiveValue() / prog.scale
+        value = relax.const + s.objective_value / prog.scale
         if value <= best_j + 1e-9:
             continue
-        new = {k: int(s.Value(md.GetIntVarFromProtoIndex(v.index))) for k, v in relax.n.items()}
+        new = {
+            k: int(s.value(md.get_int_var_from_proto_index(v.index))) for k, v in relax.n.items()
+        }
         left = deadline - time.perf_counter()
         sched = prog.realise({k: n for k, n in new.items() if n}, min(2 * step_s, max(left, 0.2)))
         if sched is None:

@@ -250,8 +250,8 @@ class _Program:
                     cells = _launch_cands(core, u)[: n_before + 1]
                 reach[(u, tau)] = cells
                 for c in cells:
-                    self.x[(u, tau, c)] = md.NewBoolVar(f"x{u}_{tau}_{c}")
-                md.AddExactlyOne([self.x[(u, tau, c)] for c in cells])
+                    self.x[(u, tau, c)] = md.new_bool_var(f"x{u}_{tau}_{c}")
+                md.add_exactly_one([self.x[(u, tau, c)] for c in cells])
         self.reach = reach
         # arcs and flow
         obj: list[tuple[Any, float]] = []  # (literal or expr, coefficient in J)
@@ -275,7 +275,7 @@ class _Program:
                             continue
                         if a and move_t[t, a] > t_cap[u]:
                             continue
-                        v = md.NewBoolVar(f"y{u}_{tau}_{p}_{a}")
+                        v = md.new_bool_var(f"y{u}_{tau}_{p}_{a}")
                         self.y[(u, tau, p, a)] = v
                         outs.append(v)
                         into.setdefault(t, []).append(v)
@@ -290,9 +290,9 @@ class _Program:
                             enter.setdefault((u, tau, t), []).append(v)
                         else:
                             hover_lit.setdefault((u, tau), []).append(v)
-                    md.Add(sum(outs) == self.x[(u, tau, p)])
+                    md.add(sum(outs) == self.x[(u, tau, p)])
                 for c in reach[(u, tau + 1)]:
-                    md.Add(sum(into.get(c, [])) == self.x[(u, tau + 1, c)])
+                    md.add(sum(into.get(c, [])) == self.x[(u, tau + 1, c)])
                 groups.append(grp)
         self.enter = enter
         # ------------------------------------------------------------------ collisions
@@ -301,7 +301,7 @@ class _Program:
             for c in range(C):
                 lits = [self.x[(v, tau, c)] for v in movers if (v, tau, c) in self.x]
                 if len(lits) > 1:
-                    md.AddAtMostOne(lits)
+                    md.add_at_most_one(lits)
         for tau in range(H):
             fl = fs.flying[tau]
             for i, u in enumerate(fl):
@@ -314,7 +314,7 @@ class _Program:
                         continue
                     hs = [self.x[(v, tau, c)] for v in higher if (v, tau, c) in self.x]
                     if hs:
-                        md.AddAtMostOne(arcs + hs)
+                        md.add_at_most_one(arcs + hs)
         # joiners: the launch cell is the first free start cell
         for tau, js in fs.joins.items():
             stay = [v for v in fs.flying[tau] if fs.t_in[v] < tau] if tau < H else []
@@ -329,12 +329,12 @@ class _Program:
                 for i, c in enumerate(cands):
                     lc = self.x[(j, tau, c)]
                     for lit in occ[i]:
-                        md.AddImplication(lc, lit.Not())
+                        md.add_implication(lc, lit.negated())
                     for i2 in range(i):
                         if occ[i2]:
-                            md.AddBoolOr(occ[i2]).OnlyEnforceIf(lc)
+                            md.add_bool_or(occ[i2]).only_enforce_if(lc)
                         else:
-                            md.Add(lc == 0)
+                            md.add(lc == 0)
                 placed.append(j)
         # ------------------------------------------------------------------ time and battery
         self.T: dict[tuple[int, int], Any] = {}
@@ -347,7 +347,7 @@ class _Program:
                     for v, _a, dt, _e in self.y_by.get((u, tau), [])
                     if dt
                 ]
-                md.Add(sum(terms) <= max(t_cap[u], 0))
+                md.add(sum(terms) <= max(t_cap[u], 0))
         # early end: is it possible before a scheduled event, or with moves cheaper than hovers?
         n_uncov = int((~core.covered[b]).sum())
         union_reach = set()
@@ -378,18 +378,18 @@ class _Program:
         if hover_s_pos or need_end:
             for u in fs.uavs:
                 t0 = 0 if fs.start[u] < 0 else int(round(core.time_used_s[b, u] * K))
-                prev = md.NewConstant(t0)
+                prev = md.new_constant(t0)
                 self.T[(u, fs.t_in[u])] = prev
                 hi = t0 + (fs.t_out[u] - fs.t_in[u]) * int(max(move_t.max(), hover_t))
                 cap_abs = t0 + t_cap[u]
                 for tau in range(fs.t_in[u], fs.t_out[u]):
-                    nxt_T = md.NewIntVar(0, hi, f"T{u}_{tau + 1}")
+                    nxt_T = md.new_int_var(0, hi, f"T{u}_{tau + 1}")
                     dts = [dt * v for v, _a, dt, _e in self.y_by.get((u, tau), []) if dt]
-                    md.Add(nxt_T == prev + sum(dts))
+                    md.add(nxt_T == prev + sum(dts))
                     if hover_s_pos:
-                        h = md.NewBoolVar(f"h{u}_{tau}")
-                        md.Add(sum(hover_lit.get((u, tau), [])) == h)
-                        md.Add(nxt_T <= cap_abs).OnlyEnforceIf(h.Not())
+                        h = md.new_bool_var(f"h{u}_{tau}")
+                        md.add(sum(hover_lit.get((u, tau), [])) == h)
+                        md.add(nxt_T <= cap_abs).only_enforce_if(h.negated())
                     self.T[(u, tau + 1)] = nxt_T
                     prev = nxt_T
         low = sc.uav.low_battery_fraction * sc.uav.battery_j
@@ -406,7 +406,7 @@ class _Program:
                 for tau in range(fs.t_in[u], fs.t_out[u])
                 for v, _a, _dt, e in self.y_by.get((u, tau), [])
             ]
-            md.Add(sum(terms) <= int(math.floor((bat - low) * 1000)))
+            md.add(sum(terms) <= int(math.floor((bat - low) * 1000)))
         if not self.battery_safe:
             self.notes.append(
                 "the battery could fall below the low-battery share: the program keeps every UAV "
@@ -421,20 +421,19 @@ class _Program:
         for c in range(C):
             if strategic[c] or core.covered[b, c] or c not in all_enter or w.coverage == 0:
                 continue
-            cv = md.NewBoolVar(f"cov{c}")
-            md.Add(cv <= sum(all_enter[c]))
+            cv = md.new_bool_var(f"cov{c}")
+            md.add(cv <= sum(all_enter[c]))
             obj.append((cv, w.coverage))
             groups.append([w.coverage])
         R0 = int(rem.sum())
         served = []
-        for c in np.flatnonzero(rem > 0):
-            c = int(c)
-            s = md.NewIntVar(0, int(rem[c]), f"srv{c}")
-            md.Add(s <= sum(all_enter.get(c, [])))
+        for c in (int(k) for k in np.flatnonzero(rem > 0)):
+            s = md.new_int_var(0, int(rem[c]), f"srv{c}")
+            md.add(s <= sum(all_enter.get(c, [])))
             served.append(s)
-        z = [md.NewBoolVar(f"unmet{k}") for k in range(R0 + 1)]
-        md.AddExactlyOne(z)
-        md.Add(sum(k * z[k] for k in range(R0 + 1)) == R0 - sum(served))
+        z = [md.new_bool_var(f"unmet{k}") for k in range(R0 + 1)]
+        md.add_exactly_one(z)
+        md.add(sum(k * z[k] for k in range(R0 + 1)) == R0 - sum(served))
         self.z = z
         H_R0 = _harmonic(R0)
         pen_const = not fs.ends_empty
@@ -459,11 +458,11 @@ class _Program:
             / scale
         )
         self.obj_expr = sum(int(round(c * scale)) * v for v, c in obj)
-        md.Maximize(self.obj_expr)
+        md.maximize(self.obj_expr)
 
     def cap_objective(self, bound_j: float) -> None:
         """Add the valid cut "scaled objective <= that of J = ``bound_j``" (a proven bound)."""
-        self.m.Add(self.obj_expr <= int(math.floor((bound_j - self.const + self.err) * self.scale)))
+        self.m.add(self.obj_expr <= int(math.floor((bound_j - self.const + self.err) * self.scale)))
 
     def _add_end(self, tau_end, complete_possible, tau_complete, tau_noact, obj, groups, z):
         """End literals d[tau] (the frame has ended at or before boundary tau)."""
@@ -487,14 +486,14 @@ class _Program:
             if tau >= tau_noact:
                 gs = []
                 for v in fs.flying[tau]:
-                    g = md.NewBoolVar(f"g{v}_{tau}")
+                    g = md.new_bool_var(f"g{v}_{tau}")
                     Tv = self.T[(v, tau)]
-                    md.Add(Tv > thr).OnlyEnforceIf(g)
-                    md.Add(Tv <= thr).OnlyEnforceIf(g.Not())
+                    md.add(Tv > thr).only_enforce_if(g)
+                    md.add(Tv <= thr).only_enforce_if(g.negated())
                     gs.append(g)
-                na = md.NewBoolVar(f"noact{tau}")
-                md.AddBoolAnd(gs).OnlyEnforceIf(na)
-                md.AddBoolOr([g.Not() for g in gs]).OnlyEnforceIf(na.Not())
+                na = md.new_bool_var(f"noact{tau}")
+                md.add_bool_and(gs).only_enforce_if(na)
+                md.add_bool_or([g.negated() for g in gs]).only_enforce_if(na.negated())
                 conds.append(na)
             if complete_possible and tau >= tau_complete:
                 parts = []
@@ -502,26 +501,26 @@ class _Program:
                     if core.covered[b, c] and rem[c] == 0:
                         continue
                     need = max(int(rem[c]), 0 if core.covered[b, c] else 1)
-                    lit = md.NewBoolVar(f"cv{c}_{tau}")
+                    lit = md.new_bool_var(f"cv{c}_{tau}")
                     s = sum(cum_enter[c])
-                    md.Add(s >= need).OnlyEnforceIf(lit)
-                    md.Add(s <= need - 1).OnlyEnforceIf(lit.Not())
+                    md.add(s >= need).only_enforce_if(lit)
+                    md.add(s <= need - 1).only_enforce_if(lit.negated())
                     parts.append(lit)
                     cv_prev[c] = lit
-                cp = md.NewBoolVar(f"complete{tau}")
-                md.AddBoolAnd(parts).OnlyEnforceIf(cp)
-                md.AddBoolOr([p.Not() for p in parts]).OnlyEnforceIf(cp.Not())
+                cp = md.new_bool_var(f"complete{tau}")
+                md.add_bool_and(parts).only_enforce_if(cp)
+                md.add_bool_or([p.negated() for p in parts]).only_enforce_if(cp.negated())
                 conds.append(cp)
-            d = md.NewBoolVar(f"d{tau}")
+            d = md.new_bool_var(f"d{tau}")
             lits = conds + ([prev_d] if prev_d is not None else [])
-            md.AddBoolOr(lits).OnlyEnforceIf(d)
+            md.add_bool_or(lits).only_enforce_if(d)
             for lit in lits:
-                md.AddImplication(lit, d)
+                md.add_implication(lit, d)
             # after the end every UAV hovers
             for v in fs.flying[tau]:
                 moves = [y for y, a, _dt, _e in self.y_by.get((v, tau), []) if a]
                 if moves:
-                    md.Add(sum(moves) == 0).OnlyEnforceIf(d)
+                    md.add(sum(moves) == 0).only_enforce_if(d)
             self.d[tau] = d
             prev_d = d
         if not self.d:
@@ -546,9 +545,9 @@ class _Program:
             R0 = len(z) - 1
             pk = []
             for k in range(1, R0 + 1):
-                p = md.NewBoolVar(f"pen{k}")
-                md.AddBoolAnd([z[k], last]).OnlyEnforceIf(p)
-                md.AddBoolOr([z[k].Not(), last.Not()]).OnlyEnforceIf(p.Not())
+                p = md.new_bool_var(f"pen{k}")
+                md.add_bool_and([z[k], last]).only_enforce_if(p)
+                md.add_bool_or([z[k].negated(), last.negated()]).only_enforce_if(p.negated())
                 obj.append((p, -w.unmet_demand * k))
                 pk.append(-w.unmet_demand * k)
             groups.append(pk)
@@ -624,20 +623,20 @@ class _Program:
                 self.unschedulable = True
                 return None
             if lits:
-                sub.Add(sum(sub.GetBoolVarFromProtoIndex(v.index) for v in lits) == k)
+                sub.add(sum(sub.get_bool_var_from_proto_index(v.index) for v in lits) == k)
         for key, lits in per.items():
             if key not in counts:
-                sub.Add(sum(sub.GetBoolVarFromProtoIndex(v.index) for v in lits) == 0)
-        sub.ClearObjective()
+                sub.add(sum(sub.get_bool_var_from_proto_index(v.index) for v in lits) == 0)
+        sub.clear_objective()
         s = cp.CpSolver()
         s.parameters.max_time_in_seconds = max(time_s, 0.2)
         s.parameters.num_workers = 1
         s.parameters.random_seed = 0
-        st = s.Solve(sub)
+        st = s.solve(sub)
         if st not in (cp.OPTIMAL, cp.FEASIBLE):
             self.unschedulable = st == cp.INFEASIBLE
             return None
-        return self.seq_from(lambda v: s.BooleanValue(v))
+        return self.seq_from(lambda v: s.boolean_value(v))
 
     def search_near(
         self, counts: dict[tuple[int, int, int], int], time_s: float
@@ -655,28 +654,28 @@ class _Program:
         sub = self.m.clone()
         for (u, _tau, c), v in self.x.items():
             if u in near and c not in near[u] and self.fs.start.get(u, -1) >= 0:
-                sub.Add(sub.GetBoolVarFromProtoIndex(v.index) == 0)
+                sub.add(sub.get_bool_var_from_proto_index(v.index) == 0)
         s = cp.CpSolver()
         s.parameters.max_time_in_seconds = max(time_s, 0.2)
         s.parameters.num_workers = 1
         s.parameters.interleave_search = True
         s.parameters.linearization_level = 2
         s.parameters.random_seed = 0
-        if s.Solve(sub) not in (cp.OPTIMAL, cp.FEASIBLE):
+        if s.solve(sub) not in (cp.OPTIMAL, cp.FEASIBLE):
             return None
-        return self.seq_from(lambda v: s.BooleanValue(v))
+        return self.seq_from(lambda v: s.boolean_value(v))
 
     def complete_hint(self, fixed: dict[Any, int], time_s: float) -> dict[Any, int] | None:
         """A full assignment extending ``fixed`` (a short CP-SAT solve), or None."""
         cp = self.cp
         sub = self.m.clone()
         for v, k in fixed.items():
-            sub.Add(sub.GetBoolVarFromProtoIndex(v.index) == k)
+            sub.add(sub.get_bool_var_from_proto_index(v.index) == k)
         s = cp.CpSolver()
         s.parameters.max_time_in_seconds = max(time_s, 0.5)
         s.parameters.num_workers = 1
-        st = s.Solve(sub)
+        st = s.solve(sub)
         if st not in (cp.OPTIMAL, cp.FEASIBLE):
             return None
-        n = len(self.m.Proto().variables)
-        return {i: int(s.Value(sub.GetIntVarFromProtoIndex(i))) for i in range(n)}
+        n = len(self.m.proto.variables)
+        return {i: int(s.value(sub.get_int_var_from_proto_index(i))) for i in range(n)}

@@ -178,6 +178,7 @@ def _learner_job(algo: str, seed: int, scale: str) -> dict[str, Any]:
     import torch
 
     torch.set_num_threads(1)
+    from planner.base import Planner
     from planner.learned import MetaPlanner, SharedPlanner
     from sim.config import Scenario
 
@@ -201,8 +202,8 @@ def _learner_job(algo: str, seed: int, scale: str) -> dict[str, Any]:
             res["updates_to_converge"] = episodes_to_converge(curve, 1)
             res["train_curve"] = curve
             res["train_samples"], res["train_wall_s"] = tr.samples, tr.wall_s
-            policy = tr.path / "policy.pt"
-            planner = (MetaPlanner if algo == "meta" else SharedPlanner)(
+            policy = tr.policy_file
+            planner: Planner = (MetaPlanner if algo == "meta" else SharedPlanner)(
                 sc, policy_path=policy, seed=seed
             )
             res["eval"] = _evaluate(planner, sc)
@@ -225,15 +226,15 @@ def _learner_job(algo: str, seed: int, scale: str) -> dict[str, Any]:
 
             cfg = dataclasses.replace(S["sb3"], seed=seed)
             tr = train_sb3(sc, cfg, algo=algo, out=tmp)
-            curve = [h["episode_return"] for h in tr["history"]]
+            curve = [h["episode_return"] for h in tr.history]
             res["episodes_to_converge"] = episodes_to_converge(curve, 1)
             res["updates_to_converge"] = float("nan")
             res["train_curve"] = curve
-            res["train_samples"], res["train_wall_s"] = tr["samples"], tr["wall_s"]
+            res["train_samples"], res["train_wall_s"] = tr.samples, tr.wall_s
             cls = {c.algo: c for c in SB3Planner.__subclasses__()}[algo]
-            planner = cls(sc, policy_path=Path(tr["path"]) / "policy.pt")
+            planner = cls(sc, policy_path=tr.policy_file)
             res["eval"] = _evaluate(planner, sc)
-            res["adapt_curve"] = _sb3_adaptivity(tr["model"], S["phase_episodes"], seed)
+            res["adapt_curve"] = _sb3_adaptivity(tr.model, S["phase_episodes"], seed)
     res["wall_s"] = time.perf_counter() - t0
     return res
 
@@ -251,7 +252,7 @@ def _visits(planner, sc, n: int) -> list[int]:
     rows, cols = plan.grid
     v = np.zeros(rows * cols, dtype=int)
     for u in plan.uavs:
-        cells = u["cells"]
+        cells = u.cells
         for a, b in zip(cells, cells[1:], strict=False):
             if a != b:
                 v[b[0] * cols + b[1]] += 1
@@ -397,7 +398,12 @@ def _assemble(results: dict, *, seeds: int, scale: str) -> dict[str, Any]:
         "sizes": list(SIZES),
         "changes": list(CHANGES),
         "config": {
-            k: (dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v) for k, v in S.items()
+            k: (
+                dataclasses.asdict(v)
+                if dataclasses.is_dataclass(v) and not isinstance(v, type)
+                else v
+            )
+            for k, v in S.items()
         },
         "algorithms": algos,
         "exact": exact["proof"],

@@ -50,7 +50,7 @@ import time
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,6 +60,10 @@ from planner.stats import iqm, probability_of_improvement
 from sim.config import Scenario, load_scenario, parse_scenario
 from sim.errors import ScenarioError, SwarmplanError
 from sim.jsonio import to_jsonable
+
+if TYPE_CHECKING:
+    from planner.base import Plan
+    from sim.core import SwarmBatch
 
 __all__ = [
     "PAPER_SIZES",
@@ -203,18 +207,18 @@ def paper_cases() -> list[Case]:
 
 
 # ------------------------------------------------------------------ one job
-def _track_actions(plan: Any, core: Any) -> NDArray[np.int64]:
+def _track_actions(plan: Plan, core: SwarmBatch) -> NDArray[np.int64]:
     """Joint moves ``(steps, U)`` read off a plan's cell sequences (UAVs without one hover)."""
     from sim.grid import ACTION_DELTAS
 
     by_delta = {(int(dr), int(dc)): a for a, (dr, dc) in enumerate(ACTION_DELTAS)}
-    steps = max((len(u["cells"]) for u in plan.uavs), default=1) - 1
+    steps = max((len(u.cells) for u in plan.uavs), default=1) - 1
     out = np.zeros((max(steps, 0), core.U), dtype=np.int64)
     for u in plan.uavs:
-        cells = u["cells"]
+        cells = u.cells
         for k in range(len(cells) - 1):
             d = (cells[k + 1][0] - cells[k][0], cells[k + 1][1] - cells[k][1])
-            out[k, int(u["id"])] = by_delta.get(d, 0)
+            out[k, u.id] = by_delta.get(d, 0)
     return out
 
 

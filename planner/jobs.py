@@ -239,8 +239,8 @@ def run_jobs(
     try:
         if not todo:
             pass
-        elif ray_address is not None:
-            _run_ray(todo, parse_ray_address(ray_address), workers, stall_timeout_s, done)
+        elif (address := parse_ray_address(ray_address)) is not None:
+            _run_ray(todo, address, workers, stall_timeout_s, done)
         elif workers <= 0:
             for job in todo:
                 done(job, job.run())

@@ -27,7 +27,6 @@ import dataclasses
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +36,7 @@ import torch
 from planner.configs import MetaConfig
 from planner.nets import ActorCritic, Rollout, ac_loss, rollout, value_loss
 from planner.runs import RunDir
+from planner.train_result import TrainResult
 from sim.config import Scenario
 from sim.core import SwarmBatch
 from sim.model import SystemModel
@@ -52,15 +52,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class TrainResult:
-    run: str
-    path: Path
-    history: list[dict[str, float]]
-    samples: int
-    wall_s: float
 
 
 def sample_tasks(

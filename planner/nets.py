@@ -50,6 +50,9 @@ class ActorCritic(nn.Module):
     :param hidden: width of the two hidden layers.
     """
 
+    ego_idx: torch.Tensor  # buffers (register_buffer), typed for the checker
+    ego_on: torch.Tensor
+
     def __init__(self, rows: int, cols: int, hidden: int = 64) -> None:
         super().__init__()
         self.rows, self.cols = rows, cols

@@ -90,7 +90,7 @@ def replan_cases(n: int, *, start: int = 0, paper: bool = True) -> list[dict[str
         else:
             event = "join"
             used = set(cells.values())
-            free = [tuple(c) for c in sc.start_cells() if tuple(c) not in used]
+            free = [(r, c) for r, c in sc.start_cells() if (r, c) not in used]
             new_id = max(cells) + 1
             if not free or new_id >= sc.uav.max_count:
                 continue
@@ -190,7 +190,7 @@ def heldout_targets(results: dict[str, Any], algo: str = "pomo") -> dict[str, An
     """
     from planner.stats import iqm, probability_of_improvement
 
-    by = {}
+    by: dict[tuple[str, int], dict[str, Any]] = {}
     for c in results["cases"]:
         by.setdefault((c["scenario"], c["n_uav"]), {})[c["algo"]] = c
     rows = [v for v in by.values() if algo in v and "exact" in v and "greedy" in v]

@@ -29,7 +29,9 @@ have moved this slot (:func:`decide_in_order`), so no plan ever contains a block
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 import torch
@@ -80,6 +82,11 @@ class PomoNet(nn.Module):
     :param head_hidden: width of the readout MLP.
     """
 
+    stem: nn.Conv2d
+    convs: nn.ModuleList  # of nn.Conv2d
+    glob: nn.ModuleList  # of nn.Linear
+    head: nn.Sequential  # Linear, ReLU, Linear, ReLU, Linear
+
     def __init__(self, channels: int = 32, layers: int = 4, head_hidden: int = 32) -> None:
         super().__init__()
         self.channels, self.layers, self.head_hidden = channels, layers, head_hidden
@@ -104,7 +111,7 @@ class PomoNet(nn.Module):
         """Put the conv weights and the trunk's activations in the channels-last layout: the
         same numbers (to float rounding), about 30 % less trunk time on one CPU thread for the
         small grids (measured A/B on the 5 x 5 grid, batch 16). Returns ``self``."""
-        self.to(memory_format=torch.channels_last)
+        self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # torch's stubs omit Module.to(memory_format=), which it accepts
         self.channels_last = True
         return self
 
@@ -119,7 +126,7 @@ class PomoNet(nn.Module):
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         h = torch.relu(self.stem(x))
-        for conv, g in zip(self.convs, self.glob, strict=True):
+        for conv, g in zip(cast(Iterable[nn.Conv2d], self.convs), self.glob, strict=True):
             d = conv.dilation[0]
             y = _centre_tap(conv, h) if d >= rows and d >= cols else conv(h)
             pooled = torch.cat([y.mean((2, 3)), y.amax((2, 3))], 1)
@@ -143,7 +150,7 @@ class PomoNet(nn.Module):
         t = torch.gather(flat, 1, tgt.reshape(N, U * N_ACTIONS, 1).expand(N, U * N_ACTIONS, F))
         # the first layer on [h_own, h_tgt, uav_f, act_f], split by input block so that the
         # own-cell and per-UAV parts are computed once per UAV rather than once per action
-        first = self.head[0]
+        first = cast(nn.Linear, self.head[0])
         w = first.weight
         n_u = uav_f.shape[-1]
         w_own, w_tgt, w_u, w_a = (
@@ -155,7 +162,7 @@ class PomoNet(nn.Module):
         per_uav = own @ w_own.T + uav_f @ w_u.T + first.bias  # (N, U, H)
         per_act = (t @ w_tgt.T).reshape(N, U, N_ACTIONS, -1) + act_f @ w_a.T
         z = self.head[1](per_uav.unsqueeze(2) + per_act)
-        for layer in self.head[2:]:
+        for layer in cast(nn.Sequential, self.head[2:]):
             z = layer(z)
         return z.squeeze(-1)
 

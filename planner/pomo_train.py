@@ -30,7 +30,6 @@ import dataclasses
 import logging
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -39,6 +38,7 @@ from planner.configs import PomoConfig
 from planner.pomo import save_pomo
 from planner.pomo_net import CellTables, PomoNet, fly, log_probs, transforms_for, views_of
 from planner.runs import RunDir
+from planner.train_result import TrainResult
 from sim.config import Scenario
 from sim.core import SwarmBatch
 from sim.generator import check_training_seed, generate_scenario
@@ -81,8 +81,8 @@ def train_pomo(
     out: str | Path,
     resume: bool = False,
     progress: bool = False,
-) -> dict[str, Any]:
-    """Train the pomo policy; returns ``{"run", "path", "history", "samples", "wall_s"}``.
+) -> TrainResult:
+    """Train the pomo policy (the run directory under ``out``).
 
     :param scenario: the scenario of the ``paper_prob`` share of instances.
     :param cfg: the run's :class:`~planner.configs.PomoConfig`.
@@ -189,10 +189,10 @@ def train_pomo(
     if bar is not None:
         bar.close()
     run.close()
-    return {
-        "run": run.name,
-        "path": run.path,
-        "history": history,
-        "samples": samples,
-        "wall_s": wall0 + time.perf_counter() - t0,
-    }
+    return TrainResult(
+        run=run.name,
+        path=run.path,
+        history=history,
+        samples=samples,
+        wall_s=wall0 + time.perf_counter() - t0,
+    )

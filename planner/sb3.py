@@ -22,7 +22,7 @@ import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -30,8 +30,12 @@ import torch
 
 from planner.configs import SB3Config
 from planner.runs import RunDir
+from planner.train_result import TrainResult
 from sim.config import Scenario
 from sim.env import StrategicCoverageEnv
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.policies import BasePolicy
 
 __all__ = [
     "SB3Config",
@@ -109,14 +113,16 @@ class LegalMoveWrapper(gym.Wrapper):
     the action mask applied for learners without a masked variant (A2C, DQN)."""
 
     def step(self, action):
-        mask = self.env.unwrapped.action_masks()
+        mask = self.action_masks()
         a = int(action)
         if not mask[a]:
             a = 0
         return self.env.step(a)
 
     def action_masks(self) -> np.ndarray:
-        return self.env.unwrapped.action_masks()
+        base = self.env.unwrapped
+        assert isinstance(base, StrategicCoverageEnv), type(base)
+        return base.action_masks()
 
 
 def _algo_cls(algo: str):
@@ -249,16 +255,17 @@ def load_sb3_policy(path: str | Path):
     rows, cols = blob["grid"]
     obs_space = spaces.Box(0.0, 1.0, (N_OBS_CHANNELS, rows, cols), dtype=np.float32)
     act_space = spaces.Discrete(5)
-    kw = {"net_arch": [blob["hidden"], blob["hidden"]]}
+    net_arch = [blob["hidden"], blob["hidden"]]
+    pol: BasePolicy
     if blob["algo"] == "dqn":
         from stable_baselines3.dqn.policies import DQNPolicy
 
-        pol = DQNPolicy(obs_space, act_space, lambda _: 0.0, **kw)
+        pol = DQNPolicy(obs_space, act_space, lambda _: 0.0, net_arch=net_arch)
         pol.load_state_dict(blob["state_dict"], strict=False)
     else:
         from stable_baselines3.common.policies import ActorCriticPolicy
 
-        pol = ActorCriticPolicy(obs_space, act_space, lambda _: 0.0, **kw)
+        pol = ActorCriticPolicy(obs_space, act_space, lambda _: 0.0, net_arch=net_arch)
         pol.load_state_dict(blob["state_dict"])
     pol.set_training_mode(False)
     return pol, blob
@@ -282,7 +289,7 @@ def train_sb3(
     progress: bool = False,
     schedule: Callable[[int], int] | None = None,
     init_policy: dict[str, torch.Tensor] | None = None,
-) -> dict[str, Any]:
+) -> TrainResult:
     """Train one SB3 baseline for ``cfg.episodes`` episodes; ``out=None`` writes no run dir."""
     if algo not in SB3_ALGOS:
         raise ValueError(f"algo must be one of {SB3_ALGOS}")
@@ -343,11 +350,11 @@ def train_sb3(
     if run is not None:
         run.close()
     hist = [e for e in wrapper.episodes if e]
-    return {
-        "run": run.name if run else algo,
-        "path": run.path if run else None,
-        "history": hist,
-        "samples": int(model.num_timesteps),
-        "wall_s": wall,
-        "model": model,
-    }
+    return TrainResult(
+        run=run.name if run else algo,
+        path=run.path if run else None,
+        history=hist,
+        samples=int(model.num_timesteps),
+        wall_s=wall,
+        model=model,
+    )

@@ -7,14 +7,18 @@ run's ``policy.pt`` to ``planner/policies/{algo}.pt``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import TypeVar
 
 from planner.configs import MetaConfig, PomoConfig, SB3Config, config_from_args
+from planner.train_result import TrainResult
 from sim.config import Scenario
+
+_C = TypeVar("_C", MetaConfig, SB3Config, PomoConfig)
 
 __all__ = ["train_any", "train_shipped", "SHIPPED"]
 
@@ -45,40 +49,44 @@ def train_any(
     progress: bool = False,
     args: argparse.Namespace | None = None,
     cfg: MetaConfig | SB3Config | PomoConfig | None = None,
-) -> dict[str, Any]:
-    """Train ``algo`` and return ``{"run", "path", "history", "samples", "wall_s"}``."""
+) -> TrainResult:
+    """Train ``algo`` (its run directory under ``out``); the result holds no learner object.
+
+    ``cfg`` (default: from ``args``, ``episodes`` and ``seed``) must be the algo's config type.
+    """
+    ns = args or argparse.Namespace()
     if algo == "pomo":
         from planner.pomo_train import train_pomo
 
-        if cfg is None:
-            cfg = config_from_args(
-                PomoConfig, args or argparse.Namespace(), episodes=episodes, seed=seed
-            )
-        return train_pomo(scenario, cfg, out=out, resume=resume, progress=progress)
+        pomo_cfg = _config(algo, cfg, PomoConfig, ns, episodes, seed)
+        return train_pomo(scenario, pomo_cfg, out=out, resume=resume, progress=progress)
     if algo in ("meta", "shared"):
         from planner.meta import train_batched
 
-        if cfg is None:
-            cfg = config_from_args(
-                MetaConfig, args or argparse.Namespace(), episodes=episodes, seed=seed
-            )
-        r = train_batched(scenario, cfg, algo=algo, out=out, resume=resume, progress=progress)
-        return {
-            "run": r.run,
-            "path": r.path,
-            "history": r.history,
-            "samples": r.samples,
-            "wall_s": r.wall_s,
-        }
+        meta_cfg = _config(algo, cfg, MetaConfig, ns, episodes, seed)
+        return train_batched(
+            scenario, meta_cfg, algo=algo, out=out, resume=resume, progress=progress
+        )
     from planner.sb3 import train_sb3
 
+    sb3_cfg = _config(algo, cfg, SB3Config, ns, episodes, seed)
+    r = train_sb3(scenario, sb3_cfg, algo=algo, out=out, resume=resume, progress=progress)
+    return dataclasses.replace(r, model=None)
+
+
+def _config(
+    algo: str,
+    cfg: MetaConfig | SB3Config | PomoConfig | None,
+    kind: type[_C],
+    args: argparse.Namespace,
+    episodes: int | None,
+    seed: int | None,
+) -> _C:
     if cfg is None:
-        cfg = config_from_args(
-            SB3Config, args or argparse.Namespace(), episodes=episodes, seed=seed
-        )
-    r = train_sb3(scenario, cfg, algo=algo, out=out, resume=resume, progress=progress)
-    r.pop("model", None)
-    return r
+        return config_from_args(kind, args, episodes=episodes, seed=seed)
+    if not isinstance(cfg, kind):
+        raise TypeError(f"cfg: {algo} trains with a {kind.__name__}, got {type(cfg).__name__}")
+    return cfg
 
 
 def train_shipped(
@@ -96,7 +104,7 @@ def train_shipped(
                 continue
             r = train_any(algo, Scenario(), out=tmp, cfg=cfg, progress=progress)
             target = dest / f"{algo}.pt"
-            shutil.copyfile(Path(r["path"]) / "policy.pt", target)
-            log.info("%s: %d samples in %.1f s", algo, r["samples"], r["wall_s"])
+            shutil.copyfile(r.policy_file, target)
+            log.info("%s: %d samples in %.1f s", algo, r.samples, r.wall_s)
             written[algo] = target
     return written

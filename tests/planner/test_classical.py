@@ -43,7 +43,7 @@ def test_plan_from_mid_frame_state():
         visited=frozenset({(0, 0)}),
     )
     plan = get_planner("greedy", sc).plan(state)
-    assert [u["id"] for u in plan.uavs] == [0, 2]
-    assert plan.uavs[0]["cells"][0] == [0, 0]
-    assert len(plan.uavs[0]["cells"]) <= sc.mission.slots - 10 + 1
+    assert [u.id for u in plan.uavs] == [0, 2]
+    assert plan.route(0).cells[0] == (0, 0)
+    assert len(plan.route(0).cells) <= sc.mission.slots - 10 + 1
     assert_legal(plan)

@@ -126,10 +126,10 @@ def test_replan_mid_frame_after_a_leave_and_a_join(tiny_policy):
         planner = get_planner("pomo", sc, policy_path=tiny_policy)
         plan = planner.plan(state)
         assert_legal(plan)
-        assert {u["id"] for u in plan.uavs} == set(state.cells)
+        assert {u.id for u in plan.uavs} == set(state.cells)
         for u in plan.uavs:
-            assert tuple(u["cells"][0]) == state.cells[u["id"]]
-            assert len(u["cells"]) <= sc.mission.slots - state.slot + 1
+            assert u.cells[0] == state.cells[u.id]
+            assert len(u.cells) <= sc.mission.slots - state.slot + 1
         j, core = _replay_j(planner, sc, state)
         assert core.blocked_count.sum() == 0
         assert j == pytest.approx(plan.extra["predicted_return"])
