@@ -28,6 +28,7 @@ __all__ = [
     "create_mission_once",
     "get_mission",
     "list_missions",
+    "list_missions_query",
     "count_missions",
     "active_missions",
     "update_mission",
@@ -80,17 +81,22 @@ def save_new_mission(
 ) -> Mission:
     """Store a new mission, its first plan and its ``planned`` event in one transaction.
 
-    With an ``idempotency_key`` that another request stored first (a race: both looked the key
-    up before either stored it), nothing is stored and the mission that key names is returned;
-    :func:`create_mission_once` says which of the two happened."""
-    return create_mission_once(
-        session=session,
-        mission=mission,
-        plan=plan,
-        roster=roster,
-        idempotency_key=idempotency_key,
-        reason=reason,
-    )[0]
+    With an ``idempotency_key`` that a concurrent request stored first, nothing is stored (the
+    whole transaction is rolled back: no orphan mission, plan or event) and the
+    ``IntegrityError`` propagates; :func:`create_mission_once` returns that request's mission
+    instead."""
+    try:
+        return _insert_new_mission(
+            session=session,
+            mission=mission,
+            plan=plan,
+            roster=roster,
+            idempotency_key=idempotency_key,
+            reason=reason,
+        )
+    except IntegrityError:
+        session.rollback()
+        raise
 
 
 def create_mission_once(
@@ -213,16 +219,20 @@ def list_missions(
     ``session`` may be given by position or by keyword."""
     if not _storable(state):
         return []
+    return list(session.exec(list_missions_query(limit=limit, offset=offset, state=state)).all())
+
+
+def list_missions_query(*, limit: int, offset: int, state: str | None = None) -> Any:
+    """The SELECT of :func:`list_missions` (for ``EXPLAIN``)."""
     limit = max(0, min(int(limit), MAX_LIST_LIMIT))
     q = select(Mission).options(defer(Mission.request))  # type: ignore[arg-type]  # a column
     if state:
         q = q.where(Mission.state == state)
-    q = (
+    return (
         q.order_by(col(Mission.created_at).desc(), col(Mission.id).desc())
         .offset(max(0, int(offset)))
         .limit(limit)
     )
-    return list(session.exec(q).all())
 
 
 def count_missions(*, session: Session, state: str | None = None) -> int:
