@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim.emulator.types import MissionItem
+from sim.mavlink_enums import GLOBAL_FRAMES, MavCmd, MissionType
+from sim.mission_item import MissionItem
 
 __all__ = [
     "MissionProtocol",
@@ -32,29 +33,19 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 M = mavlink
-MISSION_TYPES = (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY)
-#: frames whose x/y are latitude/longitude (degE7 in MISSION_ITEM_INT)
-GLOBAL_FRAMES = frozenset(
+MISSION_TYPES = (MissionType.MISSION, MissionType.FENCE, MissionType.RALLY)
+#: the navigation commands with a position that the emulator flies (a subset of
+#: :data:`sim.mavlink_enums.POSITION_COMMANDS`: no loiter turns, splines or VTOL)
+FLOWN_POSITION_COMMANDS = frozenset(
     {
-        M.MAV_FRAME_GLOBAL,
-        M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-        M.MAV_FRAME_GLOBAL_INT,
-        M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-        M.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-        M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+        MavCmd.NAV_WAYPOINT,
+        MavCmd.NAV_LOITER_UNLIM,
+        MavCmd.NAV_LOITER_TIME,
+        MavCmd.NAV_LAND,
+        MavCmd.NAV_TAKEOFF,
     }
 )
-#: navigation commands that carry a position in x/y/z
-POSITION_COMMANDS = frozenset(
-    {
-        M.MAV_CMD_NAV_WAYPOINT,
-        M.MAV_CMD_NAV_LOITER_UNLIM,
-        M.MAV_CMD_NAV_LOITER_TIME,
-        M.MAV_CMD_NAV_LAND,
-        M.MAV_CMD_NAV_TAKEOFF,
-    }
-)
-NAV_COMMANDS = POSITION_COMMANDS | {M.MAV_CMD_NAV_RETURN_TO_LAUNCH}
+NAV_COMMANDS = FLOWN_POSITION_COMMANDS | {MavCmd.NAV_RETURN_TO_LAUNCH}
 #: commands the emulator flies or accepts (non-navigation ones are stepped over)
 SUPPORTED_COMMANDS = NAV_COMMANDS | {
     M.MAV_CMD_DO_JUMP,
@@ -101,7 +92,7 @@ def validate_item(item: MissionItem, *, mission_type: int, count: int) -> int:
         return _check_position(item)
     if item.command not in SUPPORTED_COMMANDS:
         return M.MAV_MISSION_UNSUPPORTED
-    if item.command in POSITION_COMMANDS:
+    if item.command in FLOWN_POSITION_COMMANDS:
         if item.frame not in GLOBAL_FRAMES:
             return M.MAV_MISSION_UNSUPPORTED_FRAME
         # takeoff and land may leave lat/lon at 0: "where the vehicle is"
@@ -159,7 +150,7 @@ def item_from_message(msg: mavlink.MAVLink_message) -> MissionItem | None:
         if not (math.isfinite(fx) and math.isfinite(fy)):
             if msg.command in (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND):
                 fx, fy = 0.0, 0.0  # NaN lat/lon on takeoff/land: "here"
-            elif msg.frame in GLOBAL_FRAMES and msg.command in POSITION_COMMANDS:
+            elif msg.frame in GLOBAL_FRAMES and msg.command in FLOWN_POSITION_COMMANDS:
                 return None
             else:
                 fx, fy = 0.0, 0.0

@@ -12,6 +12,7 @@ from enum import Enum
 
 from sim.errors import SwarmplanError
 from sim.mavlink_enums import FlightMode, LandedState, Px4AutoSubMode, Px4MainMode
+from sim.mission_item import MissionItem
 
 __all__ = [
     "EmulatorError",
@@ -186,25 +187,6 @@ class LinkCounters:
     fault_dropped_rx: int = 0
     tx_packets: int = 0
     fault_dropped_tx: int = 0
-
-
-@dataclass(frozen=True)
-class MissionItem:
-    """One stored mission item, canonical form (``x``/``y`` as degE7 for global frames)."""
-
-    seq: int
-    frame: int
-    command: int
-    current: int
-    autocontinue: int
-    param1: float
-    param2: float
-    param3: float
-    param4: float
-    x: int
-    y: int
-    z: float
-    mission_type: int = 0
 
 
 @dataclass(frozen=True)
