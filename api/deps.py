@@ -1,13 +1,21 @@
 """FastAPI dependencies as ``Annotated`` aliases: ``SessionDep``, ``SettingsDep``,
-``ControlDep``, and ``ApiKeyDep`` (the API key on every mutating route)."""
+``ControlDep``, ``ApiKeyDep`` (the API key on every mutating route) and ``ReadKeyDep`` (the key
+on every read of missions, plans and vehicles, unless ``SWARMPLAN_PUBLIC_READS``).
+
+:class:`api.limits.GuardMiddleware` checks the same keys before a request body is read; these
+dependencies say which routes need one (the middleware reads them off the routes) and put the
+bearer scheme into the OpenAPI document.
+"""
 
 from __future__ import annotations
 
+import base64
+import binascii
 import hmac
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Iterable
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends, Request, WebSocket, WebSocketException, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlmodel import Session
 
@@ -15,9 +23,78 @@ from api.config import Settings
 from api.control import ControlCenter
 from api.problems import Problem
 
-__all__ = ["SessionDep", "SettingsDep", "ControlDep", "ApiKeyDep", "get_session", "require_api_key"]
+__all__ = [
+    "SessionDep",
+    "SettingsDep",
+    "ControlDep",
+    "ApiKeyDep",
+    "ReadKeyDep",
+    "WS_KEY_PROTOCOL",
+    "get_session",
+    "require_api_key",
+    "require_read_key",
+    "require_ws_read_key",
+    "key_is_valid",
+    "bearer_of",
+    "ws_key_of",
+    "key_problem",
+]
 
 _bearer = HTTPBearer(auto_error=False, description="an API key from SWARMPLAN_API_KEYS")
+
+#: a browser cannot set ``Authorization`` on a WebSocket: it offers the subprotocol
+#: ``swarmplan.key.<base64url of the key>`` instead (and ``swarmplan``, which the server picks)
+WS_KEY_PROTOCOL = "swarmplan.key."
+
+_CHALLENGE = 'Bearer realm="swarmplan"'
+
+
+def key_is_valid(given: str | None, keys: Iterable[str]) -> bool:
+    """``given`` is one of ``keys`` (constant-time per key); an empty or absent key never is."""
+    if not given:
+        return False
+    raw = given.encode()
+    return any(hmac.compare_digest(raw, k.encode()) for k in keys)
+
+
+def bearer_of(authorization: str | None) -> str | None:
+    """The key of an ``Authorization: Bearer KEY`` header value, ``None`` for any other."""
+    if not authorization:
+        return None
+    scheme, _, cred = authorization.partition(" ")
+    if scheme.lower() != "bearer" or not cred.strip():
+        return None
+    return cred.strip()
+
+
+def ws_key_of(protocols: Iterable[str]) -> str | None:
+    """The key a browser offered as the ``swarmplan.key.<base64url>`` subprotocol, if any."""
+    for p in protocols:
+        p = p.strip()
+        if p.startswith(WS_KEY_PROTOCOL):
+            enc = p[len(WS_KEY_PROTOCOL) :]
+            try:
+                return base64.urlsafe_b64decode(enc + "=" * (-len(enc) % 4)).decode()
+            except (binascii.Error, ValueError):
+                return None
+    return None
+
+
+def key_problem(given: str | None) -> Problem:
+    """The 401 for a missing (``given`` None) or wrong key, with its ``WWW-Authenticate``."""
+    if given is None:
+        return Problem(
+            401,
+            "this route needs 'Authorization: Bearer KEY' with a key from SWARMPLAN_API_KEYS",
+            slug="unauthorized",
+            headers={"WWW-Authenticate": _CHALLENGE},
+        )
+    return Problem(
+        401,
+        "the API key is not valid",
+        slug="unauthorized",
+        headers={"WWW-Authenticate": f'{_CHALLENGE}, error="invalid_token"'},
+    )
 
 
 async def get_settings(request: Request) -> Settings:
@@ -36,31 +113,49 @@ async def get_control(request: Request) -> ControlCenter:
     return request.app.state.control
 
 
+def _check(request: Request, creds: HTTPAuthorizationCredentials | None) -> str:
+    given = None
+    if creds is not None and creds.scheme.lower() == "bearer" and creds.credentials:
+        given = creds.credentials
+    if not key_is_valid(given, request.app.state.settings.api_keys):
+        raise key_problem(given)
+    assert given is not None
+    return given
+
+
 async def require_api_key(
     request: Request, creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 ) -> str:
     """The caller's key, or 401 with ``WWW-Authenticate: Bearer``."""
-    challenge = {"WWW-Authenticate": 'Bearer realm="swarmplan"'}
-    if creds is None or creds.scheme.lower() != "bearer" or not creds.credentials:
-        raise Problem(
-            401,
-            "this route needs 'Authorization: Bearer KEY' with a key from SWARMPLAN_API_KEYS",
-            slug="unauthorized",
-            headers=challenge,
-        )
-    given = creds.credentials.encode()
-    keys: list[str] = request.app.state.settings.api_keys
-    if not any(hmac.compare_digest(given, k.encode()) for k in keys):
-        raise Problem(
-            401,
-            "the API key is not valid",
-            slug="unauthorized",
-            headers={"WWW-Authenticate": 'Bearer realm="swarmplan", error="invalid_token"'},
-        )
-    return creds.credentials
+    return _check(request, creds)
+
+
+async def require_read_key(
+    request: Request, creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+) -> str | None:
+    """The caller's key on a read, or 401; ``None`` (no key needed) with
+    ``SWARMPLAN_PUBLIC_READS=true``."""
+    if request.app.state.settings.public_reads:
+        return None
+    return _check(request, creds)
+
+
+async def require_ws_read_key(websocket: WebSocket) -> str | None:
+    """``require_read_key`` for the WebSocket: the key from ``Authorization`` or from the
+    ``swarmplan.key.<base64url>`` subprotocol; a refusal closes it with 1008 (policy)."""
+    settings: Settings = websocket.app.state.settings
+    if settings.public_reads:
+        return None
+    given = bearer_of(websocket.headers.get("authorization")) or ws_key_of(
+        websocket.scope.get("subprotocols") or ()
+    )
+    if not key_is_valid(given, settings.api_keys):
+        raise WebSocketException(code=status.WS_1008_POLICY_VIOLATION, reason="API key needed")
+    return given
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionDep = Annotated[Session, Depends(get_session)]
 ControlDep = Annotated[ControlCenter, Depends(get_control)]
 ApiKeyDep = Annotated[str, Depends(require_api_key)]
+ReadKeyDep = Annotated[str | None, Depends(require_read_key)]

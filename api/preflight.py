@@ -94,6 +94,24 @@ def _interval(field: str) -> str | None:
     return f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
 
 
+#: ``Settings`` fields whose values are secrets: a problem with one never shows the value
+_SECRET_FIELDS = {"api_keys"}
+
+
+def redacted(field: str, value: Any) -> Any:
+    """``value`` as a problem line may show it: never an API key, never a database password."""
+    if field in _SECRET_FIELDS:
+        return "<hidden>"
+    if field == "database_url" and isinstance(value, str):
+        from sqlalchemy.engine import make_url
+
+        try:
+            return make_url(value).render_as_string(hide_password=True)
+        except Exception:  # not a URL at all: it holds no password we could find
+            return value if "@" not in value else "<hidden>"
+    return value
+
+
 def validation_problems(err: ValidationError, overrides: dict[str, Any]) -> list[str]:
     """One line per bad field of a ``Settings`` validation error, naming the flag or variable."""
     from api.config import Settings
@@ -102,7 +120,7 @@ def validation_problems(err: ValidationError, overrides: dict[str, Any]) -> list
     for e in err.errors():
         field = str(e["loc"][0]) if e.get("loc") else ""
         name = _source(field, overrides) if field in SERVE_FLAGS else f"SWARMPLAN_{field.upper()}"
-        value = e.get("input")
+        value = redacted(field, e.get("input"))
         msg = str(e.get("msg", "invalid value"))
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, ") :]

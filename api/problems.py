@@ -22,6 +22,7 @@ __all__ = [
     "problem_response",
     "install_problem_handlers",
     "PROBLEM_RESPONSES",
+    "problem_doc",
 ]
 
 log = logging.getLogger(__name__)
@@ -130,11 +131,18 @@ _PROBLEM_SCHEMA = {
     },
 }
 
-#: ``responses=`` for routes, so that OpenAPI documents the problem bodies
-PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
-    code: {
-        "description": HTTPStatus(code).phrase,
+
+def problem_doc(code: int, description: str | None = None) -> dict[str, Any]:
+    """``responses=`` entry of one problem status (its description and the problem body)."""
+    return {
+        "description": description or HTTPStatus(code).phrase,
         "content": {PROBLEM_JSON: {"schema": _PROBLEM_SCHEMA}},
     }
-    for code in (401, 404, 409, 422)
+
+
+#: ``responses=`` for routes, so that OpenAPI documents the problem bodies every route may give:
+#: 400 (a body that is not JSON), 401 (no or a wrong key), 404, 409, 413 (a body over
+#: SWARMPLAN_MAX_BODY_BYTES) and 422 (a field out of bounds, naming it)
+PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
+    code: problem_doc(code) for code in (400, 401, 404, 409, 413, 422)
 }

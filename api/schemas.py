@@ -78,6 +78,10 @@ class GeoJSONPolygon(_In):
         return min(lons), min(lats), max(lons), max(lats)
 
 
+#: the longest side of an area (m), for origin + size and for a polygon's bounding box alike
+_MAX_SIDE_M = 100_000.0
+
+
 class AreaIn(_In):
     """The area to cover: an origin (its south-west corner) and a size, or a GeoJSON polygon.
 
@@ -86,8 +90,8 @@ class AreaIn(_In):
     planner."""
 
     origin: LatLon | None = Field(None, description="south-west corner of the area")
-    width_m: float | None = Field(None, gt=0, le=100_000, description="east-west size (m)")
-    height_m: float | None = Field(None, gt=0, le=100_000, description="north-south size (m)")
+    width_m: float | None = Field(None, ge=1, le=100_000, description="east-west size (m)")
+    height_m: float | None = Field(None, ge=1, le=100_000, description="north-south size (m)")
     polygon: GeoJSONPolygon | None = Field(
         None, description="GeoJSON Polygon ([lon, lat] positions)"
     )
@@ -97,6 +101,17 @@ class AreaIn(_In):
         if self.polygon is not None:
             if self.origin is not None:
                 raise ValueError("give either origin with width_m/height_m or polygon, not both")
+            from sim.errors import SwarmplanError
+
+            try:
+                _, _, width, height = self.resolved()
+            except (SwarmplanError, ValueError, ArithmeticError) as err:
+                raise ValueError(f"the polygon cannot be gridded: {err}") from None
+            if not (1 <= width <= _MAX_SIDE_M and 1 <= height <= _MAX_SIDE_M):
+                raise ValueError(
+                    f"the polygon's bounding box is {width / 1000:.3g} km x {height / 1000:.3g} km; "
+                    f"each side must be 1 m..{_MAX_SIDE_M / 1000:g} km"
+                )
             return self
         if self.origin is None:
             raise ValueError(
@@ -311,13 +326,16 @@ class VehiclesPublic(BaseModel):
 
 
 class HealthPublic(BaseModel):
+    """Is the service up. Without a key (when reads need one) only ``status``, ``version``,
+    ``database`` and ``vehicles`` are filled in; the rest is null."""
+
     status: Literal["ok", "degraded"]
     version: str
     database: bool
-    planner: str
-    planners: list[str]
-    link: str
-    vehicles: int
-    emulator: int
-    active_mission: str | None
-    home: LatLon = Field(description="the default area origin (south-west corner)")
+    vehicles: int = Field(description="vehicles on the link with a healthy heartbeat")
+    planner: str | None = None
+    planners: list[str] | None = None
+    link: str | None = None
+    emulator: int | None = None
+    active_mission: str | None = None
+    home: LatLon | None = Field(None, description="the default area origin (south-west corner)")

@@ -7,14 +7,18 @@ import json
 from enum import StrEnum
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Header, Query, Response, status
+from fastapi import APIRouter, Header, Path, Query, Response, status
 from fastapi.responses import JSONResponse, PlainTextResponse
+from sqlalchemy.exc import IntegrityError
 
 from api import crud
-from api.deps import ApiKeyDep, ControlDep, SessionDep, SettingsDep
+from api.deps import ApiKeyDep, ControlDep, ReadKeyDep, SessionDep, SettingsDep
 from api.export import MEDIA_TYPES, ExportFormat, mission_bundle, plan_geojson, plan_kml
-from api.problems import PROBLEM_RESPONSES, Problem
+from api.limits import check_plan_size, is_planning_error, planned_uavs, planning_problem
+from api.models import MissionState
+from api.problems import PROBLEM_RESPONSES, Problem, problem_doc
 from api.schemas import MissionCreate, MissionPublic, MissionsPublic
+from sim.errors import SwarmplanError
 
 router = APIRouter(prefix="/missions", tags=["missions"], responses=PROBLEM_RESPONSES)
 
@@ -25,18 +29,92 @@ class PlanFormat(StrEnum):
     WAYPOINTS = "waypoints"  #: Mission Planner .waypoints of one UAV
 
 
-@router.post("", response_model=MissionPublic, status_code=status.HTTP_201_CREATED)
+#: the upper bound of integer query parameters: past it a 422, never an overflow in the database
+MAX_OFFSET = 1_000_000_000
+MAX_VERSION = 1_000_000
+
+MissionId = Annotated[str, Path(min_length=1, max_length=64, description="the mission's id")]
+
+#: OpenAPI links of a created mission (schemathesis' stateful phase follows them)
+_MISSION_LINKS = {
+    name: {"operationId": op, "parameters": {"mission_id": "$response.body#/id"}}
+    for name, op in (
+        ("ReadMission", "read_mission"),
+        ("StartMission", "start_mission"),
+        ("AbortMission", "abort_mission"),
+        ("MissionPlan", "mission_plan"),
+        ("MissionExport", "mission_export"),
+    )
+}
+_CREATED = {
+    "description": "the mission, planned (and flying unless start is false)",
+    "links": _MISSION_LINKS,
+}
+
+
+def _replay(session: Any, key: str, body: MissionCreate) -> Any:
+    """The mission stored under ``key`` by a concurrent request that won the race, or a 409."""
+    session.expire_all()
+    rec = crud.find_idempotent(session=session, key=key)
+    if rec is not None:
+        if rec.request_hash != crud.request_hash(body.model_dump(mode="json")):
+            raise Problem(
+                422,
+                "this Idempotency-Key was used with a different body; use a new key",
+                slug="idempotency-key-reused",
+            )
+        m = crud.get_mission(session=session, mission_id=rec.mission_id)
+        if m is not None:
+            return m
+    raise Problem(
+        409,
+        "another request with this Idempotency-Key is being handled; retry it",
+        slug="idempotency-key-in-use",
+        headers={"Retry-After": "1"},
+    )
+
+
+@router.post(
+    "",
+    response_model=MissionPublic,
+    status_code=status.HTTP_201_CREATED,
+    operation_id="create_mission",
+    responses={
+        201: _CREATED,
+        200: {
+            "description": "a replay: this Idempotency-Key with this body made the mission before",
+            "model": MissionPublic,
+        },
+        429: problem_doc(429, "the planner is busy; retry"),
+    },
+)
 async def create_mission(
     body: MissionCreate,
     control: ControlDep,
+    session: SessionDep,
+    settings: SettingsDep,
     response: Response,
     _key: ApiKeyDep,
     idempotency_key: Annotated[
-        str | None, Header(max_length=200, description="makes retries safe")
+        str | None, Header(min_length=1, max_length=200, description="makes retries safe")
     ] = None,
 ) -> MissionPublic:
-    """Plan a mission and, unless ``start`` is false, upload it and fly it."""
-    mission, created = await control.create_mission(body, idempotency_key=idempotency_key)
+    """Plan a mission and, unless ``start`` is false, upload it and fly it. A mission larger
+    than ``SWARMPLAN_MAX_PLAN_SIZE`` cells x slots x UAVs is a 422 before any planning."""
+    on_link = sum(1 for v in control.fleet.vehicles().values() if v.healthy)
+    check_plan_size(body, uavs=planned_uavs(body, on_link=on_link), settings=settings)
+    try:
+        mission, created = await control.create_mission(body, idempotency_key=idempotency_key)
+    except IntegrityError:
+        # two requests with one Idempotency-Key raced and the other stored first: its mission
+        # is this request's answer (the loser's transaction was rolled back whole)
+        if not idempotency_key:
+            raise
+        mission, created = _replay(session, idempotency_key, body), False
+    except SwarmplanError as err:
+        if not is_planning_error(err):
+            raise
+        raise planning_problem(err, planner=body.planner) from None
     response.headers["Location"] = f"/missions/{mission.id}"
     if not created:
         response.status_code = status.HTTP_200_OK
@@ -44,17 +122,20 @@ async def create_mission(
     return crud.mission_public(mission)
 
 
-@router.get("", response_model=MissionsPublic)
+@router.get("", response_model=MissionsPublic, operation_id="list_missions")
 async def list_missions(
     session: SessionDep,
-    state: Annotated[str | None, Query(description="only missions in this state")] = None,
-    offset: Annotated[int, Query(ge=0)] = 0,
-    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    _key: ReadKeyDep,
+    state: Annotated[MissionState | None, Query(description="only missions in this state")] = None,
+    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET, description="missions to skip")] = 0,
+    limit: Annotated[int, Query(ge=1, le=500, description="missions per page (newest first)")] = 50,
 ) -> MissionsPublic:
-    rows = crud.list_missions(session=session, offset=offset, limit=limit, state=state)
+    """The stored missions, newest first, one page at a time (``count`` is all of them)."""
+    st = state.value if state is not None else None
+    rows = crud.list_missions(session=session, offset=offset, limit=limit, state=st)
     return MissionsPublic(
         data=[crud.mission_public(m) for m in rows],
-        count=crud.count_missions(session=session, state=state),
+        count=crud.count_missions(session=session, state=st),
     )
 
 
@@ -65,16 +146,18 @@ def _get(session: Any, mission_id: str) -> Any:
     return m
 
 
-@router.get("/{mission_id}", response_model=MissionPublic)
-async def read_mission(session: SessionDep, mission_id: str) -> MissionPublic:
+@router.get("/{mission_id}", response_model=MissionPublic, operation_id="read_mission")
+async def read_mission(
+    session: SessionDep, mission_id: MissionId, _key: ReadKeyDep
+) -> MissionPublic:
     """State, per-UAV progress, visits, demand satisfaction, coverage, energy and the event log."""
     m = _get(session, mission_id)
     return crud.mission_public(m, events=crud.list_events(session=session, mission_id=mission_id))
 
 
-@router.post("/{mission_id}/start", response_model=MissionPublic)
+@router.post("/{mission_id}/start", response_model=MissionPublic, operation_id="start_mission")
 async def start_mission(
-    session: SessionDep, control: ControlDep, mission_id: str, _key: ApiKeyDep
+    session: SessionDep, control: ControlDep, mission_id: MissionId, _key: ApiKeyDep
 ) -> MissionPublic:
     """Upload and fly a mission created with ``start: false``."""
     await control.start_mission(mission_id)
@@ -82,8 +165,10 @@ async def start_mission(
     return crud.mission_public(_get(session, mission_id))
 
 
-@router.post("/{mission_id}/abort", response_model=MissionPublic)
-async def abort_mission(control: ControlDep, mission_id: str, _key: ApiKeyDep) -> MissionPublic:
+@router.post("/{mission_id}/abort", response_model=MissionPublic, operation_id="abort_mission")
+async def abort_mission(
+    control: ControlDep, mission_id: MissionId, _key: ApiKeyDep
+) -> MissionPublic:
     """Every vehicle of the mission returns to launch."""
     m = await control.abort(mission_id)
     return crud.mission_public(m)
@@ -91,6 +176,7 @@ async def abort_mission(control: ControlDep, mission_id: str, _key: ApiKeyDep) -
 
 @router.get(
     "/{mission_id}/plan",
+    operation_id="mission_plan",
     responses={
         200: {"content": {"application/json": {}, "text/plain": {}}, "description": "the plan"}
     },
@@ -98,7 +184,8 @@ async def abort_mission(control: ControlDep, mission_id: str, _key: ApiKeyDep) -
 async def mission_plan(
     session: SessionDep,
     settings: SettingsDep,
-    mission_id: str,
+    mission_id: MissionId,
+    _key: ReadKeyDep,
     format: Annotated[
         PlanFormat, Query(description="json, plan (QGroundControl) or waypoints (Mission Planner)")
     ] = PlanFormat.JSON,
@@ -106,7 +193,7 @@ async def mission_plan(
         int | None, Query(ge=1, le=255, description="sysid for plan/waypoints (default: the first)")
     ] = None,
     version: Annotated[
-        int | None, Query(ge=1, description="plan version (default: the latest)")
+        int | None, Query(ge=1, le=MAX_VERSION, description="plan version (default: the latest)")
     ] = None,
 ) -> Response:
     """The current plan: the planner's JSON, or one UAV's mission as a file QGroundControl or
@@ -155,6 +242,7 @@ async def mission_plan(
 
 @router.get(
     "/{mission_id}/export",
+    operation_id="mission_export",
     responses={
         200: {
             "content": {media: {} for media, _ in MEDIA_TYPES.values()},
@@ -165,7 +253,8 @@ async def mission_plan(
 async def mission_export(
     session: SessionDep,
     settings: SettingsDep,
-    mission_id: str,
+    mission_id: MissionId,
+    _key: ReadKeyDep,
     format: Annotated[
         ExportFormat,
         Query(
@@ -173,7 +262,7 @@ async def mission_export(
         ),
     ] = ExportFormat.BUNDLE,
     version: Annotated[
-        int | None, Query(ge=1, description="plan version (default: the latest)")
+        int | None, Query(ge=1, le=MAX_VERSION, description="plan version (default: the latest)")
     ] = None,
 ) -> Response:
     """The whole mission for a map or a ground station: the cells (``in_area``, strategic,

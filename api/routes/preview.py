@@ -14,9 +14,11 @@ from fastapi import APIRouter
 from pydantic import BaseModel, Field
 
 from api.control import Preview
-from api.deps import ApiKeyDep, ControlDep
-from api.problems import PROBLEM_RESPONSES
+from api.deps import ApiKeyDep, ControlDep, SettingsDep
+from api.limits import check_plan_size, is_planning_error, planned_uavs, planning_problem
+from api.problems import PROBLEM_RESPONSES, problem_doc
 from api.schemas import MissionCreate
+from sim.errors import SwarmplanError
 
 __all__ = ["router", "preview_geojson", "PreviewPublic"]
 
@@ -82,12 +84,21 @@ def _public(p: Preview, body: MissionCreate) -> PreviewPublic:
 @router.post(
     "/preview",
     response_model=PreviewPublic,
-    responses={429: {"description": "a preview is planning"}},
+    operation_id="preview_mission",
+    responses={429: problem_doc(429, "a preview is planning; retry after Retry-After")},
 )
 async def preview_mission(
-    body: MissionCreate, control: ControlDep, _key: ApiKeyDep
+    body: MissionCreate, control: ControlDep, settings: SettingsDep, _key: ApiKeyDep
 ) -> PreviewPublic:
     """Plan the mission of this body (as ``POST /missions`` would; ``start`` is ignored) and
-    answer its routes and predicted figures; nothing is stored, nothing flies."""
-    p = await control.preview(body)
+    answer its routes and predicted figures; nothing is stored, nothing flies. Larger than
+    ``SWARMPLAN_MAX_PLAN_SIZE`` cells x slots x UAVs: a 422 before any planning."""
+    on_link = sum(1 for v in control.fleet.vehicles().values() if v.healthy)
+    check_plan_size(body, uavs=planned_uavs(body, on_link=on_link), settings=settings)
+    try:
+        p = await control.preview(body)
+    except SwarmplanError as err:
+        if not is_planning_error(err):
+            raise
+        raise planning_problem(err, planner=body.planner) from None
     return _public(p, body)

@@ -8,11 +8,11 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Path
 from pydantic import BaseModel, ConfigDict, Field
 
-from api.deps import ApiKeyDep, ControlDep
-from api.problems import PROBLEM_RESPONSES
+from api.deps import ApiKeyDep, ControlDep, ReadKeyDep
+from api.problems import PROBLEM_RESPONSES, problem_doc
 from api.schemas import VehiclePublic, VehiclesPublic
 
-router = APIRouter(prefix="/vehicles", tags=["vehicles"])
+router = APIRouter(prefix="/vehicles", tags=["vehicles"], responses=PROBLEM_RESPONSES)
 
 
 class VehicleCommand(BaseModel):
@@ -39,8 +39,8 @@ class VehicleCommandPublic(BaseModel):
     )
 
 
-@router.get("", response_model=VehiclesPublic)
-async def list_vehicles(control: ControlDep) -> VehiclesPublic:
+@router.get("", response_model=VehiclesPublic, operation_id="list_vehicles")
+async def list_vehicles(control: ControlDep, _key: ReadKeyDep) -> VehiclesPublic:
     views = sorted(control.fleet.vehicles().values(), key=lambda v: v.sysid)
     data = [VehiclePublic(**control.vehicle_public(v)) for v in views]
     return VehiclesPublic(data=data, count=len(data))
@@ -49,9 +49,10 @@ async def list_vehicles(control: ControlDep) -> VehiclesPublic:
 @router.post(
     "/{sysid}/command",
     response_model=VehicleCommandPublic,
+    operation_id="command_vehicle",
     responses={
-        **PROBLEM_RESPONSES,
-        504: {"description": "the vehicle did not acknowledge the command"},
+        501: problem_doc(501, "the link cannot send commands (no MAVLink bridge)"),
+        504: problem_doc(504, "the vehicle did not acknowledge the command"),
     },
 )
 async def command_vehicle(

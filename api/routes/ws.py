@@ -2,6 +2,10 @@
 mission progress and every event (``{"type": "event", "event": {...}}``) as JSON text frames.
 
 A client that reads too slowly loses its oldest frames; the loop never waits for it.
+
+It is a read: with keys configured it needs one (unless ``SWARMPLAN_PUBLIC_READS``), as
+``Authorization: Bearer KEY`` or, from a browser (which cannot set that header on a WebSocket),
+as the subprotocol ``swarmplan.key.<base64url of the key>`` beside ``swarmplan``.
 """
 
 from __future__ import annotations
@@ -9,15 +13,18 @@ from __future__ import annotations
 import asyncio
 import contextlib
 
-from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, WebSocket, WebSocketDisconnect
+
+from api.deps import require_ws_read_key
 
 router = APIRouter(tags=["telemetry"])
 
 
-@router.websocket("/ws")
+@router.websocket("/ws", dependencies=[Depends(require_ws_read_key)])
 async def stream(ws: WebSocket) -> None:
     control = ws.app.state.control
-    await ws.accept()
+    offered = ws.scope.get("subprotocols") or []
+    await ws.accept(subprotocol="swarmplan" if "swarmplan" in offered else None)
     q = control.hub.subscribe()
     try:
         await ws.send_json(

@@ -34,12 +34,22 @@ window.swarmplan = state; // for the browser tests and for curious operators
   const m = location.hash.match(/key=([^&]+)/);
   if (m) { localStorage.setItem("swarmplan.key", decodeURIComponent(m[1])); history.replaceState(null, "", location.pathname); }
   $("api-key").value = localStorage.getItem("swarmplan.key") || "";
-  $("api-key").addEventListener("change", (e) => localStorage.setItem("swarmplan.key", e.target.value.trim()));
+  // reads need the key too (unless SWARMPLAN_PUBLIC_READS): a new key loads the page again
+  $("api-key").addEventListener("change", (e) => { localStorage.setItem("swarmplan.key", e.target.value.trim()); location.reload(); });
 })();
 
 function authHeaders() {
   const k = $("api-key").value.trim();
   return k ? { Authorization: "Bearer " + k } : {};
+}
+
+// a browser cannot set Authorization on a WebSocket: the key goes as the subprotocol
+// swarmplan.key.<base64url of the key>, beside "swarmplan", which the service picks
+function wsProtocols() {
+  const k = $("api-key").value.trim();
+  if (!k) return ["swarmplan"];
+  const b64 = btoa(String.fromCharCode(...new TextEncoder().encode(k))).replace(/\+/g, "-").replace(/\//g, "_").replace(/=+$/, "");
+  return ["swarmplan", "swarmplan.key." + b64];
 }
 
 function showError(text) { $("error").textContent = text || ""; }
@@ -734,7 +744,7 @@ async function refreshPlan() { // the mission's plan, and its GeoJSON export (ar
 
 function connect() {
   const proto = location.protocol === "https:" ? "wss:" : "ws:";
-  const ws = new WebSocket(`${proto}//${location.host}/ws`);
+  const ws = new WebSocket(`${proto}//${location.host}/ws`, wsProtocols());
   state.ws = ws;
   ws.onopen = () => { $("link").textContent = "live"; $("link").dataset.state = "live"; };
   ws.onclose = () => { $("link").textContent = "reconnecting…"; $("link").dataset.state = "down"; setTimeout(connect, 1000); };

@@ -12,9 +12,12 @@ from api.config import Settings
 from api.fleet import NullFleet
 from api.main import create_app
 
+AUTH = {"Authorization": "Bearer test-key-0123456789"}  # conftest.API_KEY
+
 
 def test_config_without_tiles(client):
-    r = client.get("/dashboard/config")
+    assert client.get("/dashboard/config").status_code == 401  # a read: it needs the key
+    r = client.get("/dashboard/config", headers=AUTH)
     assert r.status_code == 200
     c = r.json()
     assert c["tiles_url"] is None and c["home"] == {"lat": 25.3, "lon": 51.5}
@@ -35,7 +38,7 @@ def test_tiles_setting(settings_factory):
     s = settings_factory(tiles_url="https://tiles.example/{z}/{x}/{y}.png")
     with TestClient(create_app(s, fleet_factory=lambda _: NullFleet())) as c:
         assert (
-            c.get("/dashboard/config").json()["tiles_url"]
+            c.get("/dashboard/config", headers=AUTH).json()["tiles_url"]
             == "https://tiles.example/{z}/{x}/{y}.png"
         )
     assert Settings(tiles_url="  ", _env_file=None).tiles_url is None

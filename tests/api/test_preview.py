@@ -84,17 +84,17 @@ def test_preview_plans_without_storing(client):
         for lon, lat in f["geometry"]["coordinates"]:
             assert abs(lat - 25.3) < 0.01 and abs(lon - 51.5) < 0.01
     # nothing stored, nothing logged
-    assert client.get("/missions").json()["count"] == 0
+    assert client.get("/missions", headers=AUTH).json()["count"] == 0
 
 
 def test_preview_is_the_plan_post_missions_makes(client):
     p = client.post("/missions/preview", json=BODY, headers=AUTH).json()
     m = client.post("/missions", json={**BODY, "start": False}, headers=AUTH)
     assert m.status_code == 201, m.text
-    plan = client.get(f"/missions/{m.json()['id']}/plan").json()
+    plan = client.get(f"/missions/{m.json()['id']}/plan", headers=AUTH).json()
     assert plan["plan"]["uavs"] == p["plan"]["uavs"]
     assert plan["plan"]["predicted"] == p["plan"]["predicted"]
-    assert client.get("/missions").json()["count"] == 1  # only the created one
+    assert client.get("/missions", headers=AUTH).json()["count"] == 1  # only the created one
 
 
 def test_preview_of_a_polygon(client):
@@ -143,7 +143,7 @@ def test_preview_needs_the_key_and_a_valid_body(client):
         assert r.status_code == 422, r.text
         assert r.headers["content-type"].startswith("application/problem+json")
         assert r.json()["detail"].startswith(field)
-    assert client.get("/missions").json()["count"] == 0
+    assert client.get("/missions", headers=AUTH).json()["count"] == 0
 
 
 def test_one_preview_plans_at_a_time(settings):

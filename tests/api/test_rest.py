@@ -19,10 +19,14 @@ def _create(client, body=None, headers=None):
 
 
 def test_health_and_openapi(client):
-    r = client.get("/health")
+    r = client.get("/health", headers=AUTH)
     assert r.status_code == 200
     h = r.json()
     assert h["status"] == "ok" and h["database"] and "greedy" in h["planners"]
+    # without a key: only whether it is up (a load balancer's probe), nothing of the mission
+    bare = client.get("/health", headers={"Authorization": ""}).json()
+    assert bare["status"] == "ok" and bare["vehicles"] == 0
+    assert bare["planners"] is None and bare["home"] is None and bare["link"] is None
     spec = client.get("/openapi.json").json()
     for path in (
         "/missions",
@@ -53,12 +57,12 @@ def test_mutating_routes_need_a_key(client, method, path, auth):
     assert r.headers["www-authenticate"].startswith("Bearer")
     assert r.headers["content-type"].startswith("application/problem+json")
     assert r.json()["status"] == 401
-    assert client.get("/missions").json()["count"] == 0
+    assert client.get("/missions", headers=AUTH).json()["count"] == 0
 
 
 def test_every_mutating_route_is_covered(client):
     """Every non-GET route of the OpenAPI document is in MUTATING (and so tested for 401)."""
-    spec = client.get("/openapi.json").json()
+    spec = client.get("/openapi.json", headers=AUTH).json()
     routes = {(m, p) for p, ops in spec["paths"].items() for m in ops if m != "get"}
     covered = {
         (m, p.replace("abc", "{mission_id}").replace("/vehicles/1/", "/vehicles/{sysid}/"))
@@ -105,7 +109,7 @@ def test_bad_bodies_are_422_naming_the_field(client, patch, field):
     p = r.json()
     assert p["status"] == 422 and p["detail"].startswith(field)
     assert any(e["field"] == field for e in p["errors"])
-    assert client.get("/missions").json()["count"] == 0
+    assert client.get("/missions", headers=AUTH).json()["count"] == 0
 
 
 def test_create_list_read_plan(client):
@@ -114,23 +118,23 @@ def test_create_list_read_plan(client):
     m = r.json()
     assert m["state"] == "planned" and m["grid"] == [5, 5] and len(m["uavs"]) == 4
     assert r.headers["location"] == f"/missions/{m['id']}"
-    assert client.get("/missions").json()["count"] == 1
-    full = client.get(f"/missions/{m['id']}").json()
+    assert client.get("/missions", headers=AUTH).json()["count"] == 1
+    full = client.get(f"/missions/{m['id']}", headers=AUTH).json()
     assert [e["kind"] for e in full["events"]] == ["planned"]
     assert full["events"][0]["reason"]
-    plan = client.get(f"/missions/{m['id']}/plan").json()
+    plan = client.get(f"/missions/{m['id']}/plan", headers=AUTH).json()
     assert plan["version"] == 1 and len(plan["plan"]["uavs"]) == 4
-    qgc = client.get(f"/missions/{m['id']}/plan", params={"format": "plan", "uav": 2})
+    qgc = client.get(f"/missions/{m['id']}/plan", params={"format": "plan", "uav": 2}, headers=AUTH)
     assert qgc.status_code == 200
     doc = json.loads(qgc.text)
     assert doc["fileType"] == "Plan" and doc["mission"]["items"][0]["command"] == 22
-    wp = client.get(f"/missions/{m['id']}/plan", params={"format": "waypoints"})
+    wp = client.get(f"/missions/{m['id']}/plan", params={"format": "waypoints"}, headers=AUTH)
     assert wp.text.startswith("QGC WPL 110")
-    bad = client.get(f"/missions/{m['id']}/plan", params={"format": "plan", "uav": 99})
+    bad = client.get(f"/missions/{m['id']}/plan", params={"format": "plan", "uav": 99}, headers=AUTH)
     assert bad.status_code == 422
-    assert client.get("/missions/nope").status_code == 404
+    assert client.get("/missions/nope", headers=AUTH).status_code == 404
     assert (
-        client.get("/missions/nope").headers["content-type"].startswith("application/problem+json")
+        client.get("/missions/nope", headers=AUTH).headers["content-type"].startswith("application/problem+json")
     )
 
 
@@ -156,7 +160,7 @@ def test_idempotency_key(client):
     assert b.headers["idempotent-replayed"] == "true"
     c = _create(client, {"name": "other"}, headers={"Idempotency-Key": "k-1"})
     assert c.status_code == 422
-    assert client.get("/missions").json()["count"] == 1
+    assert client.get("/missions", headers=AUTH).json()["count"] == 1
 
 
 def test_start_without_vehicles_is_409_and_abort(client):
@@ -171,17 +175,17 @@ def test_start_without_vehicles_is_409_and_abort(client):
 def test_test_planner_and_vehicles_empty(client):
     r = _create(client, {"planner": "test-hover"})
     assert r.status_code == 201
-    assert client.get("/vehicles").json() == {"data": [], "count": 0}
+    assert client.get("/vehicles", headers=AUTH).json() == {"data": [], "count": 0}
 
 
 def test_dashboard_served(client):
-    r = client.get("/")
+    r = client.get("/", headers=AUTH)
     assert r.status_code == 200 and "swarmplan" in r.text
-    assert client.get("/static/app.js").status_code == 200
+    assert client.get("/static/app.js", headers=AUTH).status_code == 200
 
 
 def test_websocket_streams_events(client):
-    with client.websocket_connect("/ws") as ws:
+    with client.websocket_connect("/ws", headers=AUTH) as ws:
         hello = ws.receive_json()
         assert hello["type"] == "hello" and hello["vehicles"] == []
         r = _create(client, {"name": "ws"})
