@@ -5,8 +5,10 @@ Used two ways:
 
 - by ``tests/api/conftest.py`` (a session fixture) when ``SWARMPLAN_TEST_POSTGRES_URL`` is unset
   and ``initdb`` is on PATH;
-- by ``.ci/run``: ``python -m tests.pg start DIR`` starts one and prints its URL (export it as
-  ``SWARMPLAN_TEST_POSTGRES_URL``); ``python -m tests.pg stop DIR`` stops it and removes DIR.
+- by ``.ci/run``: ``python -m tests.pg start DIR`` starts one in DIR (a new folder; under root
+  its parent must be traversable by the server's user, as /tmp is) and prints its URL (export
+  it as ``SWARMPLAN_TEST_POSTGRES_URL``); ``python -m tests.pg stop DIR`` stops it and removes
+  DIR.
 
 The server trades durability for speed (``fsync=off``): it holds test data only. ``initdb``
 refuses to run as root, so under root the server runs as the ``postgres`` user (or ``nobody``).
@@ -36,6 +38,21 @@ CONNECT_TIMEOUT_S = 10
 
 class PostgresUnavailable(RuntimeError):
     """No PostgreSQL server can be started here (no ``initdb``, or it failed: see the message)."""
+
+
+def _tool(name: str) -> str:
+    """``initdb`` or ``pg_ctl``: on PATH, else from Debian's /usr/lib/postgresql/VERSION/bin
+    (the newest), where the ``postgresql`` package puts them off PATH."""
+    found = shutil.which(name)
+    if found:
+        return found
+    versions = sorted(
+        Path("/usr/lib/postgresql").glob(f"*/bin/{name}"),
+        key=lambda p: int(p.parent.parent.name) if p.parent.parent.name.isdigit() else 0,
+    )
+    if versions:
+        return str(versions[-1])
+    raise PostgresUnavailable(f"{name} is not on PATH (install PostgreSQL 15)")
 
 
 def _free_port() -> int:
@@ -84,9 +101,7 @@ class ThrowawayPostgres:
         return f"postgresql+psycopg://swarmplan:{self.password}@127.0.0.1:{self.port}/postgres"
 
     def start(self) -> ThrowawayPostgres:
-        for tool in ("initdb", "pg_ctl"):
-            if shutil.which(tool) is None:
-                raise PostgresUnavailable(f"{tool} is not on PATH (install PostgreSQL 15)")
+        initdb, pg_ctl = _tool("initdb"), _tool("pg_ctl")
         self.root.mkdir(parents=True, exist_ok=True)
         pwfile = self.root / "pw"
         pwfile.write_text(self.password + "\n")
@@ -96,7 +111,7 @@ class ThrowawayPostgres:
             os.chown(pwfile, pw.pw_uid, pw.pw_gid)
         pwfile.chmod(0o600)
         r = self._run(
-            "initdb",
+            initdb,
             "-D",
             str(self.data),
             "-U",
@@ -121,7 +136,7 @@ class ThrowawayPostgres:
                 "-c max_connections=300 -c timezone=UTC"
             )
             r = self._run(
-                "pg_ctl",
+                pg_ctl,
                 "-D",
                 str(self.data),
                 "-l",
@@ -143,7 +158,7 @@ class ThrowawayPostgres:
         """Stop the server (immediate: its data is thrown away) and remove its folder."""
         if self.data.exists():
             self._run(
-                "pg_ctl",
+                _tool("pg_ctl"),
                 "-D",
                 str(self.data),
                 "-m",
