@@ -29,7 +29,7 @@ exactly one current item, known frames that fit the command, coordinates in rang
 altitudes, DO_JUMP targets inside the mission, and the firmware's convention for seq 0.
 
 The QGroundControl ``.plan`` and Mission Planner ``.waypoints`` readers and writers live in
-:mod:`mavlink_bridge.formats` and are re-exported here.
+:mod:`mavlink_bridge.formats` (which imports this module, never the other way round).
 """
 
 from __future__ import annotations
@@ -446,25 +446,3 @@ def waypoint_cells(
         return {}
     r, c = wgs84_to_cell(np.array(lats), np.array(lons), origin=origin, scenario=scenario)
     return {s: (int(a), int(b)) for s, a, b in zip(seqs, r, c, strict=True) if a >= 0}
-
-
-_FORMAT_NAMES = (
-    "to_qgc_plan",
-    "from_qgc_plan",
-    "to_waypoints",
-    "from_waypoints",
-    "write_mission_file",
-    "read_mission_file",
-    "MissionFile",
-    "convert_convention",
-)
-
-
-def __getattr__(name: str) -> Any:
-    """The file formats of :mod:`mavlink_bridge.formats`, reachable from here too (lazily:
-    formats imports this module)."""
-    if name in _FORMAT_NAMES:
-        from mavlink_bridge import formats
-
-        return getattr(formats, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

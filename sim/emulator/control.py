@@ -20,15 +20,37 @@ import dataclasses
 import json
 import logging
 from enum import Enum
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 from urllib.parse import parse_qs, urlsplit
 
-from sim.emulator.types import EmulatorError, Fault, LinkDirection, UnknownVehicleError
+from sim.emulator.types import (
+    EmulatorError,
+    Fault,
+    LinkDirection,
+    UnknownVehicleError,
+    VehicleSnapshot,
+)
 
-if TYPE_CHECKING:
-    from sim.emulator.swarm import EmulatorSwarm
+__all__ = ["ControlledSwarm", "serve_control", "snapshot_json"]
 
-__all__ = ["serve_control", "snapshot_json"]
+
+class ControlledSwarm(Protocol):
+    """What the control port needs of a swarm (:class:`~sim.emulator.swarm.EmulatorSwarm`
+    satisfies it); the port never imports the swarm, the swarm starts the port."""
+
+    @property
+    def ports(self) -> dict[int, int]: ...
+
+    def states(self) -> dict[int, VehicleSnapshot]: ...
+
+    def vehicle_state(self, sysid: int) -> VehicleSnapshot: ...
+
+    def add_vehicle(self) -> int: ...
+
+    def kill(self, sysid: int) -> None: ...
+
+    def inject(self, sysid: int | None, fault: Fault) -> None: ...
+
 
 log = logging.getLogger(__name__)
 _READ_TIMEOUT_S = 5.0
@@ -66,7 +88,7 @@ def snapshot_json(snapshot: Any) -> dict[str, Any]:
     return out
 
 
-def _handle(swarm: EmulatorSwarm, method: str, target: str) -> tuple[int, dict[str, Any]]:
+def _handle(swarm: ControlledSwarm, method: str, target: str) -> tuple[int, dict[str, Any]]:
     url = urlsplit(target)
     q = {k: v[-1] for k, v in parse_qs(url.query).items()}
     path = url.path.rstrip("/") or "/"
@@ -103,7 +125,7 @@ def _handle(swarm: EmulatorSwarm, method: str, target: str) -> tuple[int, dict[s
 
 
 async def _client(
-    swarm: EmulatorSwarm, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
+    swarm: ControlledSwarm, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
 ) -> None:
     try:
         head = await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), _READ_TIMEOUT_S)
@@ -136,7 +158,7 @@ async def _client(
         writer.close()
 
 
-async def serve_control(swarm: EmulatorSwarm, *, host: str, port: int) -> asyncio.Server:
+async def serve_control(swarm: ControlledSwarm, *, host: str, port: int) -> asyncio.Server:
     """Start the control port on the running loop (the swarm's); the caller closes it."""
 
     async def client(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
