@@ -15,6 +15,7 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 
 from api.config import Settings
@@ -22,6 +23,7 @@ from api.control import ControlCenter
 from api.db import init_db, make_engine
 from api.fleet import Fleet
 from api.problems import install_problem_handlers
+from api.limits import GuardMiddleware
 from api.routes import dashboard, health, metrics, missions, preview, vehicles, ws
 from sim.errors import SwarmplanError
 
@@ -32,8 +34,11 @@ log = logging.getLogger(__name__)
 DESCRIPTION = """Plans data-collection missions for UAV swarms with the meta-RL policy (or a
 baseline), flies them over MAVLink, watches telemetry and replans when UAVs join or leave.
 
-Mutating routes need `Authorization: Bearer KEY` with a key from `SWARMPLAN_API_KEYS`.
-Errors are RFC 9457 `application/problem+json`."""
+Every change needs `Authorization: Bearer KEY` with a key from `SWARMPLAN_API_KEYS`, and so does
+every read of missions, plans, vehicles and `/ws` unless `SWARMPLAN_PUBLIC_READS=true`
+(`/health` without a key says only whether the service is up). Bodies are capped at
+`SWARMPLAN_MAX_BODY_BYTES` (413) and plans at `SWARMPLAN_MAX_PLAN_SIZE` cells x slots x UAVs
+(422). Errors are RFC 9457 `application/problem+json`."""
 
 
 #: the last startup error a user can fix, for :class:`_StartupErrorFilter`
@@ -110,10 +115,8 @@ def create_app(
                     _startup_error.append(str(err))
                     raise
                 control.emulator = emulator
-            if generated:
-                log.warning(
-                    "no SWARMPLAN_API_KEYS set: this run accepts the generated key %s", generated
-                )
+            if generated:  # the key itself is printed once by `swarmplan serve`, never logged
+                log.warning("no SWARMPLAN_API_KEYS set: this run accepts one generated key")
             yield
         finally:
             await control.close()
@@ -126,6 +129,8 @@ def create_app(
         version="0.1.0",
         description=DESCRIPTION,
         lifespan=lifespan,
+        docs_url=None,  # /docs is served from the vendored swagger-ui (dashboard.docs_router)
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.generated_api_key = generated
@@ -138,5 +143,17 @@ def create_app(
     app.include_router(ws.router)
     app.include_router(dashboard.router)
     app.include_router(dashboard.config_router)
+    if settings.docs:
+        app.include_router(dashboard.docs_router)
     app.mount("/static", StaticFiles(directory=dashboard.STATIC_DIR), name="static")
+    # the key before the body, the body cap and the security headers, in front of every route
+    app.add_middleware(GuardMiddleware, settings=settings)
+    if settings.cors_origins:  # off unless configured
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "POST"],
+            allow_headers=["Authorization", "Content-Type", "Idempotency-Key"],
+            expose_headers=["Location", "Idempotent-Replayed", "Retry-After"],
+        )
     return app
