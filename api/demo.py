@@ -64,6 +64,7 @@ async def _demo(
     deadline = t0 + timeout_s
     key = secrets.token_urlsafe(18)
     with tempfile.TemporaryDirectory(prefix="swarmplan-demo-") as tmp:
+        chosen: dict[str, Any] = {"planner": planner} if planner else {}
         settings = Settings(
             _env_file=None,
             host="127.0.0.1",
@@ -76,7 +77,7 @@ async def _demo(
             emulator_recharge_s=None,
             heartbeat_timeout_s=2.0,
             mission_timeout_s=timeout_s,
-            **({"planner": planner} if planner else {}),
+            **chosen,
         )
         app = create_app(settings)
         quiet_startup_errors()

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
 
+from api.errors import CommandsUnsupportedError
 from sim.config import Scenario
 
 __all__ = [
@@ -102,6 +103,14 @@ class Fleet(Protocol):
 
     async def return_to_launch(self, sysid: int) -> None: ...
 
+    async def command(self, sysid: int, action: str) -> None:
+        """An operator's command (``rtl``, ``land``, ``hold``), returning once the vehicle's
+        COMMAND_ACK says ACCEPTED; raises :class:`~mavlink_bridge.errors.CommandDeniedError`
+        for any other result, a :class:`TimeoutError` when no ack comes, :class:`LookupError`
+        for a vehicle not on the link and :class:`~api.errors.CommandsUnsupportedError` when the
+        link sends no commands."""
+        ...
+
     async def download(self, sysid: int) -> list[tuple[float, float, float]]:
         """The vehicle's mission as (lat_deg, lon_deg, alt_m) of its positioned items."""
         ...
@@ -135,6 +144,9 @@ class NullFleet:
 
     async def return_to_launch(self, sysid: int) -> None:
         raise LookupError(f"vehicle {sysid} is not on the link")
+
+    async def command(self, sysid: int, action: str) -> None:
+        raise CommandsUnsupportedError(self.description)
 
     async def download(self, sysid: int) -> list[tuple[float, float, float]]:
         raise LookupError(f"vehicle {sysid} is not on the link")

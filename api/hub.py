@@ -18,6 +18,16 @@ class Hub:
         self._maxsize = maxsize
         self.dropped = 0
 
+    @property
+    def has_subscribers(self) -> bool:
+        """Whether any client listens (a publisher may skip building a frame nobody reads)."""
+        return bool(self._subs)
+
+    @property
+    def subscribers(self) -> int:
+        """How many clients listen."""
+        return len(self._subs)
+
     def subscribe(self) -> asyncio.Queue[dict[str, Any]]:
         q: asyncio.Queue[dict[str, Any]] = asyncio.Queue(self._maxsize)
         self._subs.add(q)

@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from api.config import Settings
+from api.errors import RequestFieldError, SwarmFullError
 from api.fleet import VehicleView
-from api.problems import Problem
 from api.schemas import MissionCreate
 from sim.config import Scenario, parse_scenario
 from sim.errors import ScenarioError
@@ -55,7 +55,8 @@ def scenario_from_request(
 
     The scenario carries the origin (``area.origin``) and a request's polygon
     (``area.polygon``), so that the planner flies only the cells inside it. A scenario the
-    model refuses (a strategic cell outside the polygon ...) is a 422 naming the field."""
+    model refuses (a strategic cell outside the polygon ...) raises
+    :class:`~api.errors.RequestFieldError` naming the field."""
     ring = None
     if body.area is None:
         lat, lon, w, h = settings.home_lat, settings.home_lon, 440.0, 440.0
@@ -109,15 +110,9 @@ def scenario_from_request(
     return sc, lat, lon
 
 
-def _invalid(problems: list[str]) -> Problem:
-    """A 422 whose fields are the scenario's, under the request's ``area``/``strategic``."""
-    errors = []
-    for line in problems:
-        field_name, _, message = line.partition(": ")
-        errors.append({"field": field_name if message else "area", "message": message or line})
-    return Problem(
-        422, problems[0] if problems else "invalid area", slug="validation-error", errors=errors
-    )
+def _invalid(problems: list[str]) -> RequestFieldError:
+    """A request the model refuses, its fields under the request's ``area``/``strategic``."""
+    return RequestFieldError(problems)
 
 
 @dataclass
@@ -193,10 +188,8 @@ class MissionRun:
         for s in range(self.scenario.uav.max_count):
             if s not in used:
                 return s
-        raise Problem(
-            409,
-            f"the swarm is full: the scenario allows {self.scenario.uav.max_count} UAVs",
-            slug="swarm-full",
+        raise SwarmFullError(
+            f"the swarm is full: the scenario allows {self.scenario.uav.max_count} UAVs"
         )
 
     def active(self) -> list[UavTrack]:
@@ -350,7 +343,7 @@ class MissionRun:
                         seen.add(t)
                         nxt.append(t)
             frontier = nxt
-        raise Problem(409, "no free cell for every UAV", slug="swarm-full")
+        raise SwarmFullError("no free cell for every UAV")
 
     def apply_plan(self, plan_json: dict[str, Any], roster: dict[int, int], base_slot: int) -> None:
         by_slot = {u["id"]: u["cells"] for u in plan_json["uavs"]}

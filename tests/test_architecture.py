@@ -79,6 +79,28 @@ PURE_PARTS = {
     "mavlink_bridge/safety.py": {"mavlink_bridge.link", "mavlink_bridge.transport", "socket"},
 }
 
+#: the parts of the control center (issue 14): none reaches for the front that wires them
+#: (api/control.py), and none knows HTTP -- they raise the domain errors of api/errors.py, which
+#: is the one place that maps them to problems
+API_PARTS = [
+    "api/mission_store.py",
+    "api/planner_pool.py",
+    "api/launcher.py",
+    "api/flights.py",
+    "api/decisions.py",
+    "api/operator_actions.py",
+    "api/reconciler.py",
+    "api/vehicle_frames.py",
+    "api/tasks.py",
+    "api/run.py",
+    "api/homing.py",
+    "api/hub.py",
+    "api/fleet.py",
+]
+PURE_PARTS.update(
+    {rel: {"api.control", "api.problems", "api.routes", "fastapi"} for rel in API_PARTS}
+)
+
 
 def _imported_modules(path: Path) -> set[str]:
     """Every module a file imports at run time (imports under ``if TYPE_CHECKING:`` excluded)."""
@@ -120,6 +142,8 @@ SPLIT_FILES = [
     "mavlink_bridge/ingest.py",
     "mavlink_bridge/roster.py",
     "mavlink_bridge/operations.py",
+    "api/control.py",
+    *API_PARTS,
 ]
 
 
@@ -133,3 +157,160 @@ def test_no_split_class_grows_back_past_300_lines():
                     f"{rel}: class {node.name} has {node.end_lineno - node.lineno + 1} lines"
                 )
     assert not big, big
+
+
+def test_no_split_file_grows_back_past_500_lines():
+    big = []
+    for rel in SPLIT_FILES:
+        n = len((ROOT / rel).read_text(encoding="utf-8").splitlines())
+        if n > 500:
+            big.append(f"{rel} has {n} lines")
+    assert not big, big
+
+
+def test_the_api_core_raises_no_http_errors():
+    """The parts raise domain errors (api/errors.py); only the routes speak HTTP (issue 14 §5)."""
+    bad = []
+    for rel in ["api/control.py", *API_PARTS]:
+        tree = ast.parse((ROOT / rel).read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Raise) and node.exc is not None:
+                call = node.exc.func if isinstance(node.exc, ast.Call) else node.exc
+                name = getattr(call, "id", None) or getattr(call, "attr", None)
+                if name in ("Problem", "HTTPException"):
+                    bad.append(f"{rel}:{node.lineno} raises {name}")
+    assert not bad, bad
+
+
+# ---------------------------------------------------------------------------- import circles
+#: the packages whose modules must not import each other in a circle
+PACKAGES = ("sim", "planner", "mavlink_bridge", "api", "benchmarks")
+
+
+def _module_name(root: Path, path: Path) -> str:
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _top_level_imports(tree: ast.Module) -> list[ast.Import | ast.ImportFrom]:
+    """The imports a module runs when it is imported: its top level, including ``if``/``try``
+    blocks, but not ``if TYPE_CHECKING:`` and not the bodies of functions or classes."""
+    out: list[ast.Import | ast.ImportFrom] = []
+
+    def visit(stmts: list[ast.stmt]) -> None:
+        for node in stmts:
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                out.append(node)
+            elif isinstance(node, ast.If):
+                test = node.test
+                if (getattr(test, "id", None) or getattr(test, "attr", None)) == "TYPE_CHECKING":
+                    visit(node.orelse)
+                else:
+                    visit(node.body)
+                    visit(node.orelse)
+            elif isinstance(node, ast.Try):
+                visit(node.body)
+                for handler in node.handlers:
+                    visit(handler.body)
+                visit(node.orelse)
+                visit(node.finalbody)
+            elif isinstance(node, ast.With):
+                visit(node.body)
+
+    visit(tree.body)
+    return out
+
+
+def import_graph(root: Path, packages: tuple[str, ...]) -> dict[str, set[str]]:
+    """module -> the modules of ``packages`` it imports at import time. ``from a import b``
+    names the module ``a.b`` when there is one, else ``a``."""
+    files = {_module_name(root, f): f for pkg in packages for f in (root / pkg).rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for name, f in files.items():
+        here = name.split(".") if f.name == "__init__.py" else name.split(".")[:-1]
+        deps: set[str] = set()
+        for node in _top_level_imports(ast.parse(f.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                deps |= {a.name for a in node.names if a.name in files}
+                continue
+            if node.level:
+                base = here[: len(here) - (node.level - 1)]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            for a in node.names:
+                if f"{mod}.{a.name}" in files:
+                    deps.add(f"{mod}.{a.name}")
+                elif mod in files:
+                    deps.add(mod)
+        deps.discard(name)
+        graph[name] = deps
+    return graph
+
+
+def import_circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    circles: list[list[str]] = []
+    for start in graph:
+        if start in index:
+            continue
+        work = [(start, iter(sorted(graph[start])))]
+        index[start] = low[start] = len(index)
+        stack.append(start)
+        on_stack.add(start)
+        while work:
+            v, it = work[-1]
+            w = next(it, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on_stack.add(w)
+                    work.append((w, iter(sorted(graph.get(w, ())))))
+                elif w in on_stack:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[v])
+            if low[v] == index[v]:
+                comp = []
+                while True:
+                    w = stack.pop()
+                    on_stack.discard(w)
+                    comp.append(w)
+                    if w == v:
+                        break
+                if len(comp) > 1:
+                    circles.append(sorted(comp))
+    return circles
+
+
+def test_the_circle_finder_finds_a_circle(tmp_path):
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from pkg.b import x\n")
+    (pkg / "b.py").write_text("from . import c\nx = 1\n")
+    (pkg / "c.py").write_text("import pkg.a\n")
+    (pkg / "d.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from pkg import a\n"
+        "def f():\n    from pkg import a\n"
+    )
+    (pkg / "e.py").write_text("from pkg import d\n")
+    graph = import_graph(tmp_path, ("pkg",))
+    assert graph["pkg.d"] == set() and graph["pkg.e"] == {"pkg.d"}
+    assert import_circles(graph) == [["pkg.a", "pkg.b", "pkg.c"]]
+
+
+def test_no_import_circles():
+    """No two modules import each other, directly or round a longer circle (issue 14 §4:
+    farm-studio found formats<->mission, link<->transfer, emulator/control<->emulator/swarm)."""
+    circles = import_circles(import_graph(ROOT, PACKAGES))
+    assert not circles, circles

@@ -122,8 +122,7 @@ def test_shutdown_mid_mission_cancels_every_task(settings_factory, wait_for, aut
         )
         control = app.state.control
         emu = control.emulator
-    assert not control._tasks and not control._loops
-    assert all(t.done() for t in control._loops)
+    assert len(control.tasks) == 0 and len(control.loops) == 0
     assert not emu.running
     assert control.fleet.gs._tasks == [] and control.fleet.gs._transport is None
     assert not [

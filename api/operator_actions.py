@@ -1,0 +1,163 @@
+"""What an operator does to a flying mission: command one vehicle, abort the mission.
+
+A vehicle of the flying mission whose command is accepted leaves the swarm (its targets are
+replanned for the others) and is the operator's: after ``rtl`` or ``land`` the home keeper
+follows it until it has landed but never commands it; after ``hold`` it is handed to the
+operator (the keeper leaves it alone; abort still brings it home). The same applies to a vehicle
+the keeper was bringing home. An abort commands every vehicle of the mission home and reports
+which ones accepted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from api import crud
+from api.errors import (
+    MissionNotFoundError,
+    MissionStateError,
+    VehicleCommandTimeoutError,
+    VehicleNotFoundError,
+)
+from api.fleet import Fleet
+from api.flights import COMMAND_TIMEOUT_S, Flights, run_from_row
+from api.mission_store import MissionStore
+from api.models import Mission, MissionState
+
+__all__ = ["OperatorActions"]
+
+_FINAL_STATES = (MissionState.COMPLETED, MissionState.ABORTED, MissionState.FAILED)
+
+
+class OperatorActions:
+    """Operator commands and aborts (see the module docstring)."""
+
+    def __init__(self, *, fleet: Fleet, store: MissionStore, flights: Flights) -> None:
+        self.fleet = fleet
+        self.store = store
+        self.flights = flights
+
+    def mission_of(self, sysid: int) -> str | None:
+        """The flying mission vehicle ``sysid`` is part of (None: none)."""
+        run = self.flights.active_run()
+        return run.mission_id if run is not None and sysid in run.uavs else None
+
+    async def command_vehicle(self, sysid: int, action: str) -> dict[str, Any]:
+        """Send ``action`` (rtl, land, hold) to vehicle ``sysid`` and answer its COMMAND_ACK
+        (see the module docstring for what an accepted command does to the mission)."""
+        from mavlink_bridge.errors import CommandDeniedError, CommandResult
+
+        views = self.fleet.vehicles()
+        if sysid not in views:
+            raise VehicleNotFoundError(
+                f"no vehicle {sysid} on the link (on the link: {sorted(views) or 'none'})",
+                sysid=sysid,
+            )
+        try:
+            await asyncio.wait_for(self.fleet.command(sysid, action), 2 * COMMAND_TIMEOUT_S)
+        except CommandDeniedError as err:
+            result = (
+                err.result.name if isinstance(err.result, CommandResult) else f"CODE_{err.result}"
+            )
+            self.store.event(
+                "operator_command",
+                f"vehicle {sysid} refused {action}: MAV_RESULT_{result}",
+                mission_id=self.mission_of(sysid),
+                sysid=sysid,
+                action=action,
+                result=result,
+            )
+            return {
+                "sysid": sysid,
+                "action": action,
+                "accepted": False,
+                "result": result,
+                "detail": str(err),
+                "mission_id": self.mission_of(sysid),
+            }
+        except TimeoutError as err:
+            raise VehicleCommandTimeoutError(
+                f"vehicle {sysid} did not acknowledge {action}: {err or 'no COMMAND_ACK'}",
+                sysid=sysid,
+                action=action,
+            ) from None
+        except LookupError:
+            raise VehicleNotFoundError(f"no vehicle {sysid} on the link", sysid=sysid) from None
+        mission_id = self.mission_of(sysid)
+        effect = self._operator_took(sysid, action)
+        self.store.event(
+            "operator_command",
+            f"vehicle {sysid} accepted {action}" + (f"; {effect}" if effect else ""),
+            mission_id=mission_id,
+            sysid=sysid,
+            action=action,
+            result="ACCEPTED",
+        )
+        return {
+            "sysid": sysid,
+            "action": action,
+            "accepted": True,
+            "result": "ACCEPTED",
+            "detail": effect or f"vehicle {sysid}: {action} accepted",
+            "mission_id": mission_id,
+        }
+
+    def _operator_took(self, sysid: int, action: str) -> str:
+        """The mission's side of an accepted operator command."""
+        flights = self.flights
+        run = flights.active_run()
+        if run is None or sysid not in run.uavs:
+            return ""
+        mid = run.mission_id
+        t = run.uavs[sysid]
+        flights.operated.setdefault(mid, {})[sysid] = action
+        homes = flights.homes(run)
+        what = {"rtl": "returns to launch", "land": "lands", "hold": "holds"}[action]
+        if action == "hold":
+            homes.hand_over(sysid, "the operator holds it")
+        else:
+            homes.follow(sysid, f"the operator commanded {action.upper()}")
+        if t.state not in ("flying", "waiting"):
+            return f"it {what} on the operator's command"
+        t.state = "left"
+        self.store.save(run)
+        self.store.event(
+            "left",
+            f"vehicle {sysid} left the swarm: the operator commanded {action}; replan its targets",
+            mission_id=mid,
+            sysid=sysid,
+            action=action,
+        )
+        if run.active():
+            flights.spawn_replan(run, f"vehicle {sysid} left (operator {action})")
+        else:
+            flights.check_done(run)
+        return f"it left the swarm and {what}; its targets are replanned"
+
+    async def abort(self, mission_id: str, *, reason: str = "aborted by the operator") -> Mission:
+        """Command every vehicle of the mission home (held ones too) and end it ``aborted``
+        (the event lists the vehicles that accepted RTL)."""
+        m = await self.store.db(crud.get_mission, mission_id=mission_id)
+        if m is None:
+            raise MissionNotFoundError(mission_id)
+        if m.state in _FINAL_STATES:
+            raise MissionStateError(
+                f"mission {mission_id} is already {m.state}", mission_id=mission_id, state=m.state
+            )
+        run = self.flights.runs.get(mission_id)
+        if run is None:
+            run = run_from_row(m)
+        sysids = [t.sysid for t in run.uavs.values() if t.state in ("flying", "waiting")]
+        held = self.flights.operated.get(mission_id, {})
+        sysids += [s for s, a in held.items() if a == "hold" and s not in sysids]  # home too
+        results = await asyncio.gather(
+            *(asyncio.wait_for(self.fleet.return_to_launch(s), COMMAND_TIMEOUT_S) for s in sysids),
+            return_exceptions=True,
+        )
+        rtl = [s for s, r in zip(sysids, results, strict=True) if not isinstance(r, BaseException)]
+        for t in run.uavs.values():
+            if t.state in ("flying", "waiting"):
+                t.state = "finished"
+        self.flights.finish(run, MissionState.ABORTED, reason, rtl=rtl)
+        return await self.store.db(crud.get_mission, mission_id=mission_id) or m
