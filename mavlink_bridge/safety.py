@@ -27,7 +27,6 @@ import numpy as np
 import shapely
 
 from mavlink_bridge.errors import UnsafeMissionError
-from mavlink_bridge.mission import MavCmd, MavFrame, MissionItem, MissionType
 from sim.config import Scenario
 from sim.geo import (
     GeoOrigin,
@@ -36,6 +35,8 @@ from sim.geo import (
     scenario_origin,
     wgs84_to_local,
 )
+from sim.mavlink_enums import MavCmd, MavFrame, MissionType
+from sim.mission_item import MissionItem
 
 __all__ = [
     "DEFAULT_FENCE_MARGIN_M",

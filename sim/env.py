@@ -40,8 +40,9 @@ Reward of a move (Algorithm 1, lines 10-16; weights in ``scenario.reward``)::
     r = w_valid [legal] - w_penalty [off grid, collision, eq. 6/7/11 violated]
         - w_energy * eps / eps_ref + w_strategic * R_Omega [served] + w_coverage [new cell]
 
-End of the frame (computed by :meth:`sim.core.SwarmBatch.end_slot`, added to the reward of the
-step that closes the last slot; the sum over the active UAVs)::
+End of the frame (``SlotResult.terminal_reward`` of :meth:`sim.core.SwarmBatch.end_slot`, the
+one place both terms are computed -- the planners and the SB3 wrapper read them from there --
+added to the reward of the step that closes the last slot; the sum over the active UAVs)::
 
     - w_unmet * unmet demand                                        (every frame)
     + n_active * (M - m) * (w_valid - w_energy * P_oper hover_s / eps_ref)   (an early end)

@@ -9,6 +9,7 @@ import argparse
 import sys
 
 from sim.geo import DEFAULT_ORIGIN
+from sim.mavlink_enums import Firmware
 
 __all__ = ["register"]
 
@@ -199,8 +200,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--firmware",
-        choices=["px4", "ardupilot"],
-        default="px4",
+        choices=[str(f) for f in Firmware],
+        default=str(Firmware.PX4),
         help="autopilot personality: heartbeat, modes, mission semantics (sim/emulator/firmware.py)",
     )
     p.add_argument(

@@ -220,7 +220,7 @@ def personality(name: str | Firmware) -> Personality:
     return PERSONALITIES[Firmware.parse(name)]
 
 
-def calibrated_scenario(scenario: Scenario, firmware: str) -> Scenario:
+def calibrated_scenario(scenario: Scenario, firmware: Firmware | str) -> Scenario:
     """``scenario`` with the completion-time model of a copter flying ``firmware``'s defaults:
     ``uav.speed_m_s`` its waypoint speed and ``uav.kinematics`` = ``copter`` with its
     acceleration, climb rate and acceptance radius -- what the emulator flies with

@@ -11,8 +11,10 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
+from sim.emulator.kinematics import battery_drain_j, step_with_accel
 from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ
 from sim.emulator.types import MissionEndAction
+from sim.mavlink_enums import Firmware
 
 __all__ = ["VehicleConfig", "FleetArrays", "NavState", "RtlStage", "Addr", "default_params"]
 
@@ -73,7 +75,7 @@ class VehicleConfig:
     recharge_s: float | None = 60.0
     recharge_silent: bool = True
     mission_end_action: MissionEndAction | None = None
-    firmware: str = "px4"
+    firmware: Firmware | str = Firmware.PX4
     estimator_ready_s: float = 0.0
     kinematics: str = "point"
     home_amsl_m: float = 0.0
@@ -126,6 +128,36 @@ class FleetArrays:
         ):
             setattr(self, name, grow(getattr(self, name)))
         return len(self) - 1
+
+    def step(self, config: VehicleConfig, *, dt_s: float) -> tuple[list[float], list[float]]:
+        """Fly every moving slot ``dt_s`` simulated seconds toward its target
+        (:func:`~sim.emulator.kinematics.step_with_accel`) and drain its battery (eq. 12,
+        :func:`~sim.emulator.kinematics.battery_drain_j`, capped at ``battery_j``).
+
+        Returns the distance left to each slot's target, horizontal and vertical (target minus
+        position), as lists indexed by slot (what :meth:`FlightModes.update` takes).
+        """
+        pos, speed, dist_h, dz = step_with_accel(
+            self.pos_m,
+            self.target_m,
+            speed_h_m_s=self.speed_h_m_s,
+            max_h_speed_m_s=self.h_speed_m_s,
+            accel_m_s2=self.accel_m_s2,
+            v_speed_m_s=self.v_speed_m_s,
+            dt_s=dt_s,
+            active=self.moving,
+        )
+        self.pos_m[:] = pos
+        self.speed_h_m_s[:] = speed
+        self.used_j += battery_drain_j(
+            p_oper_w=config.p_oper_w,
+            p_comm_w=config.p_comm_w,
+            dt_s=dt_s,
+            airborne=self.airborne,
+            collecting=self.collecting,
+        )
+        np.minimum(self.used_j, config.battery_j, out=self.used_j)
+        return dist_h.tolist(), dz.tolist()
 
 
 class NavState(Enum):

@@ -16,6 +16,7 @@ from sim.emulator.fleet import (
 )
 from sim.emulator.types import FlightMode, LandedState, VehiclePhase
 from sim.emulator.vehicle_state import VehicleState
+from sim.mavlink_enums import CommandResult
 
 log = logging.getLogger(__name__)
 M = mavlink
@@ -36,16 +37,16 @@ class FlightModes(VehicleState):
             return self.fw.not_ready_result
         if self.phase is not VehiclePhase.ACTIVE:
             self.statustext("Arming denied: battery charging", M.MAV_SEVERITY_WARNING)
-            return M.MAV_RESULT_TEMPORARILY_REJECTED
+            return CommandResult.TEMPORARILY_REJECTED
         if self.battery_fraction <= self.cfg.low_battery_fraction:
             self.statustext("Arming denied: battery low", M.MAV_SEVERITY_WARNING)
-            return M.MAV_RESULT_TEMPORARILY_REJECTED
+            return CommandResult.TEMPORARILY_REJECTED
         if not self.armed:
             self.armed = True
             self.fleet.moving[self.slot] = True
             self.fleet.target_m[self.slot] = self.fleet.pos_m[self.slot]
             self.enter_mode(self.mode)
-        return M.MAV_RESULT_ACCEPTED
+        return CommandResult.ACCEPTED
 
     def disarm(self) -> None:
         self.armed = False
@@ -58,13 +59,13 @@ class FlightModes(VehicleState):
 
     def request_mode(self, mode: FlightMode) -> int:
         if mode is FlightMode.MISSION and not self.mission.mission:
-            return M.MAV_RESULT_DENIED
+            return CommandResult.DENIED
         if mode is FlightMode.MISSION and self.mission_finished:
             self.set_current(0)
         if mode is FlightMode.TAKEOFF:
             self.takeoff_alt_m = float(self.params["MIS_TAKEOFF_ALT"])
         self.enter_mode(mode)
-        return M.MAV_RESULT_ACCEPTED
+        return CommandResult.ACCEPTED
 
     def enter_mode(self, mode: FlightMode) -> None:
         changed = mode is not self.mode

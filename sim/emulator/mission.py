@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim.mavlink_enums import GLOBAL_FRAMES, MavCmd, MissionType
+from sim.mavlink_enums import GLOBAL_FRAMES, MavCmd, MissionResult, MissionType
 from sim.mission_item import MissionItem
 
 __all__ = [
@@ -48,32 +48,32 @@ FLOWN_POSITION_COMMANDS = frozenset(
 NAV_COMMANDS = FLOWN_POSITION_COMMANDS | {MavCmd.NAV_RETURN_TO_LAUNCH}
 #: commands the emulator flies or accepts (non-navigation ones are stepped over)
 SUPPORTED_COMMANDS = NAV_COMMANDS | {
-    M.MAV_CMD_DO_JUMP,
-    M.MAV_CMD_DO_CHANGE_SPEED,
-    M.MAV_CMD_NAV_DELAY,
-    M.MAV_CMD_CONDITION_DELAY,
-    M.MAV_CMD_CONDITION_YAW,
-    M.MAV_CMD_DO_SET_ROI_LOCATION,
-    M.MAV_CMD_DO_SET_ROI_NONE,
-    M.MAV_CMD_DO_SET_SERVO,
-    M.MAV_CMD_DO_LAND_START,
-    M.MAV_CMD_DO_DIGICAM_CONTROL,
-    M.MAV_CMD_DO_MOUNT_CONTROL,
-    M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
-    M.MAV_CMD_IMAGE_START_CAPTURE,
-    M.MAV_CMD_IMAGE_STOP_CAPTURE,
-    M.MAV_CMD_VIDEO_START_CAPTURE,
-    M.MAV_CMD_VIDEO_STOP_CAPTURE,
-    M.MAV_CMD_DO_SET_CAM_TRIGG_DIST,
+    MavCmd.DO_JUMP,
+    MavCmd.DO_CHANGE_SPEED,
+    MavCmd.NAV_DELAY,
+    MavCmd.CONDITION_DELAY,
+    MavCmd.CONDITION_YAW,
+    MavCmd.DO_SET_ROI_LOCATION,
+    MavCmd.DO_SET_ROI_NONE,
+    MavCmd.DO_SET_SERVO,
+    MavCmd.DO_LAND_START,
+    MavCmd.DO_DIGICAM_CONTROL,
+    MavCmd.DO_MOUNT_CONTROL,
+    MavCmd.DO_GIMBAL_MANAGER_PITCHYAW,
+    MavCmd.IMAGE_START_CAPTURE,
+    MavCmd.IMAGE_STOP_CAPTURE,
+    MavCmd.VIDEO_START_CAPTURE,
+    MavCmd.VIDEO_STOP_CAPTURE,
+    MavCmd.DO_SET_CAM_TRIGG_DIST,
 }
 FENCE_RALLY_COMMANDS = frozenset(
     {
-        M.MAV_CMD_NAV_FENCE_RETURN_POINT,
-        M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
-        M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
-        M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
-        M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
-        M.MAV_CMD_NAV_RALLY_POINT,
+        MavCmd.NAV_FENCE_RETURN_POINT,
+        MavCmd.NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+        MavCmd.NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+        MavCmd.NAV_FENCE_CIRCLE_INCLUSION,
+        MavCmd.NAV_FENCE_CIRCLE_EXCLUSION,
+        MavCmd.NAV_RALLY_POINT,
     }
 )
 _MAX_ALT_M = 10_000.0
@@ -86,57 +86,55 @@ Peer = tuple[int, int]  # (sysid, compid) of the ground station
 
 def validate_item(item: MissionItem, *, mission_type: int, count: int) -> int:
     """MAV_MISSION_RESULT for one item: ``MAV_MISSION_ACCEPTED`` or the reason to reject it."""
-    if mission_type != M.MAV_MISSION_TYPE_MISSION:
+    if mission_type != MissionType.MISSION:
         if item.command not in FENCE_RALLY_COMMANDS:
-            return M.MAV_MISSION_UNSUPPORTED
+            return MissionResult.UNSUPPORTED
         return _check_position(item)
     if item.command not in SUPPORTED_COMMANDS:
-        return M.MAV_MISSION_UNSUPPORTED
+        return MissionResult.UNSUPPORTED
     if item.command in FLOWN_POSITION_COMMANDS:
         if item.frame not in GLOBAL_FRAMES:
-            return M.MAV_MISSION_UNSUPPORTED_FRAME
+            return MissionResult.UNSUPPORTED_FRAME
         # takeoff and land may leave lat/lon at 0: "where the vehicle is"
         if not (
-            item.command in (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND)
-            and item.x == 0
-            and item.y == 0
+            item.command in (MavCmd.NAV_TAKEOFF, MavCmd.NAV_LAND) and item.x == 0 and item.y == 0
         ):
             code = _check_position(item)
-            if code != M.MAV_MISSION_ACCEPTED:
+            if code != MissionResult.ACCEPTED:
                 return code
         elif not math.isfinite(item.z) or not _MIN_ALT_M <= item.z <= _MAX_ALT_M:
-            return M.MAV_MISSION_INVALID_PARAM7
-        if item.command in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME):
+            return MissionResult.INVALID_PARAM7
+        if item.command in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME):
             if not math.isfinite(item.param1) or item.param1 < 0:
-                return M.MAV_MISSION_INVALID_PARAM1  # hold / loiter time
-        if item.command == M.MAV_CMD_NAV_WAYPOINT and (
+                return MissionResult.INVALID_PARAM1  # hold / loiter time
+        if item.command == MavCmd.NAV_WAYPOINT and (
             not math.isfinite(item.param2) or item.param2 < 0
         ):
-            return M.MAV_MISSION_INVALID_PARAM2  # acceptance radius
-    if item.command == M.MAV_CMD_DO_JUMP:
+            return MissionResult.INVALID_PARAM2  # acceptance radius
+    if item.command == MavCmd.DO_JUMP:
         if (
             not math.isfinite(item.param1)
             or not 0 <= item.param1 < count
             or item.param1 == item.seq
         ):
-            return M.MAV_MISSION_INVALID_PARAM1
-    if item.command == M.MAV_CMD_DO_CHANGE_SPEED and (
+            return MissionResult.INVALID_PARAM1
+    if item.command == MavCmd.DO_CHANGE_SPEED and (
         not math.isfinite(item.param2) or item.param2 > 100
     ):
-        return M.MAV_MISSION_INVALID_PARAM2
-    return M.MAV_MISSION_ACCEPTED
+        return MissionResult.INVALID_PARAM2
+    return MissionResult.ACCEPTED
 
 
 def _check_position(item: MissionItem) -> int:
     if item.frame not in GLOBAL_FRAMES:
-        return M.MAV_MISSION_UNSUPPORTED_FRAME
+        return MissionResult.UNSUPPORTED_FRAME
     if not -900_000_000 <= item.x <= 900_000_000:
-        return M.MAV_MISSION_INVALID_PARAM5_X
+        return MissionResult.INVALID_PARAM5_X
     if not -1_800_000_000 <= item.y <= 1_800_000_000:
-        return M.MAV_MISSION_INVALID_PARAM6_Y
+        return MissionResult.INVALID_PARAM6_Y
     if not math.isfinite(item.z) or not _MIN_ALT_M <= item.z <= _MAX_ALT_M:
-        return M.MAV_MISSION_INVALID_PARAM7
-    return M.MAV_MISSION_ACCEPTED
+        return MissionResult.INVALID_PARAM7
+    return MissionResult.ACCEPTED
 
 
 def item_from_message(msg: mavlink.MAVLink_message) -> MissionItem | None:
@@ -148,7 +146,7 @@ def item_from_message(msg: mavlink.MAVLink_message) -> MissionItem | None:
     else:
         fx, fy = float(msg.x), float(msg.y)
         if not (math.isfinite(fx) and math.isfinite(fy)):
-            if msg.command in (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND):
+            if msg.command in (MavCmd.NAV_TAKEOFF, MavCmd.NAV_LAND):
                 fx, fy = 0.0, 0.0  # NaN lat/lon on takeoff/land: "here"
             elif msg.frame in GLOBAL_FRAMES and msg.command in FLOWN_POSITION_COMMANDS:
                 return None
@@ -236,7 +234,7 @@ class MissionProtocol:
 
     @property
     def mission(self) -> tuple[MissionItem, ...]:
-        return self.plans[M.MAV_MISSION_TYPE_MISSION]
+        return self.plans[MissionType.MISSION]
 
     @property
     def uploading(self) -> bool:
@@ -247,22 +245,22 @@ class MissionProtocol:
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = int(getattr(msg, "mission_type", 0))
         if mtype not in MISSION_TYPES:
-            self._ack(peer, M.MAV_MISSION_UNSUPPORTED, mtype)
+            self._ack(peer, MissionResult.UNSUPPORTED, mtype)
             return
         up = self._upload
         if up is not None and up.peer != peer:
             log.info("mission upload from %s denied: %s is uploading", peer, up.peer)
-            self._ack(peer, M.MAV_MISSION_DENIED, mtype)
+            self._ack(peer, MissionResult.DENIED, mtype)
             return
         self._upload = None  # a new MISSION_COUNT from the same peer restarts its upload
         count = int(msg.count)
         if count > self.max_items:
-            self._ack(peer, M.MAV_MISSION_NO_SPACE, mtype)
+            self._ack(peer, MissionResult.NO_SPACE, mtype)
             return
         if count == 0:
             self.plans[mtype] = ()
-            self._ack(peer, M.MAV_MISSION_ACCEPTED, mtype)
-            if mtype == M.MAV_MISSION_TYPE_MISSION:
+            self._ack(peer, MissionResult.ACCEPTED, mtype)
+            if mtype == MissionType.MISSION:
                 self._on_changed()
             return
         self._upload = _Upload(
@@ -283,7 +281,7 @@ class MissionProtocol:
                 and int(msg.seq) == done.count - 1
                 and now_s - done.at_s < _REACK_WINDOW_S
             ):
-                self._ack(peer, M.MAV_MISSION_ACCEPTED, mtype)  # our ACK was lost
+                self._ack(peer, MissionResult.ACCEPTED, mtype)  # our ACK was lost
             return
         if up.peer != peer or up.mission_type != mtype:
             return
@@ -296,11 +294,11 @@ class MissionProtocol:
             up.use_int = False  # a legacy client: keep asking it the legacy way
         item = item_from_message(msg)
         code = (
-            M.MAV_MISSION_INVALID_PARAM5_X
+            MissionResult.INVALID_PARAM5_X
             if item is None
             else validate_item(item, mission_type=mtype, count=up.count)
         )
-        if item is None or code != M.MAV_MISSION_ACCEPTED:
+        if item is None or code != MissionResult.ACCEPTED:
             log.info("mission item %d rejected with MAV_MISSION_RESULT %d", seq, code)
             self._upload = None
             self._ack(peer, code, mtype)
@@ -313,8 +311,8 @@ class MissionProtocol:
         self.plans[mtype] = tuple(up.items)
         self._upload = None
         self._done = _Done(peer=peer, mission_type=mtype, count=up.count, at_s=now_s)
-        self._ack(peer, M.MAV_MISSION_ACCEPTED, mtype)
-        if mtype == M.MAV_MISSION_TYPE_MISSION:
+        self._ack(peer, MissionResult.ACCEPTED, mtype)
+        if mtype == MissionType.MISSION:
             self._on_changed()
 
     def on_ack(self, msg: mavlink.MAVLink_message) -> None:
@@ -329,7 +327,7 @@ class MissionProtocol:
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = int(getattr(msg, "mission_type", 0))
         if mtype not in MISSION_TYPES:
-            self._ack(peer, M.MAV_MISSION_UNSUPPORTED, mtype)
+            self._ack(peer, MissionResult.UNSUPPORTED, mtype)
             return
         self._send(self._enc.mission_count_encode(peer[0], peer[1], len(self.plans[mtype]), mtype))
 
@@ -337,12 +335,12 @@ class MissionProtocol:
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = int(getattr(msg, "mission_type", 0))
         if mtype not in MISSION_TYPES:
-            self._ack(peer, M.MAV_MISSION_UNSUPPORTED, mtype)
+            self._ack(peer, MissionResult.UNSUPPORTED, mtype)
             return
         items = self.plans[mtype]
         seq = int(msg.seq)
         if not 0 <= seq < len(items):
-            self._ack(peer, M.MAV_MISSION_INVALID_SEQUENCE, mtype)
+            self._ack(peer, MissionResult.INVALID_SEQUENCE, mtype)
             return
         it = items[seq]
         x: float
@@ -361,19 +359,19 @@ class MissionProtocol:
     def on_clear_all(self, msg: mavlink.MAVLink_message) -> None:
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = int(getattr(msg, "mission_type", 0))
-        if mtype == M.MAV_MISSION_TYPE_ALL:
+        if mtype == MissionType.ALL:
             types: tuple[int, ...] = MISSION_TYPES
         elif mtype in MISSION_TYPES:
             types = (mtype,)
         else:
-            self._ack(peer, M.MAV_MISSION_UNSUPPORTED, mtype)
+            self._ack(peer, MissionResult.UNSUPPORTED, mtype)
             return
         if self._upload is not None and self._upload.mission_type in types:
             self._upload = None
         for t in types:
             self.plans[t] = ()
-        self._ack(peer, M.MAV_MISSION_ACCEPTED, mtype)
-        if M.MAV_MISSION_TYPE_MISSION in types:
+        self._ack(peer, MissionResult.ACCEPTED, mtype)
+        if MissionType.MISSION in types:
             self._on_changed()
 
     def on_set_current(self, msg: mavlink.MAVLink_message) -> None:
@@ -393,7 +391,7 @@ class MissionProtocol:
             )
             self._upload = None
             self.timed_out_uploads += 1
-            self._ack(up.peer, M.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)
+            self._ack(up.peer, MissionResult.OPERATION_CANCELLED, up.mission_type)
             return
         up.retries += 1
         self._request(up, now_s)

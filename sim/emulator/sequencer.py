@@ -20,6 +20,7 @@ from sim.emulator.kinematics import geodetic_to_local
 from sim.emulator.mission import NAV_COMMANDS
 from sim.emulator.types import FlightMode, LandedState, MissionEndAction, MissionItem
 from sim.emulator.vehicle_state import VehicleState
+from sim.mavlink_enums import MavCmd, MavFrame
 
 log = logging.getLogger(__name__)
 M = mavlink
@@ -81,7 +82,7 @@ class MissionSequencer(VehicleState):
 
     def _item_target(self, it: MissionItem) -> NDArray[np.float64]:
         pos = self.fleet.pos_m[self.slot]
-        if it.x == 0 and it.y == 0 and it.command in (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND):
+        if it.x == 0 and it.y == 0 and it.command in (MavCmd.NAV_TAKEOFF, MavCmd.NAV_LAND):
             e, n = pos[0], pos[1]
         else:
             e, n = geodetic_to_local(
@@ -91,7 +92,7 @@ class MissionSequencer(VehicleState):
                 origin_lon_deg=self.origin[1],
             )
         z = it.z
-        if it.frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+        if it.frame in (MavFrame.GLOBAL, MavFrame.GLOBAL_INT):
             z = it.z - self.cfg.home_amsl_m
         return np.array([float(e), float(n), max(0.0, float(z))])
 
@@ -109,13 +110,13 @@ class MissionSequencer(VehicleState):
             if it.command in NAV_COMMANDS:
                 break
             self._reach(seq)
-            if it.command == M.MAV_CMD_DO_JUMP:
+            if it.command == MavCmd.DO_JUMP:
                 left = self._jumps_left.setdefault(seq, int(it.param2))
                 if left != 0:
                     self._jumps_left[seq] = left - 1 if left > 0 else left
                     seq = int(it.param1)
                     continue
-            elif it.command == M.MAV_CMD_DO_CHANGE_SPEED and it.param2 > 0:
+            elif it.command == MavCmd.DO_CHANGE_SPEED and it.param2 > 0:
                 self.cruise_m_s = it.param2
                 f.h_speed_m_s[s] = it.param2
             seq += 1
@@ -125,17 +126,17 @@ class MissionSequencer(VehicleState):
         self.current_seq = seq
         self._item = it
         self.send_mission_current()
-        if it.command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        if it.command == MavCmd.NAV_RETURN_TO_LAUNCH:
             self._reach(seq)
             self.mission_finished = seq == len(items) - 1
             self.enter_mode(FlightMode.RTL)
             return
         target = self._item_target(it)
-        if it.command == M.MAV_CMD_NAV_TAKEOFF:
+        if it.command == MavCmd.NAV_TAKEOFF:
             target[2] = max(target[2], 1.0)
             if self.landed_state is LandedState.ON_GROUND:
                 target[:2] = f.pos_m[s, :2]
-        elif it.command == M.MAV_CMD_NAV_LAND:
+        elif it.command == MavCmd.NAV_LAND:
             target[2] = max(f.pos_m[s, 2], 1.0)  # fly there first, then descend
         if self.landed_state is LandedState.ON_GROUND and target[2] > 0:
             self.landed_state = LandedState.TAKEOFF
@@ -172,19 +173,19 @@ class MissionSequencer(VehicleState):
         f, s = self.fleet, self.slot
         if self._nav is NavState.GOTO:
             radius = self.params["NAV_ACC_RAD"]
-            if it.command == M.MAV_CMD_NAV_WAYPOINT and it.param2 > 0:
+            if it.command == MavCmd.NAV_WAYPOINT and it.param2 > 0:
                 radius = it.param2
             if dist_h_m <= radius and abs(dz_m) <= ALT_ACCEPT_M:
-                if it.command == M.MAV_CMD_NAV_LAND:
+                if it.command == MavCmd.NAV_LAND:
                     self._nav = NavState.DESCEND
                     self.landed_state = LandedState.LANDING
                     f.target_m[s, 2] = 0.0
                     return
                 self._reach(it.seq)
                 hold = 0.0
-                if it.command in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME):
+                if it.command in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME):
                     hold = max(0.0, it.param1)
-                elif it.command == M.MAV_CMD_NAV_LOITER_UNLIM:
+                elif it.command == MavCmd.NAV_LOITER_UNLIM:
                     hold = math.inf
                 if hold > 0:
                     self._nav = NavState.HOLD

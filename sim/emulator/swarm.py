@@ -3,14 +3,19 @@
 One non-blocking UDP socket per vehicle, read with ``loop.add_reader`` (no transports, so a
 vehicle can join synchronously from any API call). A periodic tick steps all vehicles in one
 numpy call, runs their discrete logic, their wall-clock timers and their telemetry.
+
+Why this file stays ~600 lines (over the house's ~500): it is the one owner of the sockets,
+the loop thread and the thread-safe public API, and each public method is a short hop onto
+the loop (``_call``). What does not touch sockets or the loop lives elsewhere: argument checks,
+the vehicle configuration and the signing-state file in :mod:`sim.emulator.swarm_setup`, the
+fleet's physics step in :meth:`~sim.emulator.fleet.FleetArrays.step`, each vehicle's logic in
+:mod:`sim.emulator.vehicle` and its parts, the control port in :mod:`sim.emulator.control`.
 """
 
 from __future__ import annotations
 
 import asyncio
 import concurrent.futures
-import dataclasses
-import json
 import logging
 import math
 import socket
@@ -23,10 +28,13 @@ from typing import Any, TypeVar
 import numpy as np
 
 from sim.config import Scenario, load_scenario
-from sim.emulator.firmware import PERSONALITIES
-from sim.emulator.fleet import FleetArrays, VehicleConfig
-from sim.emulator.kinematics import battery_drain_j, step_with_accel
-from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ, STREAM_NAMES
+from sim.emulator.fleet import FleetArrays
+from sim.emulator.swarm_setup import (
+    check_swarm_arguments,
+    load_signing_state,
+    save_signing_state,
+    vehicle_config,
+)
 from sim.emulator.types import (
     EmulatorError,
     EmulatorNotRunningError,
@@ -40,6 +48,7 @@ from sim.emulator.types import (
 from sim.emulator.vehicle import Vehicle
 from sim.geo import DEFAULT_ORIGIN
 from sim.grid import cell_centers_m
+from sim.mavlink_enums import Firmware
 
 __all__ = ["EmulatorSwarm", "EmulatorTimeoutError"]
 
@@ -121,77 +130,39 @@ class EmulatorSwarm:
         control_port: int | None = None,
         stream_rates_hz: Mapping[str, float] | None = None,
         mission_end_action: MissionEndAction | None = None,
-        firmware: str = "px4",
+        firmware: Firmware | str = Firmware.PX4,
         estimator_ready_s: float = 0.0,
         kinematics: str = "point",
         vehicle_options: Mapping[str, Any] | None = None,
     ) -> None:
-        problems = []
-        if not 0 <= n_vehicles <= 255:
-            problems.append(f"n_vehicles: {n_vehicles} is outside 0..255 (MAVLink sysids)")
-        if base_port != 0 and not 1 <= base_port <= 65535 - max(n_vehicles, 1):
-            problems.append(
-                f"base_port: {base_port} leaves no room for {n_vehicles} ports; use 1024..{65535 - n_vehicles} or 0"
-            )
-        if gcs_port is not None and not 1 <= gcs_port <= 65535:
-            problems.append(f"gcs_port: {gcs_port} is not a UDP port (1..65535)")
-        if not (math.isfinite(speedup) and 0 < speedup <= 10_000):
-            problems.append(f"speedup: {speedup} must be in (0, 10000]")
-        if not 0 < telemetry_hz <= 100:
-            problems.append(f"telemetry_hz: {telemetry_hz} must be in (0, 100]")
+        rates = check_swarm_arguments(
+            n_vehicles=n_vehicles,
+            base_port=base_port,
+            gcs_port=gcs_port,
+            speedup=speedup,
+            telemetry_hz=telemetry_hz,
+            home_lat_lon=home_lat_lon,
+            signing_key=signing_key,
+            gcs_timeout_s=gcs_timeout_s,
+            recharge_s=recharge_s,
+            firmware=firmware,
+            kinematics=kinematics,
+            estimator_ready_s=estimator_ready_s,
+            stream_rates_hz=stream_rates_hz,
+        )
         lat, lon = home_lat_lon
-        if not (-89 <= lat <= 89 and -180 <= lon <= 180):
-            problems.append(
-                f"home_lat_lon: ({lat}, {lon}) is not a position; lat -89..89, lon -180..180"
-            )
-        if signing_key is not None and len(signing_key) != 32:
-            problems.append(f"signing_key: {len(signing_key)} bytes; a MAVLink 2 key is 32 bytes")
-        if gcs_timeout_s is not None and gcs_timeout_s <= 0:
-            problems.append(f"gcs_timeout_s: {gcs_timeout_s} must be > 0 or None")
-        if recharge_s is not None and recharge_s < 0:
-            problems.append(f"recharge_s: {recharge_s} must be >= 0 or None")
-        if firmware not in PERSONALITIES:
-            problems.append(f"firmware: {firmware!r} is not one of {sorted(PERSONALITIES)}")
-        if kinematics not in ("point", "firmware"):
-            problems.append(f"kinematics: {kinematics!r} is not 'point' or 'firmware'")
-        if not (math.isfinite(estimator_ready_s) and estimator_ready_s >= 0):
-            problems.append(f"estimator_ready_s: {estimator_ready_s} must be >= 0 s")
-        rates = dict(DEFAULT_STREAM_RATES_HZ)
-        rates[STREAM_NAMES["GLOBAL_POSITION_INT"]] = telemetry_hz
-        for name, hz in (stream_rates_hz or {}).items():
-            if name.upper() not in STREAM_NAMES:
-                problems.append(
-                    f"stream_rates_hz: unknown message {name!r}; known: {', '.join(STREAM_NAMES)}"
-                )
-            elif not 0 <= hz <= 100:
-                problems.append(f"stream_rates_hz.{name}: {hz} must be in 0..100 Hz")
-            else:
-                rates[STREAM_NAMES[name.upper()]] = float(hz)
-        if problems:
-            raise EmulatorError("; ".join(problems))
-
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-        uav = self.scenario.uav
-        cfg = VehicleConfig(
-            speed_m_s=uav.speed_m_s,
-            p_oper_w=uav.p_oper_w,
-            p_comm_w=uav.p_comm_w,
-            battery_j=uav.battery_j,
-            low_battery_fraction=uav.low_battery_fraction,
+        cfg = vehicle_config(
+            self.scenario,
+            rates=rates,
             gcs_timeout_s=gcs_timeout_s,
             recharge_s=recharge_s,
             mission_end_action=mission_end_action,
             firmware=firmware,
-            estimator_ready_s=float(estimator_ready_s),
+            estimator_ready_s=estimator_ready_s,
             kinematics=kinematics,
-            stream_rates_hz=rates,
+            vehicle_options=vehicle_options,
         )
-        if vehicle_options:
-            names = {f.name for f in dataclasses.fields(VehicleConfig)}
-            bad = sorted(set(vehicle_options) - names)
-            if bad:
-                raise EmulatorError(f"vehicle_options: unknown {bad}; known: {sorted(names)}")
-            cfg = dataclasses.replace(cfg, **dict(vehicle_options))
         self.config = cfg
         self.n_initial = n_vehicles
         self.base_port = base_port
@@ -202,7 +173,9 @@ class EmulatorSwarm:
         self.speedup = float(speedup)
         self.signing_key = signing_key
         self.signing_state_file = Path(signing_state_file) if signing_state_file else None
-        self._signing_saved: dict[str, Any] = self._load_signing_state()
+        self._signing_saved: dict[str, Any] = load_signing_state(
+            self.signing_state_file, enabled=signing_key is not None
+        )
         self.telemetry_hz = float(telemetry_hz)
         self.tick_s = max(MIN_TICK_S, 1.0 / max(20.0, 2.0 * max(rates.values())))
         self._control_port_req = control_port
@@ -358,7 +331,12 @@ class EmulatorSwarm:
             await server.wait_closed()
         for sysid in list(self._socks):
             self._close_socket(sysid)
-        self._save_signing_state()
+        save_signing_state(
+            self.signing_state_file,
+            enabled=self.signing_key is not None,
+            saved=self._signing_saved,
+            records={sysid: v.signing_record() for sysid, v in self._vehicles.items()},
+        )
 
     async def __aenter__(self) -> EmulatorSwarm:
         return await self.astart()
@@ -559,31 +537,6 @@ class EmulatorSwarm:
         log.info("vehicle %d joined on UDP %d", sysid, port)
         return sysid
 
-    def _load_signing_state(self) -> dict[str, Any]:
-        path = self.signing_state_file
-        if path is None or self.signing_key is None or not path.exists():
-            return {}
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as err:
-            raise EmulatorError(
-                f"signing_state_file: cannot read {path}: {err}; delete it or fix it"
-            ) from None
-        return data if isinstance(data, dict) else {}
-
-    def _save_signing_state(self) -> None:
-        path = self.signing_state_file
-        if path is None or self.signing_key is None:
-            return
-        data = dict(self._signing_saved)
-        data.update({str(sysid): v.signing_record() for sysid, v in self._vehicles.items()})
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        try:
-            tmp.write_text(json.dumps(data), encoding="utf-8")
-            tmp.replace(path)
-        except OSError as err:
-            log.warning("could not save signing timestamps to %s: %s", path, err)
-
     def _stream_period(self, period_s: float) -> None:
         """A ground station asked for a faster stream: tick at twice its rate (<= 100 Hz)."""
         self.tick_s = max(MIN_TICK_S, min(self.tick_s, period_s / 2.0))
@@ -671,28 +624,8 @@ class EmulatorSwarm:
             n_steps = min(MAX_STEPS_PER_TICK, max(1, math.ceil(sim_dt / MAX_STEP_S)))
             step = sim_dt / n_steps
             for _ in range(n_steps):
-                pos, speed, dist_h, dz = step_with_accel(
-                    f.pos_m,
-                    f.target_m,
-                    speed_h_m_s=f.speed_h_m_s,
-                    max_h_speed_m_s=f.h_speed_m_s,
-                    accel_m_s2=f.accel_m_s2,
-                    v_speed_m_s=f.v_speed_m_s,
-                    dt_s=step,
-                    active=f.moving,
-                )
-                f.pos_m[:] = pos
-                f.speed_h_m_s[:] = speed
-                f.used_j += battery_drain_j(
-                    p_oper_w=cfg.p_oper_w,
-                    p_comm_w=cfg.p_comm_w,
-                    dt_s=step,
-                    airborne=f.airborne,
-                    collecting=f.collecting,
-                )
-                np.minimum(f.used_j, cfg.battery_j, out=f.used_j)
+                dh, dzl = f.step(cfg, dt_s=step)
                 self.sim_time_s += step
-                dh, dzl = dist_h.tolist(), dz.tolist()
                 for v in live:
                     v.update(dist_h_m=dh[v.slot], dz_m=dzl[v.slot], sim_s=self.sim_time_s)
         else:

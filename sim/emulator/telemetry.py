@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sim.emulator.kinematics import local_to_geodetic
 from sim.emulator.types import FlightMode, LandedState, VehiclePhase
 from sim.emulator.vehicle_state import VehicleState
+from sim.mavlink_enums import BaseModeFlag
 
 __all__ = [
     "DEFAULT_STREAM_RATES_HZ",
@@ -115,13 +116,13 @@ def _velocity_ned_m_s(v: VehicleState) -> tuple[float, float, float]:
 
 def _heartbeat(v: VehicleState) -> mavlink.MAVLink_message:
     base = (
-        M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        | M.MAV_MODE_FLAG_AUTO_ENABLED
-        | M.MAV_MODE_FLAG_GUIDED_ENABLED
-        | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        BaseModeFlag.CUSTOM_MODE_ENABLED
+        | BaseModeFlag.AUTO_ENABLED
+        | BaseModeFlag.GUIDED_ENABLED
+        | BaseModeFlag.STABILIZE_ENABLED
     )
     if v.armed:
-        base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        base |= BaseModeFlag.SAFETY_ARMED
     if v.phase is not VehiclePhase.ACTIVE:
         status = M.MAV_STATE_STANDBY
     elif v.landed_state is LandedState.ON_GROUND:

@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sim.emulator.types import LinkCounters
 from sim.emulator.wire import parse_datagram
 from sim.geo import DEFAULT_ORIGIN
+from sim.mavlink_enums import Autopilot, MavCmd, MavFrame, MissionResult
 
 __all__ = ["RawGcs", "waypoints", "HOME"]
 
@@ -127,9 +128,7 @@ class RawGcs:
     def heartbeat(self, sysid: int) -> None:
         self.send(
             sysid,
-            self.mav.heartbeat_encode(
-                M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE
-            ),
+            self.mav.heartbeat_encode(M.MAV_TYPE_GCS, Autopilot.INVALID, 0, 0, M.MAV_STATE_ACTIVE),
         )
 
     def command(
@@ -218,7 +217,7 @@ class RawGcs:
                 return None
             out.append(item)
         if final_ack:
-            self.send(sysid, self.mav.mission_ack_encode(sysid, 1, M.MAV_MISSION_ACCEPTED, 0))
+            self.send(sysid, self.mav.mission_ack_encode(sysid, 1, MissionResult.ACCEPTED, 0))
         return out
 
 
@@ -232,8 +231,8 @@ def waypoints(
         lon = HOME[1] + 0.0002 + spacing_deg * (i % 5 if (i // 5) % 2 == 0 else 4 - i % 5)
         items.append(
             dict(
-                frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                command=M.MAV_CMD_NAV_WAYPOINT,
+                frame=MavFrame.GLOBAL_RELATIVE_ALT_INT,
+                command=MavCmd.NAV_WAYPOINT,
                 current=int(i == 0),
                 autocontinue=1,
                 param1=hold_s,

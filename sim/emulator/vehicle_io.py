@@ -15,6 +15,7 @@ from sim.emulator.commands import COMMANDS
 from sim.emulator.fleet import Addr
 from sim.emulator.vehicle_state import VehicleState
 from sim.emulator.wire import parse_datagram, signing_timestamp_now
+from sim.mavlink_enums import Autopilot, CommandResult
 
 log = logging.getLogger(__name__)
 M = mavlink
@@ -116,7 +117,7 @@ class VehicleIO(VehicleState):
         self._command(msg, msg.command, params, frame=msg.frame)
 
     def _on_set_mode(self, msg: mavlink.MAVLink_message, wall_s: float) -> None:
-        if self.fw.autopilot == M.MAV_AUTOPILOT_PX4:
+        if self.fw.autopilot == Autopilot.PX4:
             main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
             mode = self.fw.mode_of(main, sub)
         else:
@@ -129,13 +130,13 @@ class VehicleIO(VehicleState):
     ) -> None:
         handler = COMMANDS.get(command)
         if handler is None:
-            result: int | tuple = M.MAV_RESULT_UNSUPPORTED
+            result: int | tuple = CommandResult.UNSUPPORTED
         else:
             try:
                 result = handler(self, p, frame)
             except (ValueError, OverflowError):  # int(NaN), int(inf): a parameter out of range
                 log.info("vehicle %d: command %d with bad parameters %s", self.sysid, command, p)
-                result = M.MAV_RESULT_DENIED
+                result = CommandResult.DENIED
         followup = None
         if isinstance(result, tuple):
             result, followup = result
