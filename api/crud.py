@@ -10,10 +10,12 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import threading
+from collections import OrderedDict
 from typing import Any
 
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import defer
+from sqlalchemy.orm import defer, undefer
 from sqlmodel import Session, col, func, select
 
 from api.models import EventRecord, IdempotencyRecord, Mission, MissionState, PlanRecord, utcnow
@@ -214,18 +216,40 @@ def list_missions(
 ) -> list[Mission]:
     """One page of missions, newest first (ties by id, so pages never overlap or skip), all or
     those in ``state``: ``limit`` rows (at most :data:`MAX_LIST_LIMIT`) after skipping
-    ``offset``. Served by the index on ``(created_at, id)`` or ``(state, created_at, id)``; the
-    rows carry every column :func:`mission_public` reads, and not the stored request body.
-    ``session`` may be given by position or by keyword."""
+    ``offset``. ``session`` may be given by position or by keyword.
+
+    Only the columns the page needs are read: the page comes off the index on
+    ``(created_at, id)`` (or ``(state, created_at, id)``) with the small columns; the large JSON
+    ``scenario`` and ``progress`` are read in one more query for the rows whose public view
+    :func:`mission_public` has not cached at their current ``updated_at`` (a finished mission's
+    never changes), and the stored request body not at all."""
     if not _storable(state):
         return []
-    return list(session.exec(list_missions_query(limit=limit, offset=offset, state=state)).all())
+    rows = list(session.exec(list_missions_query(limit=limit, offset=offset, state=state)).all())
+    missing = [m.id for m in rows if _cached_public(m) is None]
+    if missing:
+        full = (
+            select(Mission)
+            .where(col(Mission.id).in_(missing))
+            .options(
+                defer(Mission.request),  # type: ignore[arg-type]  # a column
+                undefer(Mission.scenario),  # type: ignore[arg-type]
+                undefer(Mission.progress),  # type: ignore[arg-type]
+            )
+            .execution_options(populate_existing=True)
+        )
+        session.exec(full).all()  # fills the rows above (one identity map)
+    return rows
 
 
 def list_missions_query(*, limit: int, offset: int, state: str | None = None) -> Any:
-    """The SELECT of :func:`list_missions` (for ``EXPLAIN``)."""
+    """The SELECT of :func:`list_missions`' page: its small columns, off the index."""
     limit = max(0, min(int(limit), MAX_LIST_LIMIT))
-    q = select(Mission).options(defer(Mission.request))  # type: ignore[arg-type]  # a column
+    q = select(Mission).options(
+        defer(Mission.request),  # type: ignore[arg-type]  # a column
+        defer(Mission.scenario),  # type: ignore[arg-type]
+        defer(Mission.progress),  # type: ignore[arg-type]
+    )
     if state:
         q = q.where(Mission.state == state)
     return (
@@ -361,8 +385,43 @@ def _in_area_mask(scenario_json: str) -> tuple[bool, ...]:
     return tuple(bool(x) for x in cells_in_area(parse_scenario(json.loads(scenario_json))))
 
 
+#: public views without events by row version: (id, updated_at, state, replans, uploads)
+_PUBLIC_CACHE_SIZE = 2048
+_public_cache: OrderedDict[tuple[Any, ...], MissionPublic] = OrderedDict()
+_public_lock = threading.Lock()
+
+
+def _public_key(mission: Mission) -> tuple[Any, ...]:
+    """Every write of a mission goes through :func:`update_mission`, which moves ``updated_at``:
+    the key changes whenever the row does."""
+    return (mission.id, mission.updated_at, mission.state, mission.replans, mission.uploads)
+
+
+def _cached_public(mission: Mission) -> MissionPublic | None:
+    key = _public_key(mission)
+    with _public_lock:
+        view = _public_cache.get(key)
+        if view is not None:
+            _public_cache.move_to_end(key)
+        return view
+
+
 def mission_public(mission: Mission, *, events: list[EventRecord] | None = None) -> MissionPublic:
-    """The public view of a mission from its row (progress is kept up to date by the loop)."""
+    """The public view of a mission from its row (progress is kept up to date by the loop).
+    Without ``events`` the view is cached by row version (lists build it from few columns)."""
+    if events:
+        return _mission_public(mission, events=events)
+    view = _cached_public(mission)
+    if view is None:
+        view = _mission_public(mission, events=None)
+        with _public_lock:
+            _public_cache[_public_key(mission)] = view
+            while len(_public_cache) > _PUBLIC_CACHE_SIZE:
+                _public_cache.popitem(last=False)
+    return view.model_copy()
+
+
+def _mission_public(mission: Mission, *, events: list[EventRecord] | None) -> MissionPublic:
     p = mission.progress or {}
     sc = mission.scenario
     rows, cols = sc["grid"]["rows"], sc["grid"]["cols"]

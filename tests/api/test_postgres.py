@@ -355,3 +355,32 @@ def test_the_list_query_is_served_by_an_index(engine, db_backend, state):
     index = "ix_mission_created_at_id" if state is None else "ix_mission_state_created_at_id"
     assert index in plan, plan
     assert "sort" not in plan.lower(), plan
+
+
+def test_a_list_shows_every_update_of_a_mission(client, auth):
+    """Lists build views from few columns and cache them by row version: an update shows at
+    once, on the list and on the mission."""
+    body = {"start": False, "planner": "test-hover"}
+    ids = [client.post("/missions", json=body, headers=auth).json()["id"] for _ in range(3)]
+    first = client.get("/missions", headers=auth).json()
+    assert [m["id"] for m in first["data"]] == ids[::-1]
+    assert {m["demand_satisfaction"] for m in first["data"]} == {0.0}
+    engine = client.app.state.engine  # type: ignore[attr-defined]
+    with Session(engine) as s:
+        m = crud.get_mission(session=s, mission_id=ids[1])
+        assert m is not None
+        crud.update_mission(
+            session=s,
+            mission_id=ids[1],
+            progress={**m.progress, "demand_satisfaction": 0.5},
+            reason="half way",
+        )
+    for _ in range(2):  # the second read comes from the cache
+        again = client.get("/missions", headers=auth).json()["data"]
+        by_id = {m["id"]: m for m in again}
+        assert by_id[ids[1]]["demand_satisfaction"] == 0.5
+        assert by_id[ids[1]]["reason"] == "half way"
+        assert by_id[ids[0]]["demand_satisfaction"] == 0.0
+    assert client.get(f"/missions/{ids[1]}", headers=auth).json()["demand_satisfaction"] == 0.5
+    page = client.get("/missions", params={"limit": 2, "offset": 1}, headers=auth).json()
+    assert [m["id"] for m in page["data"]] == ids[1::-1] and page["count"] == 3
