@@ -41,7 +41,7 @@ start cell i), ``speedup``, ``scenario`` (Scenario, path or None), ``signing_key
 across restarts), ``telemetry_hz`` (GLOBAL_POSITION_INT), ``gcs_timeout_s`` (GCS
 heartbeat loss -> RTL),
 ``recharge_s`` (simulated; None = a low-battery vehicle never comes back), ``seed``,
-``control_port`` (HTTP, see :mod:`sim.emulator.control`), ``stream_rates_hz``
+``control_port`` (HTTP, see :mod:`sim.emulator.control_port`), ``stream_rates_hz``
 (``{"BATTERY_STATUS": 2}``), ``mission_end_action`` (:class:`MissionEndAction`),
 ``vehicle_options`` (any :class:`VehicleConfig` field).
 
@@ -56,7 +56,7 @@ Each vehicle, on the wire:
   GLOBAL_POSITION_INT, SYS_STATUS, BATTERY_STATUS, GPS_RAW_INT, HOME_POSITION,
   EXTENDED_SYS_STATE, MISSION_CURRENT streams; ATTITUDE, VFR_HUD and AUTOPILOT_VERSION on
   request (REQUEST_MESSAGE, SET_MESSAGE_INTERVAL, REQUEST_AUTOPILOT_CAPABILITIES).
-* Mission protocol, vehicle side (:mod:`sim.emulator.mission`): upload with
+* Mission protocol, vehicle side (:mod:`sim.emulator.mission_protocol`): upload with
   MISSION_REQUEST_INT (or legacy MISSION_REQUEST), download, clear, set current, fence and
   rally plans; invalid items rejected with the matching MAV_MISSION_RESULT; a stalled upload is
   cancelled after bounded retries and the previous mission is kept.
@@ -76,7 +76,7 @@ AMSL takeoff altitude equals the relative one), a handful of parameters only (MI
 NAV_ACC_RAD, MPC_XY_CRUISE, ...), no auto-disarm on the ground, stream rates capped at half the tick rate (<= 50 Hz).
 
 Command line: ``swarmplan emulate --vehicles N ...`` (:mod:`sim.emulator.cli`); a raw test
-ground station: :mod:`sim.emulator.testing`; HTTP control port: :mod:`sim.emulator.control`.
+ground station: :mod:`sim.emulator.testing`; HTTP control port: :mod:`sim.emulator.control_port`.
 """
 
 from __future__ import annotations

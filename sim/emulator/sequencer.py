@@ -17,7 +17,7 @@ from sim.emulator.fleet import (
     NavState,
 )
 from sim.emulator.kinematics import geodetic_to_local
-from sim.emulator.mission import NAV_COMMANDS
+from sim.emulator.mission_protocol import NAV_COMMANDS
 from sim.emulator.types import FlightMode, LandedState, MissionEndAction, MissionItem
 from sim.emulator.vehicle_state import VehicleState
 from sim.mavlink_enums import MavCmd, MavFrame
@@ -31,7 +31,7 @@ class MissionSequencer(VehicleState):
 
     Owns ``current_seq``, ``reached``, ``mission_finished`` and the navigator state
     (``_nav``, ``_item``, ``_hold_until_s``, ``_jumps_left``); reads the uploaded items from
-    ``mission`` (:class:`~sim.emulator.mission.MissionProtocol`).
+    ``mission`` (:class:`~sim.emulator.mission_protocol.MissionProtocol`).
     """
 
     def set_current(self, seq: int) -> bool:

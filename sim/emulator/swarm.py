@@ -9,7 +9,7 @@ the loop thread and the thread-safe public API, and each public method is a shor
 the loop (``_call``). What does not touch sockets or the loop lives elsewhere: argument checks,
 the vehicle configuration and the signing-state file in :mod:`sim.emulator.swarm_setup`, the
 fleet's physics step in :meth:`~sim.emulator.fleet.FleetArrays.step`, each vehicle's logic in
-:mod:`sim.emulator.vehicle` and its parts, the control port in :mod:`sim.emulator.control`.
+:mod:`sim.emulator.vehicle` and its parts, the control port in :mod:`sim.emulator.control_port`.
 """
 
 from __future__ import annotations
@@ -296,7 +296,7 @@ class EmulatorSwarm:
             for _ in range(self.n_initial - len(self._vehicles)):
                 self._add_vehicle_now()
             if self._control_port_req is not None:
-                from sim.emulator.control import serve_control
+                from sim.emulator.control_port import serve_control
 
                 self._control_server = await serve_control(
                     self, host="127.0.0.1", port=self._control_port_req

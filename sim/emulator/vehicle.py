@@ -11,7 +11,7 @@ state and wires the parts, one job each:
 * :class:`~sim.emulator.flight.FlightModes` -- arming, modes, failsafes, recharge;
 * :class:`~sim.emulator.sequencer.MissionSequencer` -- the mission items in flight;
 * the command handlers (:mod:`sim.emulator.commands`), the telemetry builders
-  (:mod:`sim.emulator.telemetry`) and the mission transfer protocol (:mod:`sim.emulator.mission`).
+  (:mod:`sim.emulator.telemetry`) and the mission transfer protocol (:mod:`sim.emulator.mission_protocol`).
 
 Clocks: ``sim_s`` is simulated time (scaled by ``speedup``) and drives flight, hold times,
 energy and recharging; ``wall_s`` is the event loop's monotonic clock and drives telemetry
@@ -40,7 +40,7 @@ from sim.emulator.fleet import (
 )
 from sim.emulator.flight import FlightModes
 from sim.emulator.kinematics import local_to_geodetic
-from sim.emulator.mission import MissionProtocol
+from sim.emulator.mission_protocol import MissionProtocol
 from sim.emulator.params import ParamServer
 from sim.emulator.sequencer import MissionSequencer
 from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ, STREAMS, mission_current

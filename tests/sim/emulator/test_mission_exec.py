@@ -97,7 +97,7 @@ class _Harness:
         self.reached: list[tuple[int, float, np.ndarray]] = []
 
     def fly(self, items: list[dict], *, until_s: float, dt_s: float = 0.05) -> None:
-        from sim.emulator.mission import item_from_message
+        from sim.emulator.mission_protocol import item_from_message
 
         enc = self.v.enc
         plan = tuple(

@@ -19,7 +19,7 @@ from sim.emulator.kinematics import (
     local_to_geodetic,
     step_toward,
 )
-from sim.emulator.mission import validate_item
+from sim.emulator.mission_protocol import validate_item
 from sim.emulator.types import EmulatorError
 from sim.emulator.wire import SigningState, load_signing_key, parse_datagram, signing_timestamp_now
 
