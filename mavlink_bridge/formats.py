@@ -59,7 +59,10 @@ _GLOBAL = GLOBAL_FRAMES
 #: commands whose position QGC shows with an altitude (and that give a mission's home)
 _ALTITUDE_COMMANDS = frozenset({MavCmd.NAV_WAYPOINT, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF})
 #: QGC's ``AltitudeMode`` (``QGroundControlQmlGlobal::AltMode``) of a file frame
-_QGC_ALTITUDE_MODE: dict[int, int] = {MavFrame.GLOBAL_RELATIVE_ALT: 1, MavFrame.GLOBAL_TERRAIN_ALT: 3}
+_QGC_ALTITUDE_MODE: dict[int, int] = {
+    MavFrame.GLOBAL_RELATIVE_ALT: 1,
+    MavFrame.GLOBAL_TERRAIN_ALT: 3,
+}
 _QGC_ALTITUDE_MODE_AMSL = 2
 
 

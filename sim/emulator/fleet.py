@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from sim.emulator.kinematics import battery_drain_j, step_with_accel
 from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ
-from sim.emulator.types import MissionEndAction
+from sim.emulator.types import Kinematics, MissionEndAction
 from sim.mavlink_enums import Firmware
 
 __all__ = ["VehicleConfig", "FleetArrays", "NavState", "RtlStage", "Addr", "default_params"]
@@ -77,7 +77,7 @@ class VehicleConfig:
     mission_end_action: MissionEndAction | None = None
     firmware: Firmware | str = Firmware.PX4
     estimator_ready_s: float = 0.0
-    kinematics: str = "point"
+    kinematics: Kinematics | str = Kinematics.POINT
     home_amsl_m: float = 0.0
     stream_rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_STREAM_RATES_HZ))
     mission_item_timeout_s: float = 0.5

@@ -39,6 +39,7 @@ from sim.emulator.types import (
     EmulatorError,
     EmulatorNotRunningError,
     Fault,
+    Kinematics,
     MissionEndAction,
     MissionItem,
     UnknownVehicleError,
@@ -132,7 +133,7 @@ class EmulatorSwarm:
         mission_end_action: MissionEndAction | None = None,
         firmware: Firmware | str = Firmware.PX4,
         estimator_ready_s: float = 0.0,
-        kinematics: str = "point",
+        kinematics: Kinematics | str = Kinematics.POINT,
         vehicle_options: Mapping[str, Any] | None = None,
     ) -> None:
         rates = check_swarm_arguments(

@@ -20,7 +20,7 @@ from sim.config import Scenario
 from sim.emulator.firmware import PERSONALITIES
 from sim.emulator.fleet import VehicleConfig
 from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ, STREAM_NAMES
-from sim.emulator.types import EmulatorError, MissionEndAction
+from sim.emulator.types import EmulatorError, Kinematics, MissionEndAction
 from sim.mavlink_enums import Firmware
 
 log = logging.getLogger(__name__)
@@ -45,7 +45,7 @@ def check_swarm_arguments(
     gcs_timeout_s: float | None,
     recharge_s: float | None,
     firmware: Firmware | str,
-    kinematics: str,
+    kinematics: Kinematics | str,
     estimator_ready_s: float,
     stream_rates_hz: Mapping[str, float] | None,
 ) -> dict[int, float]:
@@ -78,7 +78,7 @@ def check_swarm_arguments(
         problems.append(f"recharge_s: {recharge_s} must be >= 0 or None")
     if firmware not in PERSONALITIES:
         problems.append(f"firmware: {firmware!r} is not one of {sorted(map(str, PERSONALITIES))}")
-    if kinematics not in ("point", "firmware"):
+    if kinematics not in tuple(Kinematics):
         problems.append(f"kinematics: {kinematics!r} is not 'point' or 'firmware'")
     if not (math.isfinite(estimator_ready_s) and estimator_ready_s >= 0):
         problems.append(f"estimator_ready_s: {estimator_ready_s} must be >= 0 s")
@@ -107,7 +107,7 @@ def vehicle_config(
     mission_end_action: MissionEndAction | None,
     firmware: Firmware | str,
     estimator_ready_s: float,
-    kinematics: str,
+    kinematics: Kinematics | str,
     vehicle_options: Mapping[str, Any] | None,
 ) -> VehicleConfig:
     """Every vehicle's configuration: the scenario's UAV, the swarm's arguments, then
@@ -124,7 +124,7 @@ def vehicle_config(
         mission_end_action=mission_end_action,
         firmware=Firmware(firmware),
         estimator_ready_s=float(estimator_ready_s),
-        kinematics=kinematics,
+        kinematics=Kinematics(kinematics),
         stream_rates_hz=rates,
     )
     if vehicle_options:

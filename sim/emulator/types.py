@@ -8,7 +8,7 @@ types cheaply.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import Enum, StrEnum
 
 from sim.errors import SwarmplanError
 from sim.mavlink_enums import FlightMode, LandedState, Px4AutoSubMode, Px4MainMode
@@ -25,6 +25,7 @@ __all__ = [
     "LandedState",
     "VehiclePhase",
     "MissionEndAction",
+    "Kinematics",
     "LinkDirection",
     "Fault",
     "LinkCounters",
@@ -64,6 +65,13 @@ class VehiclePhase(Enum):
     RECHARGING = "recharging"  #: landed after a low-battery failsafe; off the link until recharged
     LEFT = "left"  #: landed after a low-battery failsafe with no recharge configured
     KILLED = "killed"  #: removed by ``kill()``; never comes back
+
+
+class Kinematics(StrEnum):
+    """How the emulated vehicles fly between targets."""
+
+    POINT = "point"  #: the paper's point mass: constant speeds, no acceleration
+    FIRMWARE = "firmware"  #: the personality's default speed, acceleration, climb and radius
 
 
 class MissionEndAction(Enum):

@@ -46,6 +46,7 @@ from sim.emulator.sequencer import MissionSequencer
 from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ, STREAMS, mission_current
 from sim.emulator.types import (
     FlightMode,
+    Kinematics,
     LandedState,
     LinkCounters,
     MissionItem,
@@ -121,7 +122,7 @@ class Vehicle(VehicleIO, ParamServer, FlightModes, MissionSequencer):
             self.enc.signing.timestamp = signing_timestamp_now()
 
         self.fw: Personality = personality(config.firmware)
-        if config.kinematics == "firmware":
+        if config.kinematics == Kinematics.FIRMWARE:
             config = dataclasses.replace(
                 config,
                 speed_m_s=self.fw.cruise_m_s,
@@ -129,7 +130,9 @@ class Vehicle(VehicleIO, ParamServer, FlightModes, MissionSequencer):
                 acceptance_radius_m=self.fw.acceptance_radius_m,
             )
             self.cfg = config
-        self.accel_m_s2 = self.fw.accel_m_s2 if config.kinematics == "firmware" else math.inf
+        self.accel_m_s2 = (
+            self.fw.accel_m_s2 if config.kinematics == Kinematics.FIRMWARE else math.inf
+        )
         self.mission = MissionProtocol(
             send=self.send,
             encoder=self.enc,
