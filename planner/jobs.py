@@ -112,7 +112,15 @@ class JobCache:
 
 
 _ROOT = Path(__file__).resolve().parents[1]
-_REPORT_ONLY = {"experiment.py", "heldout.py", "jobs.py", "cli.py", "stats.py"}
+_REPORT_ONLY = {
+    "experiment.py",
+    "experiment_jobs.py",
+    "experiment_report.py",
+    "heldout.py",
+    "jobs.py",
+    "cli.py",
+    "stats.py",
+}
 
 
 def _module_file(name: str) -> Path | None:

@@ -1,5 +1,8 @@
 """Each learner trains on a tiny budget, its loss falls, and a seed fixes everything."""
 
+import dataclasses
+from typing import Any
+
 import numpy as np
 import pytest
 import torch
@@ -10,13 +13,13 @@ from planner.meta import train_batched
 from planner.sb3 import train_sb3
 from sim.config import Scenario
 
-TINY = {
-    "tasks_per_batch": 4,
-    "envs_per_task": 2,
-    "checkpoint_every": 10**6,
-    "gae_lambda": 1.0,
-    "outer_lr": 3e-3,
-}
+TINY = MetaConfig(
+    tasks_per_batch=4, envs_per_task=2, checkpoint_every=10**6, gae_lambda=1.0, outer_lr=3e-3
+)
+
+
+def _tiny(**kw: Any) -> MetaConfig:
+    return dataclasses.replace(TINY, **kw)
 
 
 def _falls(values: list[float]) -> bool:
@@ -29,9 +32,9 @@ def _falls(values: list[float]) -> bool:
 @pytest.mark.parametrize(
     "algo,cfg",
     [
-        ("meta", MetaConfig(episodes=25, **TINY)),
-        ("meta", MetaConfig(episodes=25, first_order=True, adapt_steps=2, **TINY)),
-        ("shared", MetaConfig(episodes=25, **TINY)),
+        ("meta", _tiny(episodes=25)),
+        ("meta", _tiny(episodes=25, first_order=True, adapt_steps=2)),
+        ("shared", _tiny(episodes=25)),
     ],
 )
 def test_batched_learner_loss_falls(algo, cfg, tmp_path):
@@ -58,15 +61,15 @@ def test_sb3_learner_loss_falls(algo, key, episodes, tmp_path):
     lr = {"a2c": 3e-3}.get(algo, 7e-4)
     cfg = SB3Config(episodes=episodes, min_uavs=4, max_uavs=4, learning_rate=lr)
     r = train_sb3(Scenario(), cfg, algo=algo, out=tmp_path)
-    assert len(r["history"]) >= episodes
-    logged = [(1.0 - h[key]) if "explained" in key else h[key] for h in r["history"] if key in h]
+    assert len(r.history) >= episodes
+    logged = [(1.0 - h[key]) if "explained" in key else h[key] for h in r.history if key in h]
     losses = [v for i, v in enumerate(logged) if i == 0 or v != logged[i - 1]]  # one per update
     assert len(losses) >= 2
     assert _falls(losses)
 
 
 def test_meta_same_seed_same_actions(tmp_path):
-    cfg = MetaConfig(episodes=3, **TINY)
+    cfg = _tiny(episodes=3)
     a = train_batched(Scenario(), cfg, algo="meta", out=tmp_path / "a")
     b = train_batched(Scenario(), cfg, algo="meta", out=tmp_path / "b")
     pa = torch.load(a.path / "policy.pt", weights_only=True)["state_dict"]
@@ -83,14 +86,14 @@ def test_sb3_same_seed_same_actions(tmp_path):
         train_sb3(Scenario(), SB3Config(episodes=6, seed=3), algo="ppo", out=tmp_path / k)
         for k in "ab"
     ]
-    plans = [PPOPlanner(Scenario(), policy_path=r["path"] / "policy.pt").plan() for r in runs]
+    plans = [PPOPlanner(Scenario(), policy_path=r.policy_file).plan() for r in runs]
     assert plans[0].uavs == plans[1].uavs
 
 
 def test_resume_continues_the_run(tmp_path):
-    cfg = MetaConfig(episodes=3, **TINY)
+    cfg = _tiny(episodes=3)
     first = train_batched(Scenario(), cfg, algo="shared", out=tmp_path)
-    more = MetaConfig(episodes=5, **TINY)
+    more = _tiny(episodes=5)
     again = train_batched(Scenario(), more, algo="shared", out=tmp_path, resume=True)
     assert again.path == first.path
     assert len(again.history) == 2
@@ -107,11 +110,11 @@ def test_sb3_learners_train_without_blocked_moves(algo, tmp_path):
 
     cfg = SB3Config(episodes=10**6, samples=1200, seed=1)
     r = train_sb3(Scenario(), cfg, algo=algo, out=tmp_path)
-    model = r["model"]
+    model = r.model
     assert isinstance(model, MaskablePPO) == (algo == "ppo")
     assert isinstance(model.get_env().envs[0].env, LegalMoveWrapper) == (algo != "ppo")
-    assert 1200 <= r["samples"] < 1200 + 2048 + 24 * 8
-    assert r["history"] and all(h["blocked_moves"] == 0 for h in r["history"])
+    assert 1200 <= r.samples < 1200 + 2048 + 24 * 8
+    assert r.history and all(h["blocked_moves"] == 0 for h in r.history)
 
 
 def test_sb3_resume_continues_the_run(tmp_path):
@@ -119,5 +122,26 @@ def test_sb3_resume_continues_the_run(tmp_path):
     again = train_sb3(
         Scenario(), SB3Config(episodes=8, seed=2), algo="a2c", out=tmp_path, resume=True
     )
-    assert again["path"] == first["path"]
-    assert again["samples"] > first["samples"]
+    assert again.path == first.path
+    assert again.samples > first.samples
+
+
+def test_every_trainer_returns_one_result_type(tmp_path):
+    """train_any returns a TrainResult for the batched and the SB3 learners alike (the SB3
+    learner object dropped), and refuses a config of another learner's type."""
+    from planner.train_result import TrainResult
+    from planner.training import train_any
+    from sim.errors import SwarmplanError
+
+    runs = {
+        "shared": train_any("shared", Scenario(), out=tmp_path, cfg=_tiny(episodes=1)),
+        "a2c": train_any("a2c", Scenario(), out=tmp_path, cfg=SB3Config(episodes=1, seed=4)),
+    }
+    for algo, r in runs.items():
+        assert type(r) is TrainResult, algo
+        assert r.model is None and r.samples > 0 and r.wall_s > 0
+        assert r.policy_file.exists() and r.run.startswith(f"paper__{algo}__")
+    with pytest.raises(TypeError, match="cfg: ppo trains with a SB3Config, got MetaConfig"):
+        train_any("ppo", Scenario(), out=tmp_path, cfg=_tiny(episodes=1))
+    with pytest.raises(SwarmplanError, match="wrote no files"):
+        _ = TrainResult(run="a2c", path=None, history=[], samples=0, wall_s=0.0).policy_file
