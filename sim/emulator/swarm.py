@@ -33,6 +33,7 @@ from sim.emulator.swarm_setup import (
     check_swarm_arguments,
     load_signing_state,
     save_signing_state,
+    start_positions_m,
     vehicle_config,
 )
 from sim.emulator.types import (
@@ -48,7 +49,6 @@ from sim.emulator.types import (
 )
 from sim.emulator.vehicle import Vehicle
 from sim.geo import DEFAULT_ORIGIN
-from sim.grid import cell_centers_m
 from sim.mavlink_enums import Firmware
 
 __all__ = ["EmulatorSwarm", "EmulatorTimeoutError"]
@@ -182,9 +182,7 @@ class EmulatorSwarm:
         self._control_port_req = control_port
         self.control_port: int | None = None
         self._rng = np.random.default_rng(seed)
-        self._starts_m = cell_centers_m(self.scenario)[
-            [r * self.scenario.grid.cols + c for r, c in self.scenario.start_cells()]
-        ]
+        self._starts_m = start_positions_m(self.scenario, origin_lat_lon=self.origin_lat_lon)
 
         self.fleet = FleetArrays()
         self._vehicles: dict[int, Vehicle] = {}

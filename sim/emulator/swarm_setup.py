@@ -16,16 +16,23 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from sim.config import Scenario
 from sim.emulator.firmware import PERSONALITIES
 from sim.emulator.fleet import VehicleConfig
+from sim.emulator.kinematics import geodetic_to_local
 from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ, STREAM_NAMES
 from sim.emulator.types import EmulatorError, Kinematics, MissionEndAction
+from sim.geo import GeoOrigin, cell_center_wgs84
+from sim.grid import cell_centers_m
 from sim.mavlink_enums import Firmware
 
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "start_positions_m",
     "check_swarm_arguments",
     "vehicle_config",
     "load_signing_state",
@@ -165,3 +172,27 @@ def save_signing_state(
         tmp.replace(path)
     except OSError as err:
         log.warning("could not save signing timestamps to %s: %s", path, err)
+
+
+def start_positions_m(
+    scenario: Scenario, *, origin_lat_lon: tuple[float, float]
+) -> NDArray[np.float64]:
+    """Centre of each of the scenario's start cells in the emulator's frame, shape
+    ``(n_starts, 2)`` as ``[east_m, north_m]`` from ``origin_lat_lon`` (the area's SW corner).
+
+    The emulator flies in true east/north; a grid turned by ``area.heading_deg`` puts its cells
+    elsewhere, so their centres go through WGS84 (:func:`sim.geo.cell_center_wgs84`, which
+    turns) and back. With heading 0 the grid's own metres are used unchanged.
+    """
+    starts = scenario.start_cells()
+    if float(scenario.area.heading_deg) % 360.0 == 0.0:
+        return cell_centers_m(scenario)[[r * scenario.grid.cols + c for r, c in starts]]
+    lat0, lon0 = origin_lat_lon
+    lat, lon = cell_center_wgs84(
+        np.array([r for r, _ in starts]),
+        np.array([c for _, c in starts]),
+        origin=GeoOrigin(lat0, lon0),
+        scenario=scenario,
+    )
+    east, north = geodetic_to_local(lat, lon, origin_lat_deg=lat0, origin_lon_deg=lon0)
+    return np.stack([east, north], axis=1)
