@@ -74,6 +74,11 @@ class SlotResult:
 class SwarmBatch:
     """B copies of the swarm MDP.
 
+    Why one class of ~380 lines (over the house's ~300): it is the vectorised state of B
+    episodes, and every method reads and writes the same ``(B, U)`` arrays in place for speed
+    (reset/set_state, a move, the slot's end, joins and leaves, observations, masks, metrics);
+    the model's equations live in :mod:`sim.model`, :mod:`sim.energy` and :mod:`sim.channel`.
+
     :param model: the scenario's :class:`~sim.model.SystemModel`.
     :param batch_size: B.
     :param n_slots: agent slots U (defaults to the scenario's ``uav.max_count``).

@@ -77,6 +77,10 @@ class EmulatorTimeoutError(EmulatorError, TimeoutError):
 class EmulatorSwarm:
     """N emulated PX4-like quadrotors in one process; see the package docstring for the API.
 
+    Why one class of ~560 lines: it is the only owner of the sockets, the loop thread and the
+    thread-safe API (the module docstring lists what lives elsewhere); a third of it is this
+    docstring and the argument list.
+
     :param n_vehicles: vehicles at start, sysids 1..N.
     :param base_port: vehicle sysid listens on ``base_port + sysid - 1``; 0 picks free ports
         (read :attr:`ports`).
