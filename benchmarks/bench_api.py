@@ -15,6 +15,18 @@ of the benchmark do not share its interpreter; three measurements:
 * ``loss_to_upload``: 4 vehicles fly a mission; one is killed (its link goes silent); the time
   from the kill to the new missions being uploaded to the others, as the sum of the heartbeat
   timeout the service waits and its own reaction (replan + upload), for two losses.
+* ``rest_vs_bare``: the ``rest`` load once more against a bare FastAPI app with routes of the
+  same shape (:mod:`benchmarks.bare_api`: same paths, bearer check and the service's own answer
+  bodies, from memory), in the same run; the service's requests per second over the bare app's
+  (target >= 0.5).
+* ``under_load``: ``--load-vehicles`` emulated vehicles (default 100, in their own process) on
+  the link, a mission flying the first 64 of them (the API's cap), and ``--load-clients``
+  (default 200) concurrent HTTP clients reading for ``--load-s`` seconds while it flies:
+  ``false_link_losses_under_load`` counts the vehicles the service declared lost (none is
+  killed, so every one is false), then whether the mission completed and its satisfaction.
+* ``garbage``: 4 vehicles fly a mission while another process sends ``--garbage-rate``
+  (default 10,000) random datagrams a second to the link for ``--garbage-s`` (default 30):
+  ``garbage_false_left_events`` and whether the mission completed.
 """
 
 from __future__ import annotations
@@ -38,6 +50,7 @@ __all__ = ["register", "run_benchmark"]
 
 _KEY = "bench-api-key-0123456789"
 _AUTH = {"Authorization": f"Bearer {_KEY}"}
+_AUTH_JSON = {**_AUTH, "Content-Type": "application/json"}
 
 
 def _free_port(kind: int) -> int:
@@ -90,7 +103,7 @@ def _service(tmp: Path, *, heartbeat_timeout_s: float = 2.0):
             if proc.poll() is not None:
                 raise RuntimeError(f"bench api: the service exited with {proc.returncode}")
             try:
-                return httpx.get(f"{base}/health", timeout=1.0).status_code == 200
+                return httpx.get(f"{base}/health", headers=_AUTH, timeout=1.0).status_code == 200
             except httpx.HTTPError:
                 return False
 
@@ -103,6 +116,13 @@ def _service(tmp: Path, *, heartbeat_timeout_s: float = 2.0):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
+
+
+def _healthy(base: str) -> int:
+    """Vehicles with a healthy heartbeat, by ``/health``."""
+    import httpx
+
+    return int(httpx.get(f"{base}/health", headers=_AUTH, timeout=10).json()["vehicles"])
 
 
 def _cpu_s(pid: int) -> float:
@@ -168,23 +188,8 @@ class _Conn:
             self.writer = None
 
 
-def bench_rest(base: str, *, clients: int, requests: int) -> dict[str, Any]:
-    import asyncio
-    from urllib.parse import urlsplit
-
-    import httpx
-
-    u = urlsplit(base)
-    r = httpx.post(
-        f"{base}/missions",
-        json={"start": False, "n_vehicles": 4, "planner": "greedy"},
-        headers=_AUTH,
-        timeout=30,
-    )
-    r.raise_for_status()
-    mid = r.json()["id"]
-    post_body = json.dumps({"start": False, "n_vehicles": 4, "planner": "greedy"}).encode()
-    routes = [
+def _routes(mid: str) -> list[tuple[str, str]]:
+    return [
         ("GET", "/health"),
         ("GET", "/vehicles"),
         ("GET", "/missions?limit=20"),
@@ -197,23 +202,44 @@ def bench_rest(base: str, *, clients: int, requests: int) -> dict[str, Any]:
         ("POST", "/missions"),
     ]
 
+
+_POST_BODY = json.dumps({"start": False, "n_vehicles": 4, "planner": "greedy"}).encode()
+
+
+def _load(
+    base: str,
+    *,
+    routes: list[tuple[str, str]],
+    clients: int,
+    requests: int | None = None,
+    seconds: float | None = None,
+    mid: str = "",
+) -> dict[str, Any]:
+    """``clients`` concurrent keep-alive clients cycling through ``routes`` (with the key) until
+    ``requests`` are done or ``seconds`` have passed; latency percentiles and throughput."""
+    import asyncio
+    from urllib.parse import urlsplit
+
+    u = urlsplit(base)
+
     async def main() -> dict[str, Any]:
         lat: dict[str, list[float]] = {}
         errors = 0
-        counter = iter(range(requests))
+        counter = iter(range(requests if requests is not None else 1 << 62))
+        deadline = time.perf_counter() + seconds if seconds is not None else None
 
         async def client() -> None:
             nonlocal errors
             conn = _Conn(u.hostname or "127.0.0.1", u.port or 80)
             try:
                 for k in counter:
+                    if deadline is not None and time.perf_counter() > deadline:
+                        break
                     method, path = routes[k % len(routes)]
                     t0 = time.perf_counter()
                     try:
-                        if method == "POST":
-                            status = await conn.request("POST", path, post_body, _AUTH)
-                        else:
-                            status = await conn.request("GET", path)
+                        body = _POST_BODY if method == "POST" else b""
+                        status = await conn.request(method, path, body, _AUTH)
                     except (OSError, asyncio.IncompleteReadError, TimeoutError, ValueError):
                         errors += 1  # counted, not fatal; the next request reconnects
                         await conn.close()
@@ -221,7 +247,7 @@ def bench_rest(base: str, *, clients: int, requests: int) -> dict[str, Any]:
                     dt = (time.perf_counter() - t0) * 1000
                     if status >= 400:
                         errors += 1
-                    key = f"{method} {path.split('?')[0].replace(mid, '{id}')}"
+                    key = f"{method} {path.split('?')[0].replace(mid, '{id}') if mid else path}"
                     lat.setdefault(key, []).append(dt)
             finally:
                 await conn.close()
@@ -229,12 +255,13 @@ def bench_rest(base: str, *, clients: int, requests: int) -> dict[str, Any]:
         t0 = time.perf_counter()
         await asyncio.gather(*(client() for _ in range(clients)))
         wall = time.perf_counter() - t0
-        every = [x for v in lat.values() for x in v]
+        every = [x for v in lat.values() for x in v] or [0.0]
         return {
             "clients": clients,
-            "requests": len(every),
+            "requests": sum(len(v) for v in lat.values()),
             "errors": errors,
-            "requests_per_s": round(len(every) / wall, 1),
+            "wall_s": round(wall, 2),
+            "requests_per_s": round(sum(len(v) for v in lat.values()) / wall, 1),
             "p50_ms": round(_percentile(every, 50), 2),
             "p99_ms": round(_percentile(every, 99), 2),
             "max_ms": round(max(every), 2),
@@ -245,6 +272,60 @@ def bench_rest(base: str, *, clients: int, requests: int) -> dict[str, Any]:
         }
 
     return asyncio.run(main())
+
+
+def bench_rest(base: str, *, clients: int, requests: int) -> dict[str, Any]:
+    """The REST mix against the service; also the service's answer to each route (``bodies``),
+    for the bare app of :func:`bench_bare`."""
+    import httpx
+
+    r = httpx.post(f"{base}/missions", content=_POST_BODY, headers=_AUTH_JSON, timeout=30)
+    r.raise_for_status()
+    mid = r.json()["id"]
+    routes = _routes(mid)
+    bodies: dict[str, Any] = {}
+    for method, path in routes:
+        key = f"{method} {path.split('?')[0].replace(mid, '{id}')}"
+        if key in bodies or method != "GET":
+            continue
+        bodies[key] = httpx.get(f"{base}{path}", headers=_AUTH, timeout=30).json()
+    bodies["POST /missions"] = r.json()
+    out = _load(base, routes=routes, clients=clients, requests=requests, mid=mid)
+    out["bodies"] = bodies
+    return out
+
+
+def bench_bare(tmp: Path, bodies: dict[str, Any], *, clients: int, requests: int) -> dict[str, Any]:
+    """The same load against :mod:`benchmarks.bare_api` (its own uvicorn process)."""
+    import httpx
+
+    port = _free_port(socket.SOCK_STREAM)
+    path = tmp / "bare-bodies.json"
+    path.write_text(json.dumps(bodies))
+    env = {**os.environ, "SWARMPLAN_BARE_BODIES": str(path), "SWARMPLAN_BARE_KEY": _KEY}
+    cmd = [sys.executable, "-m", "uvicorn", "benchmarks.bare_api:app", "--port", str(port)]
+    cmd += ["--log-level", "warning"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    base = f"http://127.0.0.1:{port}"
+    try:
+
+        def up() -> bool:
+            if proc.poll() is not None:
+                raise RuntimeError(f"bench api: the bare app exited with {proc.returncode}")
+            try:
+                return httpx.get(f"{base}/health", headers=_AUTH, timeout=1.0).status_code == 200
+            except httpx.HTTPError:
+                return False
+
+        _wait(up, 30, "the bare app to start", 0.2)
+        return _load(base, routes=_routes("m0"), clients=clients, requests=requests, mid="m0")
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
 
 
 def _emulator(
@@ -281,14 +362,14 @@ def bench_ingest(
     emu = _emulator(vehicles, gcs_port=mav_port, telemetry_hz=telemetry_hz)
     try:
         _wait(
-            lambda: httpx.get(f"{base}/health", timeout=5).json()["vehicles"] >= vehicles,
+            lambda: _healthy(base) >= vehicles,
             30,
             f"{vehicles} vehicles",
         )
         time.sleep(1.0)
 
         def counts() -> tuple[int, int, int]:
-            vs = httpx.get(f"{base}/vehicles", timeout=10).json()["data"]
+            vs = httpx.get(f"{base}/vehicles", headers=_AUTH, timeout=10).json()["data"]
             sent = sum(s.counters.tx_packets for s in emu.states().values())
             return sum(v["msgs_received"] for v in vs), sum(v["msgs_lost"] for v in vs), sent
 
@@ -321,15 +402,13 @@ def bench_loss(
 
     emu = _emulator(4, gcs_port=mav_port, telemetry_hz=10.0, speedup=5.0)
     try:
-        _wait(
-            lambda: httpx.get(f"{base}/health", timeout=5).json()["vehicles"] >= 4, 30, "4 vehicles"
-        )
+        _wait(lambda: _healthy(base) >= 4, 30, "4 vehicles")
         r = httpx.post(f"{base}/missions", json={"planner": "greedy"}, headers=_AUTH, timeout=30)
         r.raise_for_status()
         mid = r.json()["id"]
 
         def mission() -> dict[str, Any]:
-            return httpx.get(f"{base}/missions/{mid}", timeout=10).json()
+            return httpx.get(f"{base}/missions/{mid}", headers=_AUTH, timeout=10).json()
 
         _wait(lambda: sum(u["visits"] for u in mission()["uavs"]) >= 2, 60, "the first visits")
         totals, reactions = [], []
@@ -370,6 +449,145 @@ def bench_loss(
     }
 
 
+@contextmanager
+def _emulator_process(n: int, *, gcs_port: int, telemetry_hz: float, speedup: float):
+    """``swarmplan emulate`` with ``n`` vehicles in its own process (its heartbeats never wait
+    for the benchmark's clients); yields the process."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "api.cli",
+        "emulate",
+        "--vehicles",
+        str(n),
+        "--base-port",
+        "0",
+        "--gcs-port",
+        str(gcs_port),
+        "--home",
+        "25.3,51.5",
+        "--speedup",
+        str(speedup),
+        "--telemetry-hz",
+        str(telemetry_hz),
+        "--recharge-s",
+        "-1",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        yield proc
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+
+
+def _mission(base: str, mid: str) -> dict[str, Any]:
+    import httpx
+
+    return dict(httpx.get(f"{base}/missions/{mid}", headers=_AUTH, timeout=30).json())
+
+
+def _lost_events(m: dict[str, Any]) -> list[dict[str, Any]]:
+    """The mission's ``left`` events for a lost heartbeat (no vehicle is killed here: all false)."""
+    return [
+        e
+        for e in m.get("events", [])
+        if e.get("kind") == "left" and "heartbeat" in str(e.get("reason", ""))
+    ]
+
+
+def _fly_and_wait(
+    base: str, *, n_vehicles: int, during: Any, end_timeout_s: float
+) -> dict[str, Any]:
+    """Start a mission of ``n_vehicles``, run ``during()`` once it flies, wait for its end."""
+    import httpx
+
+    body = {"planner": "greedy", "n_vehicles": n_vehicles}
+    r = httpx.post(f"{base}/missions", json=body, headers=_AUTH, timeout=120)
+    r.raise_for_status()
+    mid = r.json()["id"]
+    _wait(lambda: _mission(base, mid)["state"] != "planned", 60, "the mission to start")
+    extra = during()
+    done = ("completed", "failed", "aborted", "interrupted")
+    try:
+        m = _wait(
+            lambda: (x := _mission(base, mid))["state"] in done and x,
+            end_timeout_s,
+            "the mission to end",
+            0.5,
+        )
+    except TimeoutError:
+        m = _mission(base, mid)
+        httpx.post(f"{base}/missions/{mid}/abort", headers=_AUTH, timeout=30)
+    return {
+        "mission_state": m["state"],
+        "mission_reason": m.get("reason", ""),
+        "demand_satisfaction": m.get("demand_satisfaction"),
+        "false_link_losses": len(_lost_events(m)),
+        "replans": m.get("replans"),
+        **extra,
+    }
+
+
+def bench_under_load(
+    base: str,
+    mav_port: int,
+    *,
+    vehicles: int,
+    clients: int,
+    load_s: float,
+    telemetry_hz: float,
+    speedup: float,
+    end_timeout_s: float,
+) -> dict[str, Any]:
+    """``clients`` readers for ``load_s`` while a mission of min(vehicles, 64) flies."""
+    with _emulator_process(vehicles, gcs_port=mav_port, telemetry_hz=telemetry_hz, speedup=speedup):
+        _wait(lambda: _healthy(base) >= vehicles, 60, f"{vehicles} vehicles")
+        routes = [("GET", "/vehicles"), ("GET", "/missions?limit=20"), ("GET", "/health")]
+
+        def load() -> dict[str, Any]:
+            out = _load(base, routes=routes, clients=clients, seconds=load_s)
+            return {
+                "load_requests_per_s": out["requests_per_s"],
+                "load_p99_ms": out["p99_ms"],
+                "load_errors": out["errors"],
+                "healthy_after_load": _healthy(base),
+            }
+
+        res = _fly_and_wait(
+            base, n_vehicles=min(vehicles, 64), during=load, end_timeout_s=end_timeout_s
+        )
+    return {"vehicles": vehicles, "clients": clients, "load_s": load_s, **res}
+
+
+def bench_garbage(
+    base: str, mav_port: int, *, rate_per_s: float, seconds: float, end_timeout_s: float
+) -> dict[str, Any]:
+    """4 vehicles fly while :mod:`benchmarks.garbage` floods the link from another process."""
+    import httpx
+
+    emu = _emulator(4, gcs_port=mav_port, telemetry_hz=10.0, speedup=1.0)
+    try:
+        _wait(lambda: _healthy(base) >= 4, 30, "4 vehicles")
+
+        def flood() -> dict[str, Any]:
+            cmd = [sys.executable, "-m", "benchmarks.garbage", "--port", str(mav_port)]
+            cmd += ["--rate", str(rate_per_s), "--seconds", str(seconds)]
+            out = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 60)
+            sent = json.loads(out.stdout) if out.returncode == 0 else {"error": out.stderr[-300:]}
+            metrics = httpx.get(f"{base}/metrics", headers=_AUTH, timeout=10)
+            return {"garbage": sent, "metrics_status": metrics.status_code}
+
+        res = _fly_and_wait(base, n_vehicles=4, during=flood, end_timeout_s=end_timeout_s)
+    finally:
+        emu.stop()
+    return {"rate_per_s": rate_per_s, "seconds": seconds, **res}
+
+
 def run_benchmark(
     *,
     clients: int = 50,
@@ -378,11 +596,55 @@ def run_benchmark(
     telemetry_hz: float = 10.0,
     duration_s: float = 5.0,
     heartbeat_timeout_s: float = 2.0,
+    load_vehicles: int = 100,
+    load_clients: int = 200,
+    load_s: float = 20.0,
+    load_speedup: float = 5.0,
+    garbage_rate: float = 10_000.0,
+    garbage_s: float = 30.0,
+    end_timeout_s: float = 240.0,
+    only: str = "all",
 ) -> dict[str, Any]:
     t0 = time.monotonic()
+    out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="swarmplan-bench-api-") as tmp:
-        with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, _port, _pid):
-            rest = bench_rest(base, clients=clients, requests=requests)
+        if only in ("all", "rest"):
+            with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, _p, _pid):
+                rest = bench_rest(base, clients=clients, requests=requests)
+            bare = bench_bare(Path(tmp), rest.pop("bodies"), clients=clients, requests=requests)
+            out["rest_p50_ms"] = rest["p50_ms"]
+            out["rest_p99_ms"] = rest["p99_ms"]
+            out["rest_vs_bare"] = round(rest["requests_per_s"] / bare["requests_per_s"], 3)
+            out["rest"], out["bare"] = rest, bare
+        if only in ("all", "load"):
+            with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, port, _p):
+                load = bench_under_load(
+                    base,
+                    port,
+                    vehicles=load_vehicles,
+                    clients=load_clients,
+                    load_s=load_s,
+                    telemetry_hz=telemetry_hz,
+                    speedup=load_speedup,
+                    end_timeout_s=end_timeout_s,
+                )
+            out["false_link_losses_under_load"] = load["false_link_losses"]
+            out["under_load"] = load
+        if only in ("all", "garbage"):
+            with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, port, _p):
+                garbage = bench_garbage(
+                    base,
+                    port,
+                    rate_per_s=garbage_rate,
+                    seconds=garbage_s,
+                    end_timeout_s=end_timeout_s,
+                )
+            out["garbage_false_left_events"] = garbage["false_link_losses"]
+            out["garbage"] = garbage
+        if only != "all":
+            out["cpus"] = os.cpu_count()
+            out["wall_s"] = round(time.monotonic() - t0, 1)
+            return out
         with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, port, pid):
             ingest = bench_ingest(
                 base, port, pid, vehicles=vehicles, telemetry_hz=telemetry_hz, duration_s=duration_s
@@ -390,12 +652,11 @@ def run_benchmark(
         with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, port, _pid):
             loss = bench_loss(base, port, heartbeat_timeout_s=heartbeat_timeout_s)
     return {
-        "rest_p50_ms": rest["p50_ms"],
-        "rest_p99_ms": rest["p99_ms"],
+        **{k: v for k, v in out.items() if not isinstance(v, dict)},
         "ingest_cpu_fraction_one_core": ingest["cpu_fraction_one_core"],
         "ingest_dropped": ingest["dropped"],
         "loss_to_upload_s": loss["mean_loss_to_upload_s"],
-        "rest": rest,
+        **{k: v for k, v in out.items() if isinstance(v, dict)},
         "ingest": ingest,
         "loss": loss,
         "cpus": os.cpu_count(),
@@ -414,6 +675,14 @@ def _bench(args: argparse.Namespace) -> int:
             telemetry_hz=args.telemetry_hz,
             duration_s=args.duration_s,
             heartbeat_timeout_s=args.heartbeat_timeout_s,
+            load_vehicles=args.load_vehicles,
+            load_clients=args.load_clients,
+            load_s=args.load_s,
+            load_speedup=args.load_speedup,
+            garbage_rate=args.garbage_rate,
+            garbage_s=args.garbage_s,
+            end_timeout_s=args.end_timeout_s,
+            only=args.only,
         )
     except (TimeoutError, RuntimeError, OSError) as err:
         raise SwarmplanError(str(err)) from None
@@ -448,6 +717,31 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=2.0,
         help="service heartbeat timeout (default 2 s; heartbeats come at 1 Hz)",
+    )
+    p.add_argument(
+        "--load-vehicles", type=int, default=100, help="vehicles on the link under load (100)"
+    )
+    p.add_argument(
+        "--load-clients", type=int, default=200, help="concurrent HTTP readers (default 200)"
+    )
+    p.add_argument("--load-s", type=float, default=20.0, help="how long they read (default 20 s)")
+    p.add_argument(
+        "--load-speedup", type=float, default=5.0, help="emulator speedup under load (default 5)"
+    )
+    p.add_argument(
+        "--garbage-rate", type=float, default=10_000.0, help="garbage datagrams/s (default 10000)"
+    )
+    p.add_argument(
+        "--garbage-s", type=float, default=30.0, help="how long the garbage comes (default 30 s)"
+    )
+    p.add_argument(
+        "--end-timeout-s", type=float, default=240.0, help="bound on each mission (default 240 s)"
+    )
+    p.add_argument(
+        "--only",
+        default="all",
+        choices=["all", "rest", "load", "garbage"],
+        help="run one part only (rest includes rest_vs_bare)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)

@@ -5,14 +5,20 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavlink_bridge.codec import split_datagram
+from mavlink_bridge.codec import LinkStats, SignatureCheck, split_datagram
 from mavlink_bridge.errors import LinkClosedError
 from mavlink_bridge.membership import VehicleRecord, address_text, is_vehicle
 from mavlink_bridge.mission import Firmware
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from mavlink_bridge.membership import Membership
+    from mavlink_bridge.transport import Transport
 
 __all__ = ["LinkIngest"]
 
@@ -39,7 +45,25 @@ class LinkIngest:
     target, no vehicle, no parser state of a datagram link).
     """
 
-    def _new_parser(self, peer: Any) -> M.MAVLink:
+    if TYPE_CHECKING:  # set by GroundStation.__init__
+        sysid: int
+        admit_sysids: frozenset[int] | None
+        request_streams_hz: float
+        stats: LinkStats
+        _signature: SignatureCheck | None
+        _transport: Transport | None
+        _mav: Any
+        _decoder: Any
+        _parsers: dict[Any, Any]
+        _peer_of: dict[int, Any]
+        _sysids_at: dict[Any, list[int]]
+        _vehicles: dict[int, VehicleRecord]
+        _membership: Membership
+        _handlers: dict[int, Callable[[VehicleRecord, Any], None]]
+
+        def send(self, msg: Any, sysid: int | None = None) -> None: ...
+
+    def _new_parser(self, peer: Any) -> Any:
         p = M.MAVLink(None)
         p.robust_parsing = True
         self._parsers[peer] = p

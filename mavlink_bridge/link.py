@@ -32,7 +32,6 @@ import asyncio
 import logging
 import time
 from collections.abc import Collection
-from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -48,6 +47,7 @@ from mavlink_bridge.operations import VehicleOperations
 from mavlink_bridge.roster import RosterView
 from mavlink_bridge.signing import SigningConfig, signing_timestamp_now
 from mavlink_bridge.telemetry import CellMap, TelemetryHandlers
+from mavlink_bridge.transfer import TransferTimeouts
 from mavlink_bridge.transport import Endpoint, Transport, open_transport, parse_url
 from sim.config import Scenario
 
@@ -55,39 +55,6 @@ log = logging.getLogger(__name__)
 M = mavlink
 
 __all__ = ["GroundStation", "TransferTimeouts", "LinkStats"]
-
-
-@dataclass(frozen=True)
-class TransferTimeouts:
-    """Timeouts and retry bounds (the mission protocol's defaults).
-
-    :param handshake_s: wait for the first answer (MISSION_COUNT / first request / ACK).
-    :param item_s: wait for the next request or item.
-    :param max_retries: resends of one message before giving up (the spec: 5).
-    :param transfer_attempts: whole transfers tried when one stalls *after* the vehicle has
-        answered (a dead link fails after the first: handshake_s * (1 + max_retries)).
-    :param command_s: wait for a COMMAND_ACK; :param command_retries: resends of a command.
-    :param command_in_progress_s: wait after an ``IN_PROGRESS`` ack.
-    """
-
-    handshake_s: float = 1.5
-    item_s: float = 0.25
-    max_retries: int = 5
-    transfer_attempts: int = 3
-    command_s: float = 1.0
-    command_retries: int = 3
-    command_in_progress_s: float = 10.0
-
-    def __post_init__(self) -> None:
-        if self.handshake_s <= 0 or self.item_s <= 0 or self.command_s <= 0:
-            raise ConfigError("timeouts must be > 0 s")
-        if self.max_retries < 0 or self.transfer_attempts < 1 or self.command_retries < 0:
-            raise ConfigError("retries must be >= 0 and transfer_attempts >= 1")
-
-    @property
-    def dead_link_bound_s(self) -> float:
-        """Longest a transfer to a silent vehicle can take before its typed timeout."""
-        return self.handshake_s * (1 + self.max_retries)
 
 
 class GroundStation(LinkIngest, RosterView, VehicleOperations):
@@ -163,7 +130,7 @@ class GroundStation(LinkIngest, RosterView, VehicleOperations):
         self.timeouts = timeouts or TransferTimeouts()
         self.request_streams_hz = request_streams_hz
         self.stats = LinkStats()
-        self._mav = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._mav: Any = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._mav.robust_parsing = True
         self._signature: SignatureCheck | None = None
         if signing is not None:
@@ -177,8 +144,10 @@ class GroundStation(LinkIngest, RosterView, VehicleOperations):
                 advance=self._advance_signing_clock,
             )
         self._transport: Transport | None = None
-        self._parsers: dict[Any, M.MAVLink] = {}
-        self._decoder = M.MAVLink(None)  # decode() only: datagrams are framed by split_datagram
+        self._parsers: dict[Any, Any] = {}  # pymavlink MAVLink parser per stream peer
+        self._decoder: Any = M.MAVLink(
+            None
+        )  # decode() only: datagrams are framed by split_datagram
         self._peer_of: dict[int, Any] = {}
         self._sysids_at: dict[Any, list[int]] = {}
         self._tasks: list[asyncio.Task] = []
@@ -192,7 +161,9 @@ class GroundStation(LinkIngest, RosterView, VehicleOperations):
         self._demand: dict[tuple[int, int], int] = {}
         cell_map = None
         if scenario is not None:
-            self._demand = {tuple(s.cell): int(s.demand) for s in scenario.strategic}
+            self._demand = {
+                (int(s.cell[0]), int(s.cell[1])): int(s.demand) for s in scenario.strategic
+            }
             if origin is not None:
                 cell_map = CellMap.of(scenario, origin)
         self._telemetry = TelemetryHandlers(
@@ -316,7 +287,7 @@ class GroundStation(LinkIngest, RosterView, VehicleOperations):
         return {"link": link, "vehicles": vehicles}
 
     @property
-    def encoder(self) -> M.MAVLink:
+    def encoder(self) -> Any:
         """The pymavlink encoder (``gs.encoder.xxx_encode(...)`` builds messages for :meth:`send`)."""
         return self._mav
 

@@ -61,7 +61,7 @@ _NON_VEHICLE_TYPES = frozenset(
         M.MAV_TYPE_WINCH,
     }
 )
-_HOME_COMMANDS = (MavCmd.NAV_RETURN_TO_LAUNCH, MavCmd.NAV_LAND)
+_HOME_COMMANDS = frozenset({int(MavCmd.NAV_RETURN_TO_LAUNCH), int(MavCmd.NAV_LAND)})
 
 
 def address_text(peer: Any) -> str:
@@ -139,7 +139,8 @@ class VehicleRecord:
     @property
     def mission_ends_home(self) -> bool:
         """Whether our mission's last item brings the vehicle down (RTL or LAND)."""
-        return bool(self.mission) and self.mission[-1].command in _HOME_COMMANDS  # type: ignore[index]
+        m = self.mission
+        return m is not None and len(m) > 0 and int(m[-1].command) in _HOME_COMMANDS
 
 
 class Membership:

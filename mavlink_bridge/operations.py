@@ -9,6 +9,7 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -20,6 +21,13 @@ from mavlink_bridge.errors import (
 )
 from mavlink_bridge.mission import Firmware, MissionItem, first_flight_seq, waypoint_cells
 from mavlink_bridge.modes import FlightMode
+from mavlink_bridge.transfer import TransferTimeouts, clear, download, upload
+
+if TYPE_CHECKING:
+    from mavlink_bridge.commands import Commander
+    from mavlink_bridge.geodesy import GeoOrigin
+    from mavlink_bridge.membership import Membership, VehicleRecord
+    from sim.config import Scenario
 
 __all__ = ["VehicleOperations", "CommandOutcome", "OutcomeKind"]
 
@@ -70,6 +78,20 @@ class VehicleOperations:
     the typed ones of :mod:`mavlink_bridge.errors`.
     """
 
+    if TYPE_CHECKING:  # set by GroundStation.__init__ (and RosterView)
+        commands: Commander
+        timeouts: TransferTimeouts
+        origin: GeoOrigin | None
+        scenario: Scenario | None
+        _membership: Membership
+
+        @property
+        def encoder(self) -> Any: ...
+
+        def send(self, msg: Any, sysid: int | None = None) -> None: ...
+
+        def _vehicle(self, sysid: int) -> VehicleRecord: ...
+
     async def upload_mission(
         self,
         sysid: int,
@@ -80,8 +102,6 @@ class VehicleOperations:
         """Upload ``items`` (validated first) to vehicle ``sysid``; raises a
         :class:`~mavlink_bridge.errors.MissionResultError` subclass on an error ACK or
         :class:`~mavlink_bridge.errors.MissionTimeoutError`."""
-        from mavlink_bridge.transfer import upload
-
         v = self._vehicle(sysid)
         await upload(self, v, list(items), mission_type=mission_type)
         if mission_type == M.MAV_MISSION_TYPE_MISSION:
@@ -99,15 +119,11 @@ class VehicleOperations:
         self, sysid: int, *, mission_type: int = M.MAV_MISSION_TYPE_MISSION
     ) -> list[MissionItem]:
         """The vehicle's stored mission."""
-        from mavlink_bridge.transfer import download
-
         return await download(self, self._vehicle(sysid), mission_type=mission_type)
 
     async def clear_mission(
         self, sysid: int, *, mission_type: int = M.MAV_MISSION_TYPE_MISSION
     ) -> None:
-        from mavlink_bridge.transfer import clear
-
         v = self._vehicle(sysid)
         await clear(self, v, mission_type=mission_type)
         if mission_type == M.MAV_MISSION_TYPE_MISSION:

@@ -7,7 +7,7 @@ import asyncio
 import logging
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -16,6 +16,11 @@ from mavlink_bridge.events import SwarmEvent
 from mavlink_bridge.membership import VehicleRecord
 from mavlink_bridge.readiness import Readiness, position_estimated, readiness
 from mavlink_bridge.state import LinkHealth, SwarmSnapshot, VehicleState
+
+if TYPE_CHECKING:
+    from mavlink_bridge.events import EventHub
+    from mavlink_bridge.membership import Membership
+    from mavlink_bridge.transport import Endpoint
 
 __all__ = ["RosterView"]
 
@@ -29,6 +34,14 @@ class RosterView:
     Reads ``membership`` (:class:`~mavlink_bridge.membership.Membership`) and the events hub;
     changes nothing on the link.
     """
+
+    if TYPE_CHECKING:  # set by GroundStation.__init__
+        endpoint: Endpoint
+        low_battery_fraction: float
+        _vehicles: dict[int, VehicleRecord]
+        _membership: Membership
+        _hub: EventHub
+        _demand: dict[tuple[int, int], int]
 
     def vehicles(self) -> list[int]:
         """Sysids heard on the link (connected or not)."""

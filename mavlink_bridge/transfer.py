@@ -22,21 +22,66 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from typing import TYPE_CHECKING, Any
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavlink_bridge.errors import MissionTimeoutError, mission_result_error
+from mavlink_bridge.errors import ConfigError, MissionTimeoutError, mission_result_error
+from mavlink_bridge.membership import VehicleRecord
 from mavlink_bridge.mission import GLOBAL_FRAMES, MissionItem, validate_mission
 
-if TYPE_CHECKING:
-    from mavlink_bridge.link import GroundStation
-    from mavlink_bridge.membership import VehicleRecord
-
-__all__ = ["upload", "download", "clear"]
+__all__ = ["upload", "download", "clear", "TransferTimeouts", "TransferLink"]
 
 log = logging.getLogger(__name__)
 M = mavlink
+
+
+@dataclass(frozen=True)
+class TransferTimeouts:
+    """Timeouts and retry bounds (the mission protocol's defaults).
+
+    :param handshake_s: wait for the first answer (MISSION_COUNT / first request / ACK).
+    :param item_s: wait for the next request or item.
+    :param max_retries: resends of one message before giving up (the spec: 5).
+    :param transfer_attempts: whole transfers tried when one stalls *after* the vehicle has
+        answered (a dead link fails after the first: handshake_s * (1 + max_retries)).
+    :param command_s: wait for a COMMAND_ACK; :param command_retries: resends of a command.
+    :param command_in_progress_s: wait after an ``IN_PROGRESS`` ack.
+    """
+
+    handshake_s: float = 1.5
+    item_s: float = 0.25
+    max_retries: int = 5
+    transfer_attempts: int = 3
+    command_s: float = 1.0
+    command_retries: int = 3
+    command_in_progress_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.handshake_s <= 0 or self.item_s <= 0 or self.command_s <= 0:
+            raise ConfigError("timeouts must be > 0 s")
+        if self.max_retries < 0 or self.transfer_attempts < 1 or self.command_retries < 0:
+            raise ConfigError("retries must be >= 0 and transfer_attempts >= 1")
+
+    @property
+    def dead_link_bound_s(self) -> float:
+        """Longest a transfer to a silent vehicle can take before its typed timeout."""
+        return self.handshake_s * (1 + self.max_retries)
+
+
+class TransferLink(Protocol):
+    """What a transfer needs of the ground station (:class:`~mavlink_bridge.link.GroundStation`
+    is one): the encoder of its messages, its timeouts, and a send to one vehicle."""
+
+    timeouts: TransferTimeouts
+
+    @property
+    def encoder(self) -> Any: ...
+
+    def send(self, msg: Any, sysid: int | None = None) -> None: ...
+
 
 _REQ = (M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_REQUEST)
 _ITEM = (M.MAVLINK_MSG_ID_MISSION_ITEM_INT, M.MAVLINK_MSG_ID_MISSION_ITEM)
@@ -58,7 +103,7 @@ async def _next(q: asyncio.Queue, timeout_s: float) -> Any | None:
         return None
 
 
-def _item_msg(gs: GroundStation, v: VehicleRecord, it: MissionItem, mission_type: int) -> Any:
+def _item_msg(gs: TransferLink, v: VehicleRecord, it: MissionItem, mission_type: int) -> Any:
     return gs.encoder.mission_item_int_encode(
         v.sysid,
         v.compid,
@@ -78,7 +123,12 @@ def _item_msg(gs: GroundStation, v: VehicleRecord, it: MissionItem, mission_type
     )
 
 
-async def _run(gs: GroundStation, v: VehicleRecord, once, what: str) -> Any:
+async def _run(
+    gs: TransferLink,
+    v: VehicleRecord,
+    once: Callable[[asyncio.Queue[Any]], Awaitable[Any]],
+    what: str,
+) -> Any:
     attempts = gs.timeouts.transfer_attempts
     async with v.mission_lock:
         for attempt in range(attempts):
@@ -103,7 +153,7 @@ async def _run(gs: GroundStation, v: VehicleRecord, once, what: str) -> Any:
 
 
 async def upload(
-    gs: GroundStation, v: VehicleRecord, items: list[MissionItem], *, mission_type: int = 0
+    gs: TransferLink, v: VehicleRecord, items: list[MissionItem], *, mission_type: int = 0
 ) -> None:
     """Upload ``items`` to ``v`` (see the module docstring)."""
     # the vehicle's firmware decides what seq 0 means: a PX4-convention mission sent to
@@ -208,7 +258,7 @@ def _from_msg(m: Any) -> MissionItem:
 
 
 async def download(
-    gs: GroundStation, v: VehicleRecord, *, mission_type: int = 0
+    gs: TransferLink, v: VehicleRecord, *, mission_type: int = 0
 ) -> list[MissionItem]:
     """The vehicle's stored items (see the module docstring)."""
     to = gs.timeouts
@@ -291,7 +341,7 @@ async def download(
     return await _run(gs, v, once, "download")
 
 
-async def clear(gs: GroundStation, v: VehicleRecord, *, mission_type: int = 0) -> None:
+async def clear(gs: TransferLink, v: VehicleRecord, *, mission_type: int = 0) -> None:
     """MISSION_CLEAR_ALL and its ACK."""
     to = gs.timeouts
 
