@@ -55,8 +55,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from planner.heldout_report import render_markdown, summarize_cases
 from planner.jobs import Job, JobCache, code_version, content_key, run_jobs
-from planner.stats import iqm, probability_of_improvement
 from sim.config import Scenario, load_scenario, parse_scenario
 from sim.errors import ScenarioError, SwarmplanError
 from sim.jsonio import to_jsonable
@@ -78,6 +78,7 @@ __all__ = [
     "default_algos",
     "render_markdown",
     "run_heldout",
+    "summarize_cases",
 ]
 
 log = logging.getLogger(__name__)
@@ -459,84 +460,3 @@ def run_heldout(
     (out / "run.json").write_text(json.dumps(info, indent=2))
     (out / "results.md").write_text(render_markdown(doc, info))
     return doc
-
-
-def summarize_cases(
-    res: dict[tuple[int, str], dict[str, Any]], *, n_cases: int, algos: list[str]
-) -> dict[str, dict[str, Any]]:
-    """The per-planner summary of results.json (see the module docstring)."""
-    out: dict[str, dict[str, Any]] = {}
-    for a in algos:
-        sat, ratio, gap, j_a, j_g = [], [], [], [], []
-        failures = 0
-        for i in range(n_cases):
-            r, ex, gr = res[(i, a)], res[(i, "exact")], res[(i, "greedy")]
-            if r["error"] is not None:
-                failures += 1
-                continue
-            sat.append(r["demand_satisfaction"])
-            if ex["error"] is None:
-                if ex["energy_j"] > 0:
-                    ratio.append(r["energy_j"] / ex["energy_j"])
-                if abs(ex["objective_j"]) > 0:
-                    gap.append((ex["objective_j"] - r["objective_j"]) / abs(ex["objective_j"]))
-            if gr["error"] is None:
-                j_a.append(r["objective_j"])
-                j_g.append(gr["objective_j"])
-        lo, mid, hi = probability_of_improvement(j_a, j_g)
-        out[a] = {
-            "iqm_satisfaction": iqm(sat),
-            "worst_satisfaction": float(min(sat)) if sat else float("nan"),
-            "iqm_energy_ratio_to_optimum": iqm(ratio),
-            "iqm_j_gap_to_optimum": iqm(gap),
-            "p_improvement_over_greedy": [lo, mid, hi],
-            "failures": failures,
-        }
-    return out
-
-
-def render_markdown(doc: dict[str, Any], info: dict[str, Any]) -> str:
-    """The summary of results.json as a Markdown table, with how the run was made."""
-
-    def num(v: Any, fmt: str) -> str:
-        return "n/a" if v is None else fmt.format(v)
-
-    n = info.get("n_cases", 0)
-    lines = [
-        f"{n} cases, planners {', '.join(info.get('algos', []))}, time limit "
-        f"{info.get('time_limit_s')} s, engine {info.get('engine')}, wall time "
-        f"{info.get('wall_s', float('nan')):.0f} s",
-    ]
-    if info.get("command"):
-        lines += ["", f"command: `{info['command']}`"]
-    lines += [
-        "",
-        f"exact proved its plan optimal on {info.get('exact_proven', 0)} of {n} cases "
-        f"(failed on {info.get('exact_failed', 0)}); the gaps below are to exact's plan.",
-        "",
-        "| algo | cases run | failures | IQM satisfaction | worst satisfaction | IQM E / E_exact "
-        "| IQM J gap to exact | P(J > J_greedy) [95 % CI] |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for a, s in doc["summary"].items():
-        lo, mid, hi = s["p_improvement_over_greedy"]
-        p = "n/a" if mid is None else f"{mid:.2f} [{lo:.2f}, {hi:.2f}]"
-        lines.append(
-            f"| {a} | {n - s['failures']} | {s['failures']} "
-            f"| {num(s['iqm_satisfaction'], '{:.3f}')} "
-            f"| {num(s['worst_satisfaction'], '{:.3f}')} "
-            f"| {num(s['iqm_energy_ratio_to_optimum'], '{:.3f}')} "
-            f"| {num(s['iqm_j_gap_to_optimum'], '{:+.3f}')} | {p} |"
-        )
-    lines += [
-        "",
-        "IQM over the cases each planner ran; gap = (J_exact - J) / |J_exact|; P(J > J_greedy) "
-        "counts ties as 1/2, 95 % bootstrap CI over cases.",
-    ]
-    errors = [c for c in doc["cases"] if c["error"]]
-    if errors:
-        lines += ["", "Failures (first 10):", ""]
-        lines += [
-            f"- {c['algo']} on {c['scenario']} (U={c['n_uav']}): {c['error']}" for c in errors[:10]
-        ]
-    return "\n".join(lines) + "\n"
