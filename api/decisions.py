@@ -24,12 +24,16 @@ from api.mission_store import MissionStore
 from api.models import MissionState
 from api.run import MissionRun, UavTrack
 
-__all__ = ["Decisions", "TICK_S"]
+__all__ = ["Decisions", "TICK_S", "GROUNDED_GRACE_S", "MAX_REFLIGHTS"]
 
 log = logging.getLogger(__name__)
 
 #: period of the tick (s)
 TICK_S = 0.1
+#: a 'flying' UAV on the ground and disarmed this long with its plan unfinished has stalled (s)
+GROUNDED_GRACE_S = 5.0
+#: times a stalled UAV is flown again before it leaves the swarm
+MAX_REFLIGHTS = 2
 
 _VERB = {
     FleetEventKind.JOINED: "is on the link",
@@ -223,6 +227,7 @@ class Decisions:
         if not flights.runs:
             return
         views = self.fleet.vehicles()
+        now_s = time.monotonic()
         for run in list(flights.runs.values()):
             changed = False
             for t in run.uavs.values():
@@ -231,16 +236,10 @@ class Decisions:
                     continue
                 if run.observe(t, v):
                     changed = True
-                if self._landed_at_the_end(run, t, v):
-                    t.state = "finished"
+                verdict = self._on_the_ground(run, t, v, now_s)
+                if verdict is not None:
                     changed = True
-                    self.store.event(
-                        "finished",
-                        f"vehicle {t.sysid} landed at the end of its mission",
-                        mission_id=run.mission_id,
-                        sysid=t.sysid,
-                        visits=len(t.track),
-                    )
+                    self._grounded(run, t, verdict)
             if flights.homes(run).step(views, self._spawner(f"home-{run.mission_id}")):
                 changed = True
             if changed:
@@ -275,13 +274,65 @@ class Decisions:
         return start
 
     @staticmethod
-    def _landed_at_the_end(run: MissionRun, t: UavTrack, v: VehicleView) -> bool:
-        """A flying UAV seen in the air is on the ground, disarmed, at its plan's last item."""
-        return (
-            t.state == "flying"
-            and t.airborne_seen
-            and not run.lock.locked()
-            and not v.in_air
-            and not v.armed
-            and t.plan_index >= len(t.plan_cells) - 1
-        )
+    def _on_the_ground(run: MissionRun, t: UavTrack, v: VehicleView, now_s: float) -> str | None:
+        """What a 'flying' UAV that is on the ground and disarmed has done: ``finished`` when it
+        was seen in the air and no cell of its plan is left; ``stalled`` when it stayed there
+        :data:`GROUNDED_GRACE_S` with its plan unfinished (it was landing when a restarted
+        service sent it a mission, or it never took off); None while neither holds."""
+        if t.state != "flying" or run.lock.locked() or v.in_air or v.armed:
+            t.grounded_since_s = None
+            return None
+        if t.airborne_seen and t.plan_done():
+            return "finished"
+        if t.grounded_since_s is None:
+            t.grounded_since_s = now_s
+        if now_s - t.grounded_since_s >= GROUNDED_GRACE_S:
+            return "stalled"
+        return None
+
+    def _grounded(self, run: MissionRun, t: UavTrack, verdict: str) -> None:
+        """Act on :meth:`_on_the_ground`'s verdict: the UAV is done, flies again (bounded by
+        :data:`MAX_REFLIGHTS`) or leaves the swarm."""
+        mid, sysid = run.mission_id, t.sysid
+        t.grounded_since_s = None
+        if verdict == "finished":
+            t.state = "finished"
+            self.store.event(
+                "finished",
+                f"vehicle {sysid} landed at the end of its mission",
+                mission_id=mid,
+                sysid=sysid,
+                visits=len(t.track),
+            )
+        elif not run.work_left():
+            t.state = "finished"
+            self.store.event(
+                "finished",
+                f"vehicle {sysid} is on the ground with its plan unfinished; nothing is left "
+                "to serve",
+                mission_id=mid,
+                sysid=sysid,
+                visits=len(t.track),
+            )
+        elif t.reflown < MAX_REFLIGHTS:
+            t.reflown += 1
+            t.state, t.cell, t.last_xy, t.airborne_seen = "waiting", -1, None, False
+            self.store.event(
+                "stalled",
+                f"vehicle {sysid} is on the ground, disarmed, with its plan unfinished: "
+                f"fly it again ({t.reflown} of {MAX_REFLIGHTS})",
+                mission_id=mid,
+                sysid=sysid,
+            )
+            self.flights.spawn_replan(run, f"vehicle {sysid} stayed on the ground: fly it again")
+        else:
+            t.state = "left"
+            self.store.event(
+                "left",
+                f"vehicle {sysid} stays on the ground with its plan unfinished after "
+                f"{MAX_REFLIGHTS} tries to fly it again: out of the swarm; replan its targets",
+                mission_id=mid,
+                sysid=sysid,
+            )
+            if run.active():
+                self.flights.spawn_replan(run, f"vehicle {sysid} left (stays on the ground)")

@@ -130,7 +130,7 @@ async def _demo(
 
                 async def check() -> dict[str, Any]:
                     m = await mission()
-                    if m["state"] in ("completed", "failed", "aborted"):
+                    if m["state"] in ("completed", "failed", "aborted", "interrupted"):
                         raise DemoError(
                             f"demo: the mission ended before the swarm changes ({m['state']}: {m['reason']})"
                         )
@@ -213,7 +213,11 @@ async def _demo(
 
                 async def ended() -> dict[str, Any] | None:
                     m = await mission()
-                    return m if m["state"] in ("completed", "failed", "aborted") else None
+                    return (
+                        m
+                        if m["state"] in ("completed", "failed", "aborted", "interrupted")
+                        else None
+                    )
 
                 m = await _wait("the mission to complete", ended, deadline=deadline, period_s=0.1)
                 plan_events = [e for e in m["events"] if e["kind"] == "replanned"]

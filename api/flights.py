@@ -27,7 +27,7 @@ from api.run import MissionRun
 from sim.config import parse_scenario
 from sim.geo import GeoOrigin
 
-__all__ = ["Flights", "Spawn", "UPLOAD_TIMEOUT_S", "COMMAND_TIMEOUT_S"]
+__all__ = ["Flights", "Spawn", "UPLOAD_TIMEOUT_S", "COMMAND_TIMEOUT_S", "INTERRUPTED"]
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +35,11 @@ log = logging.getLogger(__name__)
 UPLOAD_TIMEOUT_S = 8.0
 #: bound of one command to a vehicle (s)
 COMMAND_TIMEOUT_S = 8.0
+
+#: the end of a mission that a restart of the service cut into and that did not get its demand
+#: served after it: its figures are the ones observed (issue 12 §5: never 'completed' with demand
+#: unmet). Stored as the mission's state; api/models.py's MissionState should name it.
+INTERRUPTED = "interrupted"
 
 #: ``spawn(coro, name=...)``: run a coroutine as a background task of the service
 Spawn = Callable[..., asyncio.Task[Any]]
@@ -230,15 +235,17 @@ class Flights:
         self.check_done(run)
 
     # -- the end
-    def finish(self, run: MissionRun, state: MissionState, reason: str, **data: Any) -> None:
-        """End the mission in ``state`` with its figures as they are (stored, logged, on /ws)."""
+    def finish(self, run: MissionRun, state: str, reason: str, **data: Any) -> None:
+        """End the mission in ``state`` (a :class:`~api.models.MissionState` or
+        :data:`INTERRUPTED`) with its figures as they are (stored, logged, on /ws)."""
+        state = str(state)
         self.runs.pop(run.mission_id, None)
         self._homes_of.pop(run.mission_id, None)
         self.operated.pop(run.mission_id, None)
-        self.store.save(run, state=state.value, reason=reason, finished_at=utcnow())
+        self.store.save(run, state=state, reason=reason, finished_at=utcnow())
         figures: dict[str, Any] = {k: round(v, 4) for k, v in run.metrics().items()}
-        self.store.event(state.value, reason, mission_id=run.mission_id, **data, **figures)
-        self.hub.publish({"type": "mission", "id": run.mission_id, "state": state.value})
+        self.store.event(state, reason, mission_id=run.mission_id, **data, **figures)
+        self.hub.publish({"type": "mission", "id": run.mission_id, "state": state})
 
     def check_done(self, run: MissionRun) -> None:
         """End the mission once no vehicle is flying or waiting and none is on its way home."""
@@ -249,7 +256,14 @@ class Flights:
             return
         if self.homes(run).pending(set(run.uavs)):
             return  # a vehicle is still on its way home
-        if "finished" in states:
+        if "finished" in states and run.restarts and run.unmet_demand():
+            self.finish(
+                run,
+                INTERRUPTED,
+                f"a restart of the service cut into the mission and {run.unmet_demand()} demand "
+                "units are unmet with every vehicle done; the figures are the ones observed",
+            )
+        elif "finished" in states:
             self.finish(
                 run,
                 MissionState.COMPLETED,

@@ -21,13 +21,13 @@ from api.errors import (
     VehicleNotFoundError,
 )
 from api.fleet import Fleet
-from api.flights import COMMAND_TIMEOUT_S, Flights, run_from_row
+from api.flights import COMMAND_TIMEOUT_S, INTERRUPTED, Flights, run_from_row
 from api.mission_store import MissionStore
 from api.models import Mission, MissionState
 
 __all__ = ["OperatorActions"]
 
-_FINAL_STATES = (MissionState.COMPLETED, MissionState.ABORTED, MissionState.FAILED)
+_FINAL_STATES = (MissionState.COMPLETED, MissionState.ABORTED, MissionState.FAILED, INTERRUPTED)
 
 
 class OperatorActions:

@@ -130,6 +130,17 @@ class UavTrack:
     energy_non_strategic_j: float = 0.0
     last_xy: tuple[float, float] | None = None
     airborne_seen: bool = False
+    #: times the service flew it again from the ground with its plan unfinished (a restart
+    #: found it landed, or it stayed on the ground after being told to fly)
+    reflown: int = 0
+    #: when (monotonic s) it was last seen on the ground and disarmed while 'flying' (not stored)
+    grounded_since_s: float | None = None
+
+    def plan_done(self) -> bool:
+        """Whether no cell of its plan is left to fly to: past its plan index, the plan only
+        hovers where it is (a plan ending in a hover repeats its last cell, and a visit sets
+        the index to the first of the repeats)."""
+        return all(c == self.cell for c in self.plan_cells[self.plan_index + 1 :])
 
 
 class MissionRun:
@@ -159,6 +170,9 @@ class MissionRun:
         self.plan_version = 0
         self.base_slot = 0
         self.finish_replans = 0
+        #: how many restarts of the service this mission went through (issue 12 §5: a mission
+        #: a restart cut into never ends 'completed' with demand unmet)
+        self.restarts = 0
         self.lock = asyncio.Lock()
         self.started_wall = time.monotonic()
         ch, cw = scenario.cell_size_m
@@ -194,6 +208,14 @@ class MissionRun:
 
     def active(self) -> list[UavTrack]:
         return [t for t in self.uavs.values() if t.state in ("waiting", "flying")]
+
+    def unmet_demand(self) -> int:
+        """Demand units of the strategic cells not served yet."""
+        return int(self.remaining.sum())
+
+    def work_left(self) -> bool:
+        """Whether demand is unmet or a cell of the area is unvisited."""
+        return self.unmet_demand() > 0 or bool((self.in_area & ~self.covered).any())
 
     @property
     def slot(self) -> int:
@@ -361,6 +383,7 @@ class MissionRun:
             "base_slot": self.base_slot,
             "slot": self.slot,
             "adopt_joiners": self.adopt_joiners,
+            "restarts": self.restarts,
             "visits": self.visits.tolist(),
             "covered": self.covered.astype(int).tolist(),
             "remaining": self.remaining.tolist(),
@@ -377,6 +400,7 @@ class MissionRun:
                     "energy_strategic_j": t.energy_strategic_j,
                     "energy_non_strategic_j": t.energy_non_strategic_j,
                     "airborne_seen": t.airborne_seen,
+                    "reflown": t.reflown,
                 }
                 for t in self.uavs.values()
             },
@@ -388,6 +412,7 @@ class MissionRun:
         self.plan_version = int(p.get("plan_version", 0))
         self.base_slot = int(p.get("base_slot", 0))
         self.adopt_joiners = bool(p.get("adopt_joiners", True))
+        self.restarts = int(p.get("restarts", 0))
         if p.get("visits"):
             self.visits = np.asarray(p["visits"], dtype=np.int64)
             self.covered = np.asarray(p["covered"], dtype=bool)
@@ -403,4 +428,5 @@ class MissionRun:
             t.energy_strategic_j = float(u.get("energy_strategic_j", 0.0))
             t.energy_non_strategic_j = float(u.get("energy_non_strategic_j", 0.0))
             t.airborne_seen = bool(u.get("airborne_seen", False))
+            t.reflown = int(u.get("reflown", 0))
             self.uavs[t.sysid] = t

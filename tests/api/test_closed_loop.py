@@ -9,6 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from api.main import create_app
+from tests.api.conftest import AUTH
 
 
 @pytest.fixture
@@ -21,7 +22,7 @@ def flying_app(settings_factory, wait_for):
         mission_timeout_s=60.0,
     )
     app = create_app(settings)
-    with TestClient(app) as client:
+    with TestClient(app, headers=AUTH) as client:  # reads need the key too (issue 12 §6)
         wait_for("3 vehicles", lambda: client.get("/vehicles").json()["count"] >= 3, timeout_s=10)
         yield app, client
 
@@ -112,7 +113,7 @@ def test_shutdown_mid_mission_cancels_every_task(settings_factory, wait_for, aut
 
     settings = settings_factory(emulate=2, emulator_speedup=5.0, emulator_recharge_s=None)
     app = create_app(settings)
-    with TestClient(app) as client:
+    with TestClient(app, headers=AUTH) as client:
         wait_for("2 vehicles", lambda: client.get("/vehicles").json()["count"] >= 2, timeout_s=10)
         mid = client.post("/missions", json={"planner": "greedy"}, headers=auth).json()["id"]
         wait_for(
@@ -132,6 +133,6 @@ def test_shutdown_mid_mission_cancels_every_task(settings_factory, wait_for, aut
     ]
     # the mission is still in the database, flying, ready for a restart to reconcile
     again = create_app(settings_factory(emulate=0, reconcile_timeout_s=0.5))
-    with TestClient(again) as client:
+    with TestClient(again, headers=AUTH) as client:
         m = client.get(f"/missions/{mid}").json()
         assert m["id"] == mid and any(e["kind"] == "flying" for e in m["events"])

@@ -101,23 +101,13 @@ def _progress(m: dict) -> tuple[int, int, int]:
 
 @pytest.mark.slow
 # two cold starts (up to START_S each) + a flight bounded by FLIGHT_CAP_S + shutdowns
-@pytest.mark.timeout(2 * (2 * START_S + FLIGHT_CAP_S) + 120)
+@pytest.mark.timeout(2 * START_S + FLIGHT_CAP_S + 60)
 def test_kill_and_restart_mid_mission(tmp_path, wait_for):
-    """One retry, bounded: about one run in three (seen 2026-12-17, idle machine too) ends with
-    a vehicle that rejoined after the restart stuck 'flying' without progress (a known bug,
-    reported in the closing note, not yet found); a second failure fails the test."""
-    first = None
-    for attempt in (1, 2):
-        run_dir = tmp_path / f"attempt-{attempt}"
-        run_dir.mkdir()
-        try:
-            _kill_and_restart(run_dir, wait_for)
-            return
-        except AssertionError as err:
-            if first is not None:
-                raise AssertionError(f"failed twice: 1st: {first}; 2nd: {err}") from err
-            first = err
-            print(f"attempt 1 failed, retrying once: {err}")
+    """No retry: the stall seen about one run in three (a vehicle that was landing when the
+    restarted service sent it a mission stayed on the ground 'flying' for ever) is fixed -- the
+    reconciler re-flies vehicles found on the ground, and the tick flies again (bounded) a
+    'flying' vehicle that stays on the ground with its plan unfinished."""
+    _kill_and_restart(tmp_path, wait_for)
 
 
 def _kill_and_restart(tmp_path, wait_for):
@@ -142,7 +132,9 @@ def _kill_and_restart(tmp_path, wait_for):
 
         def up():
             try:
-                return httpx.get(f"{base}/health", timeout=1.0).json()["vehicles"] >= 3
+                return (
+                    httpx.get(f"{base}/health", headers=auth, timeout=1.0).json()["vehicles"] >= 3
+                )
             except (httpx.HTTPError, ValueError, KeyError):
                 return False
 
@@ -153,7 +145,7 @@ def _kill_and_restart(tmp_path, wait_for):
         mid = r.json()["id"]
 
         def mission():
-            return httpx.get(f"{base}/missions/{mid}", timeout=5).json()
+            return httpx.get(f"{base}/missions/{mid}", headers=auth, timeout=5).json()
 
         wait_for(
             "a few visits",
@@ -176,7 +168,7 @@ def _kill_and_restart(tmp_path, wait_for):
         assert (
             sum(map(sum, after["visits"])) >= sum(map(sum, before["visits"])) - 1
         )  # at most the last unsaved visit
-        plan = httpx.get(f"{base}/missions/{mid}/plan", timeout=5).json()
+        plan = httpx.get(f"{base}/missions/{mid}/plan", headers=auth, timeout=5).json()
         assert plan["version"] >= before["plan_version"]
 
         def reconciled():
@@ -191,7 +183,9 @@ def _kill_and_restart(tmp_path, wait_for):
         print("RECONCILED", [e["reason"] for e in rec])
         end = _wait_progressing(
             "the mission to end",
-            lambda: (x := mission())["state"] in ("completed", "failed", "aborted") and x,
+            lambda: (
+                (x := mission())["state"] in ("completed", "failed", "aborted", "interrupted") and x
+            ),
             lambda: _progress(mission()),
             describe=lambda: (
                 [(e["kind"], e["sysid"], e["reason"][:80]) for e in mission()["events"][-10:]]
@@ -200,7 +194,10 @@ def _kill_and_restart(tmp_path, wait_for):
             stall_s=STALL_S,
             cap_s=FLIGHT_CAP_S,
         )
-        assert end["state"] == "completed", end["reason"]
+        # issue 12 §5: resumed to its end, 'completed' only with the demand met
+        unmet = sum(s["remaining"] for s in end["strategic"])
+        assert end["state"] in ("completed", "interrupted"), (end["state"], end["reason"])
+        assert (end["state"] == "completed") == (unmet == 0), (end["state"], unmet)
         assert sum(map(sum, end["visits"])) > sum(map(sum, before["visits"]))
     finally:
         for p in procs:
@@ -214,3 +211,71 @@ def _kill_and_restart(tmp_path, wait_for):
         emu.stop()
         log.close()
         print((tmp_path / "serve.log").read_text()[-3000:])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(STALL_S + FLIGHT_CAP_S + 120)
+def test_a_restart_with_a_fresh_swarm_never_completes_with_demand_unmet(settings_factory, wait_for):
+    """Issue 12 §5: the service and its built-in emulator stop mid-mission and start again, so
+    the vehicles come back on the ground at home with no mission on board. The mission resumes
+    (its vehicles fly again from where the figures stand) or ends ``interrupted`` with the
+    figures it observed -- never ``completed`` with demand unmet (before: every vehicle was
+    booked 'finished' and the mission 'completed' at the satisfaction it had when it stopped)."""
+    from fastapi.testclient import TestClient
+
+    from api.main import create_app
+    from tests.api.conftest import AUTH
+
+    fly = dict(
+        emulate=3,
+        emulator_speedup=10.0,
+        heartbeat_timeout_s=2.0,
+        emulator_recharge_s=None,
+        mission_timeout_s=240.0,
+    )
+
+    def mission(client, mid):
+        return client.get(f"/missions/{mid}").json()
+
+    with TestClient(create_app(settings_factory(**fly)), headers=AUTH) as client:
+        wait_for("3 vehicles", lambda: client.get("/vehicles").json()["count"] >= 3, timeout_s=20)
+        r = client.post("/missions", json={"planner": "greedy", "n_vehicles": 3})
+        assert r.status_code == 201, r.text
+        mid = r.json()["id"]
+        before = wait_for(
+            "a few visits",
+            lambda: (
+                (m := mission(client, mid))["state"] == "flying"
+                and sum(u["visits"] for u in m["uavs"]) >= 3
+                and m
+            ),
+            timeout_s=STALL_S,
+        )
+    # the service stopped with its emulator; the mission is still 'flying' in the database
+    with TestClient(
+        create_app(settings_factory(**fly, reconcile_timeout_s=20.0)), headers=AUTH
+    ) as client:
+        end = _wait_progressing(
+            "the resumed mission to end",
+            lambda: (m := mission(client, mid))["state"] not in ("flying", "uploading") and m,
+            lambda: _progress(mission(client, mid)),
+            describe=lambda: [
+                (e["kind"], e["sysid"], e["reason"][:80]) for e in mission(client, mid)["events"]
+            ][-12:],
+            stall_s=STALL_S,
+            cap_s=FLIGHT_CAP_S,
+        )
+    kinds = [e["kind"] for e in end["events"]]
+    assert "resumed" in kinds and "reconciled" in kinds, kinds
+    unmet = sum(s["remaining"] for s in end["strategic"])
+    assert end["state"] in ("completed", "interrupted"), (end["state"], end["reason"])
+    if end["state"] == "completed":
+        assert unmet == 0 and end["demand_satisfaction"] == 1.0, (unmet, end["reason"])
+    else:
+        assert unmet > 0 and end["demand_satisfaction"] < 1.0, (unmet, end["reason"])
+    # its true figures: what was observed, before the stop and after the restart
+    assert sum(map(sum, end["visits"])) == sum(u["visits"] for u in end["uavs"])
+    assert sum(map(sum, end["visits"])) >= sum(map(sum, before["visits"]))
+    # it resumed: the vehicles on the ground flew again and visited more cells
+    assert any(e["kind"] == "replanned" and "restart" in e["reason"] for e in end["events"])
+    assert sum(map(sum, end["visits"])) > sum(map(sum, before["visits"])), end["reason"]

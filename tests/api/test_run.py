@@ -94,3 +94,130 @@ def test_swarm_state_and_progress_round_trip():
     again = MissionRun(mission_id="m", scenario=Scenario(), origin=ORIGIN, planner_name="greedy")
     again.load_progress(run.to_progress())
     assert again.to_progress() == run.to_progress()
+
+
+# ------------------------------------------------ a 'flying' UAV on the ground (the restart stall)
+def test_a_plan_ending_in_a_hover_is_done_at_its_last_cell():
+    run = _run()
+    t = run.uavs[1]
+    a, b, c = run.flat(4, 0), run.flat(3, 0), run.flat(2, 0)
+    t.plan_cells, t.plan_index = [a, b, c, c, c], 0
+    run.observe(t, _at(run, 4, 0))
+    run.observe(t, _at(run, 3, 0))
+    assert not t.plan_done()
+    run.observe(t, _at(run, 2, 0))
+    # the visit sets the index to the first of the hovers, never to the last item
+    assert t.plan_index == 2 and t.plan_index < len(t.plan_cells) - 1
+    assert t.plan_done()
+
+
+class _Fleet:
+    def __init__(self, view: VehicleView) -> None:
+        self.view = view
+
+    def vehicles(self) -> dict[int, VehicleView]:
+        return {self.view.sysid: self.view}
+
+
+class _Store:
+    def __init__(self) -> None:
+        self.events: list[tuple[str, str]] = []
+
+    def event(self, kind: str, reason: str = "", **kw) -> None:
+        self.events.append((kind, reason))
+
+    def save(self, run, **kw) -> None:
+        pass
+
+
+class _Flights:
+    def __init__(self, run: MissionRun) -> None:
+        self.runs = {run.mission_id: run}
+        self.replans: list[str] = []
+        self.done: list[str] = []
+
+    def spawn_replan(self, run, reason: str) -> None:
+        self.replans.append(reason)
+
+    def check_done(self, run) -> None:
+        self.done.append(run.mission_id)
+
+    def spawn(self, coro, *, name: str) -> None:
+        coro.close()
+
+    def homes(self, run):
+        class _Homes:
+            def step(self, views, spawn) -> bool:
+                return False
+
+        return _Homes()
+
+
+def _grounded(run: MissionRun):
+    from dataclasses import replace
+
+    from api.decisions import Decisions
+
+    view = replace(_at(run, 3, 0, alt=0.0), armed=False, in_air=False)
+    store, flights = _Store(), _Flights(run)
+    d = Decisions(
+        settings=type("Settings", (), {"mission_timeout_s": 1e9})(),  # all the tick reads
+        fleet=_Fleet(view),
+        store=store,
+        flights=flights,
+        hub=type("Hub", (), {"publish": lambda self, msg: None})(),
+    )
+    return d, store, flights
+
+
+def test_a_flying_uav_that_stays_on_the_ground_with_its_plan_unfinished_flies_again(
+    monkeypatch,
+):
+    """The restart stall: a vehicle that was landing when the restarted service sent it a new
+    mission accepted it and stayed on the ground, disarmed; it was 'flying' for ever (the only
+    rule that ended it wanted the plan's last item). Now it is flown again after the grace,
+    at most MAX_REFLIGHTS times, then it leaves the swarm."""
+    import api.decisions as decisions
+
+    run = _run()
+    t = run.uavs[1]
+    t.plan_cells = [run.flat(4, 0), run.flat(3, 0), run.flat(2, 0), run.flat(1, 0)]
+    t.airborne_seen = True
+    d, store, flights = _grounded(run)
+    clock = [1000.0]
+    monkeypatch.setattr(decisions.time, "monotonic", lambda: clock[0])
+    run.started_wall = clock[0]
+    for k in range(decisions.MAX_REFLIGHTS):
+        d.tick()  # first seen on the ground
+        assert t.state == "flying" and not flights.replans[k:]
+        clock[0] += decisions.GROUNDED_GRACE_S + 0.1
+        d.tick()
+        assert t.state == "waiting" and t.reflown == k + 1 and len(flights.replans) == k + 1
+        assert store.events[-1][0] == "stalled"
+        t.state, t.airborne_seen = "flying", True  # the replan flew it; it stays down again
+    d.tick()
+    clock[0] += decisions.GROUNDED_GRACE_S + 0.1
+    d.tick()
+    assert t.state == "left" and store.events[-1][0] == "left"
+    assert len(flights.replans) == decisions.MAX_REFLIGHTS
+
+
+def test_a_flying_uav_on_the_ground_at_its_plan_end_is_finished_at_once(monkeypatch):
+    run = _run()
+    t = run.uavs[1]
+    t.plan_cells = [run.flat(4, 0), run.flat(3, 0), run.flat(3, 0)]
+    t.plan_index, t.cell, t.airborne_seen = 1, run.flat(3, 0), True
+    d, store, flights = _grounded(run)
+    run.started_wall = __import__("time").monotonic()
+    d.tick()
+    assert t.state == "finished" and store.events[-1][0] == "finished"
+    assert not flights.replans and flights.done == [run.mission_id]
+
+
+def test_reconcile_state_round_trips():
+    run = _run()
+    run.restarts = 2
+    run.uavs[1].reflown = 1
+    again = MissionRun(mission_id="m", scenario=Scenario(), origin=ORIGIN, planner_name="greedy")
+    again.load_progress(run.to_progress())
+    assert again.restarts == 2 and again.uavs[1].reflown == 1
