@@ -3,6 +3,8 @@ hand-computed values (no sockets)."""
 
 from __future__ import annotations
 
+from typing import Any, cast
+
 import numpy as np
 import pytest
 
@@ -160,12 +162,14 @@ def _grounded(run: MissionRun):
 
     view = replace(_at(run, 3, 0, alt=0.0), armed=False, in_air=False)
     store, flights = _Store(), _Flights(run)
+    fake: Any = type("Settings", (), {"mission_timeout_s": 1e9})()  # all the tick reads
+    hub: Any = type("Hub", (), {"publish": lambda self, msg: None})()
     d = Decisions(
-        settings=type("Settings", (), {"mission_timeout_s": 1e9})(),  # all the tick reads
-        fleet=_Fleet(view),
-        store=store,
-        flights=flights,
-        hub=type("Hub", (), {"publish": lambda self, msg: None})(),
+        settings=fake,
+        fleet=cast(Any, _Fleet(view)),
+        store=cast(Any, store),
+        flights=cast(Any, flights),
+        hub=hub,
     )
     return d, store, flights
 
