@@ -325,7 +325,7 @@ class Scenario(_Strict):
     def start_cells(self) -> list[tuple[int, int]]:
         """Launch cell of every UAV slot (``max_count`` of them)."""
         if self.uav.start_cells is not None:
-            given = [tuple(c) for c in self.uav.start_cells]
+            given = [(int(c[0]), int(c[1])) for c in self.uav.start_cells]
         else:
             given = []
         cells = list(given)
@@ -456,7 +456,7 @@ def _area_problems(s: Scenario) -> list[str]:
 
 
 def _format_validation(err: ValidationError) -> list[str]:
-    lines = []
+    lines: list[str] = []
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"])
         msg = e["msg"]

@@ -58,6 +58,7 @@ from sim.errors import SwarmplanError
 if TYPE_CHECKING:  # pyproj and shapely load on first use: sim.grid (every env) needs neither
     import shapely
     from pyproj import Geod, Transformer
+    from pyproj.enums import TransformDirection
 
     from sim.config import Scenario
 
@@ -100,7 +101,7 @@ def _geod() -> Geod:
 
 
 @functools.lru_cache(maxsize=1)
-def _directions() -> tuple[object, object]:
+def _directions() -> tuple[TransformDirection, TransformDirection]:
     from pyproj.enums import TransformDirection
 
     return TransformDirection.FORWARD, TransformDirection.INVERSE
