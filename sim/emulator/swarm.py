@@ -4,31 +4,31 @@ One non-blocking UDP socket per vehicle, read with ``loop.add_reader`` (no trans
 vehicle can join synchronously from any API call). A periodic tick steps all vehicles in one
 numpy call, runs their discrete logic, their wall-clock timers and their telemetry.
 
-Why this file stays ~600 lines (over the house's ~500): it is the one owner of the sockets,
-the loop thread and the thread-safe public API, and each public method is a short hop onto
-the loop (``_call``). What does not touch sockets or the loop lives elsewhere: argument checks,
-the vehicle configuration and the signing-state file in :mod:`sim.emulator.swarm_setup`, the
-fleet's physics step in :meth:`~sim.emulator.fleet.FleetArrays.step`, each vehicle's logic in
-:mod:`sim.emulator.vehicle` and its parts, the control port in :mod:`sim.emulator.control_port`.
+Why this file stays ~540 lines (over the house's ~500): it is the one owner of the sockets
+and the thread-safe public API, and each public method is a short hop onto the loop (``_call``
+of :class:`~sim.emulator.loop_host.LoopHost`, which also holds the thread form). What does not
+touch sockets or the loop lives elsewhere: argument checks, the vehicle configuration and the
+signing-state file in :mod:`sim.emulator.swarm_setup`, the fleet's physics step in
+:meth:`~sim.emulator.fleet.FleetArrays.step`, each vehicle's logic in :mod:`sim.emulator.vehicle`
+and its parts, the control port in :mod:`sim.emulator.control_port`.
 """
 
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures
 import logging
 import math
 import socket
-import threading
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 
 from sim.config import Scenario, load_scenario
 from sim.emulator.fleet import FleetArrays
+from sim.emulator.loop_host import EmulatorTimeoutError, LoopHost
 from sim.emulator.swarm_setup import (
     check_swarm_arguments,
     load_signing_state,
@@ -38,7 +38,6 @@ from sim.emulator.swarm_setup import (
 )
 from sim.emulator.types import (
     EmulatorError,
-    EmulatorNotRunningError,
     Fault,
     Kinematics,
     MissionEndAction,
@@ -54,7 +53,6 @@ from sim.mavlink_enums import Firmware
 __all__ = ["EmulatorSwarm", "EmulatorTimeoutError"]
 
 log = logging.getLogger(__name__)
-T = TypeVar("T")
 
 #: longest simulated step; a tick at high speedup is cut into steps no longer than this (a
 #: vehicle loses at most one step's flight at each waypoint it reaches)
@@ -64,22 +62,16 @@ MAX_STEP_S = 0.2
 MAX_STEPS_PER_TICK = 100
 #: fastest tick (100 Hz); stream rates above half of it are not met
 MIN_TICK_S = 0.01
-_API_TIMEOUT_S = 5.0
-_START_TIMEOUT_S = 10.0
 _RECV_BATCH = 64
 _SPARE_SPACING_M = 5.0
 
 
-class EmulatorTimeoutError(EmulatorError, TimeoutError):
-    """A wait on the emulator ran past its timeout."""
-
-
-class EmulatorSwarm:
+class EmulatorSwarm(LoopHost):
     """N emulated PX4-like quadrotors in one process; see the package docstring for the API.
 
-    Why one class of ~560 lines: it is the only owner of the sockets, the loop thread and the
-    thread-safe API (the module docstring lists what lives elsewhere); a third of it is this
-    docstring and the argument list.
+    Why one class of ~470 lines: it is the only owner of the sockets and the thread-safe API
+    (the module docstring lists what lives elsewhere); a third of it is this docstring and the
+    argument list.
 
     :param n_vehicles: vehicles at start, sysids 1..N.
     :param base_port: vehicle sysid listens on ``base_port + sysid - 1``; 0 picks free ports
@@ -194,85 +186,15 @@ class EmulatorSwarm:
         self._gcs_addr: tuple[str, int] | None = None
         self.sim_time_s = 0.0
         self._last_tick_wall = 0.0
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._loop_thread_id: int | None = None
         self._tick_task: asyncio.Task | None = None
         self._control_server: asyncio.Server | None = None
-        self._thread: threading.Thread | None = None
-        self._stop_evt: asyncio.Event | None = None
-        self._ready = threading.Event()
-        self._start_error: Exception | None = None
-        self._running = False
+        LoopHost.__init__(self, thread_name="swarmplan-emulator")
         self._stopped = False
         #: ticks run and their total processing time (s): the benchmark reads these
         self.ticks = 0
         self.tick_busy_s = 0.0
         #: ticks that raised (logged); tests assert it stays 0
         self.tick_errors = 0
-
-    # == lifecycle: thread form ============================================================
-    def start(self) -> EmulatorSwarm:
-        """Run the swarm on its own thread and event loop; returns once every socket is bound."""
-        if self._running or self._thread is not None:
-            raise EmulatorError("start(): already started; call stop() first")
-        self._ready.clear()
-        self._start_error = None
-        self._thread = threading.Thread(
-            target=self._thread_main, name="swarmplan-emulator", daemon=True
-        )
-        self._thread.start()
-        if not self._ready.wait(_START_TIMEOUT_S):
-            raise EmulatorTimeoutError(f"start(): not ready after {_START_TIMEOUT_S} s")
-        if self._start_error is not None:
-            self._thread.join(_START_TIMEOUT_S)
-            self._thread = None
-            raise self._start_error
-        return self
-
-    def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop the thread form: cancel the tick, close every socket, join the thread."""
-        thread, loop, evt = self._thread, self._loop, self._stop_evt
-        if thread is None:
-            return
-        if loop is not None and evt is not None and not loop.is_closed():
-            try:
-                loop.call_soon_threadsafe(evt.set)
-            except RuntimeError:  # the loop closed in between
-                pass
-        thread.join(timeout_s)
-        if thread.is_alive():
-            raise EmulatorTimeoutError(
-                f"stop(): the emulator thread did not end within {timeout_s} s"
-            )
-        self._thread = None
-
-    def __enter__(self) -> EmulatorSwarm:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    def _thread_main(self) -> None:
-        loop = asyncio.new_event_loop()
-        try:
-            loop.run_until_complete(self._serve())
-        finally:
-            loop.run_until_complete(loop.shutdown_asyncgens())
-            loop.close()
-
-    async def _serve(self) -> None:
-        self._stop_evt = asyncio.Event()
-        try:
-            await self.astart()
-        except Exception as err:  # handed to start(), which re-raises it on the caller's thread
-            self._start_error = err
-            self._ready.set()
-            return
-        self._ready.set()
-        try:
-            await self._stop_evt.wait()
-        finally:
-            await self.astop()
 
     # == lifecycle: on the caller's loop ===================================================
     async def astart(self) -> EmulatorSwarm:
@@ -281,9 +203,7 @@ class EmulatorSwarm:
             raise EmulatorError("astart(): already running")
         if self._stopped:
             raise EmulatorError("a stopped swarm cannot be restarted; make a new EmulatorSwarm")
-        loop = asyncio.get_running_loop()
-        self._loop = loop
-        self._loop_thread_id = threading.get_ident()
+        loop = self._bind_running_loop()
         self._gcs_addr = None
         if self.gcs_port is not None:
             try:
@@ -411,7 +331,7 @@ class EmulatorSwarm:
 
         Blocks the calling thread: from code on the swarm's own loop use :meth:`await_until`.
         """
-        if self._running and threading.get_ident() == self._loop_thread_id:
+        if self._running and self._on_loop_thread():
             raise EmulatorError("wait_until() would block the emulator's loop; use await_until()")
         deadline = time.monotonic() + timeout_s
         while True:
@@ -435,7 +355,7 @@ class EmulatorSwarm:
         """:meth:`wait_until` for asyncio callers (any loop, the swarm's included)."""
         deadline = time.monotonic() + timeout_s
         while True:
-            if self._running and threading.get_ident() != self._loop_thread_id:
+            if self._running and not self._on_loop_thread():
                 loop = asyncio.get_running_loop()
                 snap = await loop.run_in_executor(None, self.vehicle_state, sysid)
             else:
@@ -449,28 +369,6 @@ class EmulatorSwarm:
             await asyncio.sleep(poll_s)
 
     # == loop-thread internals =============================================================
-    def _call(self, fn: Callable[..., T], *args: Any) -> T:
-        loop = self._loop
-        if not self._running or loop is None:
-            raise EmulatorNotRunningError("the swarm is not running; call start() first")
-        if threading.get_ident() == self._loop_thread_id:
-            return fn(*args)
-        fut: concurrent.futures.Future = concurrent.futures.Future()
-
-        def run() -> None:
-            try:
-                fut.set_result(fn(*args))
-            except Exception as err:  # handed to the calling thread, which re-raises it
-                fut.set_exception(err)
-
-        loop.call_soon_threadsafe(run)
-        try:
-            return fut.result(timeout=_API_TIMEOUT_S)
-        except concurrent.futures.TimeoutError:
-            raise EmulatorTimeoutError(
-                f"{fn.__name__}: no answer from the emulator loop in {_API_TIMEOUT_S} s"
-            ) from None
-
     def _vehicle(self, sysid: int) -> Vehicle:
         try:
             return self._vehicles[sysid]

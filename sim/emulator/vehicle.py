@@ -4,14 +4,16 @@ Positions, targets, speeds and energy of all vehicles live in one
 :class:`~sim.emulator.fleet.FleetArrays` of numpy arrays that the swarm steps in one call
 (:func:`sim.emulator.kinematics.step_with_accel`); each :class:`Vehicle` owns one row
 (``slot``) and the discrete logic around it. :class:`Vehicle` is the thin front that holds the
-state and wires the parts, one job each:
+state (declared once, in :class:`~sim.emulator.vehicle_state.VehicleState`, the parts' common
+base) and wires the parts, one job each:
 
 * :class:`~sim.emulator.vehicle_io.VehicleIO` -- MAVLink in and out, dispatch, COMMAND_ACK;
 * :class:`~sim.emulator.params.ParamServer` -- the parameter protocol;
 * :class:`~sim.emulator.flight.FlightModes` -- arming, modes, failsafes, recharge;
 * :class:`~sim.emulator.sequencer.MissionSequencer` -- the mission items in flight;
 * the command handlers (:mod:`sim.emulator.commands`), the telemetry builders
-  (:mod:`sim.emulator.telemetry`) and the mission transfer protocol (:mod:`sim.emulator.mission_protocol`).
+  (:mod:`sim.emulator.telemetry`) and the mission transfer protocol
+  (:mod:`sim.emulator.mission_protocol`).
 
 Clocks: ``sim_s`` is simulated time (scaled by ``speedup``) and drives flight, hold times,
 energy and recharging; ``wall_s`` is the event loop's monotonic clock and drives telemetry
