@@ -22,7 +22,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import event, text
+from sqlalchemy import event, inspect, text
 from sqlalchemy.engine import Connection, Engine, make_url
 from sqlalchemy.pool import NullPool, QueuePool
 from sqlmodel import Session, SQLModel, create_engine
@@ -273,11 +273,18 @@ def init_db(engine: Engine) -> None:
     the new indexes too)."""
     acquire_service_lock(engine)
     try:
-        SQLModel.metadata.create_all(engine)
+        existing = set(inspect(engine).get_table_names())
+        SQLModel.metadata.create_all(engine)  # new tables come with their indexes
         with engine.begin() as conn:
+            found = inspect(conn)
             for table in SQLModel.metadata.sorted_tables:
+                if table.name not in existing:
+                    continue
+                have = {ix["name"] for ix in found.get_indexes(table.name)}
                 for index in table.indexes:
-                    index.create(conn, checkfirst=True)
+                    if index.name not in have:
+                        log.info("adding index %s to %s", index.name, table.name)
+                        index.create(conn)
         _record_owner(engine)
     except BaseException:
         release_service_lock(engine)
