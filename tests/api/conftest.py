@@ -1,8 +1,8 @@
 """Fixtures for the service tests: an app on a temporary database, with no vehicles
 (:class:`api.fleet.NullFleet`) or with the built-in emulator over loopback MAVLink.
 
-**Both databases.** The tests of the modules in :data:`BOTH_DATABASES`, and any test marked
-``@pytest.mark.both_databases``, run twice: on SQLite (``[sqlite]``) and on PostgreSQL
+**Both databases.** The tests of the modules in :data:`BOTH_DATABASES`, those named in
+:data:`BOTH_DATABASES_TESTS`, and any test marked ``@pytest.mark.both_databases``, run twice: on SQLite (``[sqlite]``) and on PostgreSQL
 (``[postgresql]``, marked ``postgresql``: ``-m "not postgresql"`` leaves that half out), each on
 a fresh database of its own. The PostgreSQL server is the one ``SWARMPLAN_TEST_POSTGRES_URL``
 names (an admin URL that may ``CREATE DATABASE``; ``.ci/run`` starts one and exports it), else a
@@ -30,6 +30,11 @@ POSTGRES_URL_ENV = "SWARMPLAN_TEST_POSTGRES_URL"
 #: test modules whose every test that builds a service runs on both databases: the REST API
 #: (idempotency included), PostgreSQL's own, the restart ones
 BOTH_DATABASES = frozenset({"test_rest", "test_postgres"})
+#: single tests elsewhere that run on both: a restart mid-mission with the emulator (the
+#: mission is still flying in the database; the new service reconciles it)
+BOTH_DATABASES_TESTS = frozenset(
+    {"test_closed_loop.py::test_shutdown_mid_mission_cancels_every_task"}
+)
 DATABASES = ("sqlite", "postgresql")
 
 
@@ -44,7 +49,12 @@ def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
     if "db_backend" not in metafunc.fixturenames:
         return
     module = metafunc.module.__name__.rsplit(".", 1)[-1]
-    if module in BOTH_DATABASES or metafunc.definition.get_closest_marker("both_databases"):
+    test = f"{module}.py::{metafunc.function.__name__}"
+    if (
+        module in BOTH_DATABASES
+        or test in BOTH_DATABASES_TESTS
+        or metafunc.definition.get_closest_marker("both_databases")
+    ):
         metafunc.parametrize(
             "db_backend",
             [
