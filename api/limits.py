@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import logging
 import sys
-from collections.abc import Awaitable, Callable, MutableMapping
+from collections.abc import Awaitable, Callable, MutableMapping, Sequence
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -46,6 +46,7 @@ __all__ = [
     "planning_problem",
     "security_headers",
     "content_security_policy",
+    "document_guard",
 ]
 
 log = logging.getLogger(__name__)
@@ -186,6 +187,35 @@ def _access_of(route: Any) -> str | None:
     return None
 
 
+def document_guard(app: Any, routes: Sequence[Any]) -> None:
+    """Make ``app.openapi()`` say what :class:`GuardMiddleware` answers: a 401 on every route
+    that needs a key and a 413 on every route with a body, whatever the route itself lists."""
+    from api.problems import problem_doc
+
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema:
+            return dict(app.openapi_schema)
+        schema: dict[str, Any] = build()
+        for route in routes:
+            access = _access_of(route)
+            ops = schema.get("paths", {}).get(getattr(route, "path", ""), {})
+            for method in getattr(route, "methods", None) or ():
+                op = ops.get(method.lower())
+                if op is None:
+                    continue
+                responses = op.setdefault("responses", {})
+                if access is not None:
+                    responses.setdefault("401", problem_doc(401))
+                if method in _BODY_METHODS:
+                    responses.setdefault("413", problem_doc(413))
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi
+
+
 class _TooLarge(Exception):
     pass
 
@@ -195,27 +225,31 @@ class GuardMiddleware:
 
     :param app: the ASGI application it wraps (the FastAPI app's inner stack).
     :param settings: the service settings (keys, ``public_reads``, ``max_body_bytes``).
+    :param routes: the service's routes, in the order they were included (each router's
+        ``routes``): a request's route, and so whether it needs a key, is found among them as
+        the app's router finds it (the first full match).
     """
 
-    def __init__(self, app: ASGIApp, *, settings: Settings) -> None:
+    def __init__(self, app: ASGIApp, *, settings: Settings, routes: Sequence[Any]) -> None:
         self.app = app
         self.settings = settings
         self._headers = security_headers(settings)
-        self._access: dict[int, str | None] = {}
+        self._routes = [(r, _access_of(r)) for r in routes]
 
-    def _route_access(self, scope: Scope) -> str | None:
-        """The access of the route this request goes to (only a full match: a wrong method or
-        an unknown path is left to the router's 405/404)."""
-        app = scope.get("app")
-        router = getattr(app, "router", None)
-        for route in getattr(router, "routes", ()):
+    def _route_access(self, scope: Scope) -> tuple[str | None, set[str] | None]:
+        """The access of the route this request goes to, and, when only the method is wrong,
+        every method its path has (for the 405's ``Allow``). As in OpenAPI, a concrete path
+        shadows a templated one: ``OPTIONS /missions/preview`` allows POST (the preview), not
+        also GET (``/missions/{mission_id}`` with the id "preview")."""
+        allowed: dict[int, set[str]] = {}
+        for route, access in self._routes:
             match, _ = route.matches(scope)
             if match is Match.FULL:
-                key = id(route)
-                if key not in self._access:
-                    self._access[key] = _access_of(route)
-                return self._access[key]
-        return None
+                return access, None
+            if match is Match.PARTIAL:
+                n_params = len(getattr(route, "param_convertors", None) or ())
+                allowed.setdefault(n_params, set()).update(getattr(route, "methods", None) or ())
+        return None, allowed[min(allowed)] if allowed else None
 
     def _needs_key(self, access: str | None) -> bool:
         return access == _WRITE or (access == _READ and not self.settings.public_reads)
@@ -237,7 +271,18 @@ class GuardMiddleware:
             await send(message)
 
         headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope["headers"]}
-        if self._needs_key(self._route_access(scope)):
+        access, allowed = self._route_access(scope)
+        if allowed is not None:  # the path is ours, the method is not: 405 naming them all
+            methods = ", ".join(sorted(allowed))
+            p = Problem(
+                405,
+                f"{scope['method']} is not a method of {scope['path']}; use {methods}",
+                slug="method-not-allowed",
+                headers={"Allow": methods},
+            )
+            await self._problem(scope, receive, send_with_headers, p)
+            return
+        if self._needs_key(access):
             given = bearer_of(headers.get("authorization"))
             if not key_is_valid(given, self.settings.api_keys):
                 await self._problem(scope, receive, send_with_headers, key_problem(given))
@@ -313,7 +358,7 @@ class GuardMiddleware:
         await response(scope, receive, send)
 
     async def _websocket(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if self._needs_key(self._route_access(scope)):
+        if self._needs_key(self._route_access(scope)[0]):
             headers = {
                 k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope["headers"]
             }

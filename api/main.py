@@ -22,8 +22,8 @@ from api.config import Settings
 from api.control import ControlCenter
 from api.db import init_db, make_engine
 from api.fleet import Fleet
+from api.limits import GuardMiddleware, document_guard
 from api.problems import install_problem_handlers
-from api.limits import GuardMiddleware
 from api.routes import dashboard, health, metrics, missions, preview, vehicles, ws
 from sim.errors import SwarmplanError
 
@@ -135,19 +135,25 @@ def create_app(
     app.state.settings = settings
     app.state.generated_api_key = generated
     install_problem_handlers(app)
-    app.include_router(health.router)
-    app.include_router(metrics.router)  # GET /metrics: the link counters (Prometheus)
-    app.include_router(preview.router)  # POST /missions/preview, before /missions/{id}
-    app.include_router(missions.router)
-    app.include_router(vehicles.router)
-    app.include_router(ws.router)
-    app.include_router(dashboard.router)
-    app.include_router(dashboard.config_router)
+    routers = [
+        health.router,
+        metrics.router,  # GET /metrics: the link counters (Prometheus)
+        preview.router,  # POST /missions/preview, before /missions/{id}
+        missions.router,
+        vehicles.router,
+        ws.router,
+        dashboard.router,
+        dashboard.config_router,
+    ]
     if settings.docs:
-        app.include_router(dashboard.docs_router)
+        routers.append(dashboard.docs_router)
+    for router in routers:
+        app.include_router(router)
     app.mount("/static", StaticFiles(directory=dashboard.STATIC_DIR), name="static")
     # the key before the body, the body cap and the security headers, in front of every route
-    app.add_middleware(GuardMiddleware, settings=settings)
+    guarded = [r for router in routers for r in router.routes]
+    app.add_middleware(GuardMiddleware, settings=settings, routes=guarded)
+    document_guard(app, guarded)
     if settings.cors_origins:  # off unless configured
         app.add_middleware(
             CORSMiddleware,

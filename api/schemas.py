@@ -5,9 +5,18 @@ that names its field, before anything is stored."""
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    StrictBool,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 __all__ = [
     "LatLon",
@@ -30,20 +39,39 @@ __all__ = [
 METERS_PER_DEG_LAT = 111_320.0
 
 
+def _not_text(v: Any) -> Any:
+    """A number in a body is a JSON number: ``"5"`` is refused, not read as 5 (pydantic's lax
+    mode would), so that what the OpenAPI document calls a number is all that is taken."""
+    if isinstance(v, str | bytes):
+        raise ValueError("give a JSON number, not a string")
+    return v
+
+
+#: a JSON number that is an integer / a float (never a string holding one)
+Int = Annotated[int, BeforeValidator(_not_text)]
+Num = Annotated[float, BeforeValidator(_not_text)]
+#: a MAVLink system id
+SysId = Annotated[Int, Field(ge=1, le=255)]
+#: a row or column index of the largest grid (64 x 64)
+CellIndex = Annotated[Int, Field(ge=0, le=63)]
+#: printable text: no C0/C1 control characters (the JSON Schema pattern of ``name``)
+_PRINTABLE = r"^[^\u0000-\u001f\u007f-\u009f]*$"
+
+
 class _In(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
 class LatLon(_In):
-    lat: float = Field(ge=-90, le=90, description="latitude (degrees, WGS84)")
-    lon: float = Field(ge=-180, le=180, description="longitude (degrees, WGS84)")
+    lat: Num = Field(ge=-90, le=90, description="latitude (degrees, WGS84)")
+    lon: Num = Field(ge=-180, le=180, description="longitude (degrees, WGS84)")
 
 
 class GeoJSONPolygon(_In):
     """A GeoJSON ``Polygon``: positions are ``[lon, lat]``; the outer ring is closed."""
 
     type: Literal["Polygon"]
-    coordinates: list[list[tuple[float, float]]] = Field(min_length=1)
+    coordinates: list[list[tuple[Num, Num]]] = Field(min_length=1)
 
     @field_validator("coordinates")
     @classmethod
@@ -90,8 +118,8 @@ class AreaIn(_In):
     planner."""
 
     origin: LatLon | None = Field(None, description="south-west corner of the area")
-    width_m: float | None = Field(None, ge=1, le=100_000, description="east-west size (m)")
-    height_m: float | None = Field(None, ge=1, le=100_000, description="north-south size (m)")
+    width_m: Num | None = Field(None, ge=1, le=100_000, description="east-west size (m)")
+    height_m: Num | None = Field(None, ge=1, le=100_000, description="north-south size (m)")
     polygon: GeoJSONPolygon | None = Field(
         None, description="GeoJSON Polygon ([lon, lat] positions)"
     )
@@ -138,13 +166,13 @@ class AreaIn(_In):
 
 
 class GridIn(_In):
-    rows: int = Field(5, ge=1, le=64, description="cells north-south (row 0 is the north edge)")
-    cols: int = Field(5, ge=1, le=64, description="cells east-west (col 0 is the west edge)")
+    rows: Int = Field(5, ge=1, le=64, description="cells north-south (row 0 is the north edge)")
+    cols: Int = Field(5, ge=1, le=64, description="cells east-west (col 0 is the west edge)")
 
 
 class StrategicIn(_In):
-    cell: tuple[int, int] = Field(description="[row, col] of the strategic cell")
-    demand: int = Field(ge=1, le=1000, description="visits needed in the time frame")
+    cell: tuple[CellIndex, CellIndex] = Field(description="[row, col] of the strategic cell")
+    demand: Int = Field(ge=1, le=1000, description="visits needed in the time frame")
 
 
 def _paper_strategic() -> list[StrategicIn]:
@@ -159,29 +187,44 @@ class MissionCreate(_In):
     """A data-collection mission; the defaults are the paper's (5 x 5 cells over 440 m x 440 m,
     three strategic cells, T_max = 200 s)."""
 
-    name: str = Field("", max_length=120)
+    name: str = Field(
+        "",
+        max_length=120,
+        description="a name for people (no control characters)",
+        json_schema_extra={"pattern": _PRINTABLE},
+    )
     area: AreaIn | None = Field(
         None, description="default: 440 m x 440 m at the service's home position"
     )
     grid: GridIn = GridIn()
     strategic: list[StrategicIn] = Field(default_factory=_paper_strategic, max_length=256)
-    vehicles: list[int] | None = Field(
+    vehicles: list[SysId] | None = Field(
         None,
         min_length=1,
         max_length=64,
         description="MAVLink sysids to fly (default: every vehicle on the link)",
     )
-    n_vehicles: int | None = Field(
+    n_vehicles: Int | None = Field(
         None, ge=1, le=64, description="fly the first N vehicles on the link"
     )
     planner: str | None = Field(
         None, description="planner name (default: the service's; see GET /health)"
     )
-    t_max_s: float = Field(
+    t_max_s: Num = Field(
         200.0, gt=0, le=1e6, description="completion-time budget T_max per UAV (s)"
     )
-    slots: int = Field(24, ge=1, le=10_000, description="time slots M of the frame")
-    start: bool = Field(True, description="upload and fly at once (false: only plan)")
+    slots: Int = Field(24, ge=1, le=10_000, description="time slots M of the frame")
+    start: StrictBool = Field(True, description="upload and fly at once (false: only plan)")
+
+    @field_validator("name")
+    @classmethod
+    def _printable(cls, v: str) -> str:
+        bad = next((c for c in v if ord(c) < 0x20 or 0x7F <= ord(c) < 0xA0), None)
+        if bad is not None:
+            raise ValueError(f"control character {ord(bad):#04x} in the name; give printable text")
+        if any(0xD800 <= ord(c) <= 0xDFFF for c in v):
+            raise ValueError("the name holds a lone UTF-16 surrogate; give valid Unicode text")
+        return v
 
     @field_validator("vehicles")
     @classmethod

@@ -33,7 +33,10 @@ class PlanFormat(StrEnum):
 MAX_OFFSET = 1_000_000_000
 MAX_VERSION = 1_000_000
 
-MissionId = Annotated[str, Path(min_length=1, max_length=64, description="the mission's id")]
+MissionId = Annotated[
+    str,
+    Path(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$", description="the mission's id"),
+]
 
 #: OpenAPI links of a created mission (schemathesis' stateful phase follows them)
 _MISSION_LINKS = {
@@ -96,7 +99,13 @@ async def create_mission(
     response: Response,
     _key: ApiKeyDep,
     idempotency_key: Annotated[
-        str | None, Header(min_length=1, max_length=200, description="makes retries safe")
+        str | None,
+        Header(
+            min_length=1,
+            max_length=200,
+            pattern=r"^[!-~]+$",
+            description="makes retries safe: printable ASCII, no spaces (a UUID, say)",
+        ),
     ] = None,
 ) -> MissionPublic:
     """Plan a mission and, unless ``start`` is false, upload it and fly it. A mission larger
@@ -220,10 +229,9 @@ async def mission_plan(
     sysid = uav if uav is not None else min(roster)
     if sysid not in roster:
         raise Problem(
-            422,
+            404,
             f"uav: vehicle {sysid} is not in plan v{rec.version} (vehicles: {sorted(roster)})",
-            slug="validation-error",
-            errors=[{"field": "uav", "message": "not in the plan"}],
+            slug="not-found",
         )
     text = export_mission(
         plan_json=rec.plan,

@@ -29,7 +29,7 @@ class PreviewPublic(BaseModel):
     """A plan that was not stored: what ``POST /missions`` with the same body would fly."""
 
     planner: str
-    grid: tuple[int, int]
+    grid: list[int] = Field(min_length=2, max_length=2, description="[rows, cols]")
     origin: dict[str, float] = Field(description="south-west corner of the grid {lat, lon}")
     width_m: float
     height_m: float
@@ -64,7 +64,7 @@ def _public(p: Preview, body: MissionCreate) -> PreviewPublic:
     sc = p.scenario
     return PreviewPublic(
         planner=p.planner,
-        grid=(sc.grid.rows, sc.grid.cols),
+        grid=[sc.grid.rows, sc.grid.cols],
         origin={"lat": p.origin[0], "lon": p.origin[1]},
         width_m=sc.area.width_m,
         height_m=sc.area.height_m,

@@ -130,11 +130,15 @@ def test_create_list_read_plan(client):
     assert doc["fileType"] == "Plan" and doc["mission"]["items"][0]["command"] == 22
     wp = client.get(f"/missions/{m['id']}/plan", params={"format": "waypoints"}, headers=AUTH)
     assert wp.text.startswith("QGC WPL 110")
-    bad = client.get(f"/missions/{m['id']}/plan", params={"format": "plan", "uav": 99}, headers=AUTH)
-    assert bad.status_code == 422
+    bad = client.get(
+        f"/missions/{m['id']}/plan", params={"format": "plan", "uav": 99}, headers=AUTH
+    )
+    assert bad.status_code == 404  # no such file: that UAV is not in the plan
     assert client.get("/missions/nope", headers=AUTH).status_code == 404
     assert (
-        client.get("/missions/nope", headers=AUTH).headers["content-type"].startswith("application/problem+json")
+        client.get("/missions/nope", headers=AUTH)
+        .headers["content-type"]
+        .startswith("application/problem+json")
     )
 
 
