@@ -95,7 +95,7 @@ first solve). The profile of a plan is how often it enters each cell; the profil
 wasted move (:func:`need_profile`: each uncovered cell once, each strategic cell its unmet
 demand) is the best there can be. The ladder restricts the relaxation to the walks at L1
 distance <= k = 0, 1, 2 from it, takes its best walks, schedules exactly their move counts in
-the program (:meth:`_Program.realise`) and excludes the count vectors it cannot schedule (or
+the program (:func:`planner.exact_plans.realise`) and excludes the count vectors it cannot schedule (or
 has scheduled) before trying the next best. A scheduled plan that meets the bound ends the
 search. When the walks within distance k are used up with every exclusion proven (the
 scheduling solve said INFEASIBLE, or the plan was kept), every better plan lies at distance
@@ -128,9 +128,14 @@ is set too. One search worker by default.
 compare the program with on small cases.
 
 Modules: :mod:`planner.exact_model` (the frame's schedule, the size caps, the time-expanded
-program), :mod:`planner.exact_bounds` (the walk relaxation, its cuts, the ladder, walks to
-plans), :mod:`planner.exact_dp` (the DP reference and the replay), and this one (the warm
+program), :mod:`planner.exact_plans` (plans in the program: hints, their completion, exact
+schedules of given move counts, the search near a relaxation), :mod:`planner.exact_bounds` (the
+walk relaxation and its cuts), :mod:`planner.exact_ladder` (the ladder, walks to plans, the
+walk LNS), :mod:`planner.exact_dp` (the DP reference and the replay), and this one (the warm
 starts, :func:`solve_cpsat` that runs them all, the planner).
+
+This file is over ~500 lines because this docstring is the program's specification (~140
+lines, kept beside the code that follows it); the code is ~420 lines.
 """
 
 from __future__ import annotations
@@ -145,18 +150,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.base import FramePlanner, Plan, SwarmState, register_planner
-from planner.exact_bounds import (
+from planner.exact_bounds import PROOF_REL_GAP, _WalkRelaxation
+from planner.exact_dp import _rollout, clone_envs, replay, solve_dp
+from planner.exact_ladder import (
     LADDER_MAX_DISTANCE,
-    PROOF_REL_GAP,
     _ladder,
     _meets,
     _walk_lns,
-    _WalkRelaxation,
     _walks_to_seq,
     counts_of_seq,
     need_profile,
 )
-from planner.exact_dp import _rollout, clone_envs, replay, solve_dp
 from planner.exact_model import (
     DEFAULT_MAX_MEMORY_MB,
     DEFAULT_MAX_SIZE,
@@ -167,6 +171,7 @@ from planner.exact_model import (
     estimate_size,
     frame_schedule,
 )
+from planner.exact_plans import complete_hint, hint_from_seq, realise, search_near
 from sim.core import SwarmBatch
 from sim.errors import SwarmplanError
 
@@ -316,7 +321,7 @@ def solve_cpsat(
         relax = _WalkRelaxation(prog)
         # warm start: the move counts of the best heuristic plan (a feasible set of walks)
         best = max(cands.items(), key=lambda kv: replay(core, b, kv[1])[0], default=None)
-        if best is not None and prog.hint_from_seq(best[1]) is not None:
+        if best is not None and hint_from_seq(prog, best[1]) is not None:
             left = time_limit_s - (time.perf_counter() - t_start)
             relax.hint(counts_of_seq(prog, best[1]), min(5.0, 0.05 * left))
         left = time_limit_s - (time.perf_counter() - t_start)
@@ -348,7 +353,7 @@ def solve_cpsat(
             # schedule exactly the relaxation's moves: when that is possible the plan has the
             # relaxation's value (its bound, when the relaxation was solved to optimality)
             left = time_limit_s - (time.perf_counter() - t_start)
-            sched = prog.realise(relax.counts, min(5.0, 0.2 * left))
+            sched = realise(prog, relax.counts, min(5.0, 0.2 * left))
             if sched is not None:
                 cands["walks-scheduled"] = sched
             if use_lns and walk_bound is not None:
@@ -363,7 +368,7 @@ def solve_cpsat(
                 )
             if sched is None:
                 left = time_limit_s - (time.perf_counter() - t_start)
-                sched = prog.search_near(relax.counts, near_time_share * left)
+                sched = search_near(prog, relax.counts, near_time_share * left)
                 if sched is not None:
                     cands["walks-neighbourhood"] = sched
     log.debug("exact: heuristics done at %.1f s", time.perf_counter() - t_start)
@@ -398,11 +403,11 @@ def solve_cpsat(
                 notes=notes + [f"the {name} plan meets the walk relaxation's bound"],
             )
     for j, name, s in scored:
-        fixed = prog.hint_from_seq(s)
+        fixed = hint_from_seq(prog, s)
         if fixed is None:
             continue
         left = time_limit_s - (time.perf_counter() - t_start)
-        full = prog.complete_hint(fixed, min(10.0, 0.2 * left))
+        full = complete_hint(prog, fixed, min(10.0, 0.2 * left))
         if full is not None:
             for i, v in full.items():
                 prog.m.add_hint(prog.m.get_int_var_from_proto_index(i), v)

@@ -1,6 +1,13 @@
 """``exact``'s time-expanded CP-SAT program of one frame (:class:`_Program`), the frame's
 fixed schedule of joins and leaves (:func:`frame_schedule`) and the size caps
-(:func:`check_size`); the model itself is described in :mod:`planner.exact`."""
+(:func:`check_size`); the model itself is described in :mod:`planner.exact`.
+
+Over ~500 lines, one job: :meth:`_Program.__init__` builds the program's variables and
+constraints in one pass over shared index tables (reach sets, arcs, entries per cell and slot),
+which the constraint groups read and extend in turn; cut into functions, each would take and
+return a dozen of those tables. The early-end literals (:func:`_add_end`) and the plans searched
+in the program (:mod:`planner.exact_plans`) are outside the class.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +19,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.exact_dp import clone_envs
 from sim.core import SwarmBatch
 from sim.errors import SwarmplanError
 
@@ -203,7 +209,11 @@ def check_size(
 
 
 class _Program:
-    """The CP-SAT model of env ``b``'s frame (see the module docstring)."""
+    """The CP-SAT model of env ``b``'s frame (see the module docstring); the plans searched in
+    it (a plan's hint, a schedule of given move counts, ...) are in :mod:`planner.exact_plans`."""
+
+    #: set by :func:`planner.exact_plans.realise`: its None proved no legal plan has the counts
+    unschedulable: bool = False
 
     def __init__(self, core: SwarmBatch, b: int, scale: float) -> None:
         from ortools.sat.python import cp_model
@@ -450,7 +460,7 @@ class _Program:
         self.d: dict[int, Any] = {}
         if need_end:
             self.notes.append(f"early end modelled from boundary {tau_end}")
-            self._add_end(tau_end, complete_possible, tau_complete, tau_noact, obj, groups, z)
+            _add_end(self, tau_end, complete_possible, tau_complete, tau_noact, obj, groups, z)
         self.const = const
         self.obj = obj
         self.err = (
@@ -464,94 +474,6 @@ class _Program:
         """Add the valid cut "scaled objective <= that of J = ``bound_j``" (a proven bound)."""
         self.m.add(self.obj_expr <= int(math.floor((bound_j - self.const + self.err) * self.scale)))
 
-    def _add_end(self, tau_end, complete_possible, tau_complete, tau_noact, obj, groups, z):
-        """End literals d[tau] (the frame has ended at or before boundary tau)."""
-        md, fs, core, b = self.m, self.fs, self.core, self.b
-        H = fs.H
-        w = core.w
-        K = _TIME_UNITS_PER_S
-        thr = int(round((core.t_max_s - core._min_move_s()) * K))
-        C = core.n_cells
-        rem = core.remaining[b]
-        cum_enter: dict[int, list[Any]] = {c: [] for c in range(C)}
-        prev_d = None
-        cv_prev: dict[int, Any] = {}
-        for tau in range(1, H):
-            for (_u, tt, c), arcs in self.enter.items():
-                if tt == tau - 1:
-                    cum_enter[c].extend(arcs)
-            if tau < tau_end:
-                continue
-            conds = []
-            if tau >= tau_noact:
-                gs = []
-                for v in fs.flying[tau]:
-                    g = md.new_bool_var(f"g{v}_{tau}")
-                    Tv = self.T[(v, tau)]
-                    md.add(Tv > thr).only_enforce_if(g)
-                    md.add(Tv <= thr).only_enforce_if(g.negated())
-                    gs.append(g)
-                na = md.new_bool_var(f"noact{tau}")
-                md.add_bool_and(gs).only_enforce_if(na)
-                md.add_bool_or([g.negated() for g in gs]).only_enforce_if(na.negated())
-                conds.append(na)
-            if complete_possible and tau >= tau_complete:
-                parts = []
-                for c in range(C):
-                    if core.covered[b, c] and rem[c] == 0:
-                        continue
-                    need = max(int(rem[c]), 0 if core.covered[b, c] else 1)
-                    lit = md.new_bool_var(f"cv{c}_{tau}")
-                    s = sum(cum_enter[c])
-                    md.add(s >= need).only_enforce_if(lit)
-                    md.add(s <= need - 1).only_enforce_if(lit.negated())
-                    parts.append(lit)
-                    cv_prev[c] = lit
-                cp = md.new_bool_var(f"complete{tau}")
-                md.add_bool_and(parts).only_enforce_if(cp)
-                md.add_bool_or([p.negated() for p in parts]).only_enforce_if(cp.negated())
-                conds.append(cp)
-            d = md.new_bool_var(f"d{tau}")
-            lits = conds + ([prev_d] if prev_d is not None else [])
-            md.add_bool_or(lits).only_enforce_if(d)
-            for lit in lits:
-                md.add_implication(lit, d)
-            # after the end every UAV hovers
-            for v in fs.flying[tau]:
-                moves = [y for y, a, _dt, _e in self.y_by.get((v, tau), []) if a]
-                if moves:
-                    md.add(sum(moves) == 0).only_enforce_if(d)
-            self.d[tau] = d
-            prev_d = d
-        if not self.d:
-            return
-        # correction: the core pays |A_tau_end| hovers per slot left; the program |A_t| per slot
-        hover_r = w.valid - w.energy * core._hover_e / core.model.energy_ref_j
-        taus = sorted(self.d)
-        for i, tau in enumerate(taus):
-            core_pays = (fs.H_full - tau) * len(fs.flying[tau])
-            corr = hover_r * (core_pays - sum(len(fs.flying[t]) for t in range(tau, H)))
-            if corr == 0.0:
-                continue
-            # f_tau = d_tau - d_{tau-1}
-            obj.append((self.d[tau], corr))
-            if i > 0:
-                obj.append((self.d[taus[i - 1]], -corr))
-            groups.append([corr])
-            groups.append([corr])
-        if fs.ends_empty:
-            # the unmet penalty applies only when the frame ended before the swarm emptied
-            last = self.d[taus[-1]]
-            R0 = len(z) - 1
-            pk = []
-            for k in range(1, R0 + 1):
-                p = md.new_bool_var(f"pen{k}")
-                md.add_bool_and([z[k], last]).only_enforce_if(p)
-                md.add_bool_or([z[k].negated(), last.negated()]).only_enforce_if(p.negated())
-                obj.append((p, -w.unmet_demand * k))
-                pk.append(-w.unmet_demand * k)
-            groups.append(pk)
-
     # ------------------------------------------------------------------ solutions
     def seq_from(self, val) -> list[NDArray[np.int64]]:
         seq = [np.zeros(self.core.U, dtype=np.int64) for _ in range(self.fs.H)]
@@ -563,119 +485,91 @@ class _Program:
     def j_of(self, val) -> float:
         return self.const + sum(c * val(v) for v, c in self.obj)
 
-    def hint_from_seq(self, seq: list[NDArray[np.int64]]) -> dict[Any, int] | None:
-        """Positions and arcs of a plan replayed in the core (blocked moves become hovers)."""
-        c = clone_envs(self.core, np.array([self.b]))
-        fixed: dict[Any, int] = {}
-        tgt = self.model.move_target
-        for tau in range(self.fs.H):
-            pos0 = c.pos[0].copy()
-            for u in self.fs.flying[tau]:
-                if pos0[u] >= 0 and (u, tau, int(pos0[u])) in self.x:
-                    fixed[self.x[(u, tau, int(pos0[u]))]] = 1
-            if c.done[0]:
-                # the core has ended the frame: the program's UAVs hover from here on (free
-                # in the program), so the hint fixes every move and completes at once
-                self._hover_from(tau, pos0, fixed)
-                break
-            a = seq[tau] if tau < len(seq) else np.zeros(c.U, dtype=np.int64)
-            for u in range(c.U):  # SwarmBatch.step, UAV by UAV, to see moves before leaves
-                c.move_uav(u, np.asarray(a[u : u + 1]))
-            pos1 = c.pos[0].copy()
-            res = c.end_slot()
-            del res
-            for u in self.fs.flying[tau]:
-                p, q = int(pos0[u]), int(pos1[u])
-                act = 0 if q == p else next(k for k in range(1, 5) if tgt[p, k] == q)
-                key = (u, tau, p, act)
-                if key not in self.y:
-                    return None
-                fixed[self.y[key]] = 1
-        return fixed
 
-    def _hover_from(self, tau0: int, pos: NDArray[np.int64], fixed: dict[Any, int]) -> None:
-        """Fix a hover for every UAV flying slot tau0 and after at its cell ``pos[u]``."""
-        for tau in range(tau0, self.fs.H):
-            for u in self.fs.flying[tau]:
-                p = int(pos[u])
-                y, x = self.y.get((u, tau, p, 0)), self.x.get((u, tau + 1, p))
-                if p < 0 or y is None or x is None:
+def _add_end(prog: _Program, tau_end, complete_possible, tau_complete, tau_noact, obj, groups, z):
+    """End literals d[tau] (the frame has ended at or before boundary tau)."""
+    md, fs, core, b = prog.m, prog.fs, prog.core, prog.b
+    H = fs.H
+    w = core.w
+    K = _TIME_UNITS_PER_S
+    thr = int(round((core.t_max_s - core._min_move_s()) * K))
+    C = core.n_cells
+    rem = core.remaining[b]
+    cum_enter: dict[int, list[Any]] = {c: [] for c in range(C)}
+    prev_d = None
+    cv_prev: dict[int, Any] = {}
+    for tau in range(1, H):
+        for (_u, tt, c), arcs in prog.enter.items():
+            if tt == tau - 1:
+                cum_enter[c].extend(arcs)
+        if tau < tau_end:
+            continue
+        conds = []
+        if tau >= tau_noact:
+            gs = []
+            for v in fs.flying[tau]:
+                g = md.new_bool_var(f"g{v}_{tau}")
+                Tv = prog.T[(v, tau)]
+                md.add(Tv > thr).only_enforce_if(g)
+                md.add(Tv <= thr).only_enforce_if(g.negated())
+                gs.append(g)
+            na = md.new_bool_var(f"noact{tau}")
+            md.add_bool_and(gs).only_enforce_if(na)
+            md.add_bool_or([g.negated() for g in gs]).only_enforce_if(na.negated())
+            conds.append(na)
+        if complete_possible and tau >= tau_complete:
+            parts = []
+            for c in range(C):
+                if core.covered[b, c] and rem[c] == 0:
                     continue
-                fixed[self.x[(u, tau, p)]] = 1
-                fixed[y] = 1
-                fixed[x] = 1
-
-    def realise(
-        self, counts: dict[tuple[int, int, int], int], time_s: float
-    ) -> list[NDArray[np.int64]] | None:
-        """A schedule whose moves are exactly ``counts`` ((u, cell, action) -> times), or None;
-        ``self.unschedulable`` says whether None is a proof that no legal plan has them."""
-        cp = self.cp
-        self.unschedulable = False
-        sub = self.m.clone()
-        per: dict[tuple[int, int, int], list[Any]] = {}
-        for (u, _tau, p, a), v in self.y.items():
-            if a:
-                per.setdefault((u, p, a), []).append(v)
-        for key, k in counts.items():
-            lits = per.get(key, [])
-            if k and not lits:
-                self.unschedulable = True
-                return None
-            if lits:
-                sub.add(sum(sub.get_bool_var_from_proto_index(v.index) for v in lits) == k)
-        for key, lits in per.items():
-            if key not in counts:
-                sub.add(sum(sub.get_bool_var_from_proto_index(v.index) for v in lits) == 0)
-        sub.clear_objective()
-        s = cp.CpSolver()
-        s.parameters.max_time_in_seconds = max(time_s, 0.2)
-        s.parameters.num_workers = 1
-        s.parameters.random_seed = 0
-        st = s.solve(sub)
-        if st not in (cp.OPTIMAL, cp.FEASIBLE):
-            self.unschedulable = st == cp.INFEASIBLE
-            return None
-        return self.seq_from(lambda v: s.boolean_value(v))
-
-    def search_near(
-        self, counts: dict[tuple[int, int, int], int], time_s: float
-    ) -> list[NDArray[np.int64]] | None:
-        """The best plan found in ``time_s`` whose UAVs stay on the cells of their relaxed
-        walks and the cells next to them (a neighbourhood of the relaxation), or None."""
-        cp = self.cp
-        tgt = self.model.move_target
-        near: dict[int, set[int]] = {}
-        for (u, i, a), k in counts.items():
-            if k:
-                near.setdefault(u, set()).update((i, int(tgt[i, a])))
-        for cells in near.values():
-            cells.update({int(t) for c in list(cells) for t in tgt[c, 1:] if t >= 0})
-        sub = self.m.clone()
-        for (u, _tau, c), v in self.x.items():
-            if u in near and c not in near[u] and self.fs.start.get(u, -1) >= 0:
-                sub.add(sub.get_bool_var_from_proto_index(v.index) == 0)
-        s = cp.CpSolver()
-        s.parameters.max_time_in_seconds = max(time_s, 0.2)
-        s.parameters.num_workers = 1
-        s.parameters.interleave_search = True
-        s.parameters.linearization_level = 2
-        s.parameters.random_seed = 0
-        if s.solve(sub) not in (cp.OPTIMAL, cp.FEASIBLE):
-            return None
-        return self.seq_from(lambda v: s.boolean_value(v))
-
-    def complete_hint(self, fixed: dict[Any, int], time_s: float) -> dict[Any, int] | None:
-        """A full assignment extending ``fixed`` (a short CP-SAT solve), or None."""
-        cp = self.cp
-        sub = self.m.clone()
-        for v, k in fixed.items():
-            sub.add(sub.get_bool_var_from_proto_index(v.index) == k)
-        s = cp.CpSolver()
-        s.parameters.max_time_in_seconds = max(time_s, 0.5)
-        s.parameters.num_workers = 1
-        st = s.solve(sub)
-        if st not in (cp.OPTIMAL, cp.FEASIBLE):
-            return None
-        n = len(self.m.proto.variables)
-        return {i: int(s.value(sub.get_int_var_from_proto_index(i))) for i in range(n)}
+                need = max(int(rem[c]), 0 if core.covered[b, c] else 1)
+                lit = md.new_bool_var(f"cv{c}_{tau}")
+                s = sum(cum_enter[c])
+                md.add(s >= need).only_enforce_if(lit)
+                md.add(s <= need - 1).only_enforce_if(lit.negated())
+                parts.append(lit)
+                cv_prev[c] = lit
+            cp = md.new_bool_var(f"complete{tau}")
+            md.add_bool_and(parts).only_enforce_if(cp)
+            md.add_bool_or([p.negated() for p in parts]).only_enforce_if(cp.negated())
+            conds.append(cp)
+        d = md.new_bool_var(f"d{tau}")
+        lits = conds + ([prev_d] if prev_d is not None else [])
+        md.add_bool_or(lits).only_enforce_if(d)
+        for lit in lits:
+            md.add_implication(lit, d)
+        # after the end every UAV hovers
+        for v in fs.flying[tau]:
+            moves = [y for y, a, _dt, _e in prog.y_by.get((v, tau), []) if a]
+            if moves:
+                md.add(sum(moves) == 0).only_enforce_if(d)
+        prog.d[tau] = d
+        prev_d = d
+    if not prog.d:
+        return
+    # correction: the core pays |A_tau_end| hovers per slot left; the program |A_t| per slot
+    hover_r = w.valid - w.energy * core._hover_e / core.model.energy_ref_j
+    taus = sorted(prog.d)
+    for i, tau in enumerate(taus):
+        core_pays = (fs.H_full - tau) * len(fs.flying[tau])
+        corr = hover_r * (core_pays - sum(len(fs.flying[t]) for t in range(tau, H)))
+        if corr == 0.0:
+            continue
+        # f_tau = d_tau - d_{tau-1}
+        obj.append((prog.d[tau], corr))
+        if i > 0:
+            obj.append((prog.d[taus[i - 1]], -corr))
+        groups.append([corr])
+        groups.append([corr])
+    if fs.ends_empty:
+        # the unmet penalty applies only when the frame ended before the swarm emptied
+        last = prog.d[taus[-1]]
+        R0 = len(z) - 1
+        pk = []
+        for k in range(1, R0 + 1):
+            p = md.new_bool_var(f"pen{k}")
+            md.add_bool_and([z[k], last]).only_enforce_if(p)
+            md.add_bool_or([z[k].negated(), last.negated()]).only_enforce_if(p.negated())
+            obj.append((p, -w.unmet_demand * k))
+            pk.append(-w.unmet_demand * k)
+        groups.append(pk)

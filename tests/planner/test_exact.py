@@ -313,7 +313,7 @@ def test_walk_lns_improves_a_poor_plan_and_keeps_it_legal():
     import time
 
     from planner.exact import _Program
-    from planner.exact_bounds import _walk_lns
+    from planner.exact_ladder import _walk_lns
 
     core = core_of(tiny(rows=3, cols=3, slots=5, uavs=4, max_count=4))
     prog = _Program(core, 0, 1e7)
