@@ -82,9 +82,8 @@ class ThrowawayPostgres:
     """
 
     def __init__(self, root: Path | None = None) -> None:
-        self.root = Path(root) if root else Path(tempfile.mkdtemp(prefix="swarmplan-pg-"))
-        self.data = self.root / "data"
-        self.log = self.root / "server.log"
+        self._own_root = root is None  # a temporary folder made by start()
+        self.root = Path(root) if root else Path(tempfile.gettempdir()) / "swarmplan-pg-unset"
         self.user = _server_user()
         self.password = secrets.token_hex(16)
         self.port = 0
@@ -97,12 +96,32 @@ class ThrowawayPostgres:
         return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, check=False)
 
     @property
+    def data(self) -> Path:
+        return self.root / "data"
+
+    @property
+    def log(self) -> Path:
+        return self.root / "server.log"
+
+    @property
     def admin_url(self) -> str:
         return f"postgresql+psycopg://swarmplan:{self.password}@127.0.0.1:{self.port}/postgres"
 
     def start(self) -> ThrowawayPostgres:
+        """Make the cluster and start the server (:class:`PostgresUnavailable` when it cannot;
+        then nothing is left behind)."""
         initdb, pg_ctl = _tool("initdb"), _tool("pg_ctl")
-        self.root.mkdir(parents=True, exist_ok=True)
+        if self._own_root:
+            self.root = Path(tempfile.mkdtemp(prefix="swarmplan-pg-"))
+        else:
+            self.root.mkdir(parents=True, exist_ok=True)
+        try:
+            return self._start(initdb, pg_ctl)
+        except BaseException:
+            self.stop()
+            raise
+
+    def _start(self, initdb: str, pg_ctl: str) -> ThrowawayPostgres:
         pwfile = self.root / "pw"
         pwfile.write_text(self.password + "\n")
         if self.user is not None:
@@ -156,6 +175,8 @@ class ThrowawayPostgres:
 
     def stop(self) -> None:
         """Stop the server (immediate: its data is thrown away) and remove its folder."""
+        if self._own_root and self.root.name == "swarmplan-pg-unset":
+            return  # never started
         if self.data.exists():
             self._run(
                 _tool("pg_ctl"),
