@@ -80,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rc = args.func(args)
     except SwarmplanError as err:
-        for line in getattr(err, "problems", None) if _one_per_line(err) else [str(err)]:
+        lines = list(getattr(err, "problems", None) or []) if _one_per_line(err) else [str(err)]
+        for line in lines:
             print(f"swarmplan: error: {line}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into head & co.
