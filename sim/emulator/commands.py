@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sim.emulator.kinematics import geodetic_to_local
 from sim.emulator.telemetry import STREAMS, autopilot_version, home_position
 from sim.emulator.types import FlightMode, LandedState
-from sim.emulator.vehicle_state import VehicleState
+from sim.emulator.vehicle_core import VehicleCore
 from sim.mavlink_enums import BaseModeFlag, CommandResult, MavCmd, MavFrame
 
 __all__ = ["COMMANDS", "FORCE_DISARM_MAGIC"]
@@ -25,7 +25,7 @@ M = mavlink
 FORCE_DISARM_MAGIC = 21196
 
 
-def cmd_arm(v: VehicleState, p: tuple, frame: int | None) -> int:
+def cmd_arm(v: VehicleCore, p: tuple, frame: int | None) -> int:
     if p[0] >= 0.5:
         return v.arm()
     airborne = v.landed_state is not LandedState.ON_GROUND
@@ -35,7 +35,7 @@ def cmd_arm(v: VehicleState, p: tuple, frame: int | None) -> int:
     return CommandResult.ACCEPTED
 
 
-def cmd_takeoff(v: VehicleState, p: tuple, frame: int | None) -> int:
+def cmd_takeoff(v: VehicleCore, p: tuple, frame: int | None) -> int:
     if not v.armed:
         return CommandResult.DENIED
     alt = float(p[6])
@@ -55,17 +55,17 @@ def cmd_takeoff(v: VehicleState, p: tuple, frame: int | None) -> int:
     return CommandResult.ACCEPTED
 
 
-def cmd_land(v: VehicleState, p: tuple, frame: int | None) -> int:
+def cmd_land(v: VehicleCore, p: tuple, frame: int | None) -> int:
     v.enter_mode(FlightMode.LAND)
     return CommandResult.ACCEPTED
 
 
-def cmd_rtl(v: VehicleState, p: tuple, frame: int | None) -> int:
+def cmd_rtl(v: VehicleCore, p: tuple, frame: int | None) -> int:
     v.enter_mode(FlightMode.RTL)
     return CommandResult.ACCEPTED
 
 
-def cmd_mission_start(v: VehicleState, p: tuple, frame: int | None) -> int:
+def cmd_mission_start(v: VehicleCore, p: tuple, frame: int | None) -> int:
     n = len(v.mission.mission)
     if n == 0:
         return CommandResult.DENIED
@@ -81,7 +81,7 @@ def cmd_mission_start(v: VehicleState, p: tuple, frame: int | None) -> int:
     return CommandResult.ACCEPTED
 
 
-def cmd_set_mode(v: VehicleState, p: tuple, frame: int | None) -> int:
+def cmd_set_mode(v: VehicleCore, p: tuple, frame: int | None) -> int:
     base = int(p[0])
     if not base & BaseModeFlag.CUSTOM_MODE_ENABLED:
         return CommandResult.DENIED
@@ -91,7 +91,7 @@ def cmd_set_mode(v: VehicleState, p: tuple, frame: int | None) -> int:
     return v.request_mode(mode)
 
 
-def cmd_request_message(v: VehicleState, p: tuple, frame: int | None) -> int | tuple:
+def cmd_request_message(v: VehicleCore, p: tuple, frame: int | None) -> int | tuple:
     msgid = int(p[0])
     build = STREAMS.get(msgid)
     if build is None:
@@ -102,7 +102,7 @@ def cmd_request_message(v: VehicleState, p: tuple, frame: int | None) -> int | t
     return CommandResult.ACCEPTED, lambda: v.send(msg)
 
 
-def cmd_message_interval(v: VehicleState, p: tuple, frame: int | None) -> int:
+def cmd_message_interval(v: VehicleCore, p: tuple, frame: int | None) -> int:
     msgid, interval_us = int(p[0]), float(p[1])
     if msgid not in STREAMS or msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
         return CommandResult.UNSUPPORTED
@@ -123,19 +123,19 @@ def cmd_message_interval(v: VehicleState, p: tuple, frame: int | None) -> int:
     return CommandResult.ACCEPTED
 
 
-def cmd_capabilities(v: VehicleState, p: tuple, frame: int | None) -> tuple:
+def cmd_capabilities(v: VehicleCore, p: tuple, frame: int | None) -> tuple:
     return CommandResult.ACCEPTED, lambda: v.send(autopilot_version(v))
 
 
-def cmd_home(v: VehicleState, p: tuple, frame: int | None) -> tuple:
+def cmd_home(v: VehicleCore, p: tuple, frame: int | None) -> tuple:
     return CommandResult.ACCEPTED, lambda: v.send(home_position(v))
 
 
-def cmd_set_current(v: VehicleState, p: tuple, frame: int | None) -> int:
+def cmd_set_current(v: VehicleCore, p: tuple, frame: int | None) -> int:
     return CommandResult.ACCEPTED if v.set_current(int(p[0])) else CommandResult.DENIED
 
 
-def cmd_change_speed(v: VehicleState, p: tuple, frame: int | None) -> int:
+def cmd_change_speed(v: VehicleCore, p: tuple, frame: int | None) -> int:
     speed = float(p[1])
     if not math.isfinite(speed) or speed > 100:
         return CommandResult.DENIED
@@ -144,7 +144,7 @@ def cmd_change_speed(v: VehicleState, p: tuple, frame: int | None) -> int:
     return CommandResult.ACCEPTED
 
 
-def cmd_reposition(v: VehicleState, p: tuple, frame: int | None) -> int:
+def cmd_reposition(v: VehicleCore, p: tuple, frame: int | None) -> int:
     if not v.armed or v.landed_state is LandedState.ON_GROUND:
         return CommandResult.DENIED
     lat, lon, alt = p[4], p[5], float(p[6])
@@ -168,7 +168,7 @@ def cmd_reposition(v: VehicleState, p: tuple, frame: int | None) -> int:
     return CommandResult.ACCEPTED
 
 
-COMMANDS: dict[int, Callable[[VehicleState, tuple, int | None], int | tuple]] = {
+COMMANDS: dict[int, Callable[[VehicleCore, tuple, int | None], int | tuple]] = {
     MavCmd.COMPONENT_ARM_DISARM: cmd_arm,
     MavCmd.NAV_TAKEOFF: cmd_takeoff,
     MavCmd.NAV_LAND: cmd_land,

@@ -15,14 +15,14 @@ from sim.emulator.fleet import (
     RtlStage,
 )
 from sim.emulator.types import FlightMode, LandedState, VehiclePhase
-from sim.emulator.vehicle_state import VehicleState
+from sim.emulator.vehicle_core import VehicleCore
 from sim.mavlink_enums import CommandResult
 
 log = logging.getLogger(__name__)
 M = mavlink
 
 
-class FlightModes(VehicleState):
+class FlightModes(VehicleCore):
     """Modes and failsafes (a part of :class:`~sim.emulator.vehicle.Vehicle`).
 
     Owns ``mode``, ``armed``, ``landed_state``, ``phase``, ``low_battery_rtl``,

@@ -10,13 +10,13 @@ import math
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator.types import LandedState
-from sim.emulator.vehicle_state import VehicleState
+from sim.emulator.vehicle_core import VehicleCore
 
 log = logging.getLogger(__name__)
 M = mavlink
 
 
-class ParamServer(VehicleState):
+class ParamServer(VehicleCore):
     """Parameters (a part of :class:`~sim.emulator.vehicle.Vehicle`).
 
     Parameters are stored under PX4's names in PX4's units (``self.params``); on the wire each

@@ -19,14 +19,14 @@ from sim.emulator.fleet import (
 from sim.emulator.kinematics import geodetic_to_local
 from sim.emulator.mission_protocol import NAV_COMMANDS
 from sim.emulator.types import FlightMode, LandedState, MissionEndAction, MissionItem
-from sim.emulator.vehicle_state import VehicleState
+from sim.emulator.vehicle_core import VehicleCore
 from sim.mavlink_enums import MavCmd, MavFrame
 
 log = logging.getLogger(__name__)
 M = mavlink
 
 
-class MissionSequencer(VehicleState):
+class MissionSequencer(VehicleCore):
     """Mission items in flight (a part of :class:`~sim.emulator.vehicle.Vehicle`).
 
     Owns ``current_seq``, ``reached``, ``mission_finished`` and the navigator state

@@ -1,6 +1,6 @@
 """Telemetry of one emulated vehicle: a builder per message, and the stream table.
 
-Each builder reads a :class:`~sim.emulator.vehicle_state.VehicleState` and returns the pymavlink message it
+Each builder reads a :class:`~sim.emulator.vehicle_core.VehicleCore` and returns the pymavlink message it
 would send now; :data:`STREAMS` maps message ids to builders (what SET_MESSAGE_INTERVAL and
 REQUEST_MESSAGE can ask for). The firmware's own fields (HEARTBEAT autopilot and custom mode,
 the flight software version) come from the vehicle's personality
@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator.kinematics import local_to_geodetic
 from sim.emulator.types import FlightMode, LandedState, VehiclePhase
-from sim.emulator.vehicle_state import VehicleState
+from sim.emulator.vehicle_core import VehicleCore
 from sim.mavlink_enums import BaseModeFlag
 
 __all__ = [
@@ -87,11 +87,11 @@ _CELLS = 4  # a 4S pack
 _CELL_FULL_V, _CELL_EMPTY_V = 4.2, 3.5
 
 
-def _time_boot_ms(v: VehicleState) -> int:
+def _time_boot_ms(v: VehicleCore) -> int:
     return int((v.sim_s - v.boot_sim_s) * 1000) & 0xFFFFFFFF
 
 
-def _latlon_e7(v: VehicleState) -> tuple[int, int, float]:
+def _latlon_e7(v: VehicleCore) -> tuple[int, int, float]:
     f, s = v.fleet, v.slot
     lat, lon = local_to_geodetic(
         f.pos_m[s, 0], f.pos_m[s, 1], origin_lat_deg=v.origin[0], origin_lon_deg=v.origin[1]
@@ -99,7 +99,7 @@ def _latlon_e7(v: VehicleState) -> tuple[int, int, float]:
     return int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), float(f.pos_m[s, 2])
 
 
-def _velocity_ned_m_s(v: VehicleState) -> tuple[float, float, float]:
+def _velocity_ned_m_s(v: VehicleCore) -> tuple[float, float, float]:
     f, s = v.fleet, v.slot
     if not f.moving[s]:
         return 0.0, 0.0, 0.0
@@ -114,7 +114,7 @@ def _velocity_ned_m_s(v: VehicleState) -> tuple[float, float, float]:
     return vn, ve, -vu
 
 
-def _heartbeat(v: VehicleState) -> mavlink.MAVLink_message:
+def _heartbeat(v: VehicleCore) -> mavlink.MAVLink_message:
     base = (
         BaseModeFlag.CUSTOM_MODE_ENABLED
         | BaseModeFlag.AUTO_ENABLED
@@ -136,7 +136,7 @@ def _heartbeat(v: VehicleState) -> mavlink.MAVLink_message:
     )
 
 
-def _global_position_int(v: VehicleState) -> mavlink.MAVLink_message | None:
+def _global_position_int(v: VehicleCore) -> mavlink.MAVLink_message | None:
     if not v.estimator_ready and not v.fw.position_before_ready:
         return None  # PX4 publishes no global position before it has one
     lat, lon, rel = _latlon_e7(v)
@@ -157,7 +157,7 @@ def _global_position_int(v: VehicleState) -> mavlink.MAVLink_message | None:
     )
 
 
-def _gps_raw_int(v: VehicleState) -> mavlink.MAVLink_message:
+def _gps_raw_int(v: VehicleCore) -> mavlink.MAVLink_message:
     lat, lon, rel = _latlon_e7(v)
     vn, ve, _ = _velocity_ned_m_s(v)
     vel = int(math.hypot(vn, ve) * 100)
@@ -176,11 +176,11 @@ def _gps_raw_int(v: VehicleState) -> mavlink.MAVLink_message:
     )
 
 
-def _battery_voltage_v(v: VehicleState) -> float:
+def _battery_voltage_v(v: VehicleCore) -> float:
     return _CELLS * (_CELL_EMPTY_V + (_CELL_FULL_V - _CELL_EMPTY_V) * v.battery_fraction)
 
 
-def _battery_current_a(v: VehicleState) -> float:
+def _battery_current_a(v: VehicleCore) -> float:
     f, s = v.fleet, v.slot
     power = (v.cfg.p_oper_w if f.airborne[s] else 0.0) + (
         v.cfg.p_comm_w if f.collecting[s] else 0.0
@@ -188,7 +188,7 @@ def _battery_current_a(v: VehicleState) -> float:
     return power / _battery_voltage_v(v)
 
 
-def _sys_status(v: VehicleState) -> mavlink.MAVLink_message:
+def _sys_status(v: VehicleCore) -> mavlink.MAVLink_message:
     c = v.counters
     bad = c.bad_crc + c.truncated_frames
     drop = int(10_000 * bad / max(1, c.rx_datagrams)) if c.rx_datagrams else 0
@@ -215,7 +215,7 @@ def _sys_status(v: VehicleState) -> mavlink.MAVLink_message:
     )
 
 
-def _battery_status(v: VehicleState) -> mavlink.MAVLink_message:
+def _battery_status(v: VehicleCore) -> mavlink.MAVLink_message:
     cell_mv = int(_battery_voltage_v(v) / _CELLS * 1000)
     voltages = [cell_mv] * _CELLS + [65535] * (10 - _CELLS)
     used_j = float(v.fleet.used_j[v.slot])
@@ -233,7 +233,7 @@ def _battery_status(v: VehicleState) -> mavlink.MAVLink_message:
     )
 
 
-def home_position(v: VehicleState) -> mavlink.MAVLink_message:
+def home_position(v: VehicleCore) -> mavlink.MAVLink_message:
     return v.enc.home_position_encode(
         int(round(v.home_lat_deg * 1e7)),
         int(round(v.home_lon_deg * 1e7)),
@@ -249,11 +249,11 @@ def home_position(v: VehicleState) -> mavlink.MAVLink_message:
     )
 
 
-def _extended_sys_state(v: VehicleState) -> mavlink.MAVLink_message:
+def _extended_sys_state(v: VehicleCore) -> mavlink.MAVLink_message:
     return v.enc.extended_sys_state_encode(M.MAV_VTOL_STATE_MC, int(v.landed_state))
 
 
-def mission_current(v: VehicleState) -> mavlink.MAVLink_message:
+def mission_current(v: VehicleCore) -> mavlink.MAVLink_message:
     n = len(v.mission.mission)
     if n == 0:
         state = M.MISSION_STATE_NO_MISSION
@@ -269,13 +269,13 @@ def mission_current(v: VehicleState) -> mavlink.MAVLink_message:
     return v.enc.mission_current_encode(v.current_seq, n, state, mode)
 
 
-def _attitude(v: VehicleState) -> mavlink.MAVLink_message:
+def _attitude(v: VehicleCore) -> mavlink.MAVLink_message:
     vn, ve, _ = _velocity_ned_m_s(v)
     yaw = math.atan2(ve, vn) if (vn or ve) else 0.0
     return v.enc.attitude_encode(_time_boot_ms(v), 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
 
 
-def _vfr_hud(v: VehicleState) -> mavlink.MAVLink_message:
+def _vfr_hud(v: VehicleCore) -> mavlink.MAVLink_message:
     vn, ve, vd = _velocity_ned_m_s(v)
     speed = math.hypot(vn, ve)
     hdg = int(math.degrees(math.atan2(ve, vn)) % 360) if speed else 0
@@ -283,7 +283,7 @@ def _vfr_hud(v: VehicleState) -> mavlink.MAVLink_message:
     return v.enc.vfr_hud_encode(speed, speed, hdg, 50 if v.armed else 0, alt, -vd)
 
 
-def autopilot_version(v: VehicleState) -> mavlink.MAVLink_message:
+def autopilot_version(v: VehicleCore) -> mavlink.MAVLink_message:
     return v.enc.autopilot_version_encode(
         _CAPABILITIES,
         _FLIGHT_SW_VERSION,
@@ -300,7 +300,7 @@ def autopilot_version(v: VehicleState) -> mavlink.MAVLink_message:
     )
 
 
-STREAMS: dict[int, Callable[[VehicleState], mavlink.MAVLink_message | None]] = {
+STREAMS: dict[int, Callable[[VehicleCore], mavlink.MAVLink_message | None]] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
     M.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
     M.MAVLINK_MSG_ID_GPS_RAW_INT: _gps_raw_int,

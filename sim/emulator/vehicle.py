@@ -4,7 +4,7 @@ Positions, targets, speeds and energy of all vehicles live in one
 :class:`~sim.emulator.fleet.FleetArrays` of numpy arrays that the swarm steps in one call
 (:func:`sim.emulator.kinematics.step_with_accel`); each :class:`Vehicle` owns one row
 (``slot``) and the discrete logic around it. :class:`Vehicle` is the thin front that holds the
-state (declared once, in :class:`~sim.emulator.vehicle_state.VehicleState`, the parts' common
+state (declared once, in :class:`~sim.emulator.vehicle_core.VehicleCore`, the parts' common
 base) and wires the parts, one job each:
 
 * :class:`~sim.emulator.vehicle_io.VehicleIO` -- MAVLink in and out, dispatch, COMMAND_ACK;

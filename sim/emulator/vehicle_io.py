@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator.commands import COMMANDS
 from sim.emulator.fleet import Addr
-from sim.emulator.vehicle_state import VehicleState
+from sim.emulator.vehicle_core import VehicleCore
 from sim.emulator.wire import parse_datagram, signing_timestamp_now
 from sim.mavlink_enums import Autopilot, CommandResult
 
@@ -24,7 +24,7 @@ M = mavlink
 MAX_PEERS = 8
 
 
-class VehicleIO(VehicleState):
+class VehicleIO(VehicleCore):
     """The vehicle's link (a part of :class:`~sim.emulator.vehicle.Vehicle`).
 
     Uses the vehicle's ``enc``/``dec`` (pymavlink encoder and decoder), ``signing``, ``peers``,

@@ -1,14 +1,15 @@
-"""The state every part of an emulated vehicle shares, declared once.
+"""The state every part of an emulated vehicle shares, declared once (named ``VehicleCore`` so as
+not to collide with the ground station's :class:`mavlink_bridge.state.VehicleState`).
 
 :class:`~sim.emulator.vehicle.Vehicle` is a thin front over four parts, one job each
 (:class:`~sim.emulator.vehicle_io.VehicleIO`, :class:`~sim.emulator.params.ParamServer`,
 :class:`~sim.emulator.flight.FlightModes`, :class:`~sim.emulator.sequencer.MissionSequencer`).
-The parts read and write one vehicle's state and call one another; :class:`VehicleState` is
+The parts read and write one vehicle's state and call one another; :class:`VehicleCore` is
 their common base and says what that state is (class-level annotations, set by
 ``Vehicle.__init__`` and ``Vehicle._boot``) and which operations one part may ask of another
 (the methods below, each implemented by exactly one part or by the front). The command
 handlers (:mod:`sim.emulator.commands`) and the telemetry builders
-(:mod:`sim.emulator.telemetry`) take a :class:`VehicleState` too, so none of them needs the
+(:mod:`sim.emulator.telemetry`) take a :class:`VehicleCore` too, so none of them needs the
 front.
 """
 
@@ -30,10 +31,10 @@ if TYPE_CHECKING:
     from sim.emulator.mission_protocol import MissionProtocol
     from sim.emulator.wire import SigningState
 
-__all__ = ["VehicleState"]
+__all__ = ["VehicleCore"]
 
 
-class VehicleState:
+class VehicleCore:
     """What one emulated vehicle is: identity, link, configuration, flight and mission state.
 
     Nothing here runs on its own; see the module docstring for who sets and who implements what.
