@@ -40,6 +40,10 @@ the grid: a cell whose centre lies outside it is no-fly for every planner
 on the boundary counts as outside).
 
 All functions are pure and vectorised: arrays broadcast, shapes are stated per function.
+
+Why one file of ~500 lines: the geometry is one job, and issue 14 asks for it in *one* module
+(four copies of it had drifted apart); splitting frames from the polygon would put two Earth
+models a file apart again.
 """
 
 from __future__ import annotations
