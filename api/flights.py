@@ -45,6 +45,10 @@ INTERRUPTED = "interrupted"
 Spawn = Callable[..., asyncio.Task[Any]]
 
 
+class MissionEndedError(Exception):
+    """The mission ended (an abort) while a vehicle's upload was under way: it is not flown."""
+
+
 def run_from_row(m: Mission) -> MissionRun:
     """The live state of a stored mission (its scenario, origin and saved progress)."""
     run = MissionRun(
@@ -135,6 +139,10 @@ class Flights:
                 ),
                 UPLOAD_TIMEOUT_S,
             )
+            if run.mission_id not in self.runs:  # aborted (or ended) during the upload
+                if airborne:  # the upload put it in HOLD, maybe after the abort's RTL: again
+                    await asyncio.wait_for(self.fleet.return_to_launch(sysid), COMMAND_TIMEOUT_S)
+                raise MissionEndedError(f"mission {run.mission_id} ended before the vehicle flew")
             fly_bound_s = COMMAND_TIMEOUT_S + (0.0 if airborne else ARM_READY_TIMEOUT_S)
             await asyncio.wait_for(self.fleet.fly(sysid, airborne=airborne), fly_bound_s)
             t.state = "flying"
@@ -146,6 +154,8 @@ class Flights:
             if isinstance(res, BaseException):
                 if isinstance(res, asyncio.CancelledError):
                     raise res
+                if isinstance(res, MissionEndedError):
+                    continue
                 run.uavs[sysid].state = "left"
                 self.store.event(
                     "upload_failed",
@@ -181,6 +191,8 @@ class Flights:
                     t.state = "finished"
                 self.store.event("replan_failed", f"{reason}: {err}", mission_id=run.mission_id)
                 return
+            if run.mission_id not in self.runs:
+                return  # aborted while planning: send nothing (the abort's RTL stands)
             plan_json = plan.to_json()
             base = state.slot
             run.apply_plan(plan_json, roster, base)

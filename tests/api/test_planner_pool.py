@@ -1,0 +1,99 @@
+"""The planner pool: every planner call within ``plan_timeout_s`` (issue 12 §3), one call at a
+time per planner object; a request whose planning runs past the bound is a 422 at once."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from fastapi.testclient import TestClient
+
+from api.errors import PlanTimeoutError
+from api.fleet import NullFleet
+from api.main import create_app
+from api.planner_pool import PlannerPool
+from planner.base import Planner, register_planner
+from sim.config import Scenario
+from tests.api.conftest import AUTH
+
+#: how long the slow planner takes per decision (s); its frame has many decisions
+_STEP_S = 0.05
+
+
+@register_planner("test-slow")
+class SlowPlanner(Planner):
+    """Hovers, slowly: a frame of the paper's scenario takes ~slots x 0.05 s (tests only)."""
+
+    def actions(self, core):  # noqa: D102
+        time.sleep(_STEP_S)
+        return np.zeros((core.B, core.U), dtype=np.int64)
+
+
+class _Sleeper:
+    """A planner whose ``plan`` sleeps ``sleep_s`` and counts how many calls overlap."""
+
+    def __init__(self, sleep_s: float) -> None:
+        self.sleep_s = sleep_s
+        self.running = 0
+        self.most = 0
+        self._guard = threading.Lock()
+
+    def plan(self, state: Any) -> str:
+        with self._guard:
+            self.running += 1
+            self.most = max(self.most, self.running)
+        time.sleep(self.sleep_s)
+        with self._guard:
+            self.running -= 1
+        return "plan"
+
+
+def _pool(settings_factory, planner: _Sleeper, **kw) -> PlannerPool:
+    pool = PlannerPool(settings_factory(**kw))
+    pool.get = lambda name, scenario: planner  # type: ignore[method-assign]
+    return pool
+
+
+def test_a_planner_call_past_the_bound_raises_at_once(settings_factory):
+    slow = _Sleeper(1.5)
+    pool = _pool(settings_factory, slow, plan_timeout_s=0.2)
+
+    async def call() -> tuple[PlanTimeoutError, float]:
+        t0 = time.monotonic()
+        try:
+            await pool.plan("slow", Scenario(), None)
+        except PlanTimeoutError as err:
+            return err, time.monotonic() - t0
+        raise AssertionError("no PlanTimeoutError")
+
+    err, took_s = asyncio.run(call())  # (the run then waits for the sleeping thread)
+    assert err.planner == "slow" and err.timeout_s == 0.2
+    assert "SWARMPLAN_PLAN_TIMEOUT_S" in str(err)
+    assert took_s < 1.2, took_s  # the bound, not the planner's 1.5 s
+
+
+def test_one_call_at_a_time_per_planner(settings_factory):
+    slow = _Sleeper(0.1)
+    pool = _pool(settings_factory, slow, plan_timeout_s=10.0)
+
+    async def three() -> list[Any]:
+        return await asyncio.gather(*(pool.plan("slow", Scenario(), None) for _ in range(3)))
+
+    assert asyncio.run(three()) == ["plan"] * 3
+    assert slow.most == 1
+
+
+def test_a_request_whose_planning_runs_past_the_bound_is_a_422(settings_factory):
+    settings = settings_factory(plan_timeout_s=0.3)
+    with TestClient(create_app(settings, fleet_factory=lambda s: NullFleet()), headers=AUTH) as c:
+        t0 = time.monotonic()
+        r = c.post("/missions", json={"planner": "test-slow", "start": False, "slots": 20})
+        took_s = time.monotonic() - t0
+        assert r.status_code == 422, r.text
+        body = r.json()
+        assert body["type"].endswith("/plan-timeout") and "0.3 s" in body["detail"], body
+        assert took_s < 0.3 + 2.0, took_s
+        assert c.get("/missions").json()["count"] == 0  # nothing stored
