@@ -20,7 +20,7 @@ of the benchmark do not share its interpreter; three measurements:
   bodies, from memory), in the same run; the service's requests per second over the bare app's
   (target >= 0.5).
 * ``under_load``: ``--load-vehicles`` emulated vehicles (default 100, in their own process) on
-  the link, a mission flying the first 64 of them (the API's cap), and ``--load-clients``
+  the link, a mission flying the first 60 of them (the scenario caps UAVs at 64, spares included), and ``--load-clients``
   (default 200) concurrent HTTP clients reading for ``--load-s`` seconds while it flies:
   ``false_link_losses_under_load`` counts the vehicles the service declared lost (none is
   killed, so every one is false), then whether the mission completed and its satisfaction.
@@ -71,7 +71,9 @@ def _wait(pred: Any, timeout_s: float, what: str, period_s: float = 0.05) -> Any
 
 
 @contextmanager
-def _service(tmp: Path, *, heartbeat_timeout_s: float = 2.0):
+def _service(
+    tmp: Path, *, heartbeat_timeout_s: float = 2.0, env_extra: dict[str, str] | None = None
+):
     """``swarmplan serve`` in a subprocess; yields (base_url, mavlink_udp_port, pid)."""
     import httpx
 
@@ -81,6 +83,7 @@ def _service(tmp: Path, *, heartbeat_timeout_s: float = 2.0):
         "SWARMPLAN_API_KEYS": _KEY,
         "SWARMPLAN_PLANNER": "greedy",
         "SWARMPLAN_HEARTBEAT_TIMEOUT_S": str(heartbeat_timeout_s),
+        **(env_extra or {}),
     }
     db = tmp / f"bench-{http_port}.db"
     cmd = [
@@ -506,9 +509,12 @@ def _fly_and_wait(
     """Start a mission of ``n_vehicles``, run ``during()`` once it flies, wait for its end."""
     import httpx
 
-    body = {"planner": "greedy", "n_vehicles": n_vehicles}
+    body: dict[str, Any] = {"planner": "greedy", "n_vehicles": n_vehicles}
+    if n_vehicles > 16:  # a free start cell for every UAV: a 10 x 10 grid over the same area
+        body["grid"] = {"rows": 10, "cols": 10}
     r = httpx.post(f"{base}/missions", json=body, headers=_AUTH, timeout=120)
-    r.raise_for_status()
+    if r.status_code != 201:
+        raise RuntimeError(f"bench api: POST /missions answered {r.status_code}: {r.text[:300]}")
     mid = r.json()["id"]
     _wait(lambda: _mission(base, mid)["state"] != "planned", 60, "the mission to start")
     extra = during()
@@ -544,7 +550,7 @@ def bench_under_load(
     speedup: float,
     end_timeout_s: float,
 ) -> dict[str, Any]:
-    """``clients`` readers for ``load_s`` while a mission of min(vehicles, 64) flies."""
+    """``clients`` readers for ``load_s`` while a mission of min(vehicles, 60) flies."""
     with _emulator_process(vehicles, gcs_port=mav_port, telemetry_hz=telemetry_hz, speedup=speedup):
         _wait(lambda: _healthy(base) >= vehicles, 60, f"{vehicles} vehicles")
         routes = [("GET", "/vehicles"), ("GET", "/missions?limit=20"), ("GET", "/health")]
@@ -559,9 +565,32 @@ def bench_under_load(
             }
 
         res = _fly_and_wait(
-            base, n_vehicles=min(vehicles, 64), during=load, end_timeout_s=end_timeout_s
+            base, n_vehicles=min(vehicles, 60), during=load, end_timeout_s=end_timeout_s
         )
+        res.update(_link_metrics(base))
     return {"vehicles": vehicles, "clients": clients, "load_s": load_s, **res}
+
+
+def _link_metrics(base: str) -> dict[str, float]:
+    """From ``/metrics``: datagrams the kernel dropped (the service read too slowly) and the
+    link loop's worst lateness -- where a false loss came from."""
+    import httpx
+    from prometheus_client.parser import text_string_to_metric_families
+
+    text = httpx.get(f"{base}/metrics", headers=_AUTH, timeout=30).text
+    out: dict[str, float] = {}
+    for fam in text_string_to_metric_families(text):
+        for smp in fam.samples:
+            if (
+                smp.name == "swarmplan_link_dropped_total"
+                and smp.labels.get("reason") == "kernel_buffer"
+            ):
+                out["kernel_dropped"] = smp.value
+            elif smp.name == "swarmplan_link_watch_lag_max_ms":
+                out["link_watch_lag_max_ms"] = smp.value
+            elif smp.name == "swarmplan_link_datagrams_total":
+                out["link_datagrams"] = smp.value
+    return out
 
 
 def bench_garbage(
@@ -580,7 +609,7 @@ def bench_garbage(
             out = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 60)
             sent = json.loads(out.stdout) if out.returncode == 0 else {"error": out.stderr[-300:]}
             metrics = httpx.get(f"{base}/metrics", headers=_AUTH, timeout=10)
-            return {"garbage": sent, "metrics_status": metrics.status_code}
+            return {"garbage": sent, "metrics_status": metrics.status_code, **_link_metrics(base)}
 
         res = _fly_and_wait(base, n_vehicles=4, during=flood, end_timeout_s=end_timeout_s)
     finally:
@@ -617,7 +646,12 @@ def run_benchmark(
             out["rest_vs_bare"] = round(rest["requests_per_s"] / bare["requests_per_s"], 3)
             out["rest"], out["bare"] = rest, bare
         if only in ("all", "load"):
-            with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, port, _p):
+            big = {"SWARMPLAN_MAX_PLAN_SIZE": "10000000"}  # 100 cells x 24 slots x 64 UAVs
+            with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s, env_extra=big) as (
+                base,
+                port,
+                _p,
+            ):
                 load = bench_under_load(
                     base,
                     port,

@@ -49,6 +49,10 @@ class LinkStats:
     stranger_datagrams: int = 0
     #: frames in a stranger's datagram skipped unread (only a HEARTBEAT can admit a stranger)
     stranger_frames_skipped: int = 0
+    #: datagrams the kernel dropped because the receive buffer was full (Linux SO_RXQ_OVFL)
+    kernel_dropped: int = 0
+    #: the latest the link's heartbeat watch ran behind its schedule (ms): the link loop's lag
+    watch_lag_max_ms: int = 0
 
     @property
     def bad_signatures(self) -> int:

@@ -282,6 +282,8 @@ class GroundStation(LinkIngest, RosterView, VehicleOperations):
                 "lost": v.lost_msgs,
                 "address": address_text(v.peer),
             }
+        if self._transport is not None:
+            self.stats.kernel_dropped = self._transport.kernel_dropped
         link = self.stats.to_json()
         link["bad_signatures"] = self.stats.bad_signatures
         return {"link": link, "vehicles": vehicles}
@@ -311,8 +313,17 @@ class GroundStation(LinkIngest, RosterView, VehicleOperations):
 
     async def _watch_loop(self) -> None:
         period = 1.0 / self.watch_hz
+        due = time.monotonic() + period
         while True:
-            await asyncio.sleep(period)
+            await asyncio.sleep(max(0.0, due - time.monotonic()))
+            # how late this tick runs: the link loop's own scheduling lag (telemetry first)
+            lag_s = time.monotonic() - due
+            self.stats.watch_lag_max_ms = max(self.stats.watch_lag_max_ms, int(lag_s * 1000))
+            due = max(due + period, time.monotonic())
+            # what already waits in the socket is read before anyone is declared silent: a
+            # heartbeat that arrived on time is never lost to this loop's own lateness
+            if self._transport is not None:
+                self._transport.poll()
             now = time.monotonic()
             for v in list(self._vehicles.values()):
                 self._request_streams(v, now)

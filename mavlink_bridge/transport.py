@@ -28,6 +28,7 @@ import logging
 import os
 import re
 import socket
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
@@ -135,6 +136,13 @@ class Transport:
         """Send to every admitted peer (a connected transport: its one peer)."""
         raise NotImplementedError
 
+    def poll(self) -> None:
+        """Read what is waiting now, without waiting for the event loop's turn (a stream
+        transport: nothing to do, its reader runs as data comes)."""
+
+    #: datagrams the kernel dropped for a full receive buffer (where the OS tells)
+    kernel_dropped: int = 0
+
     def admit(self, peer: Any) -> None:
         """Make ``peer`` a target of :meth:`broadcast` (a connected transport: nothing to do)."""
 
@@ -156,6 +164,12 @@ UDP_RECEIVE_BUFFER_BYTES = 4 << 20
 #: datagrams read per wake-up of the event loop at most (then other callbacks get their turn)
 UDP_DRAIN_MAX = 256
 _UDP_MAX_BYTES = 65535
+#: Linux's SO_RXQ_OVFL (the kernel's count of datagrams dropped for a full buffer, given with
+#: each datagram); Python's socket module does not name it
+_SO_RXQ_OVFL: int | None = getattr(
+    socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None
+)
+_ANC_BYTES = socket.CMSG_SPACE(4) if hasattr(socket, "CMSG_SPACE") else 0
 
 
 class UdpTransport(Transport):
@@ -208,6 +222,13 @@ class UdpTransport(Transport):
         if self._remote is not None:
             self._peers[self._remote] = None
         self._grow_receive_buffer(UDP_RECEIVE_BUFFER_BYTES)
+        self._ovfl = False
+        if _SO_RXQ_OVFL is not None:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+                self._ovfl = True
+            except OSError:
+                pass
         loop.add_reader(sock.fileno(), self._readable)
 
     def _grow_receive_buffer(self, size: int) -> None:
@@ -219,20 +240,38 @@ class UdpTransport(Transport):
             log.warning("could not grow the UDP receive buffer to %d bytes: %s", size, err)
 
     def _readable(self) -> None:
+        self._drain()
+
+    def _drain(self) -> int:
+        """Read up to :data:`UDP_DRAIN_MAX` datagrams; returns how many were read."""
         sock = self._sock
         on_data = self._on_data
         if sock is None or on_data is None:
-            return
+            return 0
         remote = self._remote
-        for _ in range(UDP_DRAIN_MAX):
+        ovfl = self._ovfl
+        for n in range(UDP_DRAIN_MAX):
             try:
-                data, addr = sock.recvfrom(_UDP_MAX_BYTES)
+                if ovfl:
+                    data, anc, _flags, addr = sock.recvmsg(_UDP_MAX_BYTES, _ANC_BYTES)
+                    for level, kind, value in anc:
+                        if level == socket.SOL_SOCKET and kind == _SO_RXQ_OVFL and len(value) >= 4:
+                            self.kernel_dropped = int.from_bytes(value[:4], sys.byteorder)
+                else:
+                    data, addr = sock.recvfrom(_UDP_MAX_BYTES)
             except (BlockingIOError, InterruptedError):
-                return
+                return n
             except OSError as err:  # ICMP port unreachable and the like
                 log.debug("udp receive error: %s", err)
-                return
+                return n
             on_data(data, addr if remote is None else remote)
+        return UDP_DRAIN_MAX
+
+    def poll(self) -> None:
+        """Drain the socket now (bounded: 8 x :data:`UDP_DRAIN_MAX` datagrams)."""
+        for _ in range(8):
+            if self._drain() < UDP_DRAIN_MAX:
+                return
 
     def admit(self, peer: Any) -> None:
         """Make ``peer`` a target of :meth:`broadcast` (an admitted vehicle's address)."""

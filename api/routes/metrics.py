@@ -11,13 +11,15 @@ metric                                            meaning
 ``swarmplan_link_messages_total``                 messages acted on (signed right, admitted)
 ``swarmplan_link_parse_errors_total``             garbage, truncated frames, bad CRCs
 ``swarmplan_link_bad_signatures_total{reason}``   unsigned / forged / replayed, dropped
-``swarmplan_link_dropped_total{reason}``          not admitted / foreign address / stranger
+``swarmplan_link_dropped_total{reason}``          not admitted / foreign address / stranger /
+                                                  kernel buffer full (Linux SO_RXQ_OVFL)
 ``swarmplan_vehicle_datagrams_total{sysid}``      from the vehicle's pinned address
 ``swarmplan_vehicle_messages_total{sysid}``       its messages acted on
 ``swarmplan_vehicle_parse_errors_total{sysid}``   bad frames from its address
 ``swarmplan_vehicle_bad_signatures_total{sysid}`` messages with its sysid, bad signature
 ``swarmplan_vehicle_dropped_total{sysid}``        messages with its sysid from another address
 ``swarmplan_vehicle_lost_total{sysid}``           gaps in its packet sequence numbers
+``swarmplan_link_watch_lag_max_ms``               the link loop's worst lateness (ms)
 ``swarmplan_link_signing``                        1 when MAVLink 2 signing is on
 ================================================  ==============================================
 
@@ -104,6 +106,7 @@ class LinkCollector(Collector):
             ("not_admitted", "unknown_sysid_msgs"),
             ("foreign_address", "foreign_address_msgs"),
             ("stranger_datagram", "stranger_datagrams"),
+            ("kernel_buffer", "kernel_dropped"),
         ):
             dropped.add_metric([reason], link.get(key, 0))
         yield dropped
@@ -113,6 +116,11 @@ class LinkCollector(Collector):
             for sysid in sorted(vehicles):
                 fam.add_metric([str(sysid)], vehicles[sysid].get(key, 0))
             yield fam
+        yield GaugeMetricFamily(
+            "swarmplan_link_watch_lag_max_ms",
+            "the latest the link's heartbeat watch ran behind its schedule (ms)",
+            value=float(link.get("watch_lag_max_ms", 0)),
+        )
         yield GaugeMetricFamily(
             "swarmplan_link_signing",
             "1 when MAVLink 2 signing is on",
