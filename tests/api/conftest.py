@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -114,8 +115,8 @@ class HoverPlanner(Planner):
         return np.zeros((core.B, core.U), dtype=np.int64)
 
 
-def make_settings(database_url: str, **kw) -> Settings:
-    base = dict(
+def make_settings(database_url: str, **kw: Any) -> Settings:
+    base: dict[str, Any] = dict(
         database_url=database_url,
         api_keys=[API_KEY],
         planner="greedy",

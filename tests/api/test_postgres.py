@@ -365,7 +365,7 @@ def test_a_list_shows_every_update_of_a_mission(client, auth):
     first = client.get("/missions", headers=auth).json()
     assert [m["id"] for m in first["data"]] == ids[::-1]
     assert {m["demand_satisfaction"] for m in first["data"]} == {0.0}
-    engine = client.app.state.engine  # type: ignore[attr-defined]
+    engine = client.app.state.engine
     with Session(engine) as s:
         m = crud.get_mission(session=s, mission_id=ids[1])
         assert m is not None
