@@ -38,6 +38,7 @@ from sim.geo import (
     cell_centers_local_m,
     cells_in_area,
     local_to_cell,
+    oriented_origin,
     wgs84_to_local,
 )
 from sim.model import SystemModel
@@ -67,7 +68,12 @@ def scenario_from_request(
             raise _invalid([str(err)]) from None
         ring = body.area.ring()
     rows, cols = body.grid.rows, body.grid.cols
-    area: dict[str, Any] = {"width_m": w, "height_m": h, "origin": {"lat": lat, "lon": lon}}
+    area: dict[str, Any] = {
+        "width_m": w,
+        "height_m": h,
+        "origin": {"lat": lat, "lon": lon},
+        "heading_deg": float(getattr(body.area, "heading_deg", 0.0) or 0.0),
+    }
     n_cells = rows * cols
     if ring is not None:
         area["polygon"] = ring
@@ -158,7 +164,7 @@ class MissionRun:
         self.mission_id = mission_id
         self.scenario = scenario
         self.model = SystemModel.from_scenario(scenario)
-        self.origin = origin
+        self.origin = oriented_origin(origin, scenario)  # the grid's heading turns its frame
         self.planner_name = planner_name
         self.adopt_joiners = adopt_joiners
         n = self.model.n_cells
