@@ -46,7 +46,7 @@ __all__ = [
     "ChannelConfig",
     "MissionConfig",
     "RewardWeights",
-    "SwarmEvent",
+    "ScheduledChange",
     "SwarmDynamics",
     "LearningConfig",
     "Scenario",
@@ -264,14 +264,14 @@ class RewardWeights(_Strict):
     )
 
 
-class SwarmEvent(_Strict):
+class ScheduledChange(_Strict):
     slot: int = Field(ge=0, le=10_000, description="time slot at which the event happens")
     join: int = Field(0, ge=0, le=64, description="UAVs joining the swarm")
     leave: int = Field(0, ge=0, le=64, description="UAVs leaving the swarm (highest index first)")
 
 
 class SwarmDynamics(_Strict):
-    schedule: list[SwarmEvent] = Field(default_factory=list, description="planned joins and leaves")
+    schedule: list[ScheduledChange] = Field(default_factory=list, description="planned joins and leaves")
     join_prob: float = Field(0.0, ge=0, le=1, description="chance per slot that one UAV joins")
     leave_prob: float = Field(
         0.0, ge=0, le=1, description="chance per slot that one UAV leaves (failure)"
