@@ -271,7 +271,9 @@ class ScheduledChange(_Strict):
 
 
 class SwarmDynamics(_Strict):
-    schedule: list[ScheduledChange] = Field(default_factory=list, description="planned joins and leaves")
+    schedule: list[ScheduledChange] = Field(
+        default_factory=list, description="planned joins and leaves"
+    )
     join_prob: float = Field(0.0, ge=0, le=1, description="chance per slot that one UAV joins")
     leave_prob: float = Field(
         0.0, ge=0, le=1, description="chance per slot that one UAV leaves (failure)"
