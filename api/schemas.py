@@ -123,6 +123,12 @@ class AreaIn(_In):
     polygon: GeoJSONPolygon | None = Field(
         None, description="GeoJSON Polygon ([lon, lat] positions)"
     )
+    heading_deg: Num = Field(
+        0.0,
+        ge=-360,
+        le=360,
+        description="grid turn clockwise from true north about the SW corner (degrees)",
+    )
 
     @model_validator(mode="after")
     def _one_form(self) -> AreaIn:
@@ -153,7 +159,9 @@ class AreaIn(_In):
         if self.polygon is not None:
             from sim.geo import area_from_polygon
 
-            o, width, height = area_from_polygon(self.polygon.coordinates[0])
+            o, width, height = area_from_polygon(
+                self.polygon.coordinates[0], heading_deg=self.heading_deg
+            )
             return o.lat_deg, o.lon_deg, width, height
         assert self.origin is not None
         return self.origin.lat, self.origin.lon, self.width_m or 440.0, self.height_m or 440.0

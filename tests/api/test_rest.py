@@ -51,7 +51,7 @@ MUTATING = [
 @pytest.mark.parametrize(("method", "path"), MUTATING)
 @pytest.mark.parametrize("auth", [None, "Bearer wrong-key-123456", "Basic dXNlcjpwdw==", "Bearer "])
 def test_mutating_routes_need_a_key(client, method, path, auth):
-    headers = {"Authorization": auth} if auth else {}
+    headers = {"Authorization": auth or ""}  # "" overrides a client default key
     r = getattr(client, method)(path, json=PLANNED, headers=headers)
     assert r.status_code == 401
     assert r.headers["www-authenticate"].startswith("Bearer")

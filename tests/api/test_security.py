@@ -199,7 +199,7 @@ def test_security_headers_on_every_answer(client):
         client.get("/openapi.json"),
         client.get("/health"),
         client.get(f"/missions/{mid}", headers=AUTH),
-        client.get("/missions"),  # 401
+        client.get("/missions", headers={"Authorization": ""}),  # 401
         client.get("/missions/nope", headers=AUTH),  # 404
         client.post("/missions", json={"slots": 0}, headers=AUTH),  # 422
         client.put("/missions", headers=AUTH),  # 405
@@ -274,7 +274,7 @@ def test_config_errors_never_echo_keys():
     lines = validation_problems(e.value, {})
     assert lines and all(secret not in line and "short" not in line for line in lines)
     with pytest.raises(ValidationError) as e:
-        Settings(database_url=123, port=70000, _env_file=None)  # type: ignore[arg-type]
+        Settings(database_url=123, port=70000, _env_file=None)
     lines = validation_problems(e.value, {"port": 70000})
     assert any("--port: 70000 is outside 0..65535" in line for line in lines), lines
 
