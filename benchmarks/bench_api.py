@@ -577,8 +577,11 @@ def _link_metrics(base: str) -> dict[str, float]:
     import httpx
     from prometheus_client.parser import text_string_to_metric_families
 
-    text = httpx.get(f"{base}/metrics", headers=_AUTH, timeout=30).text
+    r = httpx.get(f"{base}/metrics", headers=_AUTH, timeout=30)
     out: dict[str, float] = {}
+    if r.status_code != 200:  # a service without /metrics (an older commit)
+        return out
+    text = r.text
     for fam in text_string_to_metric_families(text):
         for smp in fam.samples:
             if (
@@ -599,7 +602,7 @@ def bench_garbage(
     """4 vehicles fly while :mod:`benchmarks.garbage` floods the link from another process."""
     import httpx
 
-    emu = _emulator(4, gcs_port=mav_port, telemetry_hz=10.0, speedup=1.0)
+    emu = _emulator(4, gcs_port=mav_port, telemetry_hz=10.0, speedup=3.0)  # flies > 30 s
     try:
         _wait(lambda: _healthy(base) >= 4, 30, "4 vehicles")
 
