@@ -40,7 +40,7 @@ def test_a_mission_posted_before_the_vehicles_are_ready_waits_for_them(
         emulator_recharge_s=None,
         mission_timeout_s=120.0,
     )
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=auth) as client:  # reads need the key too
         vs = wait_for(
             "2 vehicles",
             lambda: (d := client.get("/vehicles").json())["count"] >= 2 and d["data"],
@@ -75,7 +75,7 @@ def test_completed_only_once_every_vehicle_is_on_the_ground(
         emulator_recharge_s=None,
         mission_timeout_s=120.0,
     )
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=auth) as client:  # reads need the key too
         wait_for("3 vehicles", lambda: client.get("/vehicles").json()["count"] >= 3, timeout_s=10)
         emu = client.app.state.control.emulator
         mid = client.post(
@@ -104,7 +104,7 @@ def _fly_with_a_leave(settings_factory, auth, wait_for, firmware):
         emulator_recharge_s=None,
         mission_timeout_s=150.0,
     )
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=auth) as client:  # reads need the key too
         wait_for("3 vehicles", lambda: client.get("/vehicles").json()["count"] >= 3, timeout_s=10)
         emu = client.app.state.control.emulator
         mid = client.post(
@@ -160,7 +160,7 @@ def test_low_battery_commands_rtl_even_when_the_autopilot_would_not(
     settings = settings_factory(
         emulate=0, firmware=firmware, heartbeat_timeout_s=2.0, mission_timeout_s=150.0
     )
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=auth) as client:  # reads need the key too
         port = client.app.state.control.fleet.port
         with EmulatorSwarm(
             2,
