@@ -34,7 +34,7 @@ pytestmark = pytest.mark.timeout(900)
 #: the run must send at least this many requests (issue 12 §4: >= 2,000 in CI)
 MIN_REQUESTS = 2_000
 #: hypothesis examples per operation and phase (what makes the run reach MIN_REQUESTS)
-MAX_EXAMPLES = 20
+MAX_EXAMPLES = 25
 
 _CONFIG = f"""
 seed = 12
