@@ -310,6 +310,7 @@ def test_the_generated_key_is_never_logged(tmp_path, caplog):
         ({"state": "sleeping"}, "state"),
     ],
 )
+@pytest.mark.both_databases
 def test_list_parameters_are_bounded(client, params, field):
     r = client.get("/missions", params=params, headers=AUTH)
     assert r.status_code == 422 and r.json()["detail"].startswith(field), r.text
@@ -326,6 +327,7 @@ def test_pagination(client):
     assert limit["schema"]["default"] == 50 and limit["schema"]["maximum"] == 500
 
 
+@pytest.mark.both_databases
 def test_version_is_bounded(client):
     mid = client.post("/missions", json=PLANNED, headers=AUTH).json()["id"]
     for path in (f"/missions/{mid}/plan", f"/missions/{mid}/export"):
@@ -355,6 +357,7 @@ def test_degenerate_areas_are_422(client, area, field, path):
     assert r.json()["detail"].startswith(field), r.text
 
 
+@pytest.mark.both_databases
 def test_strings_are_not_numbers_and_names_are_printable(client):
     for patch, field in (
         ({"slots": "24"}, "slots"),
@@ -394,6 +397,7 @@ class SlowHoverPlanner(Planner):
         return np.zeros((core.B, core.U), dtype=np.int64)
 
 
+@pytest.mark.both_databases
 def test_concurrent_posts_with_one_key_make_one_mission(client):
     """Four POSTs with one Idempotency-Key at once: one 201, the others replays (200) or 409,
     never a 500, and exactly one mission stored (today: IntegrityError, 500)."""
