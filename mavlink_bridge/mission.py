@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from enum import StrEnum
 from typing import Any
@@ -58,6 +58,7 @@ from sim.mavlink_enums import (
     MissionType,
 )
 from sim.mission_item import MissionItem, f32, missions_equal
+from sim.plan_types import PlanFormatError, RoutePlan, UavRoute
 
 log = logging.getLogger(__name__)
 
@@ -116,12 +117,22 @@ def _plan_dict(plan: Mapping[str, Any] | Any) -> Mapping[str, Any]:
 
 
 def plan_uav_cells(
-    plan: Mapping[str, Any] | Any, *, scenario: Scenario
+    plan: RoutePlan | Mapping[str, Any], *, scenario: Scenario
 ) -> dict[int, list[tuple[int, int]]]:
-    """UAV id -> cell sequence of a plan, checked against the scenario's grid."""
+    """UAV id -> cell sequence of a plan (a typed :class:`sim.plan_types.RoutePlan` such as
+    ``planner.base.Plan``, or the JSON object of ``swarmplan plan --json``), checked against
+    the scenario's grid."""
+    if isinstance(plan, RoutePlan):
+        typed = plan
+        return _checked_routes(typed.grid, lambda: tuple(typed.uavs), scenario)
     p = _plan_dict(plan)
+    return _checked_routes(p.get("grid"), lambda: _routes_of_json(p), scenario)
+
+
+def _checked_routes(
+    grid: Any, routes_of: Callable[[], tuple[UavRoute, ...]], scenario: Scenario
+) -> dict[int, list[tuple[int, int]]]:
     rows, cols = scenario.grid.rows, scenario.grid.cols
-    grid = p.get("grid")
     if grid is not None:
         if not (isinstance(grid, Sequence) and len(grid) == 2):
             raise PlanJsonError(f"plan.grid: {grid!r} is not [rows, cols]")
@@ -130,34 +141,35 @@ def plan_uav_cells(
                 f"plan.grid: the plan is for a {grid[0]}x{grid[1]} grid but the scenario has {rows}x{cols};"
                 " pass the scenario the plan was made with (--scenario FILE)"
             )
-    uavs = p.get("uavs")
-    if not isinstance(uavs, Sequence) or isinstance(uavs, str) or not uavs:
+    routes = routes_of()
+    if not routes:
         raise PlanJsonError(
             "plan.uavs: missing or empty; give the output of `swarmplan plan --json`"
         )
     out: dict[int, list[tuple[int, int]]] = {}
-    for k, u in enumerate(uavs):
-        if not isinstance(u, Mapping) or "id" not in u or "cells" not in u:
-            raise PlanJsonError(f"plan.uavs.{k}: needs 'id' and 'cells'")
-        try:
-            uid = int(u["id"])
-            cells = [(int(c[0]), int(c[1])) for c in u["cells"]]
-        except (TypeError, ValueError, IndexError, KeyError):
-            raise PlanJsonError(
-                f"plan.uavs.{k}.cells: each cell must be [row, col] integers"
-            ) from None
-        if not cells:
+    for k, u in enumerate(routes):
+        if not u.cells:
             raise PlanJsonError(f"plan.uavs.{k}.cells: empty; cells[0] must be the start cell")
-        for j, (r, c) in enumerate(cells):
+        for j, (r, c) in enumerate(u.cells):
             if not (0 <= r < rows and 0 <= c < cols):
                 raise PlanJsonError(
                     f"plan.uavs.{k}.cells.{j}: [{r}, {c}] is outside the {rows}x{cols} grid;"
                     " pass the scenario the plan was made with (--scenario FILE)"
                 )
-        if uid in out:
-            raise PlanJsonError(f"plan.uavs.{k}.id: UAV {uid} is listed twice")
-        out[uid] = cells
+        if u.id in out:
+            raise PlanJsonError(f"plan.uavs.{k}.id: UAV {u.id} is listed twice")
+        out[u.id] = list(u.cells)
     return out
+
+
+def _routes_of_json(p: Mapping[str, Any]) -> tuple[UavRoute, ...]:
+    uavs = p.get("uavs")
+    if not isinstance(uavs, Sequence) or isinstance(uavs, str):
+        return ()
+    try:
+        return tuple(UavRoute.from_json(u, where=f"plan.uavs.{k}") for k, u in enumerate(uavs))
+    except PlanFormatError as err:
+        raise PlanJsonError(str(err)) from None
 
 
 def _cell_latlon_e7(

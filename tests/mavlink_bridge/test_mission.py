@@ -211,3 +211,20 @@ def test_altitude_override_and_bounds(scenario, origin):
     assert {it.z for it in items if it.command in (16, 22)} == {50.0}
     with pytest.raises(PlanJsonError, match="altitude_m"):
         build_mission(PLAN, 0, origin=origin, scenario=scenario, altitude_m=-5.0)
+
+
+def test_a_typed_plan_and_its_json_give_the_same_routes():
+    # the plan crosses the layers typed (sim.plan_types.RoutePlan); its JSON is the file form
+    from mavlink_bridge.mission import plan_uav_cells
+    from planner.base import SwarmState, get_planner
+    from sim.config import Scenario
+    from sim.plan_types import RoutePlan
+
+    sc = Scenario()
+    plan = get_planner("greedy", sc).plan(SwarmState.initial(sc, 3))
+    assert isinstance(plan, RoutePlan)
+    typed = plan_uav_cells(plan, scenario=sc)
+    assert typed == plan_uav_cells(plan.to_json(), scenario=sc)
+    assert sorted(typed) == [0, 1, 2] and all(
+        len(c) == sc.mission.slots + 1 for c in typed.values()
+    )
