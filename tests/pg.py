@@ -92,7 +92,14 @@ class ThrowawayPostgres:
     def _run(self, *args: str, timeout_s: float) -> subprocess.CompletedProcess[str]:
         cmd = list(args)
         if self.user is not None:
-            cmd = ["setpriv", f"--reuid={self.user}", f"--regid={self.user}", "--init-groups", *cmd]
+            pw = pwd.getpwnam(self.user)  # its own group by number ('nobody' has 'nogroup')
+            cmd = [
+                "setpriv",
+                f"--reuid={pw.pw_uid}",
+                f"--regid={pw.pw_gid}",
+                "--clear-groups",
+                *cmd,
+            ]
         return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, check=False)
 
     @property
