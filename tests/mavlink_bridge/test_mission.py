@@ -225,6 +225,5 @@ def test_a_typed_plan_and_its_json_give_the_same_routes():
     assert isinstance(plan, RoutePlan)
     typed = plan_uav_cells(plan, scenario=sc)
     assert typed == plan_uav_cells(plan.to_json(), scenario=sc)
-    assert sorted(typed) == [0, 1, 2] and all(
-        len(c) == sc.mission.slots + 1 for c in typed.values()
-    )
+    assert sorted(typed) == [0, 1, 2]
+    assert [typed[u][0] for u in range(3)] == sc.start_cells()[:3]  # cells[0]: the start cell
