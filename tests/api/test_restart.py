@@ -25,13 +25,16 @@ def _free_port(kind: int) -> int:
         return int(s.getsockname()[1])
 
 
-def _serve(*, http_port: int, mav_port: int, db: str, key: str, log) -> subprocess.Popen:
+def _serve(
+    *, http_port: int, mav_port: int, db: str, key: str, log, args=(), env_extra=None
+) -> subprocess.Popen:
     env = {
         **os.environ,
         "SWARMPLAN_API_KEYS": key,
         "SWARMPLAN_PLANNER": "greedy",
         "SWARMPLAN_HEARTBEAT_TIMEOUT_S": "2",
         "SWARMPLAN_RECONCILE_TIMEOUT_S": "5",
+        **(env_extra or {}),
     }
     cmd = [
         sys.executable,
@@ -44,6 +47,7 @@ def _serve(*, http_port: int, mav_port: int, db: str, key: str, log) -> subproce
         f"udpin://127.0.0.1:{mav_port}",
         "--database-url",
         f"sqlite:///{db}",
+        *args,
     ]
     return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=os.getcwd())
 
@@ -279,3 +283,93 @@ def test_a_restart_with_a_fresh_swarm_never_completes_with_demand_unmet(settings
     # it resumed: the vehicles on the ground flew again and visited more cells
     assert any(e["kind"] == "replanned" and "restart" in e["reason"] for e in end["events"])
     assert sum(map(sum, end["visits"])) > sum(map(sum, before["visits"])), end["reason"]
+
+
+def _stop(procs) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(2 * START_S + STALL_S + FLIGHT_CAP_S + 60)
+def test_kill_9_with_the_built_in_emulator_never_completes_with_demand_unmet(tmp_path, wait_for):
+    """Issue 12 §5 as the hostile tester ran it: ``serve --emulate 3``, kill -9 mid-mission, serve
+    again -- the emulator dies with the service, so the restart finds fresh vehicles on the
+    ground at home. Before: 'completed' at the satisfaction of the moment of the kill (0.28 in
+    the issue). Now the mission resumes, and ends 'completed' only with its demand met."""
+    http_port, mav_port = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
+    key = "restart-key-0123456789"
+    auth = {"Authorization": f"Bearer {key}"}
+    base = f"http://127.0.0.1:{http_port}"
+    key_file = tmp_path / "mavlink.key"
+    key_file.write_text("ab" * 32)  # 64 hex digits: the signing key both runs share
+    key_file.chmod(0o600)
+    serve = dict(
+        http_port=http_port,
+        mav_port=mav_port,
+        db=str(tmp_path / "svc.db"),
+        key=key,
+        args=("--emulate", "3", "--speedup", "10"),
+        env_extra={
+            "SWARMPLAN_SIGNING_KEY_FILE": str(key_file),
+            "SWARMPLAN_RECONCILE_TIMEOUT_S": "30",  # the emulator starts after the reconciler
+        },
+    )
+
+    def up():
+        try:
+            return httpx.get(f"{base}/health", headers=auth, timeout=1.0).json()["vehicles"] >= 3
+        except (httpx.HTTPError, ValueError, KeyError):
+            return False
+
+    def mission():
+        return httpx.get(f"{base}/missions/{mid}", headers=auth, timeout=5).json()
+
+    procs = []
+    log = open(tmp_path / "serve.log", "wb")  # noqa: SIM115
+    try:
+        procs.append(_serve(log=log, **serve))
+        wait_for("the service with 3 vehicles", up, timeout_s=START_S, period_s=0.2)
+        r = httpx.post(f"{base}/missions", json={"planner": "greedy"}, headers=auth, timeout=30)
+        assert r.status_code == 201, r.text
+        mid = r.json()["id"]
+        before = wait_for(
+            "a few visits",
+            lambda: (
+                (m := mission())["state"] == "flying"
+                and sum(u["visits"] for u in m["uavs"]) >= 3
+                and m
+            ),
+            timeout_s=STALL_S,
+        )
+        procs[0].send_signal(signal.SIGKILL)
+        procs[0].wait(timeout=10)
+        procs.append(_serve(log=log, **serve))
+        wait_for("the restarted service", up, timeout_s=START_S, period_s=0.2)
+        end = _wait_progressing(
+            "the resumed mission to end",
+            lambda: (x := mission())["state"] not in ("flying", "uploading") and x,
+            lambda: _progress(mission()),
+            describe=lambda: [
+                (e["kind"], e["sysid"], e["reason"][:80]) for e in mission()["events"]
+            ][-12:],
+            stall_s=STALL_S,
+            cap_s=FLIGHT_CAP_S,
+        )
+    finally:
+        _stop(procs)
+        log.close()
+        print((tmp_path / "serve.log").read_text()[-3000:])
+    kinds = [e["kind"] for e in end["events"]]
+    assert "resumed" in kinds and "reconciled" in kinds, kinds
+    unmet = sum(s["remaining"] for s in end["strategic"])
+    assert end["state"] in ("completed", "interrupted"), (end["state"], end["reason"])
+    assert (end["state"] == "completed") == (unmet == 0), (end["state"], unmet, end["reason"])
+    assert sum(map(sum, end["visits"])) == sum(u["visits"] for u in end["uavs"])
+    assert sum(map(sum, end["visits"])) > sum(map(sum, before["visits"]))  # it flew again
