@@ -384,3 +384,36 @@ def test_a_list_shows_every_update_of_a_mission(client, auth):
     assert client.get(f"/missions/{ids[1]}", headers=auth).json()["demand_satisfaction"] == 0.5
     page = client.get("/missions", params={"limit": 2, "offset": 1}, headers=auth).json()
     assert [m["id"] for m in page["data"]] == ids[1::-1] and page["count"] == 3
+
+
+def test_times_read_back_as_stored_whatever_the_servers_zone(database_url, db_backend):
+    """Times are stored without a zone; on PostgreSQL every session of the service runs in
+    UTC, so a server (or database) set to another zone shifts nothing."""
+    if db_backend == "postgresql":
+        from sqlalchemy.engine import make_url
+
+        admin = make_engine(database_url)
+        with admin.begin() as conn:
+            conn.exec_driver_sql(
+                f"ALTER DATABASE \"{make_url(database_url).database}\" SET timezone = 'Asia/Tokyo'"
+            )
+        admin.dispose()
+    e = make_engine(database_url)
+    try:
+        init_db(e)
+        if db_backend == "postgresql":
+            with e.connect() as conn:
+                assert conn.exec_driver_sql("SHOW timezone").scalar() == "UTC"
+        at = utcnow().replace(microsecond=0)
+        m = _mission(created_at=at)
+        mid = m.id
+        with Session(e) as s:
+            s.add(m)
+            s.commit()
+        with Session(e) as s:
+            got = crud.get_mission(session=s, mission_id=mid)
+            assert got is not None
+            back = got.created_at
+        assert (back if back.tzinfo else back.replace(tzinfo=at.tzinfo)) == at
+    finally:
+        e.dispose()
