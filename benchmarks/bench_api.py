@@ -591,6 +591,8 @@ def _link_metrics(base: str) -> dict[str, float]:
                 out["kernel_dropped"] = smp.value
             elif smp.name == "swarmplan_link_watch_lag_max_ms":
                 out["link_watch_lag_max_ms"] = smp.value
+            elif smp.name == "swarmplan_link_heartbeat_losses_total":
+                out["link_heartbeat_losses"] = smp.value
             elif smp.name == "swarmplan_link_datagrams_total":
                 out["link_datagrams"] = smp.value
     return out
@@ -665,7 +667,11 @@ def run_benchmark(
                     speedup=load_speedup,
                     end_timeout_s=end_timeout_s,
                 )
-            out["false_link_losses_under_load"] = load["false_link_losses"]
+            # the mission's left events, or the link's own count where the service has one (a
+            # mission that failed at once records no more left events); none is killed here
+            out["false_link_losses_under_load"] = int(
+                max(load["false_link_losses"], load.get("link_heartbeat_losses", 0))
+            )
             out["under_load"] = load
         if only in ("all", "garbage"):
             with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, port, _p):
@@ -676,7 +682,9 @@ def run_benchmark(
                     seconds=garbage_s,
                     end_timeout_s=end_timeout_s,
                 )
-            out["garbage_false_left_events"] = garbage["false_link_losses"]
+            out["garbage_false_left_events"] = int(
+                max(garbage["false_link_losses"], garbage.get("link_heartbeat_losses", 0))
+            )
             out["garbage"] = garbage
         if only != "all":
             out["cpus"] = os.cpu_count()

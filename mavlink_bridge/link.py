@@ -286,6 +286,7 @@ class GroundStation(LinkIngest, RosterView, VehicleOperations):
             self.stats.kernel_dropped = self._transport.kernel_dropped
         link = self.stats.to_json()
         link["bad_signatures"] = self.stats.bad_signatures
+        link["heartbeat_losses"] = self._membership.heartbeat_losses
         return {"link": link, "vehicles": vehicles}
 
     @property

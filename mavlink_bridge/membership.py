@@ -163,6 +163,8 @@ class Membership:
         self.low_battery_fraction = low_battery_fraction
         self.records: dict[int, VehicleRecord] = {}
         self.visits: dict[tuple[int, int], int] = {}
+        #: vehicles declared lost for a silent heartbeat, since the start (``/metrics``)
+        self.heartbeat_losses = 0
 
     # ---- join and heartbeats -----------------------------------------------------------------
 
@@ -231,6 +233,7 @@ class Membership:
         for v in list(self.records.values()):
             if not v.lost and now_s - v.last_heartbeat_s > self.heartbeat_timeout_s:
                 v.lost = True
+                self.heartbeat_losses += 1
                 if v.left_reason is None:
                     self.leave(
                         v,

@@ -19,6 +19,7 @@ metric                                            meaning
 ``swarmplan_vehicle_bad_signatures_total{sysid}`` messages with its sysid, bad signature
 ``swarmplan_vehicle_dropped_total{sysid}``        messages with its sysid from another address
 ``swarmplan_vehicle_lost_total{sysid}``           gaps in its packet sequence numbers
+``swarmplan_link_heartbeat_losses_total``         vehicles declared lost (heartbeat silent)
 ``swarmplan_link_watch_lag_max_ms``               the link loop's worst lateness (ms)
 ``swarmplan_link_signing``                        1 when MAVLink 2 signing is on
 ================================================  ==============================================
@@ -116,6 +117,11 @@ class LinkCollector(Collector):
             for sysid in sorted(vehicles):
                 fam.add_metric([str(sysid)], vehicles[sysid].get(key, 0))
             yield fam
+        yield total(
+            "heartbeat_losses",
+            "vehicles declared lost for a silent heartbeat",
+            link.get("heartbeat_losses", 0),
+        )
         yield GaugeMetricFamily(
             "swarmplan_link_watch_lag_max_ms",
             "the latest the link's heartbeat watch ran behind its schedule (ms)",

@@ -61,6 +61,7 @@ def test_a_garbage_flood_loses_no_vehicle():
                 # some in its buffer: at least half must be seen)
                 assert c["stranger_datagrams"] >= 0.5 * report["sent"], (c, report)
                 assert c["bad_packets"] > 0 and gs.vehicles() == [1, 2, 3]
+                assert c["heartbeat_losses"] == 0, c
                 await gs.return_to_launch(2)  # the link still works both ways
                 assert fakes[1].commands[-1][0] == 20
             finally:

@@ -55,6 +55,9 @@ def test_heartbeat_loss_leaves_and_a_heartbeat_rejoins():
         and events[-1].reason is LeaveReason.HEARTBEAT_LOST
         and v.lost
     )
+    assert ms.heartbeat_losses == 1
+    ms.watch(2.5)  # still silent: counted once
+    assert ms.heartbeat_losses == 1
     ms.heartbeat(v, old_mode=v.mode, now_s=3.0)
     assert events[-1].kind is EventKind.REJOINED and not v.lost and v.left_reason is None
 
