@@ -789,6 +789,21 @@ for (const id of ["rows", "cols"]) $(id).addEventListener("change", () => {
   draftChanged();
 });
 for (const id of ["planner", "n-vehicles", "t-max"]) $(id).addEventListener("change", () => { state.preview = null; renderPreview(); if (state.view === "draft") drawRoutes(); });
+// exports are reads: a plain link would carry no key, so the file is fetched with it and saved
+$("m-export").addEventListener("click", async (e) => {
+  const a = e.target.closest("a[href]");
+  if (!a) return;
+  e.preventDefault();
+  try {
+    const res = await fetch(a.getAttribute("href"), { headers: authHeaders() });
+    if (!res.ok) { const d = await res.json().catch(() => ({})); throw new Error(d.detail || res.statusText); }
+    const name = (/filename="([^"]+)"/.exec(res.headers.get("Content-Disposition") || "") || [])[1] || "mission";
+    const url = URL.createObjectURL(await res.blob());
+    const save = document.createElement("a");
+    save.href = url; save.download = name; document.body.appendChild(save); save.click(); save.remove();
+    setTimeout(() => URL.revokeObjectURL(url), 10_000);
+  } catch (err) { showError("export: " + (err.message || err)); }
+});
 $("preview").addEventListener("click", preview);
 $("start").addEventListener("click", startMission);
 $("abort").addEventListener("click", abortMission);
