@@ -152,9 +152,7 @@ def test_no_5xx_and_every_status_documented(tmp_path, monkeypatch):
         plan_timeout_s=5.0,
     )
     seen = _Seen(create_app(settings, fleet_factory=lambda _: NullFleet()))
-    failures, elapsed_s = _run(
-        seen, max_examples=MAX_EXAMPLES
-    )
+    failures, elapsed_s = _run(seen, max_examples=MAX_EXAMPLES)
     total = sum(seen.statuses.values())
     print(
         f"schemathesis: {total} requests in {elapsed_s:.1f} s: {dict(sorted(seen.statuses.items()))}"
