@@ -16,6 +16,15 @@ from sim import geo
 from sim.config import parse_scenario
 
 AUTH = {"Authorization": "Bearer test-key-0123456789"}  # conftest.API_KEY
+
+
+@pytest.fixture
+def client(client):
+    """conftest's client with the key on every request: reads are private by default."""
+    client.headers.update(AUTH)
+    return client
+
+
 KML = "{http://www.opengis.net/kml/2.2}"
 ORIGIN = geo.GeoOrigin(25.37, 51.48)
 

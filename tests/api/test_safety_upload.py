@@ -11,6 +11,8 @@ from fastapi.testclient import TestClient
 from api.main import create_app
 from mavlink_bridge.mission import MissionType
 
+AUTH = {"Authorization": "Bearer test-key-0123456789"}  # conftest.API_KEY: reads need it too
+
 
 def _mission(client, mid):
     return client.get(f"/missions/{mid}").json()
@@ -22,7 +24,7 @@ def test_a_mission_far_from_the_vehicles_is_refused_naming_the_items(
     settings = settings_factory(
         emulate=2, emulator_speedup=10.0, emulator_recharge_s=None, mission_timeout_s=60.0
     )
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=AUTH) as client:
         wait_for("2 vehicles", lambda: client.get("/vehicles").json()["count"] >= 2, timeout_s=15)
         # the area 4,000 km from the vehicles' home (a mission without the right origin)
         body = {
@@ -58,7 +60,7 @@ def test_the_area_is_uploaded_as_a_fence_with_the_mission(settings_factory, auth
     settings = settings_factory(
         emulate=1, emulator_speedup=10.0, emulator_recharge_s=None, mission_timeout_s=60.0
     )
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=AUTH) as client:
         wait_for("1 vehicle", lambda: client.get("/vehicles").json()["count"] >= 1, timeout_s=15)
         r = client.post("/missions", json={"planner": "greedy", "n_vehicles": 1}, headers=auth)
         assert r.status_code == 201, r.text
@@ -80,7 +82,7 @@ def test_firmware_kinematics_plans_with_the_copter_timing(settings_factory, auth
 
     fw = personality(firmware)
     settings = settings_factory(emulate=0, firmware=firmware, kinematics="firmware")
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=AUTH) as client:
         r = client.post(
             "/missions", json={"planner": "greedy", "n_vehicles": 2, "start": False}, headers=auth
         )

@@ -84,7 +84,7 @@ def test_needs_the_key_and_a_known_vehicle_and_action(client):
 
 def test_answers_the_command_ack(settings):
     fleet = _AckFleet()
-    with TestClient(create_app(settings, fleet_factory=lambda s: fleet)) as c:
+    with TestClient(create_app(settings, fleet_factory=lambda s: fleet), headers=AUTH) as c:
         r = c.post("/vehicles/7/command", json={"action": "rtl"}, headers=AUTH)
         assert r.status_code == 200, r.text
         assert r.json() == {
@@ -120,7 +120,7 @@ def test_a_link_without_commands_says_so(settings):
         def vehicles(self):
             return _AckFleet().vehicles()
 
-    with TestClient(create_app(settings, fleet_factory=lambda s: _Mute())) as c:
+    with TestClient(create_app(settings, fleet_factory=lambda s: _Mute()), headers=AUTH) as c:
         r = c.post("/vehicles/7/command", json={"action": "rtl"}, headers=AUTH)
         assert (
             r.status_code == 501
@@ -138,7 +138,7 @@ def flying(settings_factory, wait_for):
         mission_timeout_s=120.0,
     )
     app = create_app(settings)
-    with TestClient(app) as client:
+    with TestClient(app, headers=AUTH) as client:
         wait_for("2 vehicles", lambda: client.get("/vehicles").json()["count"] >= 2, timeout_s=20)
         yield app, client
 
@@ -261,6 +261,8 @@ def test_get_vehicles_reports_the_heading(settings):
             (v,) = super().vehicles().values()
             return {7: VehicleView(**{**v.__dict__, "heading_deg": 135.0})}
 
-    with TestClient(create_app(settings, fleet_factory=lambda s: _Heading())) as client:
+    with TestClient(
+        create_app(settings, fleet_factory=lambda s: _Heading()), headers=AUTH
+    ) as client:
         (v,) = client.get("/vehicles", headers=AUTH).json()["data"]
     assert v["sysid"] == 7 and v["heading_deg"] == 135.0
