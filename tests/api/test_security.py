@@ -159,12 +159,14 @@ def test_public_reads_setting(settings_factory):
     with TestClient(_app(settings_factory(public_reads=True))) as c:
         mid = c.post("/missions", json=PLANNED, headers=AUTH).json()["id"]
         for path in READS:
-            assert c.get(path.replace("{id}", mid)).status_code == 200, path
-        assert c.get("/health").json()["planners"]
-        with c.websocket_connect("/ws") as ws:
+            assert (
+                c.get(path.replace("{id}", mid), headers={"Authorization": ""}).status_code == 200
+            )
+        assert c.get("/health", headers={"Authorization": ""}).json()["planners"]
+        with c.websocket_connect("/ws", headers={"Authorization": ""}) as ws:
             assert ws.receive_json()["type"] == "hello"
         # changes still need the key
-        assert c.post("/missions", json=PLANNED).status_code == 401
+        assert c.post("/missions", json=PLANNED, headers={"Authorization": ""}).status_code == 401
 
 
 def test_the_websocket_needs_a_key(client):
