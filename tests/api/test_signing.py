@@ -83,8 +83,12 @@ def test_serve_with_its_emulator_signs_by_default(tmp_path, settings_factory, wa
     assert Settings(_env_file=None).mavlink_url.startswith("udpin://127.0.0.1:")
     app = create_app(settings)
     records: list[logging.LogRecord] = []
-    handler = logging.Handler()
-    handler.emit = records.append  # type: ignore[method-assign]  # collect, print nothing
+
+    class Collect(logging.Handler):  # keeps every record, prints nothing
+        def emit(self, record: logging.LogRecord) -> None:
+            records.append(record)
+
+    handler = Collect()
     root = logging.getLogger()
     level = root.level
     root.addHandler(handler)
