@@ -50,6 +50,7 @@ __all__ = [
     "CellTables",
     "transforms_for",
     "trunk_sym",
+    "logits_sym",
     "views_of",
     "decide_in_order",
     "Rollouts",
@@ -125,12 +126,17 @@ class PomoNet(nn.Module):
         rows, cols = x.shape[-2:]
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
+        # without autograd the sums are formed in place (y + h == h + y exactly: same numbers)
+        in_place = not torch.is_grad_enabled()
         h = torch.relu(self.stem(x))
         for conv, g in zip(cast(Iterable[nn.Conv2d], self.convs), self.glob, strict=True):
             d = conv.dilation[0]
             y = _centre_tap(conv, h) if d >= rows and d >= cols else conv(h)
             pooled = torch.cat([y.mean((2, 3)), y.amax((2, 3))], 1)
-            h = torch.relu(h + y + g(pooled)[:, :, None, None])
+            if in_place:
+                h = y.add_(h).add_(g(pooled)[:, :, None, None]).relu_()
+            else:
+                h = torch.relu(h + y + g(pooled)[:, :, None, None])
         return h
 
     def readout(
@@ -144,8 +150,19 @@ class PomoNet(nn.Module):
         """Logits ``(N, U, 5)`` from ``h (N, F, rows, cols)``, own cells ``pos (N, U)``, target
         cells ``tgt (N, U, 5)`` (flat indices, >= 0), ``uav_f (N, U, 3)``, ``act_f (N, U, 5, 5)``."""
         N, F = h.shape[:2]
+        return self.readout_cells(h.reshape(N, F, -1).transpose(1, 2), pos, tgt, uav_f, act_f)
+
+    def readout_cells(
+        self,
+        flat: torch.Tensor,
+        pos: torch.Tensor,
+        tgt: torch.Tensor,
+        uav_f: torch.Tensor,
+        act_f: torch.Tensor,
+    ) -> torch.Tensor:
+        """:meth:`readout` from the cells' features ``flat (N, n_cells, F)`` (any strides)."""
+        N, F = flat.shape[0], flat.shape[2]
         U = pos.shape[1]
-        flat = h.reshape(N, F, -1).transpose(1, 2)  # (N, n_cells, F)
         own = torch.gather(flat, 1, pos.unsqueeze(-1).expand(N, U, F))  # (N, U, F)
         t = torch.gather(flat, 1, tgt.reshape(N, U * N_ACTIONS, 1).expand(N, U * N_ACTIONS, F))
         # the first layer on [h_own, h_tgt, uav_f, act_f], split by input block so that the
@@ -229,6 +246,38 @@ def trunk_sym(net: PomoNet, x: torch.Tensor, views: torch.Tensor) -> torch.Tenso
     F = ht.shape[1]
     h = torch.gather(ht.reshape(N, F, -1), 2, inv[views].unsqueeze(1).expand(N, F, -1))
     return h.reshape(N, F, rows, cols)
+
+
+def logits_sym(
+    net: PomoNet,
+    x: torch.Tensor,
+    pos: torch.Tensor,
+    tgt: torch.Tensor,
+    uav_f: torch.Tensor,
+    act_f: torch.Tensor,
+    views: torch.Tensor,
+) -> torch.Tensor:
+    """``net.readout(trunk_sym(net, x, views), pos, tgt, uav_f, act_f)``, the same numbers
+    with less copying (the inference path of :func:`fly`): the transformed planes are gathered
+    straight into the channels-last layout the trunk runs in, and instead of mapping the whole
+    feature map back to the grid's orientation, only the cells the readout reads are looked up
+    in the transformed map (their indices go through the inverse permutation)."""
+    N, C, rows, cols = x.shape
+    n = rows * cols
+    fwd, inv = _perms(rows, cols)
+    cells = x.reshape(N, C, n).transpose(1, 2)  # (N, n, C)
+    xt = torch.gather(cells, 1, fwd[views].unsqueeze(-1).expand(N, n, C))
+    xt = xt.reshape(N, rows, cols, C).permute(0, 3, 1, 2)
+    if not net.channels_last:
+        xt = xt.contiguous()
+    ht = net.trunk(xt)
+    F = ht.shape[1]
+    flat = ht.permute(0, 2, 3, 1).reshape(N, n, F)  # a view when ht is channels-last
+    inv_v = inv[views]
+    U = pos.shape[1]
+    pos_t = torch.gather(inv_v, 1, pos)
+    tgt_t = torch.gather(inv_v, 1, tgt.reshape(N, -1)).reshape(N, U, -1)
+    return net.readout_cells(flat, pos_t, tgt_t, uav_f, act_f)
 
 
 def views_of(groups: list[tuple[int, int, int]]) -> torch.Tensor:
@@ -409,12 +458,12 @@ def fly(
             live = np.flatnonzero(~core.done)
             logits = np.zeros((N, core.U, N_ACTIONS), dtype=np.float32)
             if len(live) == N:
-                h = trunk_sym(net, xt, views)
-                logits[:] = net.readout(h, pt, tt, uf, af).numpy()
+                logits[:] = logits_sym(net, xt, pt, tt, uf, af, views).numpy()
             else:  # envs whose frame is over take no decision: leave them out of the forward
                 li = torch.from_numpy(live)
-                h = trunk_sym(net, xt[li], views[li])
-                logits[live] = net.readout(h, pt[li], tt[li], uf[li], af[li]).numpy()
+                logits[live] = logits_sym(
+                    net, xt[li], pt[li], tt[li], uf[li], af[li], views[li]
+                ).numpy()
             noise = None
             if rng is not None:
                 noise = rng.gumbel(size=logits.shape)
