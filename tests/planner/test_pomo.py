@@ -255,3 +255,35 @@ def test_the_fast_trunk_computes_the_plain_one(shape):
         want = _plain_trunk(net, x)
         torch.testing.assert_close(net.trunk(x), want, rtol=1e-5, atol=1e-5)
         torch.testing.assert_close(net.inference_layout().trunk(x), want, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("rows,cols", [(5, 5), (4, 7), (12, 12)])
+@pytest.mark.parametrize("layout", ["plain", "channels_last"])
+def test_logits_sym_is_the_readout_of_trunk_sym(rows, cols, layout):
+    """The search's inference path (planes gathered into channels-last, only the read cells
+    mapped back, in-place sums) gives exactly the logits of trunk_sym + readout, every view."""
+    from planner.pomo_net import logits_sym, trunk_sym
+
+    torch.manual_seed(2)
+    net = PomoNet(8, 4, 8).eval()
+    if layout == "channels_last":
+        net = net.inference_layout()
+    ks = transforms_for(rows, cols)
+    n, U = 2 * len(ks), 3
+    views = views_of([(2 * i, 2 * i + 2, k) for i, k in enumerate(ks)])
+    gen = torch.Generator().manual_seed(3)
+    x = torch.randn(n, N_PLANES, rows, cols, generator=gen)
+    pos = torch.randint(0, rows * cols, (n, U), generator=gen)
+    tgt = torch.randint(0, rows * cols, (n, U, 5), generator=gen)
+    uav_f = torch.randn(n, U, 3, generator=gen)
+    act_f = torch.randn(n, U, 5, 5, generator=gen)
+    with torch.no_grad():
+        want = net.readout(trunk_sym(net, x, views), pos, tgt, uav_f, act_f)
+    with torch.inference_mode():
+        got = logits_sym(net, x, pos, tgt, uav_f, act_f, views)
+    assert torch.equal(got, want)
+    # the in-place sums (no autograd) and the autograd form compute the same trunk
+    with torch.no_grad():
+        no_grad = net.trunk(x)
+    assert torch.equal(net.trunk(x).detach(), no_grad)
+    assert not torch.equal(got, torch.zeros_like(got))
