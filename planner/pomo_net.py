@@ -161,10 +161,26 @@ class PomoNet(nn.Module):
         act_f: torch.Tensor,
     ) -> torch.Tensor:
         """:meth:`readout` from the cells' features ``flat (N, n_cells, F)`` (any strides)."""
-        N, F = flat.shape[0], flat.shape[2]
-        U = pos.shape[1]
-        own = torch.gather(flat, 1, pos.unsqueeze(-1).expand(N, U, F))  # (N, U, F)
-        t = torch.gather(flat, 1, tgt.reshape(N, U * N_ACTIONS, 1).expand(N, U * N_ACTIONS, F))
+        N, n, F = flat.shape
+        off = (torch.arange(N) * n)[:, None]
+        return self.readout_rows(
+            flat.reshape(N * n, F), pos + off, tgt + off[:, :, None], uav_f, act_f
+        )
+
+    def readout_rows(
+        self,
+        cells: torch.Tensor,
+        own_row: torch.Tensor,
+        tgt_row: torch.Tensor,
+        uav_f: torch.Tensor,
+        act_f: torch.Tensor,
+    ) -> torch.Tensor:
+        """:meth:`readout` from one table of features ``cells (M, F)``: UAV u of env i reads
+        row ``own_row[i, u]`` for its own cell and rows ``tgt_row[i, u]`` for its targets."""
+        N, U = own_row.shape
+        F = cells.shape[1]
+        own = cells.index_select(0, own_row.reshape(-1)).reshape(N, U, F)  # (N, U, F)
+        t = cells.index_select(0, tgt_row.reshape(-1)).reshape(N, U * N_ACTIONS, F)
         # the first layer on [h_own, h_tgt, uav_f, act_f], split by input block so that the
         # own-cell and per-UAV parts are computed once per UAV rather than once per action
         first = cast(nn.Linear, self.head[0])
@@ -177,8 +193,12 @@ class PomoNet(nn.Module):
             w[:, 2 * F + n_u :],
         )
         per_uav = own @ w_own.T + uav_f @ w_u.T + first.bias  # (N, U, H)
-        per_act = (t @ w_tgt.T).reshape(N, U, N_ACTIONS, -1) + act_f @ w_a.T
-        z = self.head[1](per_uav.unsqueeze(2) + per_act)
+        if torch.is_grad_enabled():
+            per_act = (t @ w_tgt.T).reshape(N, U, N_ACTIONS, -1) + act_f @ w_a.T
+            z = self.head[1](per_uav.unsqueeze(2) + per_act)
+        else:  # the same sums in place (a + b == b + a exactly)
+            per_act = (t @ w_tgt.T).reshape(N, U, N_ACTIONS, -1).add_(act_f @ w_a.T)
+            z = per_act.add_(per_uav.unsqueeze(2)).relu_()
         for layer in cast(nn.Sequential, self.head[2:]):
             z = layer(z)
         return z.squeeze(-1)
@@ -265,19 +285,19 @@ def logits_sym(
     N, C, rows, cols = x.shape
     n = rows * cols
     fwd, inv = _perms(rows, cols)
-    cells = x.reshape(N, C, n).transpose(1, 2)  # (N, n, C)
-    xt = torch.gather(cells, 1, fwd[views].unsqueeze(-1).expand(N, n, C))
+    off = (torch.arange(N) * n)[:, None]
+    cells = x.reshape(N, C, n).transpose(1, 2).reshape(N * n, C)  # one row per env and cell
+    xt = cells.index_select(0, (fwd[views] + off).reshape(-1))
     xt = xt.reshape(N, rows, cols, C).permute(0, 3, 1, 2)
     if not net.channels_last:
         xt = xt.contiguous()
     ht = net.trunk(xt)
     F = ht.shape[1]
-    flat = ht.permute(0, 2, 3, 1).reshape(N, n, F)  # a view when ht is channels-last
-    inv_v = inv[views]
-    U = pos.shape[1]
-    pos_t = torch.gather(inv_v, 1, pos)
-    tgt_t = torch.gather(inv_v, 1, tgt.reshape(N, -1)).reshape(N, U, -1)
-    return net.readout_cells(flat, pos_t, tgt_t, uav_f, act_f)
+    flat = ht.permute(0, 2, 3, 1).reshape(N * n, F)  # a view when ht is channels-last
+    rows_of = (inv[views] + off).reshape(-1)  # row of flat that holds env i's cell j
+    own_row = rows_of[pos + off]
+    tgt_row = rows_of[tgt + off[:, :, None]]
+    return net.readout_rows(flat, own_row, tgt_row, uav_f, act_f)
 
 
 def views_of(groups: list[tuple[int, int, int]]) -> torch.Tensor:

@@ -277,8 +277,8 @@ def test_logits_sym_is_the_readout_of_trunk_sym(rows, cols, layout):
     tgt = torch.randint(0, rows * cols, (n, U, 5), generator=gen)
     uav_f = torch.randn(n, U, 3, generator=gen)
     act_f = torch.randn(n, U, 5, 5, generator=gen)
-    with torch.no_grad():
-        want = net.readout(trunk_sym(net, x, views), pos, tgt, uav_f, act_f)
+    # the reference runs with autograd on: the plain sums, not the in-place ones
+    want = net.readout(trunk_sym(net, x, views), pos, tgt, uav_f, act_f).detach()
     with torch.inference_mode():
         got = logits_sym(net, x, pos, tgt, uav_f, act_f, views)
     assert torch.equal(got, want)
