@@ -191,7 +191,7 @@ class Decisions:
             visits=len(t.track),
         )
         unmet = int(run.remaining.sum())
-        uncovered = int((~run.covered).sum())
+        uncovered = int((run.in_area & ~run.covered).sum())  # the no-fly cells cannot be
         flying = [u.sysid for u in run.uavs.values() if u.state == "flying"]
         if (unmet or uncovered) and flying and run.finish_replans < 2 * len(run.uavs):
             run.finish_replans += 1

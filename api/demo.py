@@ -90,7 +90,8 @@ async def _demo(
         base = f"http://{settings.host}:{settings.port}"
         auth = {"Authorization": f"Bearer {key}"}
         try:
-            async with httpx.AsyncClient(base_url=base, timeout=10.0) as http:
+            # reads need the key too (issue 12 §6: private by default)
+            async with httpx.AsyncClient(base_url=base, timeout=10.0, headers=auth) as http:
 
                 async def up() -> bool:
                     if serve.done():
