@@ -38,16 +38,16 @@ def _signing(args: argparse.Namespace):
         raise _config_error(
             f"--signing-key: {p} does not exist; give a file with 64 hex digits or a passphrase"
         )
-    raw = p.read_bytes()
-    text = raw.strip()
-    if len(text) == 64:
-        try:
-            return SigningConfig.from_hex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(raw) == 32:
-        return SigningConfig(key=raw)
-    return SigningConfig.from_passphrase(text.decode("utf-8", "replace"))
+    from sim.mavlink_signing import signing_key_from_bytes
+
+    try:
+        return SigningConfig(key=signing_key_from_bytes(p.read_bytes()))
+    except OSError as err:
+        raise _config_error(f"--signing-key: cannot read {p}: {_os_reason(err)}") from None
+    except ValueError:
+        raise _config_error(
+            f"--signing-key: {p} is empty; write 64 hex digits or a passphrase"
+        ) from None
 
 
 def _os_reason(err: OSError) -> str:

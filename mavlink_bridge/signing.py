@@ -16,22 +16,15 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mavlink_bridge.errors import ConfigError
+from sim.mavlink_signing import MAVLINK_EPOCH_UNIX_S, signing_timestamp_now
 
 __all__ = ["SigningConfig", "signing_timestamp_now", "MAVLINK_EPOCH_UNIX_S"]
 
 log = logging.getLogger(__name__)
-
-MAVLINK_EPOCH_UNIX_S = 1_420_070_400  #: 2015-01-01T00:00:00Z
-
-
-def signing_timestamp_now() -> int:
-    """The current signing timestamp: 10 us units since 2015-01-01 UTC."""
-    return int((time.time() - MAVLINK_EPOCH_UNIX_S) * 100_000)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import hashlib
 import struct
-import time
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -21,6 +20,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator.types import LinkCounters, SigningKeyError
+from sim.mavlink_signing import signing_key_from_bytes, signing_timestamp_now
 
 __all__ = [
     "FrameVerdict",
@@ -34,14 +34,8 @@ _V2 = 0xFD
 _V1 = 0xFE
 _SIGNED = 0x01
 _SIG_LEN = 13
-_SIGNING_EPOCH_S = 1_420_070_400  # 2015-01-01T00:00:00Z
 _ONE_MINUTE_10US = 6_000_000
 _TS = struct.Struct("<IH")
-
-
-def signing_timestamp_now() -> int:
-    """MAVLink 2 signing timestamp for now: 10 us units since 2015-01-01."""
-    return int((max(time.time(), _SIGNING_EPOCH_S) - _SIGNING_EPOCH_S) * 100_000)
 
 
 def load_signing_key(path: str | Path) -> bytes:
@@ -57,17 +51,12 @@ def load_signing_key(path: str | Path) -> bytes:
         raise SigningKeyError(
             f"--signing-key: cannot read {p}: {err.strerror}; give a key file"
         ) from None
-    text = raw.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(raw) == 32:
-        return raw
-    if not text:
-        raise SigningKeyError(f"--signing-key: {p} is empty; write 64 hex digits or a passphrase")
-    return hashlib.sha256(text).digest()
+    try:
+        return signing_key_from_bytes(raw)
+    except ValueError:
+        raise SigningKeyError(
+            f"--signing-key: {p} is empty; write 64 hex digits or a passphrase"
+        ) from None
 
 
 class FrameVerdict(Enum):
