@@ -47,8 +47,12 @@ def _serve(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     if key:
-        print(f"no SWARMPLAN_API_KEYS set; this run's API key: {key}", file=sys.stderr)
-        print(f"dashboard with the key: http://{host}:{settings.port}/#key={key}", file=sys.stderr)
+        # printed once, here, and never logged; the page takes it in its URL: /#key=KEY
+        print(
+            f"no SWARMPLAN_API_KEYS set; this run's API key (open the dashboard at /#key=KEY, "
+            f"send 'Authorization: Bearer KEY'): {key}",
+            file=sys.stderr,
+        )
     quiet_startup_errors()
     try:
         uvicorn.run(
