@@ -66,7 +66,9 @@ def test_dashboard_starts_a_mission_and_vehicles_move(live_server):
             ],
         )
         try:
-            page = browser.new_page()
+            page = browser.new_page(
+                bypass_csp=True
+            )  # wait_for_function evals; test_csp_browser checks the CSP
             errors: list[str] = []
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.goto(f"{base}/#key={key}", timeout=15_000)

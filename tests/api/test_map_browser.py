@@ -86,7 +86,9 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page = browser.new_page(
+                viewport={"width": 1400, "height": 900}, bypass_csp=True
+            )  # wait_for_function evals; test_csp_browser checks the CSP
             errors: list[str] = []
             page.on("pageerror", lambda e: errors.append(str(e)))
             requests: list[str] = []
@@ -204,7 +206,14 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
                 and pv["energy_j"] > 0
             )
             assert page.locator("#p-energy").inner_text() == f"{pv['energy_j'] / 1000:.1f} kJ"
-            assert page.evaluate("fetch('/missions').then(r => r.json()).then(j => j.count)") == 0
+            assert (
+                page.evaluate(
+                    "k => fetch('/missions', {headers: {Authorization: 'Bearer ' + k}})"
+                    ".then(r => r.json()).then(j => j.count)",
+                    key,
+                )
+                == 0
+            )
             # the service cuts the grid as the page did: the same no-fly cells, no route through them
             cells = [
                 f["properties"]
@@ -225,7 +234,14 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
             page.click("#start")
             page.wait_for_selector("#confirm[open]", timeout=5_000)
             page.click("#confirm-cancel")
-            assert page.evaluate("fetch('/missions').then(r => r.json()).then(j => j.count)") == 0
+            assert (
+                page.evaluate(
+                    "k => fetch('/missions', {headers: {Authorization: 'Bearer ' + k}})"
+                    ".then(r => r.json()).then(j => j.count)",
+                    key,
+                )
+                == 0
+            )
             page.click("#start")
             page.wait_for_selector("#confirm[open]", timeout=5_000)
             assert "Start the mission" in page.locator("#confirm-text").inner_text()
@@ -384,12 +400,14 @@ def test_tiles_come_from_the_configured_url(settings_factory, wait_for):
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
             try:
-                page = browser.new_page()
+                page = browser.new_page(bypass_csp=True)  # test_csp_browser checks the CSP
                 errors: list[str] = []
                 page.on("pageerror", lambda e: errors.append(str(e)))
                 tiles: list[str] = []
                 page.on("request", lambda r: tiles.append(r.url) if "/tiles/" in r.url else None)
-                page.goto(f"http://127.0.0.1:{port}/", timeout=20_000)
+                page.goto(
+                    f"http://127.0.0.1:{port}/#key={app.state.settings.api_keys[0]}", timeout=20_000
+                )
                 page.wait_for_selector("#map path.cell", timeout=15_000)
                 page.wait_for_function(
                     "document.querySelectorAll('.leaflet-tile').length > 0", timeout=10_000
