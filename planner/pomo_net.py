@@ -38,6 +38,7 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from planner.pomo_kernels import decide_kernel
 from sim.core import SwarmBatch
 from sim.grid import N_ACTIONS
 from sim.model import SystemModel
@@ -53,6 +54,7 @@ __all__ = [
     "logits_sym",
     "views_of",
     "decide_in_order",
+    "decide_in_order_numpy",
     "Rollouts",
     "fly",
     "log_probs",
@@ -401,6 +403,38 @@ def decide_in_order(
     ``noise`` of the same shape, which samples from the masked softmax). A target is legal when
     :meth:`CellTables.static_legal` holds and no UAV is in it after the UAVs before this one
     moved. Returns actions ``(B, U)`` (0 where inactive) and the masks used ``(B, U, 5)``."""
+    B, U = core.B, core.U
+    actions = np.empty((B, U), dtype=np.int64)
+    masks = np.empty((B, U, N_ACTIONS), dtype=bool)
+    decide_kernel(
+        np.ascontiguousarray(logits, dtype=np.float32),
+        _NO_NOISE if noise is None else np.ascontiguousarray(noise, dtype=np.float64),
+        np.maximum(core.pos, 0),
+        core.active,
+        core.done,
+        core.occupancy.copy(),
+        tables.target,
+        tables.legal,
+        tables.seconds,
+        core.time_used_s,
+        float(tables.t_max_s),
+        actions,
+        masks,
+    )
+    return actions, masks
+
+
+_NO_NOISE = np.zeros((0, 0, 0))
+
+
+def decide_in_order_numpy(
+    core: SwarmBatch,
+    tables: CellTables,
+    logits: NDArray[np.float32],
+    noise: NDArray[np.float64] | None,
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """:func:`decide_in_order` in whole-array numpy (the reference the compiled kernel
+    :func:`planner.pomo_kernels.decide_kernel` is tested against)."""
     B, U = core.B, core.U
     static = tables.static_legal(core)
     occ = core.occupancy.copy()

@@ -287,3 +287,38 @@ def test_logits_sym_is_the_readout_of_trunk_sym(rows, cols, layout):
         no_grad = net.trunk(x)
     assert torch.equal(net.trunk(x).detach(), no_grad)
     assert not torch.equal(got, torch.zeros_like(got))
+
+
+@pytest.mark.parametrize("seed", [3, 11])
+def test_compiled_decision_is_the_numpy_one(seed):
+    """The compiled in-order decision gives the moves and masks of the numpy reference, with
+    and without sampling noise, over a frame with crowded cells, done envs and left UAVs."""
+    from planner.pomo_net import decide_in_order, decide_in_order_numpy
+
+    sc = generate_scenario(seed)
+    d = sc.model_dump()
+    d["uav"]["count"] = d["uav"]["max_count"] = min(8, sc.n_cells)
+    sc = parse_scenario(d)
+    model = SystemModel.from_scenario(sc)
+    tables = CellTables(model)
+    core = SwarmBatch(model, 6)
+    core.reset()
+    core.active[1, 0] = False  # a UAV that left
+    rng = np.random.default_rng(seed)
+    moved = 0
+    while not core.done.all():
+        logits = rng.normal(size=(core.B, core.U, 5)).astype(np.float32)
+        logits[0, :, 0] = 5.0  # ties and a strong hover
+        logits[0, :, 1] = 5.0
+        noise = rng.gumbel(size=logits.shape)
+        noise[::2] = 0.0
+        for nz in (None, noise):
+            a, m = decide_in_order(core, tables, logits, nz)
+            a_ref, m_ref = decide_in_order_numpy(core, tables, logits, nz)
+            np.testing.assert_array_equal(a, a_ref)
+            np.testing.assert_array_equal(m, m_ref)
+        moved += int((a != 0).sum())
+        core.step(a)
+        if core.slot[2] == 3:
+            core.done[2] = True  # an env whose frame is over mid-batch
+    assert moved > 0
