@@ -182,6 +182,14 @@ class ControlCenter:
 
     async def abort(self, mission_id: str, *, reason: str = "aborted by the operator") -> Mission:
         """Bring every vehicle home and end the mission (see :meth:`OperatorActions.abort`)."""
+        mission, _ = await self.abort_reporting(mission_id, reason=reason)
+        return mission
+
+    async def abort_reporting(
+        self, mission_id: str, *, reason: str = "aborted by the operator"
+    ) -> tuple[Mission, list[dict[str, Any]]]:
+        """:meth:`abort`, with each vehicle's acknowledged outcome (``sysid``, ``outcome``,
+        ``confirmed``, ``detail``) for the abort's answer."""
         with _answered():
             return await self.operator.abort(mission_id, reason=reason)
 

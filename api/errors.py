@@ -30,7 +30,7 @@ __all__ = [
     "PreviewBusyError",
     "PlanTimeoutError",
     "RequestFieldError",
-    "VehicleNotFoundError",
+    "UnknownVehicleError",
     "CommandsUnsupportedError",
     "VehicleCommandTimeoutError",
     "PROBLEMS",
@@ -120,7 +120,7 @@ class RequestFieldError(ControlError):
         return {"errors": errors}
 
 
-class VehicleNotFoundError(ControlError, LookupError):
+class UnknownVehicleError(ControlError, LookupError):
     """No vehicle with this system id on the link."""
 
     def __init__(self, detail: str, *, sysid: int) -> None:
@@ -148,7 +148,7 @@ class VehicleCommandTimeoutError(ControlError, TimeoutError):
 #: error class -> (HTTP status, problem slug): the one place the closed loop meets HTTP
 PROBLEMS: dict[type[ControlError], tuple[int, str]] = {
     MissionNotFoundError: (404, "not-found"),
-    VehicleNotFoundError: (404, "not-found"),
+    UnknownVehicleError: (404, "not-found"),
     MissionBusyError: (409, "busy"),
     MissionStateError: (409, "bad-state"),
     VehiclesUnavailableError: (409, "vehicles-unavailable"),

@@ -103,6 +103,16 @@ class Fleet(Protocol):
 
     async def return_to_launch(self, sysid: int) -> None: ...
 
+    async def return_all(self, sysids: list[int], *, timeout_s: float = 10.0) -> dict[int, Any]:
+        """RTL to every vehicle in ``sysids`` at once; each one's acknowledged outcome by sysid
+        (:class:`~mavlink_bridge.operations.CommandOutcome`: ``.confirmed``, ``.kind``,
+        ``.detail``, ``.to_json()``)."""
+        ...
+
+    def link_counters(self) -> dict[str, Any]:
+        """The link's counters (``link``, ``vehicles``, ``events``)."""
+        ...
+
     async def command(self, sysid: int, action: str) -> None:
         """An operator's command (``rtl``, ``land``, ``hold``), returning once the vehicle's
         COMMAND_ACK says ACCEPTED; raises :class:`~mavlink_bridge.errors.CommandDeniedError`
@@ -147,6 +157,14 @@ class NullFleet:
 
     async def command(self, sysid: int, action: str) -> None:
         raise CommandsUnsupportedError(self.description)
+
+    async def return_all(self, sysids: list[int], *, timeout_s: float = 10.0) -> dict[int, Any]:
+        from mavlink_bridge.operations import CommandOutcome, OutcomeKind
+
+        return {s: CommandOutcome(s, OutcomeKind.NOT_ON_LINK, "no link") for s in sysids}
+
+    def link_counters(self) -> dict[str, Any]:
+        return {"link": {}, "vehicles": {}, "events": []}
 
     async def download(self, sysid: int) -> list[tuple[float, float, float]]:
         raise LookupError(f"vehicle {sysid} is not on the link")

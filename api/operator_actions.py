@@ -17,8 +17,8 @@ from api import crud
 from api.errors import (
     MissionNotFoundError,
     MissionStateError,
+    UnknownVehicleError,
     VehicleCommandTimeoutError,
-    VehicleNotFoundError,
 )
 from api.fleet import Fleet
 from api.flights import COMMAND_TIMEOUT_S, INTERRUPTED, Flights, run_from_row
@@ -50,7 +50,7 @@ class OperatorActions:
 
         views = self.fleet.vehicles()
         if sysid not in views:
-            raise VehicleNotFoundError(
+            raise UnknownVehicleError(
                 f"no vehicle {sysid} on the link (on the link: {sorted(views) or 'none'})",
                 sysid=sysid,
             )
@@ -83,7 +83,7 @@ class OperatorActions:
                 action=action,
             ) from None
         except LookupError:
-            raise VehicleNotFoundError(f"no vehicle {sysid} on the link", sysid=sysid) from None
+            raise UnknownVehicleError(f"no vehicle {sysid} on the link", sysid=sysid) from None
         mission_id = self.mission_of(sysid)
         effect = self._operator_took(sysid, action)
         self.store.event(
@@ -135,9 +135,13 @@ class OperatorActions:
             flights.check_done(run)
         return f"it left the swarm and {what}; its targets are replanned"
 
-    async def abort(self, mission_id: str, *, reason: str = "aborted by the operator") -> Mission:
-        """Command every vehicle of the mission home (held ones too) and end it ``aborted``
-        (the event lists the vehicles that accepted RTL)."""
+    async def abort(
+        self, mission_id: str, *, reason: str = "aborted by the operator"
+    ) -> tuple[Mission, list[dict[str, Any]]]:
+        """Command every vehicle of the mission home (held ones too) and end it ``aborted``.
+        Returns the mission and each vehicle's acknowledged outcome (``sysid``, ``outcome``,
+        ``confirmed``, ``detail``); the ``aborted`` event lists the vehicles that confirmed RTL
+        (``rtl``), those that did not (``unconfirmed``: sysid -> why) and every outcome."""
         m = await self.store.db(crud.get_mission, mission_id=mission_id)
         if m is None:
             raise MissionNotFoundError(mission_id)
@@ -151,13 +155,38 @@ class OperatorActions:
         sysids = [t.sysid for t in run.uavs.values() if t.state in ("flying", "waiting")]
         held = self.flights.operated.get(mission_id, {})
         sysids += [s for s, a in held.items() if a == "hold" and s not in sysids]  # home too
-        results = await asyncio.gather(
-            *(asyncio.wait_for(self.fleet.return_to_launch(s), COMMAND_TIMEOUT_S) for s in sysids),
-            return_exceptions=True,
-        )
-        rtl = [s for s, r in zip(sysids, results, strict=True) if not isinstance(r, BaseException)]
+        outcomes = await self._return_all(sysids)
+        rtl = sorted(o["sysid"] for o in outcomes if o["confirmed"])
+        unconfirmed = {
+            str(o["sysid"]): f"{o['outcome']}: {o['detail']}"
+            for o in outcomes
+            if not o["confirmed"]
+        }
         for t in run.uavs.values():
             if t.state in ("flying", "waiting"):
                 t.state = "finished"
-        self.flights.finish(run, MissionState.ABORTED, reason, rtl=rtl)
-        return await self.store.db(crud.get_mission, mission_id=mission_id) or m
+        self.flights.finish(
+            run,
+            MissionState.ABORTED,
+            reason + (f"; {len(unconfirmed)} vehicles did not confirm RTL" if unconfirmed else ""),
+            rtl=rtl,
+            unconfirmed=unconfirmed,
+            vehicles=outcomes,
+        )
+        return await self.store.db(crud.get_mission, mission_id=mission_id) or m, outcomes
+
+    async def _return_all(self, sysids: list[int]) -> list[dict[str, Any]]:
+        """RTL to every vehicle at once, bounded; each one's outcome as JSON."""
+        if not sysids:
+            return []
+        bound_s = 2 * COMMAND_TIMEOUT_S + 2.0
+        try:
+            outcomes = await asyncio.wait_for(
+                self.fleet.return_all(sysids, timeout_s=COMMAND_TIMEOUT_S), bound_s
+            )
+        except (TimeoutError, LookupError) as err:
+            why = str(err) or type(err).__name__
+            return [
+                {"sysid": s, "outcome": "failed", "confirmed": False, "detail": why} for s in sysids
+            ]
+        return [outcomes[s].to_json() for s in sysids if s in outcomes]

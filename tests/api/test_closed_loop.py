@@ -105,7 +105,11 @@ def test_join_and_leave_each_replan_within_a_second(flying_app, auth, wait_for):
     assert m["replans"] >= 2
     r = client.post(f"/missions/{mid}/abort", headers=auth)
     assert r.status_code == 200 and r.json()["state"] == "aborted"
-    assert any(e["kind"] == "aborted" for e in _mission(client, mid)["events"])
+    ev = next(e for e in _mission(client, mid)["events"] if e["kind"] == "aborted")
+    # each vehicle's acknowledged outcome (issue 12 §2): who confirmed RTL, who did not, why
+    outcomes = {o["sysid"]: o for o in ev["data"]["vehicles"]}
+    assert set(outcomes) == set(ev["data"]["rtl"]) | {int(s) for s in ev["data"]["unconfirmed"]}
+    assert all(outcomes[s]["confirmed"] for s in ev["data"]["rtl"]) and ev["data"]["rtl"]
 
 
 def test_shutdown_mid_mission_cancels_every_task(settings_factory, wait_for, auth):

@@ -18,8 +18,8 @@ from api.errors import (
     PreviewBusyError,
     RequestFieldError,
     SwarmFullError,
+    UnknownVehicleError,
     VehicleCommandTimeoutError,
-    VehicleNotFoundError,
     VehiclesUnavailableError,
     install_domain_error_handlers,
     to_problem,
@@ -29,7 +29,7 @@ from api.problems import install_problem_handlers
 #: (error, status, slug) as the routes answered before the core raised domain errors
 CASES: list[tuple[ControlError, int, str]] = [
     (MissionNotFoundError("m1"), 404, "not-found"),
-    (VehicleNotFoundError("no vehicle 9 on the link", sysid=9), 404, "not-found"),
+    (UnknownVehicleError("no vehicle 9 on the link", sysid=9), 404, "not-found"),
     (MissionBusyError("mission m0 is still flying", busy_mission_id="m0"), 409, "busy"),
     (MissionStateError("mission m1 is flying", mission_id="m1", state="flying"), 409, "bad-state"),
     (VehiclesUnavailableError("no vehicle is on the link"), 409, "vehicles-unavailable"),
