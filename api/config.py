@@ -8,7 +8,6 @@ variable and the fix.
 
 from __future__ import annotations
 
-from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -16,15 +15,9 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from sim.geo import DEFAULT_ORIGIN
+from sim.mavlink_enums import Firmware  # the one Firmware (re-exported: api.config.Firmware)
 
 __all__ = ["Firmware", "Settings", "get_settings"]
-
-
-class Firmware(StrEnum):
-    """Mission conventions of the autopilots on the link."""
-
-    PX4 = "px4"
-    ARDUPILOT = "ardupilot"
 
 
 class Settings(BaseSettings):
