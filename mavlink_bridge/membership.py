@@ -94,7 +94,7 @@ class VehicleRecord:
     system_status: int = 0
     lat_deg: float | None = None
     lon_deg: float | None = None
-    rel_alt_m: float | None = None
+    relative_altitude_m: float | None = None
     amsl_m: float | None = None
     ground_speed_m_s: float | None = None
     heading_deg: float | None = None

@@ -78,7 +78,7 @@ class RosterView:
             system_status=v.system_status,
             lat_deg=v.lat_deg,
             lon_deg=v.lon_deg,
-            relative_altitude_m=v.rel_alt_m,
+            relative_altitude_m=v.relative_altitude_m,
             altitude_amsl_m=v.amsl_m,
             ground_speed_m_s=v.ground_speed_m_s,
             heading_deg=v.heading_deg,

@@ -159,7 +159,7 @@ class TelemetryHandlers:
         lon = m.lon * 1e-7
         v.lat_deg = lat
         v.lon_deg = lon
-        v.rel_alt_m = m.relative_alt * 1e-3
+        v.relative_altitude_m = m.relative_alt * 1e-3
         v.amsl_m = m.alt * 1e-3
         v.ground_speed_m_s = math.hypot(m.vx, m.vy) * 0.01
         v.heading_deg = None if m.hdg == _NO_HEADING else m.hdg * 0.01

@@ -230,9 +230,3 @@ class VehicleSnapshot:
     @property
     def landed(self) -> bool:
         return self.landed_state is LandedState.ON_GROUND
-
-    @property
-    def relative_alt_m(self) -> float:
-        """Old name of :attr:`relative_altitude_m` (one name per quantity, issue 14); kept while
-        tests/api still read it."""
-        return self.relative_altitude_m

@@ -85,7 +85,7 @@ def test_completed_only_once_every_vehicle_is_on_the_ground(
         states = emu.states()
         assert m["state"] == "completed", m["reason"]
         for s in states.values():
-            assert not s.armed and s.relative_alt_m < 0.5, s
+            assert not s.armed and s.relative_altitude_m < 0.5, s
         # the state is stored before its event (both in order on the writer thread)
         m = wait_for(
             "the completed event", lambda: _with_event(client, mid, "completed"), timeout_s=10
@@ -141,7 +141,10 @@ def test_a_swarm_change_mid_flight_serves_the_same_demand_on_both_firmwares(
             evs,
         )  # the killed one: its link is gone
         for s in states.values():
-            assert s.phase.value == "killed" or (not s.armed and s.relative_alt_m < 0.5), (fw, s)
+            assert s.phase.value == "killed" or (not s.armed and s.relative_altitude_m < 0.5), (
+                fw,
+                s,
+            )
     (px4, _), (ap, _) = results["px4"], results["ardupilot"]
     assert px4["demand_satisfaction"] > 0.5
     assert ap["demand_satisfaction"] == pytest.approx(px4["demand_satisfaction"], abs=0.1)
@@ -200,7 +203,7 @@ def test_low_battery_commands_rtl_even_when_the_autopilot_would_not(
             m = wait_for("the mission to end", lambda: _ended(client, mid), timeout_s=140)
             assert m["state"] == "completed", m["reason"]
             s = emu.vehicle_state(sysid)
-            assert not s.armed and s.relative_alt_m < 0.5, s
+            assert not s.armed and s.relative_altitude_m < 0.5, s
             m = wait_for(
                 "the completed event", lambda: _with_event(client, mid, "completed"), timeout_s=10
             )
