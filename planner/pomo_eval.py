@@ -195,6 +195,11 @@ def heldout_targets(results: dict[str, Any], algo: str = "pomo") -> dict[str, An
         by.setdefault((c["scenario"], c["n_uav"]), {})[c["algo"]] = c
     rows = [v for v in by.values() if algo in v and "exact" in v and "greedy" in v]
     rows = [v for v in rows if v[algo]["error"] is None and v["exact"]["error"] is None]
+    if not rows:
+        raise ValueError(
+            f"results: no case has {algo!r}, 'exact' and 'greedy' all without error; run "
+            f"`swarmplan experiment heldout` with --algos {algo},greedy,exact"
+        )
     sat = np.array([v[algo]["demand_satisfaction"] for v in rows])
     sat_x = np.array([v["exact"]["demand_satisfaction"] for v in rows])
     j = np.array([v[algo]["objective_j"] for v in rows])
@@ -235,7 +240,12 @@ def _main() -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if args.heldout:
         doc = json.loads((Path(args.heldout) / "results.json").read_text())
-        print(json.dumps(heldout_targets(doc), indent=1, default=str))
+        try:
+            targets = heldout_targets(doc)
+        except ValueError as err:
+            print(f"--heldout {args.heldout}: {err}")
+            return 2
+        print(json.dumps(targets, indent=1, default=str))
         return 0
     doc = run(
         n=args.cases,

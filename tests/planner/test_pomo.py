@@ -322,3 +322,13 @@ def test_compiled_decision_is_the_numpy_one(seed):
         if core.slot[2] == 3:
             core.done[2] = True  # an env whose frame is over mid-batch
     assert moved > 0
+
+
+def test_heldout_targets_without_exact_is_one_clear_error():
+    """A heldout run without exact: one line naming the planners to run, not a numpy error."""
+    from planner.pomo_eval import heldout_targets
+
+    row = {"scenario": "gen-1", "n_uav": 3, "error": None, "demand_satisfaction": 1.0}
+    doc = {"cases": [dict(row, algo="pomo"), dict(row, algo="greedy")]}
+    with pytest.raises(ValueError, match="--algos pomo,greedy,exact"):
+        heldout_targets(doc)
