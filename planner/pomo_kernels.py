@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["decide_kernel"]
+__all__ = ["decide_kernel", "features_kernel"]
 
 
 @njit(cache=True)
@@ -67,3 +67,58 @@ def decide_kernel(
             if best_a != 0:
                 occupancy[b, p] -= 1
                 occupancy[b, target[p, best_a]] += 1
+
+
+@njit(cache=True)
+def features_kernel(
+    occupancy,  # (B, n) int64
+    remaining,  # (B, n) int64
+    covered,  # (B, n) bool
+    slot,  # (B,) int64
+    pos,  # (B, U) int64, >= 0
+    active,  # (B, U) bool
+    time_used_s,  # (B, U) float64
+    forbidden,  # (n,) float32
+    energy_plane,  # (n,) float32
+    target,  # (n, 5) int64
+    energy,  # (n, 5) float64
+    seconds,  # (n, 5) float64
+    n_slots,
+    t_max_s,
+    mean_move_s,
+    side_sum,  # rows + cols
+    x,  # (B, 9, n) float32 out
+    uav_f,  # (B, U, 3) float32 out
+    act_f,  # (B, U, 5, 5) float32 out
+):
+    B, n = occupancy.shape
+    U = pos.shape[1]
+    for b in range(B):
+        frame_left = 1.0 - slot[b] / n_slots
+        for k in range(n):
+            r = remaining[b, k]
+            x[b, 0, k] = 1.0
+            x[b, 1, k] = 1.0 if occupancy[b, k] > 0 else 0.0
+            x[b, 2, k] = min(r, 5) / 5.0
+            x[b, 3, k] = 1.0 if r > 0 else 0.0
+            x[b, 4, k] = 1.0 if covered[b, k] else 0.0
+            x[b, 5, k] = forbidden[k]
+            x[b, 6, k] = frame_left
+            x[b, 7, k] = energy_plane[k]
+            x[b, 8, k] = 0.0
+        for u in range(U):
+            p = pos[b, u]
+            by_time = max(t_max_s - time_used_s[b, u], 0.0) / mean_move_s
+            ml = min(np.float64(n_slots - slot[b]), by_time) * (1.0 if active[b, u] else 0.0)
+            if active[b, u]:
+                x[b, 8, p] = ml / side_sum
+            uav_f[b, u, 0] = ml / side_sum
+            uav_f[b, u, 1] = ml / n_slots
+            uav_f[b, u, 2] = 1.0 if remaining[b, p] > 0 else 0.0
+            for a in range(5):
+                t = target[p, a]
+                act_f[b, u, a, 0] = 1.0 if a == 0 else 0.0
+                act_f[b, u, a, 1] = energy[p, a]
+                act_f[b, u, a, 2] = 1.0 if remaining[b, t] > 0 else 0.0
+                act_f[b, u, a, 3] = 0.0 if covered[b, t] else 1.0
+                act_f[b, u, a, 4] = (t_max_s - time_used_s[b, u] - seconds[p, a]) / t_max_s

@@ -38,7 +38,7 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
-from planner.pomo_kernels import decide_kernel
+from planner.pomo_kernels import decide_kernel, features_kernel
 from sim.core import SwarmBatch
 from sim.grid import N_ACTIONS
 from sim.model import SystemModel
@@ -350,7 +350,40 @@ class CellTables:
         self, core: SwarmBatch
     ) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32], NDArray[np.float32]]:
         """Planes ``(B, 9, rows, cols)``, own cells ``(B, U)`` (0 where inactive), UAV features
-        ``(B, U, 3)`` and action features ``(B, U, 5, 5)``."""
+        ``(B, U, 3)`` and action features ``(B, U, 5, 5)``: the numbers of
+        :meth:`features_numpy`, computed by the compiled :func:`planner.pomo_kernels.features_kernel`."""
+        B, U, n = core.B, core.U, self.n_cells
+        x = np.empty((B, N_PLANES, n), dtype=np.float32)
+        uav_f = np.empty((B, U, len(UAV_FEATS)), dtype=np.float32)
+        act_f = np.empty((B, U, N_ACTIONS, len(ACT_FEATS)), dtype=np.float32)
+        pos = np.maximum(core.pos, 0)
+        features_kernel(
+            core.occupancy,
+            core.remaining,
+            core.covered,
+            core.slot,
+            pos,
+            core.active,
+            core.time_used_s,
+            self.forbidden,
+            self.energy_plane,
+            self.target,
+            self.energy,
+            self.seconds,
+            int(self.n_slots),
+            float(self.t_max_s),
+            float(self.mean_move_s),
+            int(self.rows + self.cols),
+            x,
+            uav_f,
+            act_f,
+        )
+        return x.reshape(B, N_PLANES, self.rows, self.cols), pos, uav_f, act_f
+
+    def features_numpy(
+        self, core: SwarmBatch
+    ) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32], NDArray[np.float32]]:
+        """:meth:`features` in whole-array numpy (the reference of the compiled kernel)."""
         B, U, n = core.B, core.U, self.n_cells
         x = np.zeros((B, N_PLANES, n), dtype=np.float32)
         x[:, 0] = 1.0

@@ -332,3 +332,29 @@ def test_heldout_targets_without_exact_is_one_clear_error():
     doc = {"cases": [dict(row, algo="pomo"), dict(row, algo="greedy")]}
     with pytest.raises(ValueError, match="--algos pomo,greedy,exact"):
         heldout_targets(doc)
+
+
+@pytest.mark.parametrize("seed", [5, 12])
+def test_compiled_features_are_the_numpy_ones(seed):
+    """The compiled features equal the numpy reference bit for bit over a flown frame (served
+    demand, covered cells, a UAV that left, time used)."""
+    from planner.pomo_net import decide_in_order
+
+    sc = generate_scenario(seed)
+    model = SystemModel.from_scenario(sc)
+    tables = CellTables(model)
+    core = SwarmBatch(model, 4)
+    core.reset()
+    core.active[1, 0] = False
+    rng = np.random.default_rng(seed)
+    checked = 0
+    while not core.done.all():
+        got, want = tables.features(core), tables.features_numpy(core)
+        for g, w in zip(got, want, strict=True):
+            assert g.dtype == w.dtype and g.shape == w.shape
+            np.testing.assert_array_equal(g, w)
+        checked += 1
+        logits = rng.normal(size=(core.B, core.U, 5)).astype(np.float32)
+        a, _ = decide_in_order(core, tables, logits, None)
+        core.step(a)
+    assert checked > 3 and core.covered.sum() > core.B
