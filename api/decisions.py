@@ -22,7 +22,7 @@ from api.flights import Flights
 from api.hub import Hub
 from api.mission_store import MissionStore
 from api.models import MissionState
-from api.run import MissionRun, UavTrack
+from api.run import MissionRun, UavState, UavTrack
 
 __all__ = ["Decisions", "TICK_S", "GROUNDED_GRACE_S", "MAX_REFLIGHTS"]
 
@@ -104,7 +104,7 @@ class Decisions:
     async def _joined(self, run: MissionRun, ev: FleetEvent, t_event: float) -> None:
         mid = run.mission_id
         t = run.uavs.get(ev.sysid)
-        if t is not None and t.state in ("flying", "waiting"):
+        if t is not None and t.state in (UavState.FLYING, UavState.WAITING):
             self.store.event(
                 ev.kind.value,
                 f"vehicle {ev.sysid} is back on the link; it keeps its mission",
@@ -134,7 +134,7 @@ class Decisions:
         if t is None:
             run.uavs[ev.sysid] = UavTrack(sysid=ev.sysid, slot=slot)
         else:
-            t.state, t.slot, t.cell, t.last_xy = "waiting", slot, -1, None
+            t.state, t.slot, t.cell, t.last_xy = UavState.WAITING, slot, -1, None
         self.store.event(
             ev.kind.value,
             f"vehicle {ev.sysid} joined the swarm (slot {slot}): replan to share the work",
@@ -147,10 +147,10 @@ class Decisions:
     async def _left(self, run: MissionRun, ev: FleetEvent, t_event: float) -> None:
         mid = run.mission_id
         t = run.uavs.get(ev.sysid)
-        if t is None or t.state not in ("flying", "waiting"):
+        if t is None or t.state not in (UavState.FLYING, UavState.WAITING):
             self.store.event("left", ev.reason, mission_id=mid, sysid=ev.sysid)
             return
-        t.state = "left"
+        t.state = UavState.LEFT
         self.store.save(run)
         self.store.event(
             "left",
@@ -179,9 +179,9 @@ class Decisions:
     async def _finished(self, run: MissionRun, ev: FleetEvent, t_event: float) -> None:
         mid = run.mission_id
         t = run.uavs.get(ev.sysid)
-        if t is None or t.state != "flying":
+        if t is None or t.state != UavState.FLYING:
             return
-        t.state = "finished"
+        t.state = UavState.FINISHED
         self.store.save(run)
         self.store.event(
             "finished",
@@ -192,7 +192,7 @@ class Decisions:
         )
         unmet = int(run.remaining.sum())
         uncovered = int((run.in_area & ~run.covered).sum())  # the no-fly cells cannot be
-        flying = [u.sysid for u in run.uavs.values() if u.state == "flying"]
+        flying = [u.sysid for u in run.uavs.values() if u.state == UavState.FLYING]
         if (unmet or uncovered) and flying and run.finish_replans < 2 * len(run.uavs):
             run.finish_replans += 1
             await self.flights.replan(
@@ -214,7 +214,7 @@ class Decisions:
                 mission_id=mid,
                 sysid=ev.sysid,
             )
-        if t.state == "finished":
+        if t.state == UavState.FINISHED:
             v = self.fleet.vehicles().get(ev.sysid)
             if v is None or v.armed or v.in_air:
                 self.flights.homes(run).send_home(ev.sysid, "its work is done")
@@ -279,7 +279,7 @@ class Decisions:
         was seen in the air and no cell of its plan is left; ``stalled`` when it stayed there
         :data:`GROUNDED_GRACE_S` with its plan unfinished (it was landing when a restarted
         service sent it a mission, or it never took off); None while neither holds."""
-        if t.state != "flying" or run.lock.locked() or v.in_air or v.armed:
+        if t.state != UavState.FLYING or run.lock.locked() or v.in_air or v.armed:
             t.grounded_since_s = None
             return None
         if t.airborne_seen and t.plan_done():
@@ -296,7 +296,7 @@ class Decisions:
         mid, sysid = run.mission_id, t.sysid
         t.grounded_since_s = None
         if verdict == "finished":
-            t.state = "finished"
+            t.state = UavState.FINISHED
             self.store.event(
                 "finished",
                 f"vehicle {sysid} landed at the end of its mission",
@@ -305,7 +305,7 @@ class Decisions:
                 visits=len(t.track),
             )
         elif not run.work_left():
-            t.state = "finished"
+            t.state = UavState.FINISHED
             self.store.event(
                 "finished",
                 f"vehicle {sysid} is on the ground with its plan unfinished; nothing is left "
@@ -316,7 +316,7 @@ class Decisions:
             )
         elif t.reflown < MAX_REFLIGHTS:
             t.reflown += 1
-            t.state, t.cell, t.last_xy, t.airborne_seen = "waiting", -1, None, False
+            t.state, t.cell, t.last_xy, t.airborne_seen = UavState.WAITING, -1, None, False
             self.store.event(
                 "stalled",
                 f"vehicle {sysid} is on the ground, disarmed, with its plan unfinished: "
@@ -326,7 +326,7 @@ class Decisions:
             )
             self.flights.spawn_replan(run, f"vehicle {sysid} stayed on the ground: fly it again")
         else:
-            t.state = "left"
+            t.state = UavState.LEFT
             self.store.event(
                 "left",
                 f"vehicle {sysid} stays on the ground with its plan unfinished after "

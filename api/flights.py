@@ -23,7 +23,7 @@ from api.hub import Hub
 from api.mission_store import MissionStore
 from api.models import Mission, MissionState, utcnow
 from api.planner_pool import PlannerPool
-from api.run import MissionRun
+from api.run import MissionRun, UavState
 from sim.config import parse_scenario
 from sim.geo import GeoOrigin
 
@@ -127,7 +127,7 @@ class Flights:
         async def one(sysid: int) -> int:
             t = run.uavs[sysid]
             v = views.get(sysid)
-            airborne = bool(v is not None and v.in_air and t.state == "flying")
+            airborne = bool(v is not None and v.in_air and t.state == UavState.FLYING)
             n = await asyncio.wait_for(
                 self.fleet.upload(
                     sysid,
@@ -145,7 +145,7 @@ class Flights:
                 raise MissionEndedError(f"mission {run.mission_id} ended before the vehicle flew")
             fly_bound_s = COMMAND_TIMEOUT_S + (0.0 if airborne else ARM_READY_TIMEOUT_S)
             await asyncio.wait_for(self.fleet.fly(sysid, airborne=airborne), fly_bound_s)
-            t.state = "flying"
+            t.state = UavState.FLYING
             return n
 
         results = await asyncio.gather(*(one(s) for s in sysids), return_exceptions=True)
@@ -156,7 +156,7 @@ class Flights:
                     raise res
                 if isinstance(res, MissionEndedError):
                     continue
-                run.uavs[sysid].state = "left"
+                run.uavs[sysid].state = UavState.LEFT
                 self.store.event(
                     "upload_failed",
                     f"vehicle {sysid}: {res or type(res).__name__}; dropped from the swarm",
@@ -180,15 +180,15 @@ class Flights:
             retasked = []
             for t in run.uavs.values():  # done with their part but still up: may be re-tasked
                 v = views.get(t.sysid)
-                if t.state == "finished" and v is not None and v.in_air and v.healthy:
-                    t.state = "flying"
+                if t.state == UavState.FINISHED and v is not None and v.in_air and v.healthy:
+                    t.state = UavState.FLYING
                     retasked.append(t)
             state, roster = run.swarm_state(views)
             try:
                 plan = await self.planners.plan(run.planner_name, run.scenario, state)
             except PlanTimeoutError as err:
                 for t in retasked:
-                    t.state = "finished"
+                    t.state = UavState.FINISHED
                 self.store.event("replan_failed", f"{reason}: {err}", mission_id=run.mission_id)
                 return
             if run.mission_id not in self.runs:
@@ -209,14 +209,14 @@ class Flights:
             idle = {s for s in roster if len(set(run.uavs[s].plan_cells)) <= 1}  # no move for it
             for t in retasked:
                 if t.sysid in idle:  # it is on its way home already: leave it be
-                    t.state = "finished"
+                    t.state = UavState.FINISHED
                 else:
                     self.homes(run).forget(t.sysid)  # it has work again
             for s in idle:  # no work, on the ground: nothing to fly (a go-home mission takes off)
                 v = views.get(s)
-                if run.uavs[s].state == "waiting" and (v is None or not v.in_air):
-                    run.uavs[s].state = "finished"
-            send = [s for s in roster if run.uavs[s].state != "finished"]
+                if run.uavs[s].state == UavState.WAITING and (v is None or not v.in_air):
+                    run.uavs[s].state = UavState.FINISHED
+            send = [s for s in roster if run.uavs[s].state != UavState.FINISHED]
             self.store.event(
                 "replanned",
                 reason,
@@ -232,8 +232,8 @@ class Flights:
                 return
             ok = await self.upload_and_fly(run, plan_json, send, reason=reason)
             for s in send:  # an empty mission (return home): its part is done, once it has landed
-                if s in idle and run.uavs[s].state == "flying":
-                    run.uavs[s].state = "finished"
+                if s in idle and run.uavs[s].state == UavState.FLYING:
+                    run.uavs[s].state = UavState.FINISHED
                     self.homes(run).send_home(s, "the new plan has no work for it")
             latency = time.monotonic() - t0
             self.last_replan_latency_s = latency
@@ -254,9 +254,10 @@ class Flights:
         self.runs.pop(run.mission_id, None)
         self._homes_of.pop(run.mission_id, None)
         self.operated.pop(run.mission_id, None)
-        self.store.save(run, state=state, reason=reason, finished_at=utcnow())
         figures: dict[str, Any] = {k: round(v, 4) for k, v in run.metrics().items()}
+        # the event first: a reader that sees the final state sees its event too
         self.store.event(state, reason, mission_id=run.mission_id, **data, **figures)
+        self.store.save(run, state=state, reason=reason, finished_at=utcnow())
         self.hub.publish({"type": "mission", "id": run.mission_id, "state": state})
 
     def check_done(self, run: MissionRun) -> None:
@@ -264,18 +265,18 @@ class Flights:
         if run.mission_id not in self.runs or run.lock.locked():
             return
         states = [t.state for t in run.uavs.values()]
-        if any(s in ("flying", "waiting") for s in states):
+        if any(s in (UavState.FLYING, UavState.WAITING) for s in states):
             return
         if self.homes(run).pending(set(run.uavs)):
             return  # a vehicle is still on its way home
-        if "finished" in states and run.restarts and run.unmet_demand():
+        if UavState.FINISHED in states and run.restarts and run.unmet_demand():
             self.finish(
                 run,
                 INTERRUPTED,
                 f"a restart of the service cut into the mission and {run.unmet_demand()} demand "
                 "units are unmet with every vehicle done; the figures are the ones observed",
             )
-        elif "finished" in states:
+        elif UavState.FINISHED in states:
             self.finish(
                 run,
                 MissionState.COMPLETED,

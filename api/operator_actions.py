@@ -24,6 +24,7 @@ from api.fleet import Fleet
 from api.flights import COMMAND_TIMEOUT_S, INTERRUPTED, Flights, run_from_row
 from api.mission_store import MissionStore
 from api.models import Mission, MissionState
+from api.run import UavState
 
 __all__ = ["OperatorActions"]
 
@@ -118,9 +119,9 @@ class OperatorActions:
             homes.hand_over(sysid, "the operator holds it")
         else:
             homes.follow(sysid, f"the operator commanded {action.upper()}")
-        if t.state not in ("flying", "waiting"):
+        if t.state not in (UavState.FLYING, UavState.WAITING):
             return f"it {what} on the operator's command"
-        t.state = "left"
+        t.state = UavState.LEFT
         self.store.save(run)
         self.store.event(
             "left",
@@ -152,7 +153,9 @@ class OperatorActions:
         run = self.flights.runs.get(mission_id)
         if run is None:
             run = run_from_row(m)
-        sysids = [t.sysid for t in run.uavs.values() if t.state in ("flying", "waiting")]
+        sysids = [
+            t.sysid for t in run.uavs.values() if t.state in (UavState.FLYING, UavState.WAITING)
+        ]
         held = self.flights.operated.get(mission_id, {})
         sysids += [s for s, a in held.items() if a == "hold" and s not in sysids]  # home too
         outcomes = await self._return_all(sysids)
@@ -163,8 +166,8 @@ class OperatorActions:
             if not o["confirmed"]
         }
         for t in run.uavs.values():
-            if t.state in ("flying", "waiting"):
-                t.state = "finished"
+            if t.state in (UavState.FLYING, UavState.WAITING):
+                t.state = UavState.FINISHED
         self.flights.finish(
             run,
             MissionState.ABORTED,

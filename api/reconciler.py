@@ -24,7 +24,7 @@ from api.fleet import Fleet
 from api.flights import UPLOAD_TIMEOUT_S, Flights, run_from_row
 from api.mission_store import MissionStore
 from api.models import MissionState
-from api.run import MissionRun, UavTrack
+from api.run import MissionRun, UavState, UavTrack
 
 __all__ = ["Reconciler"]
 
@@ -105,7 +105,7 @@ class Reconciler:
             t = run.uavs[sysid]
             v = views.get(sysid)
             if v is None or not v.healthy:
-                t.state = "left"
+                t.state = UavState.LEFT
                 self.store.event(
                     "left",
                     f"vehicle {sysid} did not come back within {self.settings.reconcile_timeout_s} s",
@@ -127,17 +127,17 @@ class Reconciler:
             match = items is not None and self._matches(run, t, items)
             differ = differ or not match
             if v.in_air:
-                t.state = "flying"
+                t.state = UavState.FLYING
                 t.airborne_seen = True
                 what = "in the air: flies on"
             elif run.work_left():
                 # landed (or never took off, or a fresh vehicle): it flies again from where it
                 # is, with the figures as observed
-                t.state, t.cell, t.last_xy = "waiting", -1, None
+                t.state, t.cell, t.last_xy = UavState.WAITING, -1, None
                 t.airborne_seen, t.grounded_since_s = False, None
                 what = "on the ground: flies again"
             else:
-                t.state = "finished"
+                t.state = UavState.FINISHED
                 what = "on the ground: nothing is left to serve"
             if items is not None:
                 self.store.event(

@@ -22,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -43,7 +44,7 @@ from sim.geo import (
 )
 from sim.model import SystemModel
 
-__all__ = ["MissionRun", "UavTrack", "scenario_from_request", "VISIT_RADIUS_SHARE"]
+__all__ = ["MissionRun", "UavState", "UavTrack", "scenario_from_request", "VISIT_RADIUS_SHARE"]
 
 #: a cell counts as visited when the track passes this share of its smaller side from its centre
 VISIT_RADIUS_SHARE = 0.3
@@ -121,11 +122,20 @@ def _invalid(problems: list[str]) -> RequestFieldError:
     return RequestFieldError(problems)
 
 
+class UavState(StrEnum):
+    """Where one UAV stands in its mission (stored as its value)."""
+
+    WAITING = "waiting"  #: in the swarm, not flying its mission yet (a joiner, a re-flight)
+    FLYING = "flying"  #: flying its mission
+    FINISHED = "finished"  #: its part is done (on the ground, or on its way home)
+    LEFT = "left"  #: out of the swarm (lost, low battery, the operator's, upload failed)
+
+
 @dataclass
 class UavTrack:
     sysid: int
     slot: int
-    state: str = "waiting"  # waiting | flying | finished | left
+    state: UavState = UavState.WAITING
     cell: int = -1  # flat index of the last cell (visited, or planned from)
     track: list[int] = field(default_factory=list)
     plan_cells: list[int] = field(default_factory=list)
@@ -204,7 +214,9 @@ class MissionRun:
 
     # -- roster
     def free_slot(self) -> int:
-        used = {t.slot for t in self.uavs.values() if t.state in ("waiting", "flying")}
+        used = {
+            t.slot for t in self.uavs.values() if t.state in (UavState.WAITING, UavState.FLYING)
+        }
         for s in range(self.scenario.uav.max_count):
             if s not in used:
                 return s
@@ -213,7 +225,7 @@ class MissionRun:
         )
 
     def active(self) -> list[UavTrack]:
-        return [t for t in self.uavs.values() if t.state in ("waiting", "flying")]
+        return [t for t in self.uavs.values() if t.state in (UavState.WAITING, UavState.FLYING)]
 
     def unmet_demand(self) -> int:
         """Demand units of the strategic cells not served yet."""
@@ -238,7 +250,7 @@ class MissionRun:
         high = alt >= 0.5 * self.scenario.uav.altitude_m
         prev = t.last_xy
         t.last_xy = (x, y)
-        if t.state != "flying" or not high:
+        if t.state != UavState.FLYING or not high:
             return []
         t.airborne_seen = True
         if prev is None:
@@ -325,7 +337,7 @@ class MissionRun:
                 v is not None
                 and v.lat_deg is not None
                 and v.lon_deg is not None
-                and (t.cell < 0 or t.state == "flying")
+                and (t.cell < 0 or t.state == UavState.FLYING)
             ):
                 x, y = self.local(v.lat_deg, v.lon_deg)
                 c = self.cell_at(x, y)
@@ -396,7 +408,7 @@ class MissionRun:
             "uavs": {
                 str(t.sysid): {
                     "slot": t.slot,
-                    "state": t.state,
+                    "state": t.state.value,
                     "cell": list(self.rc(t.cell)) if t.cell >= 0 else None,
                     "track": [list(self.rc(c)) for c in t.track],
                     "plan_cells": [list(self.rc(c)) for c in t.plan_cells],
@@ -424,7 +436,7 @@ class MissionRun:
             self.covered = np.asarray(p["covered"], dtype=bool)
             self.remaining = np.asarray(p["remaining"], dtype=np.int64)
         for s, u in (p.get("uavs") or {}).items():
-            t = UavTrack(sysid=int(s), slot=int(u["slot"]), state=u["state"])
+            t = UavTrack(sysid=int(s), slot=int(u["slot"]), state=UavState(u["state"]))
             t.cell = self.flat(*u["cell"]) if u.get("cell") else -1
             t.track = [self.flat(r, c) for r, c in u.get("track", [])]
             t.plan_cells = [self.flat(r, c) for r, c in u.get("plan_cells", [])]

@@ -16,7 +16,7 @@ from api.config import Settings
 from api.fleet import Fleet, VehicleView
 from api.flights import Flights
 from api.hub import Hub
-from api.run import MissionRun
+from api.run import MissionRun, UavState
 from sim.config import Scenario
 from sim.geo import GeoOrigin
 
@@ -54,7 +54,7 @@ class VehicleFrames:
         if (
             run is not None
             and v.sysid in run.uavs
-            and run.uavs[v.sysid].state in ("flying", "waiting")
+            and run.uavs[v.sysid].state in (UavState.FLYING, UavState.WAITING)
         ):
             mission_id = run.mission_id
         area = run if run is not None else self._default_area()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from api.fleet import VehicleView
-from api.run import MissionRun, UavTrack
+from api.run import MissionRun, UavState, UavTrack
 from mavlink_bridge.geodesy import GeoOrigin, cell_center_wgs84
 from sim.config import Scenario
 
@@ -18,7 +18,7 @@ ORIGIN = GeoOrigin(25.3, 51.5)
 
 def _run() -> MissionRun:
     run = MissionRun(mission_id="m", scenario=Scenario(), origin=ORIGIN, planner_name="greedy")
-    run.uavs[1] = UavTrack(sysid=1, slot=0, state="flying", cell=run.flat(4, 0))
+    run.uavs[1] = UavTrack(sysid=1, slot=0, state=UavState.FLYING, cell=run.flat(4, 0))
     return run
 
 
@@ -81,7 +81,7 @@ def test_low_samples_and_ground_vehicles_are_ignored():
 
 def test_swarm_state_and_progress_round_trip():
     run = _run()
-    run.uavs[2] = UavTrack(sysid=2, slot=1, state="waiting")
+    run.uavs[2] = UavTrack(sysid=2, slot=1, state=UavState.WAITING)
     t = run.uavs[1]
     run.observe(t, _at(run, 4, 0))
     run.observe(t, _at(run, 3, 0))
@@ -198,7 +198,7 @@ def test_a_flying_uav_that_stays_on_the_ground_with_its_plan_unfinished_flies_ag
         d.tick()
         assert t.state == "waiting" and t.reflown == k + 1 and len(flights.replans) == k + 1
         assert store.events[-1][0] == "stalled"
-        t.state, t.airborne_seen = "flying", True  # the replan flew it; it stays down again
+        t.state, t.airborne_seen = UavState.FLYING, True  # the replan flew it; it stays down again
     d.tick()
     clock[0] += decisions.GROUNDED_GRACE_S + 0.1
     d.tick()
