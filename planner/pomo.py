@@ -57,7 +57,9 @@ MAX_SIDE = 16
 MAX_UAV_SLOTS = 32
 #: the cost model of one plan, in cost units of about 1 ms of one core of the (loaded)
 #: development machine: each slot flown costs ``F0 + F1 U`` (the per-slot work in Python) and
-#: each rollout in it ``G0 n_cells + G1 U`` (trunk and readout); fitted to measured plans
+#: each rollout in it ``G0 n_cells + G1 U`` (trunk and readout); fitted to measured plans before
+#: the exact speed-ups of planner.pomo_kernels and logits_sym (same plans, about 0.7-0.8x the
+#: time), and deliberately not refitted: a refit would change S and so the plans
 COST_F0, COST_F1, COST_G0, COST_G1 = 1.2, 0.03, 1.3e-3, 1.07e-3
 #: the budget of one plan, cost units per cell and slot left: 48 for 7 UAVs on the paper's 5x5
 #: grid (24 slots), 438 for 12 UAVs on 12x12 (38 slots), the ratio of issue 10's two targets
