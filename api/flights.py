@@ -38,8 +38,8 @@ COMMAND_TIMEOUT_S = 8.0
 
 #: the end of a mission that a restart of the service cut into and that did not get its demand
 #: served after it: its figures are the ones observed (issue 12 §5: never 'completed' with demand
-#: unmet). Stored as the mission's state; api/models.py's MissionState should name it.
-INTERRUPTED = "interrupted"
+#: unmet). Stored as the mission's state (MissionState.INTERRUPTED).
+INTERRUPTED = MissionState.INTERRUPTED  #: kept for the parts that import it from here
 
 #: ``spawn(coro, name=...)``: run a coroutine as a background task of the service
 Spawn = Callable[..., asyncio.Task[Any]]

@@ -21,6 +21,7 @@ from fastapi.staticfiles import StaticFiles
 from api.config import Settings
 from api.control import ControlCenter
 from api.db import init_db, make_engine
+from api.errors import install_domain_error_handlers
 from api.fleet import Fleet
 from api.limits import GuardMiddleware, document_guard
 from api.problems import install_problem_handlers
@@ -84,7 +85,12 @@ def create_app(
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         engine = make_engine(settings.database_url)
-        init_db(engine)
+        try:
+            init_db(engine)  # takes the one-service-per-database lock
+        except SwarmplanError as err:
+            _startup_error.append(str(err))
+            engine.dispose()
+            raise
         if fleet_factory is not None:
             fleet = fleet_factory(settings)
         else:
@@ -96,6 +102,7 @@ def create_app(
             await asyncio.to_thread(control.load_planner)
         except SwarmplanError as err:
             _startup_error.append(str(err))
+            engine.dispose()  # frees the database's service lock at once
             raise
         app.state.engine = engine
         app.state.control = control
@@ -135,6 +142,7 @@ def create_app(
     app.state.settings = settings
     app.state.generated_api_key = generated
     install_problem_handlers(app)
+    install_domain_error_handlers(app)
     routers = [
         health.router,
         metrics.router,  # GET /metrics: the link counters (Prometheus)

@@ -32,7 +32,8 @@ def utcnow() -> datetime:
 
 
 class MissionState(StrEnum):
-    """planned -> uploading -> flying -> completed | aborted | failed."""
+    """planned -> uploading -> flying -> completed | aborted | failed | interrupted (a restart cut
+    into it with demand left: its figures are what was observed)."""
 
     PLANNED = "planned"
     UPLOADING = "uploading"
@@ -40,6 +41,7 @@ class MissionState(StrEnum):
     COMPLETED = "completed"
     ABORTED = "aborted"
     FAILED = "failed"
+    INTERRUPTED = "interrupted"
 
 
 ACTIVE_STATES = (MissionState.UPLOADING, MissionState.FLYING)

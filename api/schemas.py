@@ -337,6 +337,26 @@ class MissionPublic(BaseModel):
     events: list[EventPublic] = Field(default_factory=list)
 
 
+class AbortOutcome(BaseModel):
+    """What one vehicle answered to the abort's return-to-launch."""
+
+    sysid: int
+    outcome: str = Field(description="accepted, denied, no_ack or not_on_link")
+    confirmed: bool = Field(description="the vehicle acknowledged RTL as accepted")
+    detail: str = ""
+
+
+class AbortPublic(MissionPublic):
+    """The aborted mission and each vehicle's acknowledged outcome."""
+
+    vehicles: list[AbortOutcome] = Field(
+        default_factory=list, description="one entry per vehicle of the mission"
+    )
+    unconfirmed: list[int] = Field(
+        default_factory=list, description="sysids that did not confirm RTL: check them"
+    )
+
+
 class MissionsPublic(BaseModel):
     data: list[MissionPublic]
     count: int
@@ -390,3 +410,8 @@ class HealthPublic(BaseModel):
     emulator: int | None = None
     active_mission: str | None = None
     home: LatLon | None = Field(None, description="the default area origin (south-west corner)")
+    link_counters: dict[str, Any] | None = Field(
+        None,
+        description="the MAVLink link's counters, whole link and per vehicle (datagrams, parse "
+        "errors, bad signatures, drops): what /metrics gives in Prometheus form",
+    )

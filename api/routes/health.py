@@ -11,6 +11,7 @@ from fastapi import APIRouter, Request
 from sqlalchemy import text
 
 from api.deps import ControlDep, SessionDep, bearer_of, key_is_valid
+from api.routes.metrics import link_counters
 from api.schemas import HealthPublic, LatLon
 
 router = APIRouter(tags=["health"])
@@ -57,4 +58,5 @@ async def health(request: Request, session: SessionDep, control: ControlDep) -> 
         emulator=len(getattr(emu, "ports", []) or []) if emu is not None else 0,
         active_mission=run.mission_id if run else None,
         home=LatLon(lat=control.settings.home_lat, lon=control.settings.home_lon),
+        link_counters=link_counters(control.fleet),
     )

@@ -17,7 +17,7 @@ from api.export import MEDIA_TYPES, ExportFormat, mission_bundle, plan_geojson, 
 from api.limits import check_plan_size, is_planning_error, planned_uavs, planning_problem
 from api.models import MissionState
 from api.problems import PROBLEM_RESPONSES, Problem, problem_doc
-from api.schemas import MissionCreate, MissionPublic, MissionsPublic
+from api.schemas import AbortOutcome, AbortPublic, MissionCreate, MissionPublic, MissionsPublic
 from sim.errors import SwarmplanError
 
 router = APIRouter(prefix="/missions", tags=["missions"], responses=PROBLEM_RESPONSES)
@@ -174,13 +174,17 @@ async def start_mission(
     return crud.mission_public(_get(session, mission_id))
 
 
-@router.post("/{mission_id}/abort", response_model=MissionPublic, operation_id="abort_mission")
-async def abort_mission(
-    control: ControlDep, mission_id: MissionId, _key: ApiKeyDep
-) -> MissionPublic:
-    """Every vehicle of the mission returns to launch."""
-    m = await control.abort(mission_id)
-    return crud.mission_public(m)
+@router.post("/{mission_id}/abort", response_model=AbortPublic, operation_id="abort_mission")
+async def abort_mission(control: ControlDep, mission_id: MissionId, _key: ApiKeyDep) -> AbortPublic:
+    """Every vehicle of the mission returns to launch; the answer says what each vehicle
+    acknowledged (``vehicles``) and which did not confirm (``unconfirmed``)."""
+    m, outcomes = await control.abort_reporting(mission_id)
+    vehicles = [AbortOutcome(**o) for o in outcomes]
+    return AbortPublic(
+        **crud.mission_public(m).model_dump(),
+        vehicles=vehicles,
+        unconfirmed=[v.sysid for v in vehicles if not v.confirmed],
+    )
 
 
 @router.get(

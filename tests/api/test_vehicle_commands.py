@@ -244,8 +244,15 @@ def test_abort_brings_a_held_vehicle_home(flying, wait_for):
     wait_for("vehicle 2 in hold", lambda: _vehicle(client, 2)["mode"] == "hold", timeout_s=10)
     r = client.post(f"/missions/{mid}/abort", headers=AUTH)
     assert r.status_code == 200 and r.json()["state"] == "aborted"
+    # the answer says what each vehicle acknowledged (issue 12 §2)
+    outcomes = {v["sysid"]: v for v in r.json()["vehicles"]}
+    assert sorted(outcomes) == [1, 2], r.json()
+    assert all(v["confirmed"] and v["outcome"] == "accepted" for v in outcomes.values()), outcomes
+    assert r.json()["unconfirmed"] == []
     ev = next(e for e in _mission(client, mid)["events"] if e["kind"] == "aborted")
     assert sorted(ev["data"]["rtl"]) == [1, 2]
+    health = client.get("/health").json()  # with the key: the link's counters too
+    assert set(health["link_counters"]["vehicles"]) >= {"1", "2"}, health["link_counters"]
     wait_for(
         "both in RTL",
         lambda: all(v["mode"] == "rtl" for v in client.get("/vehicles").json()["data"]),
