@@ -51,7 +51,7 @@ class VehicleView:
     sysid: int
     lat_deg: float | None
     lon_deg: float | None
-    relative_alt_m: float | None
+    relative_altitude_m: float | None
     battery_fraction: float | None
     mode: str
     armed: bool

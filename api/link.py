@@ -284,7 +284,7 @@ class BridgeFleet:
                 sysid=sysid,
                 lat_deg=st.lat_deg if est else None,
                 lon_deg=st.lon_deg if est else None,
-                relative_alt_m=alt,
+                relative_altitude_m=alt,
                 battery_fraction=st.battery_fraction,
                 mode=st.mode.value,
                 armed=st.armed,

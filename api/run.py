@@ -246,7 +246,7 @@ class MissionRun:
         if v.lat_deg is None or v.lon_deg is None:
             return []
         x, y = self.local(v.lat_deg, v.lon_deg)
-        alt = v.relative_alt_m or 0.0
+        alt = v.relative_altitude_m or 0.0
         high = alt >= 0.5 * self.scenario.uav.altitude_m
         prev = t.last_xy
         t.last_xy = (x, y)

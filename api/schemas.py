@@ -369,7 +369,7 @@ class VehiclePublic(BaseModel):
     )
     lat: float | None
     lon: float | None
-    relative_alt_m: float | None
+    relative_altitude_m: float | None
     cell: tuple[int, int] | None
     battery_fraction: float | None
     mode: str

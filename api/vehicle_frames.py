@@ -67,7 +67,7 @@ class VehicleFrames:
             "heading_deg": v.heading_deg,
             "lat": v.lat_deg,
             "lon": v.lon_deg,
-            "relative_alt_m": v.relative_alt_m,
+            "relative_altitude_m": v.relative_altitude_m,
             "cell": cell,
             "battery_fraction": v.battery_fraction,
             "mode": v.mode,

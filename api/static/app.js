@@ -301,7 +301,7 @@ function courseOf(pts) { // degrees from north over the last few metres of the f
 function vehicleHtml(v, heading) {
   const color = v.link_healthy ? COLORS[(v.sysid - 1) % COLORS.length] : "#777";
   const rot = heading === null || heading === undefined ? 0 : heading;
-  const alt = v.relative_alt_m !== null && v.relative_alt_m !== undefined ? `${v.relative_alt_m.toFixed(0)} m` : "– m";
+  const alt = v.relative_altitude_m !== null && v.relative_altitude_m !== undefined ? `${v.relative_altitude_m.toFixed(0)} m` : "– m";
   const bat = v.battery_fraction !== null && v.battery_fraction !== undefined ? `${(100 * v.battery_fraction).toFixed(0)} %` : "– %";
   return `<div class="uav${v.sysid % 2 ? "" : " below"}" data-sysid="${v.sysid}" data-lat="${v.lat}" data-lon="${v.lon}" data-heading="${heading === null ? "" : heading.toFixed(0)}">`
     + `<svg viewBox="-12 -12 24 24" width="26" height="26" style="transform: rotate(${rot}deg)"><path d="M0,-10 L7,8 L0,4 L-7,8 Z" fill="${color}" stroke="#000" stroke-width="1"/></svg>`
@@ -430,7 +430,7 @@ function renderVehicles() {
     }
     const pts = state.tracks.get(v.sysid) || [];
     const hdg = v.heading_deg !== null && v.heading_deg !== undefined ? v.heading_deg : courseOf(pts);
-    const cells = [v.sysid, v.cell ? v.cell.join(",") : "–", v.relative_alt_m !== null && v.relative_alt_m !== undefined ? v.relative_alt_m.toFixed(0) : "–",
+    const cells = [v.sysid, v.cell ? v.cell.join(",") : "–", v.relative_altitude_m !== null && v.relative_altitude_m !== undefined ? v.relative_altitude_m.toFixed(0) : "–",
       hdg !== null ? (Math.round(hdg) % 360) + "°" : "–",
       v.battery_fraction !== null && v.battery_fraction !== undefined ? (100 * v.battery_fraction).toFixed(0) + " %" : "–", v.mode + (v.armed ? " (armed)" : ""),
       v.link_healthy ? "ok" : "lost"];

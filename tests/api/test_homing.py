@@ -30,7 +30,7 @@ def _view(
         sysid=sysid,
         lat_deg=25.3,
         lon_deg=51.5,
-        relative_alt_m=50.0 if in_air else 0.0,
+        relative_altitude_m=50.0 if in_air else 0.0,
         battery_fraction=0.5,
         mode=mode,
         armed=armed,

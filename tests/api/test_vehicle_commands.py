@@ -33,7 +33,7 @@ class _AckFleet(NullFleet):
                 sysid=7,
                 lat_deg=25.3,
                 lon_deg=51.5,
-                relative_alt_m=30.0,
+                relative_altitude_m=30.0,
                 battery_fraction=0.8,
                 mode="mission",
                 armed=True,
@@ -160,7 +160,7 @@ def test_operator_hold_and_land_during_a_mission(flying, wait_for):
     wait_for(
         "both in the air",
         lambda: all(
-            (v["relative_alt_m"] or 0) > 20 and v["mode"] == "mission"
+            (v["relative_altitude_m"] or 0) > 20 and v["mode"] == "mission"
             for v in client.get("/vehicles").json()["data"]
         ),
         timeout_s=60,
@@ -205,7 +205,7 @@ def test_operator_hold_and_land_during_a_mission(flying, wait_for):
     def landed():
         v = _vehicle(client, 2)
         modes.add(v["mode"])
-        return not v["armed"] and (v["relative_alt_m"] or 0) < 1.0
+        return not v["armed"] and (v["relative_altitude_m"] or 0) < 1.0
 
     wait_for("vehicle 2 on the ground", landed, timeout_s=60)
     assert "rtl" not in modes, modes
@@ -232,7 +232,7 @@ def test_abort_brings_a_held_vehicle_home(flying, wait_for):
     wait_for(
         "both in the air",
         lambda: all(
-            (v["relative_alt_m"] or 0) > 20 and v["mode"] == "mission"
+            (v["relative_altitude_m"] or 0) > 20 and v["mode"] == "mission"
             for v in client.get("/vehicles").json()["data"]
         ),
         timeout_s=60,
