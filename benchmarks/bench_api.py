@@ -27,6 +27,9 @@ of the benchmark do not share its interpreter; three measurements:
 * ``garbage``: 4 vehicles fly a mission while another process sends ``--garbage-rate``
   (default 10,000) random datagrams a second to the link for ``--garbage-s`` (default 30):
   ``garbage_false_left_events`` and whether the mission completed.
+
+Over ~500 lines, one job: the six measurements share the service process they start, its
+loopback clients and the emulator launchers; each measurement is one function of ~50-100 lines.
 """
 
 from __future__ import annotations

@@ -25,6 +25,10 @@ transformed observation with its action mapped back (POMO's 8-fold augmentation,
 **Mask**: UAVs decide in index order, as the core resolves them; UAV u's move is legal when its
 target is on the grid, allowed by eqs. 6-7, within T_max, and free *after* the UAVs before it
 have moved this slot (:func:`decide_in_order`), so no plan ever contains a blocked move.
+
+Over ~500 lines, one job: the network and the rollout it flies share the plane and feature
+layout above (and the compiled kernels of :mod:`planner.pomo_kernels` mirror it); apart, every
+change to a plane would have to be made in two files that must agree bit for bit.
 """
 
 from __future__ import annotations
