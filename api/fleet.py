@@ -1,7 +1,7 @@
 """What the control center needs from the vehicles, as one small interface.
 
 :class:`Fleet` is all the closed loop sees of MAVLink: a snapshot of every vehicle, a stream of
-join/leave/finish events, and the mission calls. :class:`api.link.BridgeFleet` implements it
+join/leave/finish events, and the mission calls. :class:`api.bridge_fleet.BridgeFleet` implements it
 over :mod:`mavlink_bridge`; tests of the REST layer use :class:`NullFleet` (no vehicles).
 Keeping the seam here means the bridge's API is touched in one file only.
 """

@@ -94,7 +94,7 @@ def create_app(
         if fleet_factory is not None:
             fleet = fleet_factory(settings)
         else:
-            from api.link import BridgeFleet
+            from api.bridge_fleet import BridgeFleet
 
             fleet = BridgeFleet(settings)
         control = ControlCenter(settings=settings, engine=engine, fleet=fleet)
@@ -114,7 +114,7 @@ def create_app(
                 _startup_error.append(str(err))
                 raise
             if settings.emulate > 0:
-                from api.link import start_emulator
+                from api.bridge_fleet import start_emulator
 
                 try:
                     emulator = await start_emulator(settings, gcs_port=fleet.port)  # type: ignore[attr-defined]

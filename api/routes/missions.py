@@ -211,7 +211,7 @@ async def mission_plan(
 ) -> Response:
     """The current plan: the planner's JSON, or one UAV's mission as a file QGroundControl or
     Mission Planner opens."""
-    from api.link import export_mission
+    from api.bridge_fleet import export_mission
     from sim.config import parse_scenario
 
     m = _get(session, mission_id)

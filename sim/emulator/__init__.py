@@ -81,7 +81,7 @@ ground station: :mod:`sim.emulator.testing`; HTTP control port: :mod:`sim.emulat
 
 from __future__ import annotations
 
-from sim.emulator.fleet import VehicleConfig
+from sim.emulator.fleet_arrays import VehicleConfig
 from sim.emulator.swarm import EmulatorSwarm, EmulatorTimeoutError
 from sim.emulator.types import (
     EmulatorError,

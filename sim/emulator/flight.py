@@ -8,7 +8,7 @@ import logging
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim.emulator.fleet import (
+from sim.emulator.fleet_arrays import (
     ALT_ACCEPT_M,
     TOUCHDOWN_M,
     NavState,

@@ -1,5 +1,5 @@
 """The parameter protocol of one emulated vehicle: PARAM_REQUEST_LIST/READ/SET over the few PX4
-parameters it keeps (:func:`sim.emulator.fleet.default_params`), shown under each firmware's
+parameters it keeps (:func:`sim.emulator.fleet_arrays.default_params`), shown under each firmware's
 own names and units (:meth:`sim.emulator.firmware.Personality.wire_param`)."""
 
 from __future__ import annotations

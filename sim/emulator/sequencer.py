@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim.emulator.fleet import (
+from sim.emulator.fleet_arrays import (
     ALT_ACCEPT_M,
     TOUCHDOWN_M,
     NavState,

@@ -9,7 +9,7 @@ and the thread-safe public API, and each public method is a short hop onto the l
 of :class:`~sim.emulator.loop_host.LoopHost`, which also holds the thread form). What does not
 touch sockets or the loop lives elsewhere: argument checks, the vehicle configuration and the
 signing-state file in :mod:`sim.emulator.swarm_setup`, the fleet's physics step in
-:meth:`~sim.emulator.fleet.FleetArrays.step`, each vehicle's logic in :mod:`sim.emulator.vehicle`
+:meth:`~sim.emulator.fleet_arrays.FleetArrays.step`, each vehicle's logic in :mod:`sim.emulator.vehicle`
 and its parts, the control port in :mod:`sim.emulator.control_port`.
 """
 
@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from sim.config import Scenario, load_scenario
-from sim.emulator.fleet import FleetArrays
+from sim.emulator.fleet_arrays import FleetArrays
 from sim.emulator.loop_host import EmulatorTimeoutError, LoopHost
 from sim.emulator.swarm_setup import (
     check_swarm_arguments,

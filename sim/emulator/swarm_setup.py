@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from sim.config import Scenario
 from sim.emulator.firmware import PERSONALITIES
-from sim.emulator.fleet import VehicleConfig
+from sim.emulator.fleet_arrays import VehicleConfig
 from sim.emulator.kinematics import geodetic_to_local
 from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ, STREAM_NAMES
 from sim.emulator.types import EmulatorError, Kinematics, MissionEndAction

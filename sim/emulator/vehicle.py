@@ -1,7 +1,7 @@
 """One emulated quadrotor: dispatch, the mode machine, the mission sequencer and failsafes.
 
 Positions, targets, speeds and energy of all vehicles live in one
-:class:`~sim.emulator.fleet.FleetArrays` of numpy arrays that the swarm steps in one call
+:class:`~sim.emulator.fleet_arrays.FleetArrays` of numpy arrays that the swarm steps in one call
 (:func:`sim.emulator.kinematics.step_with_accel`); each :class:`Vehicle` owns one row
 (``slot``) and the discrete logic around it. :class:`Vehicle` is the thin front that holds the
 state (declared once, in :class:`~sim.emulator.vehicle_core.VehicleCore`, the parts' common
@@ -32,7 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator.faults import LinkImpairment
 from sim.emulator.firmware import Personality, personality
-from sim.emulator.fleet import (
+from sim.emulator.fleet_arrays import (
     Addr,
     FleetArrays,
     NavState,

@@ -27,7 +27,7 @@ from sim.emulator.types import FlightMode, LandedState, LinkCounters, MissionIte
 if TYPE_CHECKING:
     from sim.emulator.faults import LinkImpairment
     from sim.emulator.firmware import Personality
-    from sim.emulator.fleet import Addr, FleetArrays, NavState, RtlStage, VehicleConfig
+    from sim.emulator.fleet_arrays import Addr, FleetArrays, NavState, RtlStage, VehicleConfig
     from sim.emulator.mission_protocol import MissionProtocol
     from sim.emulator.wire import SigningState
 

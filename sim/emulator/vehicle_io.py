@@ -12,7 +12,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator.commands import COMMANDS
-from sim.emulator.fleet import Addr
+from sim.emulator.fleet_arrays import Addr
 from sim.emulator.vehicle_core import VehicleCore
 from sim.emulator.wire import parse_datagram, signing_timestamp_now
 from sim.mavlink_enums import Autopilot, CommandResult

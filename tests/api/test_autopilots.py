@@ -32,7 +32,7 @@ def test_a_mission_posted_before_the_vehicles_are_ready_waits_for_them(
     settings_factory, auth, wait_for, firmware, monkeypatch
 ):
     # 40 simulated seconds at speedup 10: the estimator is ready about 4 s after boot
-    monkeypatch.setattr("api.link.EMULATOR_ESTIMATOR_READY_S", 40.0)
+    monkeypatch.setattr("api.bridge_fleet.EMULATOR_ESTIMATOR_READY_S", 40.0)
     settings = settings_factory(
         emulate=2,
         emulator_speedup=10.0,

@@ -76,7 +76,7 @@ def test_serve_with_its_emulator_signs_by_default(tmp_path, settings_factory, wa
     import logging
     import stat
 
-    from api.link import generated_key_path
+    from api.bridge_fleet import generated_key_path
 
     settings = settings_factory(emulate=1, emulator_speedup=20.0, emulator_recharge_s=None)
     assert settings.signing_key_file is None and settings.mavlink_signing == "auto"

@@ -11,7 +11,7 @@ import pytest
 
 from sim.config import parse_scenario
 from sim.emulator import FlightMode, MissionEndAction
-from sim.emulator.fleet import FleetArrays, VehicleConfig
+from sim.emulator.fleet_arrays import FleetArrays, VehicleConfig
 from sim.emulator.kinematics import geodetic_to_local, local_to_geodetic, step_toward
 from sim.emulator.testing import HOME, M, waypoints
 from sim.emulator.vehicle import Vehicle
