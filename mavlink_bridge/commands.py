@@ -29,6 +29,7 @@ from mavlink_bridge.membership import VehicleRecord
 from mavlink_bridge.mission import Firmware, MavCmd
 from mavlink_bridge.modes import FlightMode, set_mode_params
 from mavlink_bridge.readiness import Readiness
+from sim.mavlink_enums import CommandResult
 
 __all__ = ["Commander", "FORCE_MAGIC"]
 
@@ -106,10 +107,10 @@ class Commander:
                             break
                         if ack.command != int(command):
                             continue
-                        if ack.result == M.MAV_RESULT_IN_PROGRESS:
+                        if ack.result == CommandResult.IN_PROGRESS:
                             deadline = time.monotonic() + self.command_in_progress_s
                             continue
-                        if ack.result == M.MAV_RESULT_ACCEPTED:
+                        if ack.result == CommandResult.ACCEPTED:
                             return
                         raise CommandDeniedError(
                             sysid=sysid,
@@ -186,7 +187,7 @@ class Commander:
                         sysid, MavCmd.DO_SET_MISSION_CURRENT, (float(seq),), retries=0
                     )
                 except CommandDeniedError as err:
-                    if err.result != M.MAV_RESULT_UNSUPPORTED:
+                    if err.result != CommandResult.UNSUPPORTED:
                         raise MissionSetCurrentError(
                             f"vehicle {sysid}: refused to set the current item to {seq}: {err}",
                             sysid=sysid,

@@ -30,6 +30,7 @@ from mavlink_bridge.codec import VehicleLinkCounters
 from mavlink_bridge.events import EventKind, LeaveReason, SwarmEvent
 from mavlink_bridge.mission import Firmware, MavCmd, MissionItem
 from mavlink_bridge.modes import FlightMode
+from sim.mavlink_enums import Autopilot
 
 __all__ = ["VehicleRecord", "Membership", "is_vehicle", "address_text", "COMMANDED_GRACE_S"]
 
@@ -73,7 +74,7 @@ def address_text(peer: Any) -> str:
 
 def is_vehicle(mav_type: int, autopilot: int) -> bool:
     """Whether a HEARTBEAT of this ``MAV_TYPE`` and ``MAV_AUTOPILOT`` is a vehicle to fly."""
-    return mav_type not in _NON_VEHICLE_TYPES and autopilot != M.MAV_AUTOPILOT_INVALID
+    return mav_type not in _NON_VEHICLE_TYPES and autopilot != Autopilot.INVALID
 
 
 @dataclass

@@ -22,6 +22,7 @@ from mavlink_bridge.errors import (
 from mavlink_bridge.mission import Firmware, MissionItem, first_flight_seq, waypoint_cells
 from mavlink_bridge.modes import FlightMode
 from mavlink_bridge.transfer import TransferTimeouts, clear, download, upload
+from sim.mavlink_enums import MissionType
 
 if TYPE_CHECKING:
     from mavlink_bridge.commands import Commander
@@ -97,14 +98,14 @@ class VehicleOperations:
         sysid: int,
         items: Sequence[MissionItem],
         *,
-        mission_type: int = M.MAV_MISSION_TYPE_MISSION,
+        mission_type: int = MissionType.MISSION,
     ) -> None:
         """Upload ``items`` (validated first) to vehicle ``sysid``; raises a
         :class:`~mavlink_bridge.errors.MissionResultError` subclass on an error ACK or
         :class:`~mavlink_bridge.errors.MissionTimeoutError`."""
         v = self._vehicle(sysid)
         await upload(self, v, list(items), mission_type=mission_type)
-        if mission_type == M.MAV_MISSION_TYPE_MISSION:
+        if mission_type == MissionType.MISSION:
             v.mission = list(items)
             v.mission_finished = False
             v.reached_seqs.clear()
@@ -116,17 +117,15 @@ class VehicleOperations:
             )
 
     async def download_mission(
-        self, sysid: int, *, mission_type: int = M.MAV_MISSION_TYPE_MISSION
+        self, sysid: int, *, mission_type: int = MissionType.MISSION
     ) -> list[MissionItem]:
         """The vehicle's stored mission."""
         return await download(self, self._vehicle(sysid), mission_type=mission_type)
 
-    async def clear_mission(
-        self, sysid: int, *, mission_type: int = M.MAV_MISSION_TYPE_MISSION
-    ) -> None:
+    async def clear_mission(self, sysid: int, *, mission_type: int = MissionType.MISSION) -> None:
         v = self._vehicle(sysid)
         await clear(self, v, mission_type=mission_type)
-        if mission_type == M.MAV_MISSION_TYPE_MISSION:
+        if mission_type == MissionType.MISSION:
             v.mission = []
             v.mission_cells = {}
 

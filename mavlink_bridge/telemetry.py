@@ -24,6 +24,7 @@ from mavlink_bridge.mission import Firmware
 from mavlink_bridge.modes import BaseModeFlag, FlightMode, decode_mode
 from mavlink_bridge.readiness import is_prearm_text
 from sim.config import Scenario
+from sim.mavlink_enums import Autopilot
 
 __all__ = ["CellMap", "TelemetryHandlers", "MISSION_PROTOCOL_IDS"]
 
@@ -124,7 +125,7 @@ class TelemetryHandlers:
             self.table[mid] = self.on_mission_protocol
 
     def on_heartbeat(self, v: VehicleRecord, m: Any) -> None:
-        if m._header.srcComponent != v.compid and m.autopilot == M.MAV_AUTOPILOT_INVALID:
+        if m._header.srcComponent != v.compid and m.autopilot == Autopilot.INVALID:
             return  # a camera or gimbal of the vehicle
         fw = Firmware.from_autopilot(m.autopilot)
         if fw is not None:

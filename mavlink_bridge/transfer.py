@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from mavlink_bridge.errors import ConfigError, MissionTimeoutError, mission_result_error
 from mavlink_bridge.membership import VehicleRecord
 from mavlink_bridge.mission import GLOBAL_FRAMES, MissionItem, validate_mission
+from sim.mavlink_enums import MissionResult, MissionType
 
 __all__ = ["upload", "download", "clear", "TransferTimeouts", "TransferLink"]
 
@@ -161,8 +162,9 @@ async def upload(
     validate_mission(
         items,
         sysid=v.sysid,
-        firmware=v.firmware if mission_type == 0 else None,
-        require_current=mission_type == 0,  # fence and rally items have no current one
+        firmware=v.firmware if mission_type == MissionType.MISSION else None,
+        require_current=mission_type
+        == MissionType.MISSION,  # fence and rally items have no current one
     )
     to = gs.timeouts
     count = len(items)
@@ -203,7 +205,7 @@ async def upload(
             if getattr(m, "mission_type", 0) != mission_type:
                 continue
             if mid == _ACK:
-                if m.type == 0:
+                if m.type == MissionResult.ACCEPTED:
                     if highest == count - 1:
                         log.debug(
                             "vehicle %d: %d items uploaded in %.3f s",
@@ -213,7 +215,7 @@ async def upload(
                         )
                         return
                     continue  # a stale ACCEPTED (a duplicate of an earlier transfer's)
-                if not answered and m.type == 15:
+                if not answered and m.type == MissionResult.OPERATION_CANCELLED:
                     continue  # the cancel of an earlier transfer, before ours was answered
                 raise mission_result_error(
                     sysid=v.sysid, item=last, result=int(m.type), operation="upload"
@@ -303,7 +305,7 @@ async def download(
             if getattr(m, "mission_type", 0) != mission_type:
                 continue
             if mid == _ACK:
-                if m.type != 0:
+                if m.type != MissionResult.ACCEPTED:
                     raise mission_result_error(
                         sysid=v.sysid,
                         item=len(items) if count else None,
@@ -357,7 +359,7 @@ async def clear(gs: TransferLink, v: VehicleRecord, *, mission_type: int = 0) ->
                     break
                 if m._header.msgId != _ACK or getattr(m, "mission_type", 0) != mission_type:
                     continue
-                if m.type == 0:
+                if m.type == MissionResult.ACCEPTED:
                     return
                 raise mission_result_error(
                     sysid=v.sysid, item=None, result=int(m.type), operation="clear"

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as M
 
+from sim.mavlink_enums import MavCmd
+
 
 @dataclass
 class FakeConfig:
@@ -205,9 +207,9 @@ class FakeVehicle(asyncio.DatagramProtocol):
 
     def _on_command_long(self, m) -> None:
         self.commands.append((m.command, (m.param1, m.param2, m.param3)))
-        if m.command == 400 and self.cfg.command_result == 0:
+        if m.command == MavCmd.COMPONENT_ARM_DISARM and self.cfg.command_result == 0:
             self.cfg.armed = m.param1 == 1.0
-        if m.command == 176:
+        if m.command == MavCmd.DO_SET_MODE:
             self.cfg.custom_mode = (
                 int(m.param2)
                 if self.cfg.ardupilot
