@@ -291,8 +291,10 @@ def run_demo(
         if not as_json:
             print(f"[{time.strftime('%H:%M:%S')}] {text}", file=sys.stderr)
 
+    quieted: dict[str, int] = {}  # the service's loggers, quiet while the demo runs, then restored
     if not logging.getLogger().isEnabledFor(logging.INFO):
         for name in ("uvicorn", "uvicorn.error", "api", "mavlink_bridge", "sim"):
+            quieted[name] = logging.getLogger(name).level
             logging.getLogger(name).setLevel(logging.ERROR)
     try:
         out = asyncio.run(
@@ -303,6 +305,9 @@ def run_demo(
     except Exception as err:  # the README's first command never shows a traceback
         log.debug("demo failed", exc_info=True)
         raise DemoError(f"demo: {type(err).__name__}: {err}") from None
+    finally:
+        for name, level in quieted.items():
+            logging.getLogger(name).setLevel(level)
     if as_json:
         keys = (
             "mission_id",
