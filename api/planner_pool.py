@@ -75,6 +75,10 @@ class PlannerPool:
             kwargs: dict[str, Any] = {}
             if self.settings.policy_checkpoint is not None and name == self.settings.planner:
                 kwargs["checkpoint"] = self.settings.policy_checkpoint
+            if (
+                name == "exact"
+            ):  # its own search stops before the call's bound: no thread left running
+                kwargs["time_limit_s"] = min(60.0, 0.8 * self.settings.plan_timeout_s)
             try:
                 p = get_planner(name, scenario, **kwargs)
             except TypeError:

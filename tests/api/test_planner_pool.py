@@ -97,3 +97,10 @@ def test_a_request_whose_planning_runs_past_the_bound_is_a_422(settings_factory)
         assert body["type"].endswith("/plan-timeout") and "0.3 s" in body["detail"], body
         assert took_s < 0.3 + 2.0, took_s
         assert c.get("/missions").json()["count"] == 0  # nothing stored
+
+
+def test_exact_searches_within_the_call_bound(settings_factory):
+    # a timed-out call's thread would run on: exact's own limit ends its search first
+    pool = PlannerPool(settings_factory(plan_timeout_s=5.0))
+    assert pool.get("exact", Scenario()).time_limit_s == 4.0
+    assert PlannerPool(settings_factory()).get("exact", Scenario()).time_limit_s == 60.0
