@@ -8,7 +8,6 @@ station (:mod:`mavlink_bridge.link`) wires them to its transport.
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -16,16 +15,19 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge.signing import SigningConfig
+from sim.mavlink_framing import (
+    FLAG_SIGNED,
+    GARBAGE,
+    PAST_END,
+    SHORT_HEADER,
+    STX_V2,
+    frame_at,
+)
+from sim.mavlink_signing import is_replay, signature_is_authentic, signature_stamp
 
 __all__ = ["LinkStats", "VehicleLinkCounters", "split_datagram", "SignatureCheck"]
 
 M = mavlink
-_STX_V2 = 0xFD
-_STX_V1 = 0xFE
-_FLAG_SIGNED = 0x01
-_SIGNATURE_LEN = 13
-#: a first message of a stream may be this far behind our clock (10 us units: one minute)
-_REPLAY_WINDOW = 6_000_000
 
 
 @dataclass
@@ -109,30 +111,15 @@ def split_datagram(
     i = 0
     bad = 0
     while i < n:
-        b = data[i]
-        if b == _STX_V2:
-            if i + 10 > n:
-                bad += 1
-                break
-            total = 12 + data[i + 1] + (_SIGNATURE_LEN if data[i + 2] & _FLAG_SIGNED else 0)
-            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        elif b == _STX_V1:
-            if i + 6 > n:
-                bad += 1
-                break
-            total = 8 + data[i + 1]
-            msgid = data[i + 5]
-        else:
-            j2 = data.find(b"\xfd", i + 1)
-            j1 = data.find(b"\xfe", i + 1)
-            if j2 < 0:
-                j = j1 if j1 >= 0 else n
-            else:
-                j = j2 if j1 < 0 or j2 < j1 else j1
+        kind, total, msgid, _ = frame_at(data, i)
+        if kind == GARBAGE:
             bad += 1
-            i = j
+            i += total
             continue
-        if i + total > n:
+        if kind == SHORT_HEADER:
+            bad += 1
+            break
+        if kind == PAST_END:
             bad += 1
             i += 1
             continue
@@ -177,21 +164,19 @@ class SignatureCheck:
     def accept(self, m: Any, stats: LinkStats) -> bool:
         """Whether ``m`` may be acted on; a dropped message is counted in ``stats``."""
         buf = m._msgbuf
-        if buf[0] != _STX_V2 or not buf[2] & _FLAG_SIGNED:
+        if buf[0] != STX_V2 or not buf[2] & FLAG_SIGNED:
             if self.signing.allow_unsigned:
                 return True
             stats.unsigned_dropped += 1
             return False
-        digest = hashlib.sha256(self.signing.key + bytes(buf[:-6])).digest()[:6]
-        if digest != bytes(buf[-6:]):
+        if not signature_is_authentic(self.signing.key, buf):
             stats.forged_dropped += 1
             return False
-        stamp = int.from_bytes(buf[-12:-6], "little")
+        link_id, stamp = signature_stamp(buf)
         hdr = m._header
-        key = (buf[-_SIGNATURE_LEN], hdr.srcSystem, hdr.srcComponent)
-        last = self.streams.get(key)
+        key = (link_id, hdr.srcSystem, hdr.srcComponent)
         now = self._clock()
-        if (last is not None and stamp <= last) or (last is None and stamp + _REPLAY_WINDOW < now):
+        if is_replay(self.streams.get(key), stamp, now):
             stats.replayed_dropped += 1
             return False
         self.streams[key] = stamp

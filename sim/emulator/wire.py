@@ -11,8 +11,6 @@ is only advanced by a packet whose signature is good, so a forged packet cannot 
 
 from __future__ import annotations
 
-import hashlib
-import struct
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -20,7 +18,14 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator.types import LinkCounters, SigningKeyError
-from sim.mavlink_signing import signing_key_from_bytes, signing_timestamp_now
+from sim.mavlink_framing import GARBAGE, PAST_END, SHORT_HEADER, frame_at
+from sim.mavlink_signing import (
+    is_replay,
+    signature_is_authentic,
+    signature_stamp,
+    signing_key_from_bytes,
+    signing_timestamp_now,
+)
 
 __all__ = [
     "FrameVerdict",
@@ -29,13 +34,6 @@ __all__ = [
     "signing_timestamp_now",
     "load_signing_key",
 ]
-
-_V2 = 0xFD
-_V1 = 0xFE
-_SIGNED = 0x01
-_SIG_LEN = 13
-_ONE_MINUTE_10US = 6_000_000
-_TS = struct.Struct("<IH")
 
 
 def load_signing_key(path: str | Path) -> bytes:
@@ -86,18 +84,11 @@ class SigningState:
     ) -> FrameVerdict:
         if not signed:
             return FrameVerdict.UNSIGNED
-        link_id = frame[-13]
-        tlow, thigh = _TS.unpack_from(frame, len(frame) - 12)
-        stamp = tlow + (thigh << 32)
-        digest = hashlib.sha256(self.key + bytes(frame[:-6])).digest()[:6]
-        if digest != bytes(frame[-6:]):
+        link_id, stamp = signature_stamp(frame)
+        if not signature_is_authentic(self.key, frame):
             return FrameVerdict.FORGED
         key = (link_id, sysid, compid)
-        last = self.streams.get(key)
-        if last is not None:
-            if stamp <= last:
-                return FrameVerdict.REPLAYED
-        elif stamp + _ONE_MINUTE_10US < self.timestamp:
+        if is_replay(self.streams.get(key), stamp, self.timestamp):
             return FrameVerdict.REPLAYED
         self.streams[key] = stamp
         self.timestamp = max(self.timestamp, stamp)
@@ -123,25 +114,15 @@ def parse_datagram(
     i = 0
     n = len(data)
     while i < n:
-        b = data[i]
-        if b == _V2:
-            if i + 10 > n:
-                counters.truncated_frames += 1
-                break
-            plen = data[i + 1]
-            signed = bool(data[i + 2] & _SIGNED)
-            total = 10 + plen + 2 + (_SIG_LEN if signed else 0)
-        elif b == _V1:
-            if i + 6 > n:
-                counters.truncated_frames += 1
-                break
-            signed = False
-            total = 6 + data[i + 1] + 2
-        else:
-            counters.garbage_bytes += 1
-            i += 1
+        kind, total, _, signed = frame_at(data, i)
+        if kind == GARBAGE:
+            counters.garbage_bytes += total
+            i += total
             continue
-        if i + total > n:
+        if kind == SHORT_HEADER:
+            counters.truncated_frames += 1
+            break
+        if kind == PAST_END:
             counters.truncated_frames += 1
             i += 1
             continue
