@@ -203,7 +203,7 @@ class Settings(BaseSettings):
             lo, sep, hi = part.partition("-")
             if not lo.strip().isdigit() or (sep and not hi.strip().isdigit()):
                 raise ValueError(
-                    f"SWARMPLAN_VEHICLES: {part!r} is not a system id or a range; write e.g. 1,2,3 or 1-10"
+                    f"{part!r} is not a system id or a range; write e.g. 1,2,3 or 1-10"
                 )
             a, b = int(lo), int(hi) if sep else int(lo)
             out.extend(range(a, b + 1) if a <= b else range(b, a + 1))
@@ -214,9 +214,7 @@ class Settings(BaseSettings):
     def _check_vehicles(cls, v: list[int]) -> list[int]:
         bad = sorted({s for s in v if not 1 <= s <= 255})
         if bad:
-            raise ValueError(
-                f"SWARMPLAN_VEHICLES: {bad} outside 1..255; vehicle system ids are 1..255"
-            )
+            raise ValueError(f"{bad} outside 1..255; vehicle system ids are 1..255")
         return sorted(set(v))
 
     @field_validator("cors_origins", mode="before")

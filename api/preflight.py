@@ -37,6 +37,8 @@ SERVE_FLAGS = {
     "mavlink_url": "--mavlink-url",
     "firmware": "--firmware",
     "kinematics": "--kinematics",
+    "vehicles": "--vehicles",
+    "mavlink_signing": "--mavlink-signing",
 }
 _ARG_OF_FIELD = {"emulator_speedup": "speedup"}
 

@@ -69,6 +69,7 @@ def test_serve_bad_database_url_fails_fast(tmp_path):
         (["--port", "70000"], ["--port"]),
         (["--emulate", "1000"], ["--emulate"]),
         (["--speedup", "-1"], ["--speedup"]),
+        (["--vehicles", "300"], ["--vehicles"]),  # named as the flag, not its variable
         (
             ["--port", "70000", "--emulate", "1000", "--speedup", "0"],
             ["--port", "--emulate", "--speedup"],
