@@ -73,12 +73,26 @@ def _wait(pred: Any, timeout_s: float, what: str, period_s: float = 0.05) -> Any
         time.sleep(period_s)
 
 
+def _wait_served(proc: subprocess.Popen[bytes], base: str, what: str, timeout_s: float) -> None:
+    """Wait until the process ``proc`` answers ``GET base/health`` (it exiting is an error)."""
+    import httpx
+
+    def up() -> bool:
+        if proc.poll() is not None:
+            raise RuntimeError(f"bench api: {what} exited with {proc.returncode}")
+        try:
+            return httpx.get(f"{base}/health", headers=_AUTH, timeout=1.0).status_code == 200
+        except httpx.HTTPError:
+            return False
+
+    _wait(up, timeout_s, f"{what} to start", 0.2)
+
+
 @contextmanager
 def _service(
     tmp: Path, *, heartbeat_timeout_s: float = 2.0, env_extra: dict[str, str] | None = None
 ):
     """``swarmplan serve`` in a subprocess; yields (base_url, mavlink_udp_port, pid)."""
-    import httpx
 
     http_port, mav_port = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
     env = {
@@ -104,16 +118,7 @@ def _service(
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{http_port}"
     try:
-
-        def up() -> bool:
-            if proc.poll() is not None:
-                raise RuntimeError(f"bench api: the service exited with {proc.returncode}")
-            try:
-                return httpx.get(f"{base}/health", headers=_AUTH, timeout=1.0).status_code == 200
-            except httpx.HTTPError:
-                return False
-
-        _wait(up, 60, "the service to start", 0.2)
+        _wait_served(proc, base, "the service", 60)
         yield base, mav_port, proc.pid
     finally:
         proc.send_signal(signal.SIGINT)
@@ -303,7 +308,6 @@ def bench_rest(base: str, *, clients: int, requests: int) -> dict[str, Any]:
 
 def bench_bare(tmp: Path, bodies: dict[str, Any], *, clients: int, requests: int) -> dict[str, Any]:
     """The same load against :mod:`benchmarks.bare_api` (its own uvicorn process)."""
-    import httpx
 
     port = _free_port(socket.SOCK_STREAM)
     path = tmp / "bare-bodies.json"
@@ -314,16 +318,7 @@ def bench_bare(tmp: Path, bodies: dict[str, Any], *, clients: int, requests: int
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{port}"
     try:
-
-        def up() -> bool:
-            if proc.poll() is not None:
-                raise RuntimeError(f"bench api: the bare app exited with {proc.returncode}")
-            try:
-                return httpx.get(f"{base}/health", headers=_AUTH, timeout=1.0).status_code == 200
-            except httpx.HTTPError:
-                return False
-
-        _wait(up, 30, "the bare app to start", 0.2)
+        _wait_served(proc, base, "the bare app", 30)
         return _load(base, routes=_routes("m0"), clients=clients, requests=requests, mid="m0")
     finally:
         proc.send_signal(signal.SIGINT)
