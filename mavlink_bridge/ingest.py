@@ -83,13 +83,13 @@ class LinkIngest:
         stats.rx_bytes += len(data)
         stats.rx_datagrams += 1
         parser = self._parsers.get(peer) or self._new_parser(peer)
-        v = self._vehicle_at(peer)
-        if v is not None:
-            v.counters.datagrams += 1
         msgs = parser.parse_buffer(data)
         if msgs:
             for m in msgs:
                 self._on_message(m, peer)
+        v = self._vehicle_at(peer)  # after parsing: a heartbeat in it may have pinned its sender
+        if v is not None:
+            v.counters.datagrams += 1
 
     def _on_datagram(self, data: bytes, peer: Any) -> None:
         """Handle one UDP datagram (the telemetry hot path; see
@@ -111,6 +111,8 @@ class LinkIngest:
             on_message=lambda m: on_message(m, peer),
             only_msgid=None if known else M.MAVLINK_MSG_ID_HEARTBEAT,
         )
+        if v is None and not known:  # its heartbeat may just have admitted (pinned) the sender
+            v = self._vehicle_at(peer)
         if v is not None:
             v.counters.datagrams += 1
             v.counters.parse_errors += bad

@@ -33,6 +33,15 @@ def test_metrics_in_prometheus_text(tmp_path, settings_factory, wait_for, auth):
             timeout_s=10,
         )
         fleet = app.state.control.fleet
+        wait_for(
+            "each vehicle's datagrams and messages counted",
+            lambda: all(
+                link_counters(fleet)["vehicles"].get(i, {}).get(k, 0) > 0
+                for i in (1, 2)
+                for k in ("datagrams", "messages")
+            ),
+            timeout_s=10,
+        )
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             for _ in range(100):
