@@ -154,13 +154,26 @@ def _heldout(args: argparse.Namespace, ray_address: str | None) -> int:
         ray_address=ray_address,
         progress=not args.no_progress,
         run_info={"command": "swarmplan " + shlex.join(sys.argv[1:]), "scale": args.scale},
+        policies=_parse_policies(args.policies),
     )
     n_err = sum(c["error"] is not None for c in doc["cases"])
     print(
-        f"wrote {Path(args.out) / 'results.json'} ({len(cases)} cases x {len(algos)} planners, "
+        f"wrote {Path(args.out) / 'results.json'} ({len(cases)} cases x "
+        f"{len(doc['summary'])} planners, "
         f"{n_err} failures) in {time.perf_counter() - t0:.1f} s"
     )
     return 0
+
+
+def _parse_policies(items: list[str] | None) -> dict[str, list[str]]:
+    """``--policies ALGO=FILE[,FILE...]`` (repeatable) -> ``{algo: [files]}``."""
+    out: dict[str, list[str]] = {}
+    for item in items or []:
+        algo, sep, files = item.partition("=")
+        if not sep or not algo.strip() or not files.strip():
+            _refuse([f"--policies: {item!r} is not ALGO=FILE[,FILE...]; e.g. pomo=a.pt,b.pt"])
+        out.setdefault(algo.strip(), []).extend(f.strip() for f in files.split(",") if f.strip())
+    return out
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -266,6 +279,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--algos",
         default=None,
         help="comma-separated planners (default: greedy,lawnmower,exact smoke; every one full)",
+    )
+    ho.add_argument(
+        "--policies",
+        action="append",
+        default=None,
+        metavar="ALGO=FILE[,FILE...]",
+        help="also fly ALGO once per policy file (one per training seed) as ALGO#<seed>; "
+        "results.json's training_seeds gives per-seed arrays, IQM and CIs over the seeds",
     )
     ho.add_argument(
         "--time-limit-s",

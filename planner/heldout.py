@@ -33,6 +33,14 @@ cap...) records ``error`` and the run goes on.
 ``bound_j``; older exacts without that entry give ``plan.extra["optimal_proven"]`` and no
 bound). Where exact is not proven, its plan may be beaten: a gap can be negative.
 
+**Training seeds.** ``policies={"pomo": [p0, p1, ...]}`` (``--policies pomo=P0,P1,...``)
+flies one learned planner once per policy file, each the result of one training seed: the
+variants are named ``pomo#<seed>`` (the ``seed`` in the file's saved training config, else its
+position in the list) and are scored like any planner. ``training_seeds`` of results.json then
+holds, per algo and summary statistic, the per-seed array, its IQM and a 95 % bootstrap CI
+over the seeds (:func:`planner.stats.summarize`), so a learner is judged over training seeds,
+not one lucky run.
+
 **Summary** per planner, over the cases it ran (its failures are counted, not scored):
 ``iqm_satisfaction`` and ``worst_satisfaction`` of demand satisfaction;
 ``iqm_energy_ratio_to_optimum`` = IQM of E / E_exact; ``iqm_j_gap_to_optimum`` = IQM of
@@ -55,7 +63,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.heldout_report import render_markdown, summarize_cases
+from planner.heldout_report import render_markdown, summarize_cases, summarize_seeds
 from planner.jobs import Job, JobCache, code_version, content_key, run_jobs
 from sim.config import Scenario, load_scenario, parse_scenario
 from sim.errors import ScenarioError, SwarmplanError
@@ -75,6 +83,8 @@ __all__ = [
     "generated_cases",
     "paper_cases",
     "planner_version",
+    "policy_variants",
+    "Variant",
     "default_algos",
     "render_markdown",
     "run_heldout",
@@ -303,9 +313,14 @@ def _warm_up() -> None:
 
 
 def _case_job(
-    scenario: dict[str, Any], n_uav: int, algo: str, time_limit_s: float
+    scenario: dict[str, Any],
+    n_uav: int,
+    algo: str,
+    time_limit_s: float,
+    policy_path: str | None = None,
 ) -> dict[str, Any]:
-    """Job: one planner on one case; a planner that fails records ``error``."""
+    """Job: one planner on one case (``policy_path``: a learned planner's policy file instead
+    of its shipped one); a planner that fails records ``error``."""
     import torch
 
     torch.set_num_threads(1)
@@ -313,8 +328,11 @@ def _case_job(
 
     sc = parse_scenario(scenario)
     _warm_up()
+    kwargs: dict[str, Any] = {"time_limit_s": float(time_limit_s)}
+    if policy_path is not None:
+        kwargs["policy_path"] = policy_path
     try:
-        planner = get_planner(algo, sc, time_limit_s=float(time_limit_s))
+        planner = get_planner(algo, sc, **kwargs)
         res = fly_plan(planner, sc, n_uav)
         res["error"] = None
     except Exception as err:  # any planner failure is a result of the benchmark, not a crash
@@ -355,15 +373,83 @@ def planner_version(algo: str) -> str:
     return code_version(module, __name__, files=policies)
 
 
-def _job(case: Case, algo: str, time_limit_s: float) -> Job:
+def _job(case: Case, algo: str, time_limit_s: float, variant: Variant | None = None) -> Job:
     data = case.scenario.model_dump(mode="json")
-    h = content_key(data, case.n_uav, algo, float(time_limit_s), planner_version(algo))
+    kwargs: dict[str, Any] = {
+        "scenario": data,
+        "n_uav": case.n_uav,
+        "algo": algo,
+        "time_limit_s": float(time_limit_s),
+    }
+    version = planner_version(algo)
+    name = algo
+    if variant is not None:
+        kwargs["policy_path"] = str(variant.path)
+        version = content_key(version, variant.file_hash)
+        name = variant.name
+    h = content_key(data, case.n_uav, algo, float(time_limit_s), version)
     stem = re.sub(r"[^A-Za-z0-9_.-]", "_", case.name)[:60]
-    return Job(
-        f"{stem}__u{case.n_uav}__{algo}__{h}",
-        _case_job,
-        {"scenario": data, "n_uav": case.n_uav, "algo": algo, "time_limit_s": float(time_limit_s)},
-    )
+    tag = re.sub(r"[^A-Za-z0-9_.-]", "_", name)
+    return Job(f"{stem}__u{case.n_uav}__{tag}__{h}", _case_job, kwargs)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One policy file of a learned planner (one training seed): flown as ``name``."""
+
+    algo: str
+    name: str
+    path: Path
+    file_hash: str
+
+
+def policy_variants(policies: dict[str, list[str]]) -> list[Variant]:
+    """The :class:`Variant` of each policy file (module docstring, **Training seeds**).
+
+    :raises SwarmplanError: an unknown algo or a missing file, naming ``--policies``.
+    """
+    import hashlib
+
+    from planner.base import planner_names
+
+    known = planner_names()
+    out: list[Variant] = []
+    for algo, paths in policies.items():
+        if algo not in known:
+            raise SwarmplanError(
+                f"--policies: {algo!r} is not a planner; write ALGO=FILE[,FILE...] with ALGO one "
+                f"of {','.join(known)}"
+            )
+        if not paths:
+            raise SwarmplanError(f"--policies: {algo}= names no policy file")
+        names: set[str] = set()
+        for k, p in enumerate(paths):
+            path = Path(p)
+            if not path.is_file():
+                raise SwarmplanError(
+                    f"--policies: {path} is not a file; give the policy.pt of a training run"
+                )
+            seed = _saved_seed(path)
+            name = f"{algo}#{seed if seed is not None else k}"
+            if name in names:  # the same seed twice: told apart by position
+                name = f"{name}.{k}"
+            names.add(name)
+            digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+            out.append(Variant(algo, name, path.resolve(), digest))
+    return out
+
+
+def _saved_seed(path: Path) -> int | None:
+    """The ``seed`` of the training config saved in a policy file, if it has one."""
+    import torch
+
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # not a torch file this way (an SB3 zip...): the list position names it
+        return None
+    cfg = blob.get("config") if isinstance(blob, dict) else None
+    seed = cfg.get("seed") if isinstance(cfg, dict) else None
+    return int(seed) if isinstance(seed, int) else None
 
 
 # ------------------------------------------------------------------ the run
@@ -389,6 +475,7 @@ def run_heldout(
     ray_address: str | None = None,
     progress: bool = False,
     run_info: dict[str, Any] | None = None,
+    policies: dict[str, list[str]] | None = None,
 ) -> dict[str, Any]:
     """Run every planner of ``algos`` on every case; write ``out/results.json`` (the cases and
     the summary), ``out/results.md`` (the summary table) and ``out/run.json`` (how it ran).
@@ -402,11 +489,15 @@ def run_heldout(
     if not time_limit_s > 0:
         raise SwarmplanError(f"--time-limit-s: {time_limit_s} must be > 0")
     algos = _check_algos(algos)
+    variants = policy_variants(policies or {})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     run_algos = list(dict.fromkeys(["exact", "greedy", *algos]))
     jobs = {(i, a): _job(c, a, time_limit_s) for i, c in enumerate(cases) for a in run_algos}
+    for v in variants:
+        jobs.update({(i, v.name): _job(c, v.algo, time_limit_s, v) for i, c in enumerate(cases)})
+    algos = algos + [v.name for v in variants]
     done = run_jobs(
         list(jobs.values()),
         cache=JobCache(out / "jobs"),
@@ -439,7 +530,10 @@ def run_heldout(
                     "error": r["error"],
                 }
             )
-    doc = {"cases": rows, "summary": summarize_cases(res, n_cases=len(cases), algos=algos)}
+    summary = summarize_cases(res, n_cases=len(cases), algos=algos)
+    doc = {"cases": rows, "summary": summary}
+    if variants:
+        doc["training_seeds"] = summarize_seeds(summary, variants)
     doc = to_jsonable(doc)  # nan (an empty statistic) -> null
     info = {
         **(run_info or {}),
@@ -449,6 +543,7 @@ def run_heldout(
         "engine": "local" if ray_address is None else f"ray ({ray_address})",
         "workers": workers,
         "code_version": {a: planner_version(a) for a in run_algos},
+        "policies": {v.name: str(v.path) for v in variants},
         "exact_proven": sum(
             bool(res[(i, "exact")].get("proof", {}).get("optimal_proven"))
             for i in range(len(cases))

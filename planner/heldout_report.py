@@ -8,9 +8,18 @@ from __future__ import annotations
 
 from typing import Any
 
-from planner.stats import iqm, probability_of_improvement
+from planner.stats import iqm, probability_of_improvement, summarize
 
-__all__ = ["summarize_cases", "render_markdown"]
+__all__ = ["summarize_cases", "summarize_seeds", "render_markdown", "SEED_STATS"]
+
+#: the summary statistics judged over training seeds (p_improvement: its estimate)
+SEED_STATS = (
+    "iqm_satisfaction",
+    "worst_satisfaction",
+    "iqm_energy_ratio_to_optimum",
+    "iqm_j_gap_to_optimum",
+    "p_improvement_over_greedy",
+)
 
 
 def summarize_cases(
@@ -44,6 +53,22 @@ def summarize_cases(
             "p_improvement_over_greedy": [lo, mid, hi],
             "failures": failures,
         }
+    return out
+
+
+def summarize_seeds(summary: dict[str, dict[str, Any]], variants: list[Any]) -> dict[str, Any]:
+    """Per algo with policy variants (one per training seed): ``{"seeds": [names], stat:
+    {"per_seed": [...], "iqm": v, "ci95": [lo, hi]}}`` for each of :data:`SEED_STATS`, the
+    CI a percentile bootstrap over the seeds (:func:`planner.stats.summarize`)."""
+    out: dict[str, Any] = {}
+    for algo in dict.fromkeys(v.algo for v in variants):
+        names = [v.name for v in variants if v.algo == algo]
+        entry: dict[str, Any] = {"seeds": names}
+        for stat in SEED_STATS:
+            vals = [summary[n][stat] for n in names]
+            vals = [v[1] if isinstance(v, list) else v for v in vals]
+            entry[stat] = summarize([float("nan") if v is None else v for v in vals])
+        out[algo] = entry
     return out
 
 
@@ -85,6 +110,23 @@ def render_markdown(doc: dict[str, Any], info: dict[str, Any]) -> str:
         "IQM over the cases each planner ran; gap = (J_exact - J) / |J_exact|; P(J > J_greedy) "
         "counts ties as 1/2, 95 % bootstrap CI over cases.",
     ]
+    for algo, entry in doc.get("training_seeds", {}).items():
+        lines += [
+            "",
+            f"{algo} over {len(entry['seeds'])} training seeds ({', '.join(entry['seeds'])}): "
+            "IQM over the seeds [95 % bootstrap CI over the seeds]; per seed",
+            "",
+            "| statistic | IQM [95 % CI] | per seed |",
+            "|---|---|---|",
+        ]
+        for stat in SEED_STATS:
+            e = entry[stat]
+            lo, hi = e["ci95"]
+            per = ", ".join("n/a" if v is None else f"{v:.4f}" for v in e["per_seed"])
+            lines.append(
+                f"| {stat} | {num(e['iqm'], '{:.4f}')} [{num(lo, '{:.4f}')}, "
+                f"{num(hi, '{:.4f}')}] | {per} |"
+            )
     errors = [c for c in doc["cases"] if c["error"]]
     if errors:
         lines += ["", "Failures (first 10):", ""]

@@ -229,3 +229,66 @@ def test_summary_hand_computed():
     # gaps: (100 - 90) / 100 = 0.1 and (-50 - -60) / 50 = 0.2
     assert g["iqm_j_gap_to_optimum"] == pytest.approx(0.15)
     assert g["iqm_energy_ratio_to_optimum"] == pytest.approx((1.2 + 1.0) / 2)
+
+
+def test_training_seeds_fly_each_policy_file_and_summarize_over_seeds(tmp_path, capsys):
+    import torch
+
+    from planner.learned import shipped_policy_path
+
+    shipped = shipped_policy_path("pomo")
+    blob = torch.load(shipped, map_location="cpu", weights_only=True)
+    blob["config"] = {**blob["config"], "seed": 7}  # the same weights, saved as seed 7's run
+    other = tmp_path / "seed7.pt"
+    torch.save(blob, other)
+    out = tmp_path / "o"
+    argv = ["experiment", "heldout", "--cases", "2", "--algos", "greedy", "--time-limit-s", "2"]
+    argv += ["--workers", "0", "--no-progress", "--out", str(out)]
+    assert main(argv + ["--policies", f"pomo={shipped},{other}"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert set(doc["summary"]) == {"greedy", "pomo#0", "pomo#7"}
+    rows = {(c["scenario"], c["algo"]): c for c in doc["cases"]}
+    for name in {c["scenario"] for c in doc["cases"]}:  # same weights: the same plans
+        assert rows[(name, "pomo#0")]["objective_j"] == rows[(name, "pomo#7")]["objective_j"]
+    seeds = doc["training_seeds"]["pomo"]
+    assert seeds["seeds"] == ["pomo#0", "pomo#7"]
+    sat = seeds["iqm_satisfaction"]
+    assert sat["per_seed"] == [doc["summary"][n]["iqm_satisfaction"] for n in seeds["seeds"]]
+    assert seeds["p_improvement_over_greedy"]["per_seed"] == [
+        doc["summary"][n]["p_improvement_over_greedy"][1] for n in seeds["seeds"]
+    ]
+    assert "over 2 training seeds" in (out / "results.md").read_text()
+    run = json.loads((out / "run.json").read_text())
+    assert run["policies"]["pomo#7"] == str(other.resolve())
+    # bad input: one line naming the flag, and nothing written
+    bad = tmp_path / "bad"
+    assert main(argv[:-1] + [str(bad), "--policies", "pomo=" + str(tmp_path / "no.pt")]) == 2
+    assert "--policies" in capsys.readouterr().err and not bad.exists()
+    assert main(argv[:-1] + [str(bad), "--policies", "nosuch=" + str(other)]) == 2
+    assert "--policies: 'nosuch' is not a planner" in capsys.readouterr().err
+
+
+def test_seed_summary_hand_computed():
+    from types import SimpleNamespace
+
+    from planner.heldout_report import summarize_seeds
+
+    def s(sat, p):
+        return {
+            "iqm_satisfaction": sat,
+            "worst_satisfaction": sat,
+            "iqm_energy_ratio_to_optimum": 1.0,
+            "iqm_j_gap_to_optimum": 0.0,
+            "p_improvement_over_greedy": [p - 0.1, p, p + 0.1],
+        }
+
+    summary = {f"a#{k}": s(v, p) for k, v, p in ((0, 0.9, 0.5), (1, 1.0, 0.9), (2, 0.8, 0.7))}
+    summary["a#3"] = s(1.0, 1.0)
+    variants = [SimpleNamespace(algo="a", name=f"a#{k}") for k in range(4)]
+    out = summarize_seeds(summary, variants)["a"]
+    assert out["seeds"] == ["a#0", "a#1", "a#2", "a#3"]
+    # IQM of 4 values drops one at each end: mean(0.9, 1.0) and mean(0.7, 0.9)
+    assert out["iqm_satisfaction"]["iqm"] == pytest.approx(0.95)
+    assert out["p_improvement_over_greedy"]["iqm"] == pytest.approx(0.8)
+    lo, hi = out["iqm_satisfaction"]["ci95"]
+    assert 0.8 <= lo <= 0.95 <= hi <= 1.0
