@@ -150,22 +150,34 @@ class Flights:
 
         results = await asyncio.gather(*(one(s) for s in sysids), return_exceptions=True)
         uploaded = 0
+        dropped: list[int] = []
         for sysid, res in zip(sysids, results, strict=True):
             if isinstance(res, BaseException):
                 if isinstance(res, asyncio.CancelledError):
                     raise res
                 if isinstance(res, MissionEndedError):
                     continue
+                was_flying = run.uavs[sysid].state == UavState.FLYING
                 run.uavs[sysid].state = UavState.LEFT
+                dropped.append(sysid)
                 self.store.event(
                     "upload_failed",
                     f"vehicle {sysid}: {res or type(res).__name__}; dropped from the swarm",
                     mission_id=run.mission_id,
                     sysid=sysid,
                 )
+                v = views.get(sysid)
+                if was_flying and v is not None and v.in_air:  # never left hovering up there
+                    self.homes(run).send_home(sysid, "its new mission could not be uploaded")
             else:
                 uploaded += 1
         self.store.bump(run, uploads=uploaded)
+        if dropped and run.active():
+            # its targets go to the others, as for any vehicle that leaves (after this replan
+            # or launch: the new one waits for run.lock)
+            self.spawn_replan(
+                run, "; ".join(f"vehicle {s} left (its upload failed)" for s in dropped)
+            )
         return uploaded > 0
 
     # -- replanning
