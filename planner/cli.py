@@ -49,8 +49,13 @@ def _train(args: argparse.Namespace) -> int:
 def _train_shipped(args: argparse.Namespace) -> int:
     from planner.training import train_shipped
 
+    _refuse(
+        [f"--workers: {args.workers} must be >= 1 (learners trained side by side)"]
+        if args.workers < 1
+        else []
+    )
     for algo, path in train_shipped(
-        out=args.out, only=args.only, progress=not args.no_progress
+        out=args.out, only=args.only, progress=not args.no_progress, workers=args.workers
     ).items():
         print(f"{algo}: {path} ({path.stat().st_size // 1024} KiB)")
     return 0
@@ -211,6 +216,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     ts.add_argument("--only", nargs="*", choices=LEARNERS, default=None, help="only these learners")
     ts.add_argument("--no-progress", action="store_true")
+    ts.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="learners trained side by side, one process each (default 2: the 2-core machine; "
+        "1: one after the other)",
+    )
     ts.set_defaults(func=_train_shipped)
 
     pl = sub.add_parser("plan", help="plan one time frame with a planner")

@@ -145,3 +145,28 @@ def test_every_trainer_returns_one_result_type(tmp_path):
         train_any("ppo", Scenario(), out=tmp_path, cfg=_tiny(episodes=1))
     with pytest.raises(SwarmplanError, match="wrote no files"):
         _ = TrainResult(run="a2c", path=None, history=[], samples=0, wall_s=0.0).policy_file
+
+
+def test_train_shipped_side_by_side_gives_the_same_files_as_one_after_the_other(
+    tmp_path, monkeypatch
+):
+    """train-shipped with 2 worker processes writes each learner's policy as a run in this
+    process does (the configs travel with the jobs)."""
+    import planner.training as training
+    from planner.configs import PomoConfig
+
+    tiny = {
+        "shared": _tiny(episodes=2, seed=3),
+        "pomo": PomoConfig(seed=1, episodes=2, instances=2, rollouts=4, channels=8, layers=2),
+    }
+    monkeypatch.setattr(training, "SHIPPED", tiny)
+    seq = training.train_shipped(out=tmp_path / "seq", workers=1)
+    par = training.train_shipped(out=tmp_path / "par", workers=2)
+    assert list(seq) == list(par) == ["shared", "pomo"]
+    for algo in tiny:
+        a = torch.load(seq[algo], map_location="cpu", weights_only=False)
+        b = torch.load(par[algo], map_location="cpu", weights_only=False)
+        sa, sb = a["state_dict"], b["state_dict"]
+        assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa), algo
+    with pytest.raises(ValueError, match="workers"):
+        training.train_shipped(out=tmp_path / "x", workers=0)
