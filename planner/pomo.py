@@ -24,6 +24,8 @@ cost model of :func:`samples_per_view` (16 to 128 rollouts of the frame's slots 
 from __future__ import annotations
 
 import logging
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +33,15 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from planner.base import FramePlanner, Plan, SwarmState, register_planner
+from planner.base import (
+    FramePlanner,
+    Plan,
+    SwarmState,
+    plan_from_core,
+    register_planner,
+    state_to_core,
+)
+from planner.pomo_fused import FusedForward
 from planner.pomo_net import CellTables, PomoNet, fly, transforms_for, views_of
 from sim.core import SwarmBatch
 from sim.errors import SwarmplanError
@@ -46,6 +56,7 @@ __all__ = [
     "save_pomo",
     "load_pomo",
     "search",
+    "SearchResult",
     "replicate",
 ]
 
@@ -140,6 +151,17 @@ def replicate(core: SwarmBatch, b: int, n: int) -> SwarmBatch:
     return new
 
 
+@dataclass
+class SearchResult:
+    """What :func:`search` returns: the best rollout from env ``b``'s state."""
+
+    seq: NDArray[np.int64]  # (T, U) its joint moves (rows past its end are hovers)
+    objective_j: float  # its J from that state
+    n_rollouts: int  # rollouts flown
+    cells: NDArray[np.int64]  # (T', U) every UAV's cell after each of its T' slots (-1: none)
+    final: SwarmBatch  # a one-env batch in its end state (metrics)
+
+
 def search(
     net: PomoNet,
     core: SwarmBatch,
@@ -148,9 +170,11 @@ def search(
     b: int = 0,
     samples: int | None,
     seed: int,
-) -> tuple[NDArray[np.int64], float, int]:
-    """The best rollout from env ``b``'s state: its joint moves ``(T, U)``, its J and the number
-    of rollouts flown (module docstring)."""
+    forward: FusedForward | None = None,
+) -> SearchResult:
+    """The best rollout from env ``b``'s state (module docstring). ``forward``: the compiled
+    forward pass of ``net`` on this grid (:class:`planner.pomo_fused.FusedForward`; ``None``:
+    torch's, the same logits to float rounding)."""
     views = transforms_for(tables.rows, tables.cols)
     G = len(views)
     slots_left = int(tables.n_slots - core.slot[b])
@@ -163,9 +187,27 @@ def search(
     greedy = np.zeros(G * per, dtype=bool)
     greedy[::per] = True
     rng = np.random.default_rng([int(seed), int(core.slot[b])])
-    r = fly(net, batch, tables, views=views_of(groups), rng=rng, greedy=greedy, prune=True)
+    r = fly(
+        net,
+        batch,
+        tables,
+        views=views_of(groups),
+        rng=rng,
+        greedy=greedy,
+        prune=True,
+        forward=forward.logits if forward is not None else None,
+        track=True,
+    )
     best = int(np.argmax(r.returns))
-    return r.actions[:, best].copy(), float(r.returns[best]), G * per
+    assert r.positions is not None
+    flown = int(batch.slot[best] - core.slot[b])  # the slots until its frame ended
+    return SearchResult(
+        seq=r.actions[:, best].copy(),
+        objective_j=float(r.returns[best]),
+        n_rollouts=G * per,
+        cells=r.positions[:flown, best].copy(),
+        final=replicate(batch, best, 1),
+    )
 
 
 @register_planner("pomo")
@@ -214,6 +256,7 @@ class PomoPlanner(FramePlanner):
         path = Path(policy_path) if policy_path is not None else shipped_policy_path("pomo")
         self.net, self.blob = load_pomo(path)
         self.tables = CellTables(self.model)
+        self.forward = FusedForward(self.net, self.model.rows, self.model.cols)
         self.samples = None if samples is None else int(samples)
         self.seed = int(seed)
         self.value: list[float] = []
@@ -223,16 +266,45 @@ class PomoPlanner(FramePlanner):
         self._seq: list[NDArray[np.int64]] = []
         self._start_slot = core.slot.copy()
         self.value = []
+        self.found: list[SearchResult] = []
         for b in range(core.B):
-            seq, j, n = search(
-                self.net, core, self.tables, b=b, samples=self.samples, seed=self.seed
+            res = search(
+                self.net,
+                core,
+                self.tables,
+                b=b,
+                samples=self.samples,
+                seed=self.seed,
+                forward=self.forward,
             )
-            self._seq.append(seq)
-            self.value.append(j)
-            self.n_rollouts = n
+            self._seq.append(res.seq)
+            self.value.append(res.objective_j)
+            self.n_rollouts = res.n_rollouts
+            self.found.append(res)
 
     def plan(self, state: SwarmState | None = None) -> Plan:
-        plan = super().plan(state)
+        """:meth:`Planner.plan` without its replay: the search flew the chosen rollout in a
+        :class:`SwarmBatch` already, from the same state with the same random generator, so
+        its cells after each slot and its end state are the replay's (tested)."""
+        state = state or SwarmState.initial(self.scenario)
+        core = state_to_core(self.model, state)
+        t0 = time.perf_counter()
+        self.begin_frame(core)
+        self.solve_ms = 1000.0 * (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        self.actions(core)  # what each slot's decision costs: one stored row
+        decision_ms = 1000.0 * (time.perf_counter() - t0)
+        found = self.found[0]
+        cols = self.model.cols
+        ids = sorted(state.cells)
+        tracks: dict[int, list[list[int]]] = {u: [list(state.cells[u])] for u in ids}
+        for row in found.cells.tolist():
+            for u in ids:
+                if row[u] >= 0:
+                    tracks[u].append([row[u] // cols, row[u] % cols])
+        plan = plan_from_core(
+            algo=self.name, core=found.final, tracks=tracks, decision_ms=decision_ms
+        )
         plan.extra["solve_ms"] = self.solve_ms
         plan.extra["rollouts"] = self.n_rollouts
         plan.extra["predicted_return"] = self.value[0] if self.value else float("nan")

@@ -33,7 +33,7 @@ change to a plane would have to be made in two files that must agree bit for bit
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import cast
 
@@ -79,6 +79,9 @@ PLANES = (
 UAV_FEATS = ("moves_left_per_side", "moves_left_per_frame", "own_open_demand")
 ACT_FEATS = ("is_hover", "energy", "target_open_demand", "target_uncovered", "time_left_after")
 N_PLANES = len(PLANES)
+#: an inference forward pass for :func:`fly`: ``(x, pos, tgt, uav_f, act_f, views) -> logits``,
+#: numpy arrays in and out (:meth:`planner.pomo_fused.FusedForward.logits`)
+Forward = Callable[..., NDArray[np.float32]]
 
 
 class PomoNet(nn.Module):
@@ -511,6 +514,8 @@ class Rollouts:
     record: list[tuple] = field(
         default_factory=list
     )  # per slot (x, pos, tgt, uav_f, act_f, mask, a)
+    #: (T, N, U) every UAV's cell after each slot (-1: inactive), with ``track=True``
+    positions: NDArray[np.int64] | None = None
 
 
 def fly(
@@ -523,6 +528,8 @@ def fly(
     greedy: NDArray[np.bool_] | None = None,
     record: bool = False,
     prune: bool = False,
+    forward: Forward | None = None,
+    track: bool = False,
 ) -> Rollouts:
     """Fly every env of ``core`` to the end of its frame with the policy.
 
@@ -532,29 +539,47 @@ def fly(
     :param record: keep each slot's inputs, masks and actions (for the policy gradient).
     :param prune: stop an env once even :func:`return_bound` cannot lift it above the best
         finished env (its return is then ``-inf``): the best env and its return are unchanged.
+    :param forward: the logits of the live envs from numpy arrays ``(x, pos, tgt, uav_f, act_f,
+        views)`` instead of :func:`logits_sym` (the search's
+        :meth:`planner.pomo_fused.FusedForward.logits`, the same logits to float rounding);
+        not with ``record``, whose inputs feed the policy gradient.
+    :param track: keep every UAV's cell after each slot (:attr:`Rollouts.positions`).
     """
+    if forward is not None and record:
+        raise ValueError("fly: forward= is an inference path; record=True needs logits_sym")
     N = core.B
     ret = np.zeros(N)
     pruned = np.zeros(N, dtype=bool)
     acts: list[NDArray[np.int64]] = []
     rews: list[NDArray[np.float64]] = []
     rec: list[tuple] = []
+    cells: list[NDArray[np.int64]] = []
+    views_np = views.numpy()
     # inference tensors cannot be saved for backward: the recorded inputs need no_grad
     with torch.no_grad() if record else torch.inference_mode():
         while not core.done.all():
             x, pos, uav_f, act_f = tables.features(core)
             tgt = tables.target[pos]
-            xt, pt, tt = torch.from_numpy(x), torch.from_numpy(pos), torch.from_numpy(tgt)
-            uf, af = torch.from_numpy(uav_f), torch.from_numpy(act_f)
             live = np.flatnonzero(~core.done)
-            logits = np.zeros((N, core.U, N_ACTIONS), dtype=np.float32)
-            if len(live) == N:
-                logits[:] = logits_sym(net, xt, pt, tt, uf, af, views).numpy()
-            else:  # envs whose frame is over take no decision: leave them out of the forward
-                li = torch.from_numpy(live)
-                logits[live] = logits_sym(
-                    net, xt[li], pt[li], tt[li], uf[li], af[li], views[li]
-                ).numpy()
+            if forward is not None:
+                if len(live) == N:
+                    logits = forward(x, pos, tgt, uav_f, act_f, views_np)
+                else:  # envs whose frame is over take no decision
+                    logits = np.zeros((N, core.U, N_ACTIONS), dtype=np.float32)
+                    logits[live] = forward(
+                        x[live], pos[live], tgt[live], uav_f[live], act_f[live], views_np[live]
+                    )
+            else:
+                xt, pt, tt = torch.from_numpy(x), torch.from_numpy(pos), torch.from_numpy(tgt)
+                uf, af = torch.from_numpy(uav_f), torch.from_numpy(act_f)
+                logits = np.zeros((N, core.U, N_ACTIONS), dtype=np.float32)
+                if len(live) == N:
+                    logits[:] = logits_sym(net, xt, pt, tt, uf, af, views).numpy()
+                else:  # envs whose frame is over take no decision: leave them out of the forward
+                    li = torch.from_numpy(live)
+                    logits[live] = logits_sym(
+                        net, xt[li], pt[li], tt[li], uf[li], af[li], views[li]
+                    ).numpy()
             noise = None
             if rng is not None:
                 noise = rng.gumbel(size=logits.shape)
@@ -564,6 +589,8 @@ def fly(
             if record:
                 rec.append((xt, pt, tt, uf, af, torch.from_numpy(m), torch.from_numpy(a)))
             r, _ = core.step(a)
+            if track:
+                cells.append(core.pos.copy())
             ret += r.sum(axis=1)
             acts.append(a)
             rews.append(r.sum(axis=1))
@@ -578,8 +605,16 @@ def fly(
     T = len(acts)
     stacked = np.stack(acts) if T else np.zeros((0, N, core.U), dtype=np.int64)
     rew = np.stack(rews) if T else np.zeros((0, N))
+    positions = None
+    if track:
+        positions = np.stack(cells) if T else np.zeros((0, N, core.U), dtype=np.int64)
     return Rollouts(
-        returns=ret, actions=stacked, metrics=core.metrics(), slot_rewards=rew, record=rec
+        returns=ret,
+        actions=stacked,
+        metrics=core.metrics(),
+        slot_rewards=rew,
+        record=rec,
+        positions=positions,
     )
 
 

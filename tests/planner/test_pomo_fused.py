@@ -1,0 +1,160 @@
+"""The search's compiled forward pass (planner.pomo_fused) computes the torch one, and the pomo
+planner's replay-free ``plan()`` is the plan the base class's replay gives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import planner.pomo_fused as pf
+from planner.base import Planner, SwarmState, get_planner
+from planner.learned import shipped_policy_path
+from planner.pomo import load_pomo
+from planner.pomo_fused import FusedForward, tap_table
+from planner.pomo_net import (
+    N_PLANES,
+    CellTables,
+    PomoNet,
+    fly,
+    logits_sym,
+    transforms_for,
+    views_of,
+)
+from sim.config import Scenario
+from sim.core import SwarmBatch
+from sim.generator import EVAL_SEED_BASE, generate_scenario
+from sim.model import SystemModel
+
+
+def _inputs(rows: int, cols: int, n: int, U: int, seed: int):
+    gen = torch.Generator().manual_seed(seed)
+    ks = transforms_for(rows, cols)
+    views = torch.tensor([ks[i % len(ks)] for i in range(n)])
+    x = torch.rand(n, N_PLANES, rows, cols, generator=gen)
+    pos = torch.randint(0, rows * cols, (n, U), generator=gen)
+    tgt = torch.randint(0, rows * cols, (n, U, 5), generator=gen)
+    uav_f = torch.randn(n, U, 3, generator=gen)
+    act_f = torch.randn(n, U, 5, 5, generator=gen)
+    return x, pos, tgt, uav_f, act_f, views
+
+
+@pytest.mark.parametrize(
+    ("rows", "cols", "n", "layers"),
+    [(5, 5, 16, 4), (5, 5, 3, 5), (4, 7, 8, 4), (9, 3, 4, 4), (12, 12, 6, 4), (1, 1, 2, 2)],
+)
+@pytest.mark.parametrize("gemm", [True, False])
+def test_fused_logits_are_the_torch_ones(monkeypatch, rows, cols, n, layers, gemm):
+    """Every view, both conv forms (im2col products and torch's conv), dilations inside and past
+    the grid: the logits of logits_sym to float32 rounding."""
+    monkeypatch.setattr(pf, "GEMM_MAX_ROWS", 10**9 if gemm else 0)
+    torch.manual_seed(rows * 100 + cols)
+    net = PomoNet(16, layers, 12).eval().inference_layout()
+    x, pos, tgt, uav_f, act_f, views = _inputs(rows, cols, n, 3, seed=n)
+    with torch.inference_mode():
+        want = logits_sym(net, x, pos, tgt, uav_f, act_f, views).numpy()
+    got = FusedForward(net, rows, cols).logits(
+        x.numpy(), pos.numpy(), tgt.numpy(), uav_f.numpy(), act_f.numpy(), views.numpy()
+    )
+    assert got.shape == want.shape and got.dtype == np.float32
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    assert np.abs(want).max() > 0.01  # not a vacuous comparison
+
+
+def test_tap_table_reads_the_dilated_neighbours():
+    t = tap_table(3, 4, 2)  # cell (1, 1) = 5: taps at rows -1, 1, 3 and cols -1, 1, 3
+    assert t[5].tolist() == [-1, -1, -1, -1, 5, 7, -1, -1, -1]
+    assert t[0].tolist() == [-1, -1, -1, -1, 0, 2, -1, 8, 10]
+
+
+def test_fly_with_the_fused_forward_flies_the_same_rollouts():
+    """The shipped policy's sampled rollouts on a generated layout (joins, leaves, forbidden
+    cells): the same moves and returns with either forward pass."""
+    net, _ = load_pomo(shipped_policy_path("pomo"))
+    sc = generate_scenario(EVAL_SEED_BASE + 4)
+    model = SystemModel.from_scenario(sc)
+    tables = CellTables(model)
+    ks = transforms_for(model.rows, model.cols)
+    groups = [(2 * i, 2 * i + 2, k) for i, k in enumerate(ks)]
+    fused = FusedForward(net, model.rows, model.cols)
+    out = []
+    for forward in (None, fused.logits):
+        core = SwarmBatch(model, 2 * len(ks))
+        core.reset([5 + i for i in range(core.B)])
+        r = fly(
+            net,
+            core,
+            tables,
+            views=views_of(groups),
+            rng=np.random.default_rng(2),
+            prune=True,
+            forward=forward,
+            track=True,
+        )
+        out.append(r)
+    np.testing.assert_array_equal(out[0].actions, out[1].actions)
+    np.testing.assert_array_equal(out[0].returns, out[1].returns)
+    np.testing.assert_array_equal(out[0].positions, out[1].positions)
+
+
+def test_fly_refuses_the_fused_forward_when_recording():
+    net = PomoNet(4, 1, 4)
+    sc = Scenario().with_uavs(3)
+    model = SystemModel.from_scenario(sc)
+    core = SwarmBatch(model, 1)
+    core.reset()
+    fused = FusedForward(net, model.rows, model.cols)
+    with pytest.raises(ValueError, match="record=True"):
+        fly(
+            net,
+            core,
+            CellTables(model),
+            views=torch.zeros(1, dtype=torch.long),
+            rng=None,
+            record=True,
+            forward=fused.logits,
+        )
+
+
+def _states(sc: Scenario) -> list[SwarmState]:
+    out = [SwarmState.initial(sc)]
+    if sc.grid.rows == 5 and sc.grid.cols == 5 and sc.uav.max_count >= 5:
+        common = {
+            "slot": 9,
+            "remaining_demand": {(1, 3): 1, (2, 0): 0, (4, 3): 2},
+            "visited": frozenset({(4, 0), (4, 1), (3, 1), (2, 0), (1, 3), (2, 3)}),
+        }
+        out.append(  # after a leave (slot 2 gone) and a join (slot 4)
+            SwarmState(
+                cells={0: (2, 0), 1: (3, 1), 3: (1, 3), 4: (4, 0)},
+                time_used_s={0: 80.0, 1: 70.0, 3: 85.0, 4: 0.0},
+                **common,
+            )
+        )
+    return out
+
+
+def _random_events() -> Scenario:
+    d = Scenario().with_uavs(5).model_dump()
+    d["swarm"]["join_prob"] = 0.2
+    d["swarm"]["leave_prob"] = 0.1
+    return Scenario.model_validate(d)
+
+
+@pytest.mark.parametrize("case", ["paper7", "paper5", "gen2", "gen9", "random-events"])
+def test_plan_without_replay_is_the_replayed_plan(case):
+    """PomoPlanner.plan reads the routes and the predicted metrics off the search's own rollout;
+    Planner.plan replays the stored moves in a fresh core: the same plan, field for field."""
+    if case.startswith("paper"):
+        sc = Scenario().with_uavs(int(case[5:]))
+    elif case == "random-events":
+        sc = _random_events()
+    else:
+        sc = generate_scenario(EVAL_SEED_BASE + int(case[3:]))
+    planner = get_planner("pomo", sc)
+    for state in _states(sc):
+        got = planner.plan(state)
+        want = Planner.plan(planner, state)
+        assert got.uavs == want.uavs
+        assert got.predicted == want.predicted
+        assert sum(len(u.cells) for u in got.uavs) > len(got.uavs)  # the UAVs moved
