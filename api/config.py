@@ -159,6 +159,13 @@ class Settings(BaseSettings):
         le=1_073_741_824,
         description="largest request body accepted (bytes); a larger one is a 413 before it is read whole",
     )
+    read_cache_bytes: int = Field(
+        16 * 1024 * 1024,
+        ge=0,
+        le=1_073_741_824,
+        description="bytes of public views (mission lists and details) the read cache keeps at most "
+        "(api.read_cache: never stale, least recently used out); 0 turns it off",
+    )
     max_plan_size: int = Field(
         50_000,
         ge=1,

@@ -1,6 +1,7 @@
 """FastAPI dependencies as ``Annotated`` aliases: ``SessionDep``, ``SettingsDep``,
-``ControlDep``, ``ApiKeyDep`` (the API key on every mutating route) and ``ReadKeyDep`` (the key
-on every read of missions, plans and vehicles, unless ``SWARMPLAN_PUBLIC_READS``).
+``ControlDep``, ``ReadCacheDep`` (:mod:`api.read_cache`), ``ApiKeyDep`` (the API key on every
+mutating route) and ``ReadKeyDep`` (the key on every read of missions, plans and vehicles, unless
+``SWARMPLAN_PUBLIC_READS``).
 
 :class:`api.limits.GuardMiddleware` checks the same keys before a request body is read; these
 dependencies say which routes need one (the middleware reads them off the routes) and put the
@@ -22,6 +23,7 @@ from sqlmodel import Session
 from api.config import Settings
 from api.control import ControlCenter
 from api.problems import Problem
+from api.read_cache import ReadCache
 
 __all__ = [
     "SessionDep",
@@ -29,6 +31,7 @@ __all__ = [
     "ControlDep",
     "ApiKeyDep",
     "ReadKeyDep",
+    "ReadCacheDep",
     "WS_KEY_PROTOCOL",
     "get_session",
     "require_api_key",
@@ -113,6 +116,11 @@ async def get_control(request: Request) -> ControlCenter:
     return request.app.state.control
 
 
+async def get_read_cache(request: Request) -> ReadCache:
+    """The engine's read cache of public views (:mod:`api.read_cache`)."""
+    return request.app.state.read_cache
+
+
 def _check(request: Request, creds: HTTPAuthorizationCredentials | None) -> str:
     given = None
     if creds is not None and creds.scheme.lower() == "bearer" and creds.credentials:
@@ -159,3 +167,4 @@ SessionDep = Annotated[Session, Depends(get_session)]
 ControlDep = Annotated[ControlCenter, Depends(get_control)]
 ApiKeyDep = Annotated[str, Depends(require_api_key)]
 ReadKeyDep = Annotated[str | None, Depends(require_read_key)]
+ReadCacheDep = Annotated[ReadCache, Depends(get_read_cache)]

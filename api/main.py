@@ -25,6 +25,7 @@ from api.errors import install_domain_error_handlers
 from api.fleet import Fleet
 from api.limits import GuardMiddleware, document_guard
 from api.problems import install_problem_handlers
+from api.read_cache import cache_of
 from api.routes import dashboard, health, metrics, missions, preview, vehicles, ws
 from sim.errors import SwarmplanError
 
@@ -105,6 +106,7 @@ def create_app(
             engine.dispose()  # frees the database's service lock at once
             raise
         app.state.engine = engine
+        app.state.read_cache = cache_of(engine, max_bytes=settings.read_cache_bytes)
         app.state.control = control
         emulator: Any = None
         try:

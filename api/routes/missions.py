@@ -12,11 +12,12 @@ from fastapi.responses import JSONResponse, PlainTextResponse
 from sqlalchemy.exc import IntegrityError
 
 from api import crud
-from api.deps import ApiKeyDep, ControlDep, ReadKeyDep, SessionDep, SettingsDep
+from api.deps import ApiKeyDep, ControlDep, ReadCacheDep, ReadKeyDep, SessionDep, SettingsDep
 from api.export import MEDIA_TYPES, ExportFormat, mission_bundle, plan_geojson, plan_kml
 from api.limits import check_plan_size, is_planning_error, planned_uavs, planning_problem
 from api.models import MissionState
 from api.problems import PROBLEM_RESPONSES, Problem, problem_doc
+from api.read_cache import MISSIONS, mission_dep
 from api.schemas import AbortOutcome, AbortPublic, MissionCreate, MissionPublic, MissionsPublic
 from sim.errors import SwarmplanError
 
@@ -131,21 +132,34 @@ async def create_mission(
     return crud.mission_public(mission)
 
 
+def _json(body: bytes) -> Response:
+    """A view of :mod:`api.read_cache` (the JSON its response model gives) as the answer."""
+    return Response(body, media_type="application/json")
+
+
 @router.get("", response_model=MissionsPublic, operation_id="list_missions")
 async def list_missions(
     session: SessionDep,
+    cache: ReadCacheDep,
     _key: ReadKeyDep,
     state: Annotated[MissionState | None, Query(description="only missions in this state")] = None,
     offset: Annotated[int, Query(ge=0, le=MAX_OFFSET, description="missions to skip")] = 0,
     limit: Annotated[int, Query(ge=1, le=500, description="missions per page (newest first)")] = 50,
-) -> MissionsPublic:
+) -> Response:
     """The stored missions, newest first, one page at a time (``count`` is all of them)."""
     st = state.value if state is not None else None
-    rows = crud.list_missions(session=session, offset=offset, limit=limit, state=st)
-    return MissionsPublic(
-        data=[crud.mission_public(m) for m in rows],
-        count=crud.count_missions(session=session, state=st),
-    )
+    key = ("missions", st, offset, limit)
+    body = cache.get(key)
+    if body is None:
+        token = cache.token()  # before the reads: a write committed after it is never hidden
+        rows = crud.list_missions(session=session, offset=offset, limit=limit, state=st)
+        view = MissionsPublic(
+            data=[crud.mission_public(m) for m in rows],
+            count=crud.count_missions(session=session, state=st),
+        )
+        body = view.model_dump_json().encode()
+        cache.put(key, (MISSIONS,), token, body)
+    return _json(body)
 
 
 def _get(session: Any, mission_id: str) -> Any:
@@ -157,11 +171,20 @@ def _get(session: Any, mission_id: str) -> Any:
 
 @router.get("/{mission_id}", response_model=MissionPublic, operation_id="read_mission")
 async def read_mission(
-    session: SessionDep, mission_id: MissionId, _key: ReadKeyDep
-) -> MissionPublic:
+    session: SessionDep, cache: ReadCacheDep, mission_id: MissionId, _key: ReadKeyDep
+) -> Response:
     """State, per-UAV progress, visits, demand satisfaction, coverage, energy and the event log."""
-    m = _get(session, mission_id)
-    return crud.mission_public(m, events=crud.list_events(session=session, mission_id=mission_id))
+    key = ("mission", mission_id)
+    body = cache.get(key)
+    if body is None:
+        token = cache.token()  # before the reads: a write committed after it is never hidden
+        m = _get(session, mission_id)
+        view = crud.mission_public(
+            m, events=crud.list_events(session=session, mission_id=mission_id)
+        )
+        body = view.model_dump_json().encode()
+        cache.put(key, (mission_dep(mission_id),), token, body)
+    return _json(body)
 
 
 @router.post("/{mission_id}/start", response_model=MissionPublic, operation_id="start_mission")
