@@ -24,8 +24,6 @@ cost model of :func:`samples_per_view` (16 to 128 rollouts of the frame's slots 
 from __future__ import annotations
 
 import logging
-import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,14 +31,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from planner.base import (
-    FramePlanner,
-    Plan,
-    SwarmState,
-    plan_from_core,
-    register_planner,
-    state_to_core,
-)
+from planner.base import FramePlanner, Plan, SwarmState, register_planner
 from planner.pomo_fused import FusedForward
 from planner.pomo_net import CellTables, PomoNet, fly, transforms_for, views_of
 from sim.core import SwarmBatch
@@ -56,7 +47,6 @@ __all__ = [
     "save_pomo",
     "load_pomo",
     "search",
-    "SearchResult",
     "replicate",
 ]
 
@@ -151,17 +141,6 @@ def replicate(core: SwarmBatch, b: int, n: int) -> SwarmBatch:
     return new
 
 
-@dataclass
-class SearchResult:
-    """What :func:`search` returns: the best rollout from env ``b``'s state."""
-
-    seq: NDArray[np.int64]  # (T, U) its joint moves (rows past its end are hovers)
-    objective_j: float  # its J from that state
-    n_rollouts: int  # rollouts flown
-    cells: NDArray[np.int64]  # (T', U) every UAV's cell after each of its T' slots (-1: none)
-    final: SwarmBatch  # a one-env batch in its end state (metrics)
-
-
 def search(
     net: PomoNet,
     core: SwarmBatch,
@@ -171,10 +150,11 @@ def search(
     samples: int | None,
     seed: int,
     forward: FusedForward | None = None,
-) -> SearchResult:
-    """The best rollout from env ``b``'s state (module docstring). ``forward``: the compiled
-    forward pass of ``net`` on this grid (:class:`planner.pomo_fused.FusedForward`; ``None``:
-    torch's, the same logits to float rounding)."""
+) -> tuple[NDArray[np.int64], float, int]:
+    """The best rollout from env ``b``'s state: its joint moves ``(T, U)``, its J and the number
+    of rollouts flown (module docstring). ``forward``: the compiled forward pass of ``net`` on
+    this grid (:class:`planner.pomo_fused.FusedForward`); ``None``: torch's (the same logits to
+    float rounding)."""
     views = transforms_for(tables.rows, tables.cols)
     G = len(views)
     slots_left = int(tables.n_slots - core.slot[b])
@@ -196,18 +176,9 @@ def search(
         greedy=greedy,
         prune=True,
         forward=forward.logits if forward is not None else None,
-        track=True,
     )
     best = int(np.argmax(r.returns))
-    assert r.positions is not None
-    flown = int(batch.slot[best] - core.slot[b])  # the slots until its frame ended
-    return SearchResult(
-        seq=r.actions[:, best].copy(),
-        objective_j=float(r.returns[best]),
-        n_rollouts=G * per,
-        cells=r.positions[:flown, best].copy(),
-        final=replicate(batch, best, 1),
-    )
+    return r.actions[:, best].copy(), float(r.returns[best]), G * per
 
 
 @register_planner("pomo")
@@ -256,7 +227,8 @@ class PomoPlanner(FramePlanner):
         path = Path(policy_path) if policy_path is not None else shipped_policy_path("pomo")
         self.net, self.blob = load_pomo(path)
         self.tables = CellTables(self.model)
-        self.forward = FusedForward(self.net, self.model.rows, self.model.cols)
+        #: the search's forward pass (None: torch's logits_sym, the same plans to float rounding)
+        self.forward: FusedForward | None = FusedForward(self.net, self.model.rows, self.model.cols)
         self.samples = None if samples is None else int(samples)
         self.seed = int(seed)
         self.value: list[float] = []
@@ -266,9 +238,8 @@ class PomoPlanner(FramePlanner):
         self._seq: list[NDArray[np.int64]] = []
         self._start_slot = core.slot.copy()
         self.value = []
-        self.found: list[SearchResult] = []
         for b in range(core.B):
-            res = search(
+            seq, j, n = search(
                 self.net,
                 core,
                 self.tables,
@@ -277,34 +248,12 @@ class PomoPlanner(FramePlanner):
                 seed=self.seed,
                 forward=self.forward,
             )
-            self._seq.append(res.seq)
-            self.value.append(res.objective_j)
-            self.n_rollouts = res.n_rollouts
-            self.found.append(res)
+            self._seq.append(seq)
+            self.value.append(j)
+            self.n_rollouts = n
 
     def plan(self, state: SwarmState | None = None) -> Plan:
-        """:meth:`Planner.plan` without its replay: the search flew the chosen rollout in a
-        :class:`SwarmBatch` already, from the same state with the same random generator, so
-        its cells after each slot and its end state are the replay's (tested)."""
-        state = state or SwarmState.initial(self.scenario)
-        core = state_to_core(self.model, state)
-        t0 = time.perf_counter()
-        self.begin_frame(core)
-        self.solve_ms = 1000.0 * (time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        self.actions(core)  # what each slot's decision costs: one stored row
-        decision_ms = 1000.0 * (time.perf_counter() - t0)
-        found = self.found[0]
-        cols = self.model.cols
-        ids = sorted(state.cells)
-        tracks: dict[int, list[list[int]]] = {u: [list(state.cells[u])] for u in ids}
-        for row in found.cells.tolist():
-            for u in ids:
-                if row[u] >= 0:
-                    tracks[u].append([row[u] // cols, row[u] % cols])
-        plan = plan_from_core(
-            algo=self.name, core=found.final, tracks=tracks, decision_ms=decision_ms
-        )
+        plan = super().plan(state)
         plan.extra["solve_ms"] = self.solve_ms
         plan.extra["rollouts"] = self.n_rollouts
         plan.extra["predicted_return"] = self.value[0] if self.value else float("nan")

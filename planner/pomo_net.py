@@ -514,8 +514,6 @@ class Rollouts:
     record: list[tuple] = field(
         default_factory=list
     )  # per slot (x, pos, tgt, uav_f, act_f, mask, a)
-    #: (T, N, U) every UAV's cell after each slot (-1: inactive), with ``track=True``
-    positions: NDArray[np.int64] | None = None
 
 
 def fly(
@@ -529,7 +527,6 @@ def fly(
     record: bool = False,
     prune: bool = False,
     forward: Forward | None = None,
-    track: bool = False,
 ) -> Rollouts:
     """Fly every env of ``core`` to the end of its frame with the policy.
 
@@ -543,7 +540,6 @@ def fly(
         views)`` instead of :func:`logits_sym` (the search's
         :meth:`planner.pomo_fused.FusedForward.logits`, the same logits to float rounding);
         not with ``record``, whose inputs feed the policy gradient.
-    :param track: keep every UAV's cell after each slot (:attr:`Rollouts.positions`).
     """
     if forward is not None and record:
         raise ValueError("fly: forward= is an inference path; record=True needs logits_sym")
@@ -553,7 +549,6 @@ def fly(
     acts: list[NDArray[np.int64]] = []
     rews: list[NDArray[np.float64]] = []
     rec: list[tuple] = []
-    cells: list[NDArray[np.int64]] = []
     views_np = views.numpy()
     # inference tensors cannot be saved for backward: the recorded inputs need no_grad
     with torch.no_grad() if record else torch.inference_mode():
@@ -589,8 +584,6 @@ def fly(
             if record:
                 rec.append((xt, pt, tt, uf, af, torch.from_numpy(m), torch.from_numpy(a)))
             r, _ = core.step(a)
-            if track:
-                cells.append(core.pos.copy())
             ret += r.sum(axis=1)
             acts.append(a)
             rews.append(r.sum(axis=1))
@@ -605,16 +598,8 @@ def fly(
     T = len(acts)
     stacked = np.stack(acts) if T else np.zeros((0, N, core.U), dtype=np.int64)
     rew = np.stack(rews) if T else np.zeros((0, N))
-    positions = None
-    if track:
-        positions = np.stack(cells) if T else np.zeros((0, N, core.U), dtype=np.int64)
     return Rollouts(
-        returns=ret,
-        actions=stacked,
-        metrics=core.metrics(),
-        slot_rewards=rew,
-        record=rec,
-        positions=positions,
+        returns=ret, actions=stacked, metrics=core.metrics(), slot_rewards=rew, record=rec
     )
 
 
