@@ -13,7 +13,9 @@ frame, or a mid-frame state after a join or a leave), one :class:`~sim.core.Swar
 (docs/objective.md) from that state; ties go to the lowest env index (the identity's greedy
 decode first). A rollout that even an upper bound of the return still to come cannot lift
 above the best finished one is stopped early (:func:`planner.pomo_net.return_bound`): the
-chosen plan is the same. S is fixed by the problem size (:func:`samples_per_view`), never by a
+chosen plan is the same. The policy runs through :class:`planner.pomo_fused.FusedForward`
+(compiled kernels around torch's matrix products: the logits of the torch forward to float
+rounding, about half its time on the paper's grid). S is fixed by the problem size (:func:`samples_per_view`), never by a
 clock, so the same seed, policy and state give the same plan. No heuristic plan is a candidate.
 
 **Size bound**: grids up to :data:`MAX_SIDE` x :data:`MAX_SIDE` and :data:`MAX_UAV_SLOTS`
@@ -131,12 +133,14 @@ def replicate(core: SwarmBatch, b: int, n: int) -> SwarmBatch:
     for name in core.state_fields:
         src = getattr(core, name)
         setattr(new, name, np.repeat(src[b : b + 1], n, axis=0))
-    src_rng = core.rngs[b]
+    src_bits = core.rngs[b].bit_generator
+    kind, state = type(src_bits), src_bits.state
+    seeded = np.random.SeedSequence(0)  # a fixed seed, overwritten: no draw from the OS
     rngs = []
     for _ in range(n):
-        g = np.random.Generator(type(src_rng.bit_generator)())
-        g.bit_generator.state = src_rng.bit_generator.state
-        rngs.append(g)
+        bits = kind(seeded)
+        bits.state = state
+        rngs.append(np.random.Generator(bits))
     new.rngs = rngs
     return new
 

@@ -182,6 +182,22 @@ class FusedForward:
         A = tgt.shape[-1]
         R = N * U
         views = np.ascontiguousarray(views, dtype=np.int64)
+        # the kernels index without bounds checks: the shapes and indices are checked here
+        if not (
+            x.shape[0] == N == views.shape[0]
+            and x.size == N * self.c_in * self.n
+            and tgt.shape[:2] == (N, U)
+            and uav_f.shape[:2] == (N, U)
+            and act_f.shape[:3] == (N, U, A)
+        ):
+            raise ValueError(f"FusedForward.logits: inconsistent shapes for {N} envs, {U} UAVs")
+        if N and (
+            views.min() < 0
+            or views.max() > 7
+            or min(pos.min(), tgt.min()) < 0
+            or max(pos.max(), tgt.max()) >= self.n
+        ):
+            raise ValueError("FusedForward.logits: a view id or a cell index is out of range")
         flat = self.trunk_cells(x, views)
         F = flat.shape[1]
         own = np.empty((R, F), dtype=np.float32)

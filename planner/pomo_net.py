@@ -27,7 +27,8 @@ target is on the grid, allowed by eqs. 6-7, within T_max, and free *after* the U
 have moved this slot (:func:`decide_in_order`), so no plan ever contains a blocked move.
 
 Over ~500 lines, one job: the network and the rollout it flies share the plane and feature
-layout above (and the compiled kernels of :mod:`planner.pomo_kernels` mirror it); apart, every
+layout above (and the compiled kernels of :mod:`planner.pomo_kernels` and the search's forward
+pass of :mod:`planner.pomo_fused` mirror it); apart, every
 change to a plane would have to be made in two files that must agree bit for bit.
 """
 
@@ -614,14 +615,20 @@ def return_bound(core: SwarmBatch) -> NDArray[np.float64]:
     if sc.swarm.join_prob > 0:
         uavs = np.full(core.B, core.U)
     else:
-        joins = np.array(
-            [sum(e.join for e in sc.swarm.schedule if e.slot > s) for s in core.slot.tolist()]
-        )
-        uavs = np.minimum(core.active.sum(1) + joins, core.U)
+        uavs = np.minimum(core.active.sum(1) + _joins_after(sc.swarm.schedule, core.slot), core.U)
     uncovered = (~core.covered & ~core.strategic).sum(1)
     r = core.remaining_total
     harmonic = np.cumsum(np.concatenate([[0.0], 1.0 / np.arange(1, max(int(r.max()), 0) + 1)]))
     return uavs * left * w.valid + w.coverage * uncovered + w.strategic * harmonic[r]
+
+
+def _joins_after(schedule, slots: NDArray[np.int64]) -> NDArray[np.int64]:
+    """``(B,)`` the scheduled joins after each env's slot (events with ``slot > s``)."""
+    if not schedule:
+        return np.zeros(len(slots), dtype=np.int64)
+    at = np.array([e.slot for e in schedule], dtype=np.int64)
+    joins = np.array([e.join for e in schedule], dtype=np.int64)
+    return (joins[None, :] * (at[None, :] > slots[:, None])).sum(1)
 
 
 def log_probs(

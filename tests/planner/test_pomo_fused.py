@@ -140,3 +140,16 @@ def test_the_plan_is_the_one_of_the_torch_forward(case):
     assert got.uavs == want.uavs
     assert got.predicted == want.predicted
     assert sum(len(u.cells) for u in got.uavs) > len(got.uavs)  # the UAVs moved
+
+
+def test_fused_forward_refuses_inconsistent_inputs():
+    """The compiled kernels index without bounds checks: bad shapes or indices are refused."""
+    net = PomoNet(4, 2, 4).eval()
+    ff = FusedForward(net, 5, 5)
+    x, pos, tgt, uav_f, act_f, views = (t.numpy() for t in _inputs(5, 5, 2, 3, seed=0))
+    with pytest.raises(ValueError, match="shapes"):
+        ff.logits(x, pos, tgt[:1], uav_f, act_f, views)
+    with pytest.raises(ValueError, match="out of range"):
+        ff.logits(x, pos + 25, tgt, uav_f, act_f, views)
+    with pytest.raises(ValueError, match="out of range"):
+        ff.logits(x, pos, tgt, uav_f, act_f, views + 8)
