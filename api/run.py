@@ -140,6 +140,9 @@ class UavTrack:
     track: list[int] = field(default_factory=list)
     plan_cells: list[int] = field(default_factory=list)
     plan_index: int = 0
+    #: the mission's plan version its plan_cells come from (a vehicle left out of a replan --
+    #: gone, or done -- keeps its last plan, which no longer says what slot the swarm is in)
+    plan_version: int = 0
     time_used_s: float = 0.0
     energy_j: float = 0.0
     energy_strategic_j: float = 0.0
@@ -237,7 +240,13 @@ class MissionRun:
 
     @property
     def slot(self) -> int:
-        idx = [t.plan_index for t in self.uavs.values() if t.plan_cells]
+        """The frame's slot now: the base slot of the current plan plus the furthest index
+        reached in it (only the vehicles flying the current plan count)."""
+        idx = [
+            t.plan_index
+            for t in self.uavs.values()
+            if t.plan_cells and t.plan_version == self.plan_version
+        ]
         return int(min(self.scenario.mission.slots - 1, self.base_slot + (max(idx) if idx else 0)))
 
     # -- telemetry -> state
@@ -391,6 +400,7 @@ class MissionRun:
             t = self.uavs[sysid]
             t.plan_cells = [self.flat(r, c) for r, c in by_slot.get(slot, [])]
             t.plan_index = 0
+            t.plan_version = self.plan_version + 1
         self.base_slot = base_slot
         self.plan_version += 1
 
@@ -413,6 +423,7 @@ class MissionRun:
                     "track": [list(self.rc(c)) for c in t.track],
                     "plan_cells": [list(self.rc(c)) for c in t.plan_cells],
                     "plan_index": t.plan_index,
+                    "plan_version": t.plan_version,
                     "time_used_s": t.time_used_s,
                     "energy_j": t.energy_j,
                     "energy_strategic_j": t.energy_strategic_j,
@@ -441,6 +452,8 @@ class MissionRun:
             t.track = [self.flat(r, c) for r, c in u.get("track", [])]
             t.plan_cells = [self.flat(r, c) for r, c in u.get("plan_cells", [])]
             t.plan_index = int(u.get("plan_index", 0))
+            # rows stored before plan versions per vehicle: each counted as current
+            t.plan_version = int(u.get("plan_version", self.plan_version))
             t.time_used_s = float(u.get("time_used_s", 0.0))
             t.energy_j = float(u.get("energy_j", 0.0))
             t.energy_strategic_j = float(u.get("energy_strategic_j", 0.0))

@@ -225,3 +225,29 @@ def test_reconcile_state_round_trips():
     again = MissionRun(mission_id="m", scenario=Scenario(), origin=ORIGIN, planner_name="greedy")
     again.load_progress(run.to_progress())
     assert again.restarts == 2 and again.uavs[1].reflown == 1
+
+
+def test_the_slot_counts_only_the_vehicles_flying_the_current_plan():
+    """A vehicle left out of a replan (gone, or done) keeps its last plan; its index in that
+    plan must not push the frame's slot on (before: the slot jumped by it, so the next plan
+    thought the frame nearly over and left demand unserved)."""
+    run = _run()
+    run.uavs[2] = UavTrack(sysid=2, slot=1, state=UavState.FLYING, cell=run.flat(4, 1))
+    plan = {
+        "uavs": [
+            {"id": 0, "cells": [[4, 0]] + [[3, 0], [2, 0]] * 6},
+            {"id": 1, "cells": [[4, 1]] + [[3, 1], [2, 1]] * 6},
+        ]
+    }
+    run.apply_plan(plan, {1: 0, 2: 1}, base_slot=0)
+    run.uavs[1].plan_index, run.uavs[2].plan_index = 10, 3
+    assert run.slot == 10
+    run.uavs[1].state = UavState.LEFT  # vehicle 1 leaves at slot 10: replan vehicle 2 alone
+    run.apply_plan({"uavs": [{"id": 1, "cells": [[2, 1], [1, 1], [0, 1]]}]}, {2: 1}, base_slot=10)
+    assert run.slot == 10  # not 10 + vehicle 1's stale index 10
+    run.uavs[2].plan_index = 2
+    assert run.slot == 12
+    # the per-vehicle plan version survives a restart of the service
+    again = MissionRun(mission_id="m", scenario=Scenario(), origin=ORIGIN, planner_name="greedy")
+    again.load_progress(run.to_progress())
+    assert again.slot == 12
