@@ -12,11 +12,12 @@ forward is about fifteen calls:
 * each trunk layer as one product of the previous layer's im2col (a 3 x 3 dilated conv; the
   centre tap alone when the dilation passes the grid, as in :meth:`PomoNet.trunk`), then one
   kernel for the global pooling, its linear layer, the residual, the ReLU and the next layer's
-  im2col (:func:`planner.pomo_kernels.pool_residual_kernel`); where the im2col would outgrow the
-  cache (more than :data:`GEMM_MAX_ROWS` rows) the conv is torch's on the table seen as a
-  channels-last map instead;
+  im2col (:func:`planner.pomo_kernels.pool_residual_kernel`);
 * the readout: one kernel looks up the read cells through the inverse symmetry, two products
   and two kernels give the logits (:func:`planner.pomo_kernels.head_first_kernel`).
+
+Where the table has more than :data:`GEMM_MAX_ROWS` rows (the large grids) the im2col outgrows
+the cache, and :func:`planner.pomo_net.logits_sym` runs instead (torch's convolutions).
 
 The network, the features and the order of the terms are those of :mod:`planner.pomo_net`;
 the float32 sums inside a product or a pooling are formed in another order, so the logits agree
@@ -26,8 +27,7 @@ to float rounding (tested), not bit for bit. Training (:func:`planner.pomo_net.f
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, cast
+from typing import cast
 
 import numpy as np
 import torch
@@ -42,26 +42,18 @@ from planner.pomo_kernels import (
     relu_cols_kernel,
     stem_cols_kernel,
 )
-from planner.pomo_net import UAV_FEATS, PomoNet, _perms
+from planner.pomo_net import UAV_FEATS, PomoNet, _perms, logits_sym
 
 __all__ = ["FusedForward", "GEMM_MAX_ROWS", "tap_table"]
 
-#: the largest table (envs x cells) whose convs run as im2col products; beyond, the im2col
-#: matrix outgrows the cache and torch's convolution is faster (measured A/B: 400 rows 0.16 vs
-#: 0.16 ms, 1024 rows 0.45 vs 0.38 ms, 6912 rows 10.7 vs 2.0 ms per 32-channel conv)
+#: the largest table (envs x cells) this forward pass runs; beyond, the im2col matrix outgrows
+#: the cache and :func:`planner.pomo_net.logits_sym` runs (the same numbers as without this
+#: module). Measured per 32-channel conv, im2col product vs torch's conv: 400 rows 0.16 vs
+#: 0.16 ms, 1024 rows 0.45 vs 0.38 ms, 6912 rows 10.7 vs 2.0 ms
 GEMM_MAX_ROWS = 800
 
 _NO_TAPS = np.zeros((0, 9), dtype=np.int64)
 _NO_COLS = np.zeros((0, 0), dtype=np.float32)
-
-
-@dataclass(frozen=True)
-class _Conv:
-    """A conv layer's weight (channels-last when the net's is) and geometry, without autograd."""
-
-    weight: torch.Tensor
-    padding: Any
-    dilation: Any
 
 
 def _np32(t: torch.Tensor) -> NDArray[np.float32]:
@@ -87,6 +79,7 @@ class FusedForward:
     docstring). The weights are copied once: a later change of ``net`` is not seen."""
 
     def __init__(self, net: PomoNet, rows: int, cols: int) -> None:
+        self.net = net
         self.rows, self.cols, self.n = rows, cols, rows * cols
         with torch.no_grad():
             stem = net.stem
@@ -95,8 +88,8 @@ class FusedForward:
             # im2col column t * C + c (tap t = 3 ky + kx) holds weight W[f, c, ky, kx]
             self.w_stem = stem.weight.permute(2, 3, 1, 0).reshape(9 * self.c_in, -1).contiguous()
             self.b_stem = stem.bias.detach().clone()
-            #: per trunk layer: (conv, im2col weight or centre tap, bias, taps or None)
-            self.layers: list[tuple[_Conv, torch.Tensor, torch.Tensor, NDArray | None]] = []
+            #: per trunk layer: (im2col weight or centre tap, bias, taps or None)
+            self.layers: list[tuple[torch.Tensor, torch.Tensor, NDArray | None]] = []
             for conv in cast(list[nn.Conv2d], list(net.convs)):
                 d = conv.dilation[0]
                 assert conv.bias is not None
@@ -105,8 +98,7 @@ class FusedForward:
                 else:
                     w = conv.weight.permute(2, 3, 1, 0).reshape(-1, conv.weight.shape[0])
                     taps = tap_table(rows, cols, d)
-                plain = _Conv(conv.weight.detach().clone(), conv.padding, conv.dilation)
-                self.layers.append((plain, w.contiguous(), conv.bias.detach().clone(), taps))
+                self.layers.append((w.contiguous(), conv.bias.detach().clone(), taps))
             self.glob = [
                 (_np32(g.weight.T), _np32(g.bias)) for g in cast(list[nn.Linear], list(net.glob))
             ]
@@ -130,7 +122,6 @@ class FusedForward:
         transformed by ``views[i]``."""
         N, n = x.shape[0], self.n
         M = N * n
-        gemm = M <= GEMM_MAX_ROWS
         cols = np.empty((M, 9 * self.c_in), dtype=np.float32)
         stem_cols_kernel(
             np.ascontiguousarray(x, dtype=np.float32).reshape(N, self.c_in, n),
@@ -141,27 +132,16 @@ class FusedForward:
         )
         F = self.w_stem.shape[1]
         body = torch.addmm(self.b_stem, torch.from_numpy(cols), self.w_stem)
-        first_taps = self.layers[0][3] if self.layers else None
-        cols = _NO_COLS
-        if gemm and first_taps is not None:
-            cols = np.empty((M, 9 * F), dtype=np.float32)
-        relu_cols_kernel(body.numpy(), n, first_taps if cols.size else _NO_TAPS, cols)
-        for k, (conv, w, b, taps) in enumerate(self.layers):
-            if taps is None:
-                y = torch.addmm(b, body, w)
-            elif gemm:
-                y = torch.addmm(b, torch.from_numpy(cols), w)
-            else:  # torch's convolution on the table seen as a channels-last map
-                grid = body.view(N, self.rows, self.cols, F).permute(0, 3, 1, 2)
-                out = torch.nn.functional.conv2d(
-                    grid, conv.weight, b, padding=conv.padding, dilation=conv.dilation
-                )
-                y = out.permute(0, 2, 3, 1).contiguous().view(M, F)
-            nxt = self.layers[k + 1][3] if k + 1 < len(self.layers) else None
-            cols = np.empty((M, 9 * F), dtype=np.float32) if gemm and nxt is not None else _NO_COLS
+        taps = self.layers[0][2] if self.layers else None
+        cols = _NO_COLS if taps is None else np.empty((M, 9 * F), dtype=np.float32)
+        relu_cols_kernel(body.numpy(), n, _NO_TAPS if taps is None else taps, cols)
+        for k, (w, b, taps) in enumerate(self.layers):
+            y = torch.addmm(b, body if taps is None else torch.from_numpy(cols), w)
+            nxt = self.layers[k + 1][2] if k + 1 < len(self.layers) else None
+            cols = _NO_COLS if nxt is None else np.empty((M, 9 * F), dtype=np.float32)
             wg, bg = self.glob[k]
             pool_residual_kernel(
-                y.numpy(), body.numpy(), wg, bg, n, nxt if cols.size else _NO_TAPS, cols
+                y.numpy(), body.numpy(), wg, bg, n, _NO_TAPS if nxt is None else nxt, cols
             )
             body = y
         return body
@@ -198,6 +178,17 @@ class FusedForward:
             or max(pos.max(), tgt.max()) >= self.n
         ):
             raise ValueError("FusedForward.logits: a view id or a cell index is out of range")
+        if N * self.n > GEMM_MAX_ROWS:  # torch's convolutions are faster there
+            with torch.inference_mode():
+                return logits_sym(
+                    self.net,
+                    torch.from_numpy(np.ascontiguousarray(x)).reshape(N, -1, self.rows, self.cols),
+                    torch.from_numpy(np.ascontiguousarray(pos)),
+                    torch.from_numpy(np.ascontiguousarray(tgt)),
+                    torch.from_numpy(np.ascontiguousarray(uav_f)),
+                    torch.from_numpy(np.ascontiguousarray(act_f)),
+                    torch.from_numpy(views),
+                ).numpy()
         flat = self.trunk_cells(x, views)
         F = flat.shape[1]
         own = np.empty((R, F), dtype=np.float32)

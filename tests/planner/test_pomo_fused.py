@@ -45,8 +45,8 @@ def _inputs(rows: int, cols: int, n: int, U: int, seed: int):
 )
 @pytest.mark.parametrize("gemm", [True, False])
 def test_fused_logits_are_the_torch_ones(monkeypatch, rows, cols, n, layers, gemm):
-    """Every view, both conv forms (im2col products and torch's conv), dilations inside and past
-    the grid: the logits of logits_sym to float32 rounding."""
+    """Every view, dilations inside and past the grid: the logits of logits_sym to float32
+    rounding (the compiled path), or exactly (past GEMM_MAX_ROWS, where logits_sym runs)."""
     monkeypatch.setattr(pf, "GEMM_MAX_ROWS", 10**9 if gemm else 0)
     torch.manual_seed(rows * 100 + cols)
     net = PomoNet(16, layers, 12).eval().inference_layout()
@@ -58,6 +58,8 @@ def test_fused_logits_are_the_torch_ones(monkeypatch, rows, cols, n, layers, gem
     )
     assert got.shape == want.shape and got.dtype == np.float32
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    if not gemm:
+        np.testing.assert_array_equal(got, want)
     assert np.abs(want).max() > 0.01  # not a vacuous comparison
 
 
@@ -122,19 +124,23 @@ def _random_events() -> Scenario:
     return Scenario.model_validate(d)
 
 
-@pytest.mark.parametrize("case", ["paper7", "paper4", "gen2", "gen9", "random-events"])
+@pytest.mark.parametrize("case", ["paper7", "paper4", "gen8", "gen2", "gen9", "random-events"])
 def test_the_plan_is_the_one_of_the_torch_forward(case):
     """The shipped policy's plan with the compiled forward pass and with torch's: the same
-    routes and predicted metrics (the search keeps the same rollout)."""
+    routes and predicted metrics (the search keeps the same rollout). The generated 6x8 and
+    7x9 cases fly 2 rollouts per view, so that their tables stay within GEMM_MAX_ROWS."""
     if case.startswith("paper"):
         sc = Scenario().with_uavs(int(case[5:]))
     elif case == "random-events":
         sc = _random_events()
     else:
         sc = generate_scenario(EVAL_SEED_BASE + int(case[3:]))
-    planner = get_planner("pomo", sc)
+    samples = 1 if case in ("gen2", "gen9") else None
+    planner = get_planner("pomo", sc, samples=samples)
     assert planner.forward is not None
     got = planner.plan()
+    n_rows = planner.n_rollouts * sc.grid.rows * sc.grid.cols
+    assert n_rows <= pf.GEMM_MAX_ROWS  # the compiled path ran
     planner.forward = None
     want = planner.plan()
     assert got.uavs == want.uavs
