@@ -40,6 +40,8 @@ __all__ = [
     "plan_version",
     "list_events",
     "mission_public",
+    "mission_public_json",
+    "missions_page_json",
 ]
 
 
@@ -404,6 +406,34 @@ def _cached_public(mission: Mission) -> MissionPublic | None:
         if view is not None:
             _public_cache.move_to_end(key)
         return view
+
+
+#: the same views as JSON, by the same row versions (lists are joined from them)
+_public_json_cache: OrderedDict[tuple[Any, ...], bytes] = OrderedDict()
+
+
+def mission_public_json(mission: Mission) -> bytes:
+    """``mission_public(mission).model_dump_json()`` as bytes (no events), cached by row
+    version like the view itself: a list page is these joined (:func:`missions_page_json`)."""
+    key = _public_key(mission)
+    with _public_lock:
+        body = _public_json_cache.get(key)
+        if body is not None:
+            _public_json_cache.move_to_end(key)
+            return body
+    body = mission_public(mission).model_dump_json().encode()
+    with _public_lock:
+        _public_json_cache[key] = body
+        while len(_public_json_cache) > _PUBLIC_CACHE_SIZE:
+            _public_json_cache.popitem(last=False)
+    return body
+
+
+def missions_page_json(rows: list[Mission], *, count: int) -> bytes:
+    """``MissionsPublic(data=[mission_public(m) for m in rows], count=count)`` as JSON bytes,
+    joined from each row's cached JSON instead of built and serialized again."""
+    data = b",".join(mission_public_json(m) for m in rows)
+    return b'{"data":[' + data + b'],"count":' + str(int(count)).encode() + b"}"
 
 
 def mission_public(mission: Mission, *, events: list[EventRecord] | None = None) -> MissionPublic:

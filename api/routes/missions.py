@@ -97,7 +97,6 @@ async def create_mission(
     control: ControlDep,
     session: SessionDep,
     settings: SettingsDep,
-    response: Response,
     _key: ApiKeyDep,
     idempotency_key: Annotated[
         str | None,
@@ -108,7 +107,7 @@ async def create_mission(
             description="makes retries safe: printable ASCII, no spaces (a UUID, say)",
         ),
     ] = None,
-) -> MissionPublic:
+) -> Response:
     """Plan a mission and, unless ``start`` is false, upload it and fly it. A mission larger
     than ``SWARMPLAN_MAX_PLAN_SIZE`` cells x slots x UAVs is a 422 before any planning."""
     on_link = sum(1 for v in control.fleet.vehicles().values() if v.healthy)
@@ -125,11 +124,15 @@ async def create_mission(
         if not is_planning_error(err):
             raise
         raise planning_problem(err, planner=body.planner) from None
-    response.headers["Location"] = f"/missions/{mission.id}"
+    headers = {"Location": f"/missions/{mission.id}"}
     if not created:
-        response.status_code = status.HTTP_200_OK
-        response.headers["Idempotent-Replayed"] = "true"
-    return crud.mission_public(mission)
+        headers["Idempotent-Replayed"] = "true"
+    return Response(  # the view's JSON, as the response model gives it (cached for the lists)
+        crud.mission_public_json(mission),
+        status_code=status.HTTP_201_CREATED if created else status.HTTP_200_OK,
+        media_type="application/json",
+        headers=headers,
+    )
 
 
 def _json(body: bytes) -> Response:
@@ -153,11 +156,8 @@ async def list_missions(
     if body is None:
         token = cache.token()  # before the reads: a write committed after it is never hidden
         rows = crud.list_missions(session=session, offset=offset, limit=limit, state=st)
-        view = MissionsPublic(
-            data=[crud.mission_public(m) for m in rows],
-            count=crud.count_missions(session=session, state=st),
-        )
-        body = view.model_dump_json().encode()
+        count = crud.count_missions(session=session, state=st)
+        body = crud.missions_page_json(rows, count=count)  # == MissionsPublic(...) as JSON
         cache.put(key, (MISSIONS,), token, body)
     return _json(body)
 

@@ -207,3 +207,18 @@ def test_the_cache_off_still_answers(settings_factory):
             crud.update_mission(session=s, mission_id=mid, state="aborted")
         assert _get(c, f"/missions/{mid}")["state"] == "aborted"
         assert c.app.state.read_cache.stats()["views"] == 0  # type: ignore[attr-defined]
+
+
+def test_a_page_joined_from_cached_rows_is_the_models_json(client):
+    from api.schemas import MissionsPublic
+
+    ids = [_create(client) for _ in range(3)]
+    with Session(client.app.state.engine) as s:  # type: ignore[attr-defined]
+        crud.update_mission(session=s, mission_id=ids[0], state="aborted", reason="é ünïcode")
+        rows = crud.list_missions(s, limit=10)
+        want = MissionsPublic(data=[crud.mission_public(m) for m in rows], count=7)
+        assert crud.missions_page_json(rows, count=7) == want.model_dump_json().encode()
+        assert crud.missions_page_json([], count=0) == b'{"data":[],"count":0}'
+    page = _get(client, "/missions")
+    assert page["count"] == 3 and {m["id"] for m in page["data"]} == set(ids)
+    assert MissionsPublic.model_validate(page).data[-1].reason == "é ünïcode"
