@@ -46,7 +46,10 @@ not one lucky run.
 ``iqm_energy_ratio_to_optimum`` = IQM of E / E_exact; ``iqm_j_gap_to_optimum`` = IQM of
 (J_exact - J) / |J_exact|; ``p_improvement_over_greedy`` = [lo, estimate, hi] of P(J > J_greedy)
 over the cases both ran, ties counting 1/2, with a 95 % bootstrap interval over cases
-(:func:`planner.stats.probability_of_improvement`).
+(:func:`planner.stats.probability_of_improvement`); ``iqm_energy_ratio_both_served``: the
+energy ratio's IQM over the cases where both the planner and exact serve all demand;
+``max_units_below_optimum``: the most demand units the planner served below exact's plan on one
+case (negative: it served more on every case).
 """
 
 from __future__ import annotations
@@ -116,6 +119,8 @@ SUMMARY_KEYS = (
     "iqm_j_gap_to_optimum",
     "p_improvement_over_greedy",
     "failures",
+    "iqm_energy_ratio_both_served",
+    "max_units_below_optimum",
 )
 
 
@@ -530,7 +535,8 @@ def run_heldout(
                     "error": r["error"],
                 }
             )
-    summary = summarize_cases(res, n_cases=len(cases), algos=algos)
+    units = [int(sum(s.demand for s in c.scenario.strategic)) for c in cases]
+    summary = summarize_cases(res, n_cases=len(cases), algos=algos, demand_units=units)
     doc = {"cases": rows, "summary": summary}
     if variants:
         doc["training_seeds"] = summarize_seeds(summary, variants)

@@ -19,16 +19,25 @@ SEED_STATS = (
     "iqm_energy_ratio_to_optimum",
     "iqm_j_gap_to_optimum",
     "p_improvement_over_greedy",
+    "iqm_energy_ratio_both_served",
+    "max_units_below_optimum",
 )
 
 
 def summarize_cases(
-    res: dict[tuple[int, str], dict[str, Any]], *, n_cases: int, algos: list[str]
+    res: dict[tuple[int, str], dict[str, Any]],
+    *,
+    n_cases: int,
+    algos: list[str],
+    demand_units: list[int] | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """The per-planner summary of results.json (see the module docstring)."""
+    """The per-planner summary of results.json (see the module docstring); ``demand_units``:
+    each case's total demand (for ``max_units_below_optimum``)."""
     out: dict[str, dict[str, Any]] = {}
     for a in algos:
         sat, ratio, gap, j_a, j_g = [], [], [], [], []
+        ratio_served: list[float] = []
+        below: list[float] = []
         failures = 0
         for i in range(n_cases):
             r, ex, gr = res[(i, a)], res[(i, "exact")], res[(i, "greedy")]
@@ -39,8 +48,13 @@ def summarize_cases(
             if ex["error"] is None:
                 if ex["energy_j"] > 0:
                     ratio.append(r["energy_j"] / ex["energy_j"])
+                    if min(r["demand_satisfaction"], ex["demand_satisfaction"]) >= 1.0 - 1e-9:
+                        ratio_served.append(r["energy_j"] / ex["energy_j"])
                 if abs(ex["objective_j"]) > 0:
                     gap.append((ex["objective_j"] - r["objective_j"]) / abs(ex["objective_j"]))
+                if demand_units is not None:
+                    d = ex["demand_satisfaction"] - r["demand_satisfaction"]
+                    below.append(round(d * demand_units[i], 6))
             if gr["error"] is None:
                 j_a.append(r["objective_j"])
                 j_g.append(gr["objective_j"])
@@ -52,6 +66,8 @@ def summarize_cases(
             "iqm_j_gap_to_optimum": iqm(gap),
             "p_improvement_over_greedy": [lo, mid, hi],
             "failures": failures,
+            "iqm_energy_ratio_both_served": iqm(ratio_served),
+            "max_units_below_optimum": max(below) if below else float("nan"),
         }
     return out
 
@@ -92,8 +108,9 @@ def render_markdown(doc: dict[str, Any], info: dict[str, Any]) -> str:
         f"(failed on {info.get('exact_failed', 0)}); the gaps below are to exact's plan.",
         "",
         "| algo | cases run | failures | IQM satisfaction | worst satisfaction | IQM E / E_exact "
-        "| IQM J gap to exact | P(J > J_greedy) [95 % CI] |",
-        "|---|---|---|---|---|---|---|---|",
+        "| IQM J gap to exact | P(J > J_greedy) [95 % CI] | IQM E / E_exact, both serve all "
+        "| most demand units below exact |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for a, s in doc["summary"].items():
         lo, mid, hi = s["p_improvement_over_greedy"]
@@ -103,7 +120,9 @@ def render_markdown(doc: dict[str, Any], info: dict[str, Any]) -> str:
             f"| {num(s['iqm_satisfaction'], '{:.3f}')} "
             f"| {num(s['worst_satisfaction'], '{:.3f}')} "
             f"| {num(s['iqm_energy_ratio_to_optimum'], '{:.3f}')} "
-            f"| {num(s['iqm_j_gap_to_optimum'], '{:+.3f}')} | {p} |"
+            f"| {num(s['iqm_j_gap_to_optimum'], '{:+.4f}')} | {p} "
+            f"| {num(s.get('iqm_energy_ratio_both_served'), '{:.3f}')} "
+            f"| {num(s.get('max_units_below_optimum'), '{:g}')} |"
         )
     lines += [
         "",

@@ -280,6 +280,8 @@ def test_seed_summary_hand_computed():
             "iqm_energy_ratio_to_optimum": 1.0,
             "iqm_j_gap_to_optimum": 0.0,
             "p_improvement_over_greedy": [p - 0.1, p, p + 0.1],
+            "iqm_energy_ratio_both_served": 1.0,
+            "max_units_below_optimum": 0.0,
         }
 
     summary = {f"a#{k}": s(v, p) for k, v, p in ((0, 0.9, 0.5), (1, 1.0, 0.9), (2, 0.8, 0.7))}
@@ -292,3 +294,23 @@ def test_seed_summary_hand_computed():
     assert out["p_improvement_over_greedy"]["iqm"] == pytest.approx(0.8)
     lo, hi = out["iqm_satisfaction"]["ci95"]
     assert 0.8 <= lo <= 0.95 <= hi <= 1.0
+
+
+def test_units_below_the_optimum_and_energy_where_both_serve_all():
+    from planner.heldout import summarize_cases
+
+    def ok(j, e, sat):
+        return {"objective_j": j, "energy_j": e, "demand_satisfaction": sat, "error": None}
+
+    res = {
+        (0, "exact"): ok(100.0, 50.0, 1.0),
+        (0, "greedy"): ok(90.0, 60.0, 1.0),
+        (0, "mine"): ok(95.0, 40.0, 1.0),  # both serve all: E ratio 0.8 counts
+        (1, "exact"): ok(100.0, 50.0, 1.0),
+        (1, "greedy"): ok(90.0, 60.0, 1.0),
+        (1, "mine"): ok(95.0, 100.0, 0.75),  # 1 of 4 units short: its E ratio 2.0 left out
+    }
+    s = summarize_cases(res, n_cases=2, algos=["mine"], demand_units=[7, 4])["mine"]
+    assert s["iqm_energy_ratio_both_served"] == pytest.approx(0.8)
+    assert s["iqm_energy_ratio_to_optimum"] == pytest.approx(1.4)
+    assert s["max_units_below_optimum"] == pytest.approx(1.0)
