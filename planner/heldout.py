@@ -48,8 +48,9 @@ not one lucky run.
 over the cases both ran, ties counting 1/2, with a 95 % bootstrap interval over cases
 (:func:`planner.stats.probability_of_improvement`); ``iqm_energy_ratio_both_served``: the
 energy ratio's IQM over the cases where both the planner and exact serve all demand;
-``max_units_below_optimum``: the most demand units the planner served below exact's plan on one
-case (negative: it served more on every case).
+``max_units_below_optimum``: the most demand units the planner left unserved beyond those exact's
+plan leaves on one case (``demand_unmet_units`` of the two replays; negative: it served more
+on every case; ``nan`` for job results without the field).
 """
 
 from __future__ import annotations
@@ -105,6 +106,7 @@ CASE_KEYS = (
     "demand_satisfaction",
     "coverage",
     "energy_j",
+    "demand_unmet_units",
     "objective_j",
     "optimum_j",
     "optimum_proven",
@@ -241,9 +243,10 @@ def _track_actions(plan: Plan, core: SwarmBatch) -> NDArray[np.int64]:
 def fly_plan(planner: Any, scenario: Scenario, n_uav: int) -> dict[str, Any]:
     """One timed ``planner.plan()`` call from the frame's start, replayed in a SwarmBatch.
 
-    :returns: ``{"demand_satisfaction", "coverage", "energy_j", "objective_j", "decision_ms",
-        "extra"}``: the replay's metrics and J, the wall time of the plan call (ms), and the
-        plan's ``extra`` entries.
+    :returns: ``{"demand_satisfaction", "coverage", "energy_j", "demand_unmet_units",
+        "objective_j", "decision_ms", "extra"}``: the replay's metrics (the demand units not
+        served at the frame's end among them) and J, the wall time of the plan call (ms), and
+        the plan's ``extra`` entries.
     """
     from planner.base import SwarmState, state_to_core
 
@@ -280,6 +283,7 @@ def fly_plan(planner: Any, scenario: Scenario, n_uav: int) -> dict[str, Any]:
         ret += float(r.sum())
         i += 1
     m = {k: float(v[0]) for k, v in core.metrics().items()}
+    unmet = np.where(core.strategic[0], np.maximum(core.demand[0] - core.visits[0], 0), 0)
     if abs(m["energy_j"] - plan.predicted["energy_j"]) > 1e-6 * max(1.0, m["energy_j"]):
         log.warning(
             "%s: the replay's energy %.6g J differs from the plan's %.6g J",
@@ -291,6 +295,7 @@ def fly_plan(planner: Any, scenario: Scenario, n_uav: int) -> dict[str, Any]:
         "demand_satisfaction": m["demand_satisfaction"],
         "coverage": m["coverage"],
         "energy_j": m["energy_j"],
+        "demand_unmet_units": int(unmet.sum()),
         "objective_j": ret,
         "decision_ms": decision_ms,
         "extra": json.loads(json.dumps(to_jsonable(plan.extra), default=str)),
@@ -525,6 +530,7 @@ def run_heldout(
                     "demand_satisfaction": r["demand_satisfaction"],
                     "coverage": r["coverage"],
                     "energy_j": r["energy_j"],
+                    "demand_unmet_units": r.get("demand_unmet_units"),
                     "objective_j": r["objective_j"],
                     "optimum_j": ex["objective_j"],
                     "optimum_proven": ex["proof"]["optimal_proven"]
@@ -535,8 +541,7 @@ def run_heldout(
                     "error": r["error"],
                 }
             )
-    units = [int(sum(s.demand for s in c.scenario.strategic)) for c in cases]
-    summary = summarize_cases(res, n_cases=len(cases), algos=algos, demand_units=units)
+    summary = summarize_cases(res, n_cases=len(cases), algos=algos)
     doc = {"cases": rows, "summary": summary}
     if variants:
         doc["training_seeds"] = summarize_seeds(summary, variants)

@@ -29,10 +29,8 @@ def summarize_cases(
     *,
     n_cases: int,
     algos: list[str],
-    demand_units: list[int] | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """The per-planner summary of results.json (see the module docstring); ``demand_units``:
-    each case's total demand (for ``max_units_below_optimum``)."""
+    """The per-planner summary of results.json (see the module docstring)."""
     out: dict[str, dict[str, Any]] = {}
     for a in algos:
         sat, ratio, gap, j_a, j_g = [], [], [], [], []
@@ -52,9 +50,9 @@ def summarize_cases(
                         ratio_served.append(r["energy_j"] / ex["energy_j"])
                 if abs(ex["objective_j"]) > 0:
                     gap.append((ex["objective_j"] - r["objective_j"]) / abs(ex["objective_j"]))
-                if demand_units is not None:
-                    d = ex["demand_satisfaction"] - r["demand_satisfaction"]
-                    below.append(round(d * demand_units[i], 6))
+                u_a, u_ex = r.get("demand_unmet_units"), ex.get("demand_unmet_units")
+                if u_a is not None and u_ex is not None:
+                    below.append(float(u_a - u_ex))
             if gr["error"] is None:
                 j_a.append(r["objective_j"])
                 j_g.append(gr["objective_j"])

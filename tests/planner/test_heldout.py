@@ -299,18 +299,24 @@ def test_seed_summary_hand_computed():
 def test_units_below_the_optimum_and_energy_where_both_serve_all():
     from planner.heldout import summarize_cases
 
-    def ok(j, e, sat):
-        return {"objective_j": j, "energy_j": e, "demand_satisfaction": sat, "error": None}
+    def ok(j, e, sat, unmet=0):
+        return {
+            "objective_j": j,
+            "energy_j": e,
+            "demand_satisfaction": sat,
+            "demand_unmet_units": unmet,
+            "error": None,
+        }
 
     res = {
         (0, "exact"): ok(100.0, 50.0, 1.0),
         (0, "greedy"): ok(90.0, 60.0, 1.0),
         (0, "mine"): ok(95.0, 40.0, 1.0),  # both serve all: E ratio 0.8 counts
-        (1, "exact"): ok(100.0, 50.0, 1.0),
+        (1, "exact"): ok(100.0, 50.0, 0.9, unmet=1),
         (1, "greedy"): ok(90.0, 60.0, 1.0),
-        (1, "mine"): ok(95.0, 100.0, 0.75),  # 1 of 4 units short: its E ratio 2.0 left out
+        (1, "mine"): ok(95.0, 100.0, 0.75, unmet=3),  # 2 units more unserved; E ratio left out
     }
-    s = summarize_cases(res, n_cases=2, algos=["mine"], demand_units=[7, 4])["mine"]
+    s = summarize_cases(res, n_cases=2, algos=["mine"])["mine"]
     assert s["iqm_energy_ratio_both_served"] == pytest.approx(0.8)
     assert s["iqm_energy_ratio_to_optimum"] == pytest.approx(1.4)
-    assert s["max_units_below_optimum"] == pytest.approx(1.0)
+    assert s["max_units_below_optimum"] == pytest.approx(2.0)
