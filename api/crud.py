@@ -12,10 +12,13 @@ import hashlib
 import json
 import threading
 from collections import OrderedDict
+from datetime import UTC, datetime
 from typing import Any
 
+from sqlalchemy import inspect
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import defer, undefer
+from sqlalchemy.orm.attributes import set_committed_value
 from sqlmodel import Session, col, func, select
 
 from api.models import EventRecord, IdempotencyRecord, Mission, MissionState, PlanRecord, utcnow
@@ -66,6 +69,22 @@ def _storable(value: str | None) -> bool:
 
 def request_hash(body: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _settle(session: Session, obj: Any) -> None:
+    """After its commit, ``obj`` as the database now holds it, as ``session.refresh(obj)`` reads
+    it back, without reading it when nothing was expired (``expire_on_commit=False``, as on the
+    writer thread): its times as aware UTC datetimes, as both databases return them (the
+    service writes UTC only); its JSON columns, written from these very values, come back
+    equal. ``tests/api/test_read_cache.py`` holds it to a fresh read on SQLite and PostgreSQL."""
+    if inspect(obj).expired_attributes:
+        session.refresh(obj)
+        return
+    for name, value in list(vars(obj).items()):
+        if not isinstance(value, datetime) or value.tzinfo is UTC:
+            continue
+        utc = value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
+        set_committed_value(obj, name, utc)
 
 
 def find_idempotent(*, session: Session, key: str) -> IdempotencyRecord | None:
@@ -199,7 +218,7 @@ def _insert_new_mission(
         )
     )
     session.commit()
-    session.refresh(mission)
+    _settle(session, mission)
     return mission
 
 
@@ -287,7 +306,7 @@ def update_mission(*, session: Session, mission_id: str, **fields: Any) -> Missi
     m.updated_at = utcnow()
     session.add(m)
     session.commit()
-    session.refresh(m)
+    _settle(session, m)
     return m
 
 
@@ -303,7 +322,7 @@ def add_event(
     ev = EventRecord(mission_id=mission_id, kind=kind, reason=reason, sysid=sysid, data=data or {})
     session.add(ev)
     session.commit()
-    session.refresh(ev)
+    _settle(session, ev)
     return ev
 
 
@@ -327,7 +346,7 @@ def add_plan(
     )
     session.add(rec)
     session.commit()
-    session.refresh(rec)
+    _settle(session, rec)
     return rec
 
 

@@ -222,3 +222,29 @@ def test_a_page_joined_from_cached_rows_is_the_models_json(client):
     page = _get(client, "/missions")
     assert page["count"] == 3 and {m["id"] for m in page["data"]} == set(ids)
     assert MissionsPublic.model_validate(page).data[-1].reason == "é ünïcode"
+
+
+@pytest.mark.both_databases
+def test_a_written_row_is_the_row_read_back(client):
+    """The writes do not read their row back (crud._settle): what they return gives the views a
+    fresh read gives (times as aware UTC datetimes, as the databases return them)."""
+    r = client.post("/missions", json=PLANNED, headers=AUTH)
+    assert r.status_code == 201
+    created = r.json()
+    got = _get(client, f"/missions/{created['id']}")
+    assert {**got, "events": []} == created
+    engine = client.app.state.engine
+    with Session(engine, expire_on_commit=False) as s:
+        written = crud.update_mission(
+            session=s, mission_id=created["id"], state="aborted", reason="settled"
+        )
+        ev = crud.add_event(session=s, kind="note", mission_id=created["id"])
+    assert written is not None and written.updated_at.utcoffset() is not None
+    with Session(engine) as s:
+        fresh = crud.get_mission(session=s, mission_id=created["id"])
+        assert fresh is not None
+        assert fresh.updated_at == written.updated_at and fresh.created_at == written.created_at
+        want = crud._mission_public(fresh, events=None).model_dump_json()
+        stored = crud.list_events(session=s, mission_id=created["id"])[-1]
+        assert crud.event_public(stored) == crud.event_public(ev)
+    assert crud._mission_public(written, events=None).model_dump_json() == want
