@@ -1,7 +1,7 @@
 """FastAPI dependencies as ``Annotated`` aliases: ``SessionDep``, ``SettingsDep``,
-``ControlDep``, ``ReadCacheDep`` (:mod:`api.read_cache`), ``ApiKeyDep`` (the API key on every
-mutating route) and ``ReadKeyDep`` (the key on every read of missions, plans and vehicles, unless
-``SWARMPLAN_PUBLIC_READS``).
+``ControlDep``, ``ApiKeyDep`` (the API key on every mutating route) and ``ReadKeyDep`` (the key
+on every read of missions, plans and vehicles, unless ``SWARMPLAN_PUBLIC_READS``); and, for the
+cached reads, :func:`read_cache_of` and :func:`read_session` (a session opened only on a miss).
 
 :class:`api.limits.GuardMiddleware` checks the same keys before a request body is read; these
 dependencies say which routes need one (the middleware reads them off the routes) and put the
@@ -31,7 +31,8 @@ __all__ = [
     "ControlDep",
     "ApiKeyDep",
     "ReadKeyDep",
-    "ReadCacheDep",
+    "read_cache_of",
+    "read_session",
     "WS_KEY_PROTOCOL",
     "get_session",
     "require_api_key",
@@ -116,9 +117,15 @@ async def get_control(request: Request) -> ControlCenter:
     return request.app.state.control
 
 
-async def get_read_cache(request: Request) -> ReadCache:
+def read_cache_of(request: Request) -> ReadCache:
     """The engine's read cache of public views (:mod:`api.read_cache`)."""
     return request.app.state.read_cache
+
+
+def read_session(request: Request) -> Session:
+    """A session for a read the cache missed (``with read_session(request) as session``): what
+    :func:`get_session` gives, opened only when the database is needed."""
+    return Session(request.app.state.engine)
 
 
 def _check(request: Request, creds: HTTPAuthorizationCredentials | None) -> str:
@@ -167,4 +174,3 @@ SessionDep = Annotated[Session, Depends(get_session)]
 ControlDep = Annotated[ControlCenter, Depends(get_control)]
 ApiKeyDep = Annotated[str, Depends(require_api_key)]
 ReadKeyDep = Annotated[str | None, Depends(require_read_key)]
-ReadCacheDep = Annotated[ReadCache, Depends(get_read_cache)]

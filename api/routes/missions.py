@@ -7,12 +7,20 @@ import json
 from enum import StrEnum
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Header, Path, Query, Response, status
+from fastapi import APIRouter, Header, Path, Query, Request, Response, status
 from fastapi.responses import JSONResponse, PlainTextResponse
 from sqlalchemy.exc import IntegrityError
 
 from api import crud
-from api.deps import ApiKeyDep, ControlDep, ReadCacheDep, ReadKeyDep, SessionDep, SettingsDep
+from api.deps import (
+    ApiKeyDep,
+    ControlDep,
+    ReadKeyDep,
+    SessionDep,
+    SettingsDep,
+    read_cache_of,
+    read_session,
+)
 from api.export import MEDIA_TYPES, ExportFormat, mission_bundle, plan_geojson, plan_kml
 from api.limits import check_plan_size, is_planning_error, planned_uavs, planning_problem
 from api.models import MissionState
@@ -142,8 +150,7 @@ def _json(body: bytes) -> Response:
 
 @router.get("", response_model=MissionsPublic, operation_id="list_missions")
 async def list_missions(
-    session: SessionDep,
-    cache: ReadCacheDep,
+    request: Request,
     _key: ReadKeyDep,
     state: Annotated[MissionState | None, Query(description="only missions in this state")] = None,
     offset: Annotated[int, Query(ge=0, le=MAX_OFFSET, description="missions to skip")] = 0,
@@ -152,12 +159,14 @@ async def list_missions(
     """The stored missions, newest first, one page at a time (``count`` is all of them)."""
     st = state.value if state is not None else None
     key = ("missions", st, offset, limit)
+    cache = read_cache_of(request)
     body = cache.get(key)
     if body is None:
         token = cache.token()  # before the reads: a write committed after it is never hidden
-        rows = crud.list_missions(session=session, offset=offset, limit=limit, state=st)
-        count = crud.count_missions(session=session, state=st)
-        body = crud.missions_page_json(rows, count=count)  # == MissionsPublic(...) as JSON
+        with read_session(request) as session:
+            rows = crud.list_missions(session=session, offset=offset, limit=limit, state=st)
+            count = crud.count_missions(session=session, state=st)
+            body = crud.missions_page_json(rows, count=count)  # == MissionsPublic(...) as JSON
         cache.put(key, (MISSIONS,), token, body)
     return _json(body)
 
@@ -170,18 +179,18 @@ def _get(session: Any, mission_id: str) -> Any:
 
 
 @router.get("/{mission_id}", response_model=MissionPublic, operation_id="read_mission")
-async def read_mission(
-    session: SessionDep, cache: ReadCacheDep, mission_id: MissionId, _key: ReadKeyDep
-) -> Response:
+async def read_mission(request: Request, mission_id: MissionId, _key: ReadKeyDep) -> Response:
     """State, per-UAV progress, visits, demand satisfaction, coverage, energy and the event log."""
     key = ("mission", mission_id)
+    cache = read_cache_of(request)
     body = cache.get(key)
     if body is None:
         token = cache.token()  # before the reads: a write committed after it is never hidden
-        m = _get(session, mission_id)
-        view = crud.mission_public(
-            m, events=crud.list_events(session=session, mission_id=mission_id)
-        )
+        with read_session(request) as session:
+            m = _get(session, mission_id)
+            view = crud.mission_public(
+                m, events=crud.list_events(session=session, mission_id=mission_id)
+            )
         body = view.model_dump_json().encode()
         cache.put(key, (mission_dep(mission_id),), token, body)
     return _json(body)
