@@ -64,18 +64,16 @@ from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-from numpy.typing import NDArray
-
+from planner.heldout_jobs import _case_job, fly_plan
+from planner.heldout_policies import Variant, policy_variants
 from planner.heldout_report import render_markdown, summarize_cases, summarize_seeds
 from planner.jobs import Job, JobCache, code_version, content_key, run_jobs
-from sim.config import Scenario, load_scenario, parse_scenario
+from sim.config import Scenario, load_scenario
 from sim.errors import ScenarioError, SwarmplanError
 from sim.jsonio import to_jsonable
 
 if TYPE_CHECKING:
-    from planner.base import Plan
-    from sim.core import SwarmBatch
+    pass
 
 __all__ = [
     "PAPER_SIZES",
@@ -224,155 +222,12 @@ def paper_cases() -> list[Case]:
     return [Case("paper", Scenario().with_uavs(n), n) for n in PAPER_SIZES]
 
 
-# ------------------------------------------------------------------ one job
-def _track_actions(plan: Plan, core: SwarmBatch) -> NDArray[np.int64]:
-    """Joint moves ``(steps, U)`` read off a plan's cell sequences (UAVs without one hover)."""
-    from sim.grid import ACTION_DELTAS
-
-    by_delta = {(int(dr), int(dc)): a for a, (dr, dc) in enumerate(ACTION_DELTAS)}
-    steps = max((len(u.cells) for u in plan.uavs), default=1) - 1
-    out = np.zeros((max(steps, 0), core.U), dtype=np.int64)
-    for u in plan.uavs:
-        cells = u.cells
-        for k in range(len(cells) - 1):
-            d = (cells[k + 1][0] - cells[k][0], cells[k + 1][1] - cells[k][1])
-            out[k, u.id] = by_delta.get(d, 0)
-    return out
-
-
-def fly_plan(planner: Any, scenario: Scenario, n_uav: int) -> dict[str, Any]:
-    """One timed ``planner.plan()`` call from the frame's start, replayed in a SwarmBatch.
-
-    :returns: ``{"demand_satisfaction", "coverage", "energy_j", "demand_unmet_units",
-        "objective_j", "decision_ms", "extra"}``: the replay's metrics (the demand units not
-        served at the frame's end among them) and J, the wall time of the plan call (ms), and
-        the plan's ``extra`` entries.
-    """
-    from planner.base import SwarmState, state_to_core
-
-    state = SwarmState.initial(scenario, n_uav)
-    calls: list[tuple[int, NDArray[np.int64]]] = []
-    inner = planner.actions
-
-    def recording(core: Any) -> NDArray[np.int64]:
-        a = inner(core)
-        calls.append((id(core), np.array(a, dtype=np.int64, copy=True)))
-        return a
-
-    planner.actions = recording  # record the moves the plan() call flies (public method only)
-    try:
-        t0 = time.perf_counter()
-        plan = planner.plan(state)
-        decision_ms = 1000.0 * (time.perf_counter() - t0)
-    finally:
-        del planner.actions
-    core = state_to_core(planner.model, state)
-    if calls:  # the rollout of plan() is the last run of calls on one core
-        last = calls[-1][0]
-        k = len(calls)
-        while k > 0 and calls[k - 1][0] == last:
-            k -= 1
-        moves = [a[0] for _, a in calls[k:]]
-    else:  # a planner that builds its plan without actions(): follow its cell sequences
-        moves = list(_track_actions(plan, core))
-    ret = 0.0
-    i = 0
-    while not core.done[0]:
-        a = moves[i] if i < len(moves) else np.zeros(core.U, dtype=np.int64)
-        r, _ = core.step(np.asarray(a, dtype=np.int64).reshape(1, core.U))
-        ret += float(r.sum())
-        i += 1
-    m = {k: float(v[0]) for k, v in core.metrics().items()}
-    unmet = np.where(core.strategic[0], np.maximum(core.demand[0] - core.visits[0], 0), 0)
-    if abs(m["energy_j"] - plan.predicted["energy_j"]) > 1e-6 * max(1.0, m["energy_j"]):
-        log.warning(
-            "%s: the replay's energy %.6g J differs from the plan's %.6g J",
-            planner.name,
-            m["energy_j"],
-            plan.predicted["energy_j"],
-        )
-    return {
-        "demand_satisfaction": m["demand_satisfaction"],
-        "coverage": m["coverage"],
-        "energy_j": m["energy_j"],
-        "demand_unmet_units": int(unmet.sum()),
-        "objective_j": ret,
-        "decision_ms": decision_ms,
-        "extra": json.loads(json.dumps(to_jsonable(plan.extra), default=str)),
-    }
-
-
-_warm = False
-
-
-def _warm_up() -> None:
-    """Load the core's compiled kernels once per process, so that no planner's ``decision_ms``
-    pays for it."""
-    global _warm
-    if _warm:
-        return
-    from sim.core import SwarmBatch
-    from sim.model import SystemModel
-
-    core = SwarmBatch(SystemModel.from_scenario(Scenario()), 1)
-    core.reset(n_active=2)
-    core.observe()
-    core.action_mask()
-    core.step(np.zeros((1, core.U), dtype=np.int64))
-    _warm = True
-
-
-def _case_job(
-    scenario: dict[str, Any],
-    n_uav: int,
-    algo: str,
-    time_limit_s: float,
-    policy_path: str | None = None,
-) -> dict[str, Any]:
-    """Job: one planner on one case (``policy_path``: a learned planner's policy file instead
-    of its shipped one); a planner that fails records ``error``."""
-    import torch
-
-    torch.set_num_threads(1)
-    from planner.base import get_planner
-
-    sc = parse_scenario(scenario)
-    _warm_up()
-    kwargs: dict[str, Any] = {"time_limit_s": float(time_limit_s)}
-    if policy_path is not None:
-        kwargs["policy_path"] = policy_path
-    try:
-        planner = get_planner(algo, sc, **kwargs)
-        res = fly_plan(planner, sc, n_uav)
-        res["error"] = None
-    except Exception as err:  # any planner failure is a result of the benchmark, not a crash
-        log.info("heldout: %s on %s (U=%d) failed: %s", algo, sc.name, n_uav, err)
-        res = {
-            "demand_satisfaction": None,
-            "coverage": None,
-            "energy_j": None,
-            "objective_j": None,
-            "decision_ms": None,
-            "extra": {},
-            "error": f"{type(err).__name__}: {err}",
-        }
-    if algo == "exact":
-        ex = res["extra"].get("exact") if isinstance(res["extra"].get("exact"), dict) else {}
-        res["proof"] = {
-            "optimal_proven": bool(
-                ex.get("optimal_proven", res["extra"].get("optimal_proven", False))
-            ),
-            "bound_j": ex.get("bound_j"),
-            "method": ex.get("method", res["extra"].get("method")),
-        }
-    return res
-
-
 @cache
 def planner_version(algo: str) -> str:
     """:func:`planner.jobs.code_version` of planner ``algo``: the module of its class and every
-    module it imports, this module (the scoring), and its shipped policy ``planner/policies/
-    <algo>.*``; editing one planner reruns only its jobs."""
+    module it imports, :mod:`planner.heldout_jobs` (the scoring), and its shipped policy
+    ``planner/policies/<algo>.*``; editing one planner reruns only its jobs, editing the report
+    or this module none."""
     from planner.base import get_planner
 
     try:
@@ -380,7 +235,7 @@ def planner_version(algo: str) -> str:
     except Exception:  # a planner that cannot be built for the paper: version all the code
         return code_version()
     policies = tuple(sorted((Path(__file__).parent / "policies").glob(f"{algo}.*")))
-    return code_version(module, __name__, files=policies)
+    return code_version(module, "planner.heldout_jobs", files=policies)
 
 
 def _job(case: Case, algo: str, time_limit_s: float, variant: Variant | None = None) -> Job:
@@ -401,65 +256,6 @@ def _job(case: Case, algo: str, time_limit_s: float, variant: Variant | None = N
     stem = re.sub(r"[^A-Za-z0-9_.-]", "_", case.name)[:60]
     tag = re.sub(r"[^A-Za-z0-9_.-]", "_", name)
     return Job(f"{stem}__u{case.n_uav}__{tag}__{h}", _case_job, kwargs)
-
-
-@dataclass(frozen=True)
-class Variant:
-    """One policy file of a learned planner (one training seed): flown as ``name``."""
-
-    algo: str
-    name: str
-    path: Path
-    file_hash: str
-
-
-def policy_variants(policies: dict[str, list[str]]) -> list[Variant]:
-    """The :class:`Variant` of each policy file (module docstring, **Training seeds**).
-
-    :raises SwarmplanError: an unknown algo or a missing file, naming ``--policies``.
-    """
-    import hashlib
-
-    from planner.base import planner_names
-
-    known = planner_names()
-    out: list[Variant] = []
-    for algo, paths in policies.items():
-        if algo not in known:
-            raise SwarmplanError(
-                f"--policies: {algo!r} is not a planner; write ALGO=FILE[,FILE...] with ALGO one "
-                f"of {','.join(known)}"
-            )
-        if not paths:
-            raise SwarmplanError(f"--policies: {algo}= names no policy file")
-        names: set[str] = set()
-        for k, p in enumerate(paths):
-            path = Path(p)
-            if not path.is_file():
-                raise SwarmplanError(
-                    f"--policies: {path} is not a file; give the policy.pt of a training run"
-                )
-            seed = _saved_seed(path)
-            name = f"{algo}#{seed if seed is not None else k}"
-            if name in names:  # the same seed twice: told apart by position
-                name = f"{name}.{k}"
-            names.add(name)
-            digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-            out.append(Variant(algo, name, path.resolve(), digest))
-    return out
-
-
-def _saved_seed(path: Path) -> int | None:
-    """The ``seed`` of the training config saved in a policy file, if it has one."""
-    import torch
-
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:  # not a torch file this way (an SB3 zip...): the list position names it
-        return None
-    cfg = blob.get("config") if isinstance(blob, dict) else None
-    seed = cfg.get("seed") if isinstance(cfg, dict) else None
-    return int(seed) if isinstance(seed, int) else None
 
 
 # ------------------------------------------------------------------ the run

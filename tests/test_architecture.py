@@ -147,6 +147,8 @@ SPLIT_FILES = [
     "planner/experiment_report.py",
     "planner/heldout.py",
     "planner/heldout_report.py",
+    "planner/heldout_jobs.py",
+    "planner/heldout_policies.py",
     "planner/exact_bounds.py",
     "planner/exact_ladder.py",
     "planner/exact_plans.py",

@@ -23,7 +23,7 @@ from tests.api.conftest import AUTH
 _STEP_S = 0.05
 
 
-@register_planner("test-slow")
+@register_planner("test-slow-pool")
 class SlowPlanner(Planner):
     """Hovers, slowly: a frame of the paper's scenario takes ~slots x 0.05 s (tests only)."""
 
@@ -90,7 +90,7 @@ def test_a_request_whose_planning_runs_past_the_bound_is_a_422(settings_factory)
     settings = settings_factory(plan_timeout_s=0.3)
     with TestClient(create_app(settings, fleet_factory=lambda s: NullFleet()), headers=AUTH) as c:
         t0 = time.monotonic()
-        r = c.post("/missions", json={"planner": "test-slow", "start": False, "slots": 20})
+        r = c.post("/missions", json={"planner": "test-slow-pool", "start": False, "slots": 20})
         took_s = time.monotonic() - t0
         assert r.status_code == 422, r.text
         body = r.json()

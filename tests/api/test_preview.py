@@ -22,7 +22,7 @@ BODY = {
 }
 
 
-@register_planner("test-slow")
+@register_planner("test-slow-preview")
 class SlowPlanner(Planner):
     """Hovers, slowly: a preview that takes a while (tests only)."""
 
@@ -152,7 +152,12 @@ def test_one_preview_plans_at_a_time(settings):
     from api.main import create_app
 
     app = create_app(settings, fleet_factory=lambda s: NullFleet())
-    body = {**BODY, "planner": "test-slow", "slots": 60, "t_max_s": 100_000}  # ~3 s of planning
+    body = {
+        **BODY,
+        "planner": "test-slow-preview",
+        "slots": 60,
+        "t_max_s": 100_000,
+    }  # ~3 s of planning
     with TestClient(app) as c:
         results: list[int] = []
 

@@ -387,7 +387,7 @@ _slow_calls = 0
 _slow_lock = threading.Lock()
 
 
-@register_planner("test-slow")
+@register_planner("test-slow-security")
 class SlowHoverPlanner(Planner):
     """Hovers after sleeping: concurrent requests overlap inside the planning (tests only)."""
 
@@ -403,7 +403,7 @@ class SlowHoverPlanner(Planner):
 def test_concurrent_posts_with_one_key_make_one_mission(client):
     """Four POSTs with one Idempotency-Key at once: one 201, the others replays (200) or 409,
     never a 500, and exactly one mission stored (today: IntegrityError, 500)."""
-    body = {**PLANNED, "planner": "test-slow"}
+    body = {**PLANNED, "planner": "test-slow-security"}
     headers = {**AUTH, "Idempotency-Key": "race-1"}
     barrier = threading.Barrier(4)
 
