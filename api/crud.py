@@ -406,10 +406,35 @@ def _in_area_mask(scenario_json: str) -> tuple[bool, ...]:
     return tuple(bool(x) for x in cells_in_area(parse_scenario(json.loads(scenario_json))))
 
 
-#: public views without events by row version: (id, updated_at, state, replans, uploads)
+#: public views without events (and their JSON) by row version:
+#: (id, updated_at, state, replans, uploads)
 _PUBLIC_CACHE_SIZE = 2048
-_public_cache: OrderedDict[tuple[Any, ...], MissionPublic] = OrderedDict()
-_public_lock = threading.Lock()
+
+
+class _RowVersionCache:
+    """A small thread-safe LRU keyed by a mission row's version (:func:`_public_key`)."""
+
+    def __init__(self, size: int) -> None:
+        self._size = size
+        self._items: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: tuple[Any, ...]) -> Any:
+        with self._lock:
+            value = self._items.get(key)
+            if value is not None:
+                self._items.move_to_end(key)
+            return value
+
+    def put(self, key: tuple[Any, ...], value: Any) -> None:
+        with self._lock:
+            self._items[key] = value
+            while len(self._items) > self._size:
+                self._items.popitem(last=False)
+
+
+_public_cache = _RowVersionCache(_PUBLIC_CACHE_SIZE)  # MissionPublic
+_public_json_cache = _RowVersionCache(_PUBLIC_CACHE_SIZE)  # its JSON bytes (lists join them)
 
 
 def _public_key(mission: Mission) -> tuple[Any, ...]:
@@ -419,32 +444,18 @@ def _public_key(mission: Mission) -> tuple[Any, ...]:
 
 
 def _cached_public(mission: Mission) -> MissionPublic | None:
-    key = _public_key(mission)
-    with _public_lock:
-        view = _public_cache.get(key)
-        if view is not None:
-            _public_cache.move_to_end(key)
-        return view
-
-
-#: the same views as JSON, by the same row versions (lists are joined from them)
-_public_json_cache: OrderedDict[tuple[Any, ...], bytes] = OrderedDict()
+    view: MissionPublic | None = _public_cache.get(_public_key(mission))
+    return view
 
 
 def mission_public_json(mission: Mission) -> bytes:
     """``mission_public(mission).model_dump_json()`` as bytes (no events), cached by row
     version like the view itself: a list page is these joined (:func:`missions_page_json`)."""
     key = _public_key(mission)
-    with _public_lock:
-        body = _public_json_cache.get(key)
-        if body is not None:
-            _public_json_cache.move_to_end(key)
-            return body
-    body = mission_public(mission).model_dump_json().encode()
-    with _public_lock:
-        _public_json_cache[key] = body
-        while len(_public_json_cache) > _PUBLIC_CACHE_SIZE:
-            _public_json_cache.popitem(last=False)
+    body: bytes | None = _public_json_cache.get(key)
+    if body is None:
+        body = mission_public(mission).model_dump_json().encode()
+        _public_json_cache.put(key, body)
     return body
 
 
@@ -463,10 +474,7 @@ def mission_public(mission: Mission, *, events: list[EventRecord] | None = None)
     view = _cached_public(mission)
     if view is None:
         view = _mission_public(mission, events=None)
-        with _public_lock:
-            _public_cache[_public_key(mission)] = view
-            while len(_public_cache) > _PUBLIC_CACHE_SIZE:
-                _public_cache.popitem(last=False)
+        _public_cache.put(_public_key(mission), view)
     return view.model_copy()
 
 
