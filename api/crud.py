@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import logging
 import threading
 from collections import OrderedDict
 from datetime import UTC, datetime
@@ -24,6 +25,8 @@ from sqlmodel import Session, col, func, select
 from api.models import EventRecord, IdempotencyRecord, Mission, MissionState, PlanRecord, utcnow
 from api.schemas import EventPublic, LatLon, MissionPublic, UavProgress
 from sim.errors import SwarmplanError
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "IdempotencyKeyReused",
@@ -101,8 +104,11 @@ def save_new_mission(
     roster: dict[int, int],
     idempotency_key: str | None,
     reason: str,
+    events_out: list[EventRecord] | None = None,
 ) -> Mission:
-    """Store a new mission, its first plan and its ``planned`` event in one transaction.
+    """Store a new mission, its first plan and its ``planned`` event in one transaction (the
+    stored event is appended to ``events_out`` when given: the caller publishes it without
+    reading it back).
 
     With an ``idempotency_key`` that a concurrent request stored first, nothing is stored (the
     whole transaction is rolled back: no orphan mission, plan or event) and the
@@ -116,6 +122,7 @@ def save_new_mission(
             roster=roster,
             idempotency_key=idempotency_key,
             reason=reason,
+            events_out=events_out,
         )
     except IntegrityError:
         session.rollback()
@@ -183,6 +190,7 @@ def _insert_new_mission(
     roster: dict[int, int],
     idempotency_key: str | None,
     reason: str,
+    events_out: list[EventRecord] | None = None,
 ) -> Mission:
     if idempotency_key:
         # the key first: a concurrent twin fails here, before anything else is written
@@ -205,20 +213,29 @@ def _insert_new_mission(
             roster={str(k): v for k, v in roster.items()},
         )
     )
-    session.add(
-        EventRecord(
-            mission_id=mission.id,
-            kind="planned",
-            reason=reason,
-            data={
-                "planner": mission.planner,
-                "n_uav": len(roster),
-                "predicted": plan.get("predicted", {}),
-            },
-        )
+    event = EventRecord(
+        mission_id=mission.id,
+        kind="planned",
+        reason=reason,
+        data={
+            "planner": mission.planner,
+            "n_uav": len(roster),
+            "predicted": plan.get("predicted", {}),
+        },
     )
+    session.add(event)
     session.commit()
     _settle(session, mission)
+    # its public view now, on the writer: a list read right after the commit finds it cached
+    # instead of reading the row's large JSON columns back (best effort: the row is stored; a
+    # view that cannot be built now is built, or fails, on the read)
+    try:
+        mission_public_json(mission)
+    except Exception:  # noqa: BLE001
+        log.debug("no public view of new mission %s", mission.id, exc_info=True)
+    if events_out is not None:
+        _settle(session, event)
+        events_out.append(event)
     return mission
 
 

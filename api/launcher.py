@@ -154,6 +154,7 @@ class Launcher:
         plan_json = plan.to_json()
         run.apply_plan(plan_json, roster, 0)
         mission.progress = run.to_progress()
+        planned: list[Any] = []
         mission = await self.store.db(
             crud.save_new_mission,
             mission=mission,
@@ -161,9 +162,10 @@ class Launcher:
             roster=roster,
             idempotency_key=idempotency_key,
             reason=f"initial plan by {planner_name} for {len(roster)} UAVs",
+            events_out=planned,
         )
         self.hub.publish({"type": "mission", "id": mission.id, "state": mission.state})
-        for ev in await self.store.db(crud.list_events, mission_id=mission.id, limit=1):
+        for ev in planned:
             self.hub.publish(  # the "planned" event
                 {"type": "event", "event": crud.event_public(ev).model_dump(mode="json")}
             )

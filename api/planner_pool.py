@@ -5,13 +5,21 @@ twice at once: a preview, a new mission and a replan that share a cached planner
 Every call runs in a worker thread under ``settings.plan_timeout_s``; past it the caller gets a
 :class:`~api.errors.PlanTimeoutError` at once (the thread finishes on its own and its plan is
 dropped: Python cannot stop a thread).
+
+A planner that says it is ``deterministic`` (the same scenario and state give the same plan:
+greedy, lawnmower, pomo with its fixed sampling seed) is asked once per (scenario, state): the
+pool keeps its last :data:`_MAX_MEMO` plans and hands out copies, so a repeated preview or the
+same mission posted again costs no planning (``tests/api/test_planner_pool.py`` holds a memo
+hit equal to a fresh plan).
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import pickle
 import threading
+from collections import OrderedDict
 from typing import Any
 
 from api.config import Settings
@@ -25,6 +33,23 @@ log = logging.getLogger(__name__)
 
 #: planners kept at most; past it the cache starts again (a service sees few scenarios)
 _MAX_CACHED = 32
+#: plans of deterministic planners kept (a plan is a few kB)
+_MAX_MEMO = 256
+
+
+def state_key(state: Any) -> tuple[Any, ...]:
+    """A hashable form of a :class:`~planner.base.SwarmState` (``None``: the frame's start)."""
+    if state is None:
+        return ()
+    rem = state.remaining_demand
+    return (
+        tuple(sorted(state.cells.items())),
+        int(state.slot),
+        None if rem is None else tuple(sorted(rem.items())),
+        tuple(sorted(state.visited)),
+        tuple(sorted(state.time_used_s.items())),
+        tuple(sorted(state.battery_fraction.items())),
+    )
 
 
 class PlannerPool:
@@ -40,6 +65,11 @@ class PlannerPool:
         self.note = ""
         self._planners: dict[tuple[str, str], Any] = {}
         self._locks: dict[int, threading.Lock] = {}
+        self._memo: OrderedDict[tuple[Any, ...], bytes] = OrderedDict()
+        self._memo_lock = threading.Lock()
+        #: plans answered from the memo, and plans computed (``/metrics``-style counters)
+        self.memo_hits = 0
+        self.plans_computed = 0
 
     def load_default(self) -> str:
         """Load the default planner for the paper's scenario (checkpoints are read here); fall
@@ -89,20 +119,42 @@ class PlannerPool:
             self._planners[key] = p
         return p
 
-    def _plan_with(self, planner: Any, state: Any) -> Any:
+    def _plan_with(self, planner: Any, state: Any, memo_key: tuple[Any, ...] | None) -> Any:
         lock = self._locks.setdefault(id(planner), threading.Lock())
         with lock:
-            return planner.plan(state)
+            plan = planner.plan(state)
+        self.plans_computed += 1
+        if memo_key is not None:
+            with self._memo_lock:
+                self._memo[memo_key] = pickle.dumps(plan, protocol=pickle.HIGHEST_PROTOCOL)
+                while len(self._memo) > _MAX_MEMO:
+                    self._memo.popitem(last=False)
+        return plan
+
+    def _memo_get(self, key: tuple[Any, ...]) -> Any:
+        with self._memo_lock:
+            blob = self._memo.get(key)
+            if blob is None:
+                return None
+            self._memo.move_to_end(key)
+            self.memo_hits += 1
+        return pickle.loads(blob)  # a copy: the caller may change it
 
     async def plan(self, name: str, scenario: Scenario, state: Any) -> Any:
         """``planner.plan(state)`` of the planner ``name`` for ``scenario``, in a worker thread,
         one call at a time per planner, within ``settings.plan_timeout_s`` (else
         :class:`~api.errors.PlanTimeoutError`)."""
         planner = self.get(name, scenario)
+        memo_key = None
+        if getattr(planner, "deterministic", False):
+            memo_key = (name, scenario.model_dump_json(), state_key(state))
+            hit = self._memo_get(memo_key)
+            if hit is not None:
+                return hit
         bound_s = self.settings.plan_timeout_s
         try:
             return await asyncio.wait_for(
-                asyncio.to_thread(self._plan_with, planner, state), bound_s
+                asyncio.to_thread(self._plan_with, planner, state, memo_key), bound_s
             )
         except TimeoutError:
             raise PlanTimeoutError(

@@ -176,7 +176,7 @@ class MissionRun:
     ) -> None:
         self.mission_id = mission_id
         self.scenario = scenario
-        self.model = SystemModel.from_scenario(scenario)
+        self.model = SystemModel.cached(scenario)
         self.origin = oriented_origin(origin, scenario)  # the grid's heading turns its frame
         self.planner_name = planner_name
         self.adopt_joiners = adopt_joiners

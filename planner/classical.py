@@ -47,6 +47,8 @@ class GreedyPlanner(Planner):
     """Each UAV heads for the nearest cell with unmet strategic demand that no earlier UAV has
     claimed this slot; when no demand is left, for the nearest unvisited cell; else it hovers."""
 
+    deterministic = True
+
     def actions(self, core: SwarmBatch) -> NDArray[np.int64]:
         out = np.zeros((core.B, core.U), dtype=np.int64)
         mask = core.action_mask()
@@ -91,6 +93,8 @@ def snake_order(rows: int, cols: int) -> list[int]:
 class LawnmowerPlanner(Planner):
     """Boustrophedon sweep: the snake order of the cells is cut into one contiguous strip per
     active UAV; each UAV flies to the start of its strip and sweeps it back and forth."""
+
+    deterministic = True
 
     def begin_frame(self, core: SwarmBatch) -> None:
         self._routes: dict[tuple[int, int], list[int]] = {}

@@ -199,6 +199,8 @@ class PomoPlanner(FramePlanner):
     problem, not by a clock), except ``checkpoint``, an alias of ``policy_path``.
     """
 
+    deterministic = True
+
     def __init__(
         self,
         scenario,

@@ -7,6 +7,7 @@ Each UAV hovers over the centre of the cell it serves at the scenario's altitude
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -195,6 +196,12 @@ class SystemModel:
             launch_s=launch_s,
         )
 
+    @classmethod
+    def cached(cls, scenario: Scenario) -> SystemModel:
+        """:meth:`from_scenario`, built once per scenario (the last :data:`_MAX_MODELS`
+        kept): its arrays are read-only, so sharing it cannot leak a write."""
+        return _cached_model(scenario.model_dump_json())
+
     @property
     def n_cells(self) -> int:
         return self.rows * self.cols
@@ -214,3 +221,16 @@ class SystemModel:
             ),
             dtype=np.float64,
         )
+
+
+#: scenarios whose :meth:`SystemModel.cached` model is kept (a service sees few)
+_MAX_MODELS = 64
+
+
+@functools.lru_cache(maxsize=_MAX_MODELS)
+def _cached_model(scenario_json: str) -> SystemModel:
+    model = SystemModel.from_scenario(Scenario.model_validate_json(scenario_json))
+    for value in vars(model).values():
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    return model

@@ -104,3 +104,94 @@ def test_exact_searches_within_the_call_bound(settings_factory):
     pool = PlannerPool(settings_factory(plan_timeout_s=5.0))
     assert pool.get("exact", Scenario()).time_limit_s == 4.0
     assert PlannerPool(settings_factory()).get("exact", Scenario()).time_limit_s == 60.0
+
+
+class _Counting:
+    """A planner that counts its calls and answers a fresh plan of greedy each time."""
+
+    deterministic = True
+
+    def __init__(self, scenario: Scenario) -> None:
+        from planner.base import get_planner
+
+        self.inner = get_planner("greedy", scenario)
+        self.calls = 0
+
+    def plan(self, state: Any) -> Any:
+        self.calls += 1
+        return self.inner.plan(state)
+
+
+def test_a_deterministic_planner_is_asked_once_per_scenario_and_state(settings_factory):
+    from planner.base import SwarmState
+
+    sc = Scenario()
+    counting = _Counting(sc)
+    pool = PlannerPool(settings_factory())
+    pool.get = lambda name, scenario: counting  # type: ignore[method-assign]
+    moved = SwarmState(cells={0: (1, 1), 1: (0, 0)}, slot=3)
+
+    async def plans() -> list[Any]:
+        return [
+            await pool.plan("greedy", sc, None),
+            await pool.plan("greedy", sc, None),
+            await pool.plan("greedy", sc, moved),
+            await pool.plan("greedy", sc, moved),
+        ]
+
+    a, b, c, d = asyncio.run(plans())
+    assert counting.calls == 2 and pool.memo_hits == 2
+    assert a.to_json() == b.to_json()
+    assert _routes(a) == _routes(counting.inner.plan(None))
+    assert c.to_json() == d.to_json()
+    assert _routes(c) == _routes(counting.inner.plan(moved))
+    assert _routes(a) != _routes(c)
+    b.predicted["energy_j"] = -1.0  # a copy: the memo's plan is not changed through it
+    assert asyncio.run(pool.plan("greedy", sc, None)).to_json() == a.to_json()
+
+
+def test_a_planner_that_is_not_deterministic_is_asked_every_time(settings_factory):
+    slow = _Sleeper(0.0)
+    pool = _pool(settings_factory, slow)
+
+    async def twice() -> None:
+        await pool.plan("slow", Scenario(), None)
+        await pool.plan("slow", Scenario(), None)
+
+    asyncio.run(twice())
+    assert pool.plans_computed == 2 and pool.memo_hits == 0
+
+
+def test_the_memo_is_bounded(settings_factory, monkeypatch):
+    import api.planner_pool as pp
+    from planner.base import SwarmState
+
+    monkeypatch.setattr(pp, "_MAX_MEMO", 3)
+    sc = Scenario()
+    counting = _Counting(sc)
+    pool = PlannerPool(settings_factory())
+    pool.get = lambda name, scenario: counting  # type: ignore[method-assign]
+    states = [SwarmState(cells={0: (0, k)}) for k in range(5)]
+
+    async def run() -> None:
+        for s in states:
+            await pool.plan("greedy", sc, s)
+        await pool.plan("greedy", sc, states[0])  # evicted: planned again
+
+    asyncio.run(run())
+    assert len(pool._memo) == 3 and counting.calls == 6
+
+
+def _routes(plan: Any) -> tuple[Any, ...]:
+    return tuple((u.id, tuple(map(tuple, u.cells))) for u in plan.uavs), plan.predicted
+
+
+def test_the_shipped_deterministic_planners_repeat_their_plans():
+    from planner.base import get_planner
+
+    sc = Scenario()
+    for name in ("greedy", "lawnmower", "pomo"):
+        p = get_planner(name, sc)
+        assert p.deterministic, name
+        assert _routes(p.plan(None)) == _routes(get_planner(name, sc).plan(None)), name
+    assert not get_planner("meta", sc).deterministic
