@@ -17,6 +17,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import inspect
+from sqlalchemy import select as sa_select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import defer, undefer
 from sqlalchemy.orm.attributes import set_committed_value
@@ -48,6 +49,7 @@ __all__ = [
     "mission_public",
     "mission_public_json",
     "missions_page_json",
+    "missions_page",
 ]
 
 
@@ -182,6 +184,21 @@ def _replay(*, session: Session, key: str, mission: Mission) -> Mission | None:
     return stored
 
 
+def _insert_row(session: Session, obj: Any) -> None:
+    """``obj``'s row as one Core ``INSERT`` on the session's transaction, without the unit of
+    work (a third of a new mission's cost was its flushes); an autoincrement key comes back
+    into ``obj``. ``obj`` stays transient: nothing reads it back."""
+    table = type(obj).__table__
+    values = {c.name: getattr(obj, c.name) for c in table.columns}
+    auto = [c.name for c in table.primary_key.columns if values.get(c.name) is None]
+    for name in auto:
+        del values[name]
+    result = session.connection().execute(table.insert(), values)
+    if auto:
+        for name, value in zip(auto, result.inserted_primary_key or (), strict=False):
+            setattr(obj, name, value)
+
+
 def _insert_new_mission(
     *,
     session: Session,
@@ -192,26 +209,31 @@ def _insert_new_mission(
     reason: str,
     events_out: list[EventRecord] | None = None,
 ) -> Mission:
+    """The rows of a new mission in one transaction, in foreign-key order: its idempotency key
+    first (a concurrent twin fails there, before anything else is written), the mission, its
+    first plan, its ``planned`` event. Written with Core (:func:`_insert_row`), so the read
+    cache is told what changed (:func:`api.read_cache.note_changed`)."""
+    from api.read_cache import MISSIONS, mission_dep, note_changed
+
     if idempotency_key:
-        # the key first: a concurrent twin fails here, before anything else is written
-        session.add(
+        _insert_row(
+            session,
             IdempotencyRecord(
                 key=idempotency_key,
                 request_hash=mission.request.get("_hash", ""),
                 mission_id=mission.id,
-            )
+            ),
         )
-        session.flush()
-    session.add(mission)
-    session.flush()
-    session.add(
+    _insert_row(session, mission)
+    _insert_row(
+        session,
         PlanRecord(
             mission_id=mission.id,
             version=1,
             reason=reason,
             plan=plan,
             roster={str(k): v for k, v in roster.items()},
-        )
+        ),
     )
     event = EventRecord(
         mission_id=mission.id,
@@ -223,7 +245,8 @@ def _insert_new_mission(
             "predicted": plan.get("predicted", {}),
         },
     )
-    session.add(event)
+    _insert_row(session, event)
+    note_changed(session, (MISSIONS, mission_dep(mission.id)))
     session.commit()
     _settle(session, mission)
     # its public view now, on the writer: a list read right after the commit finds it cached
@@ -474,6 +497,45 @@ def mission_public_json(mission: Mission) -> bytes:
         body = mission_public(mission).model_dump_json().encode()
         _public_json_cache.put(key, body)
     return body
+
+
+def missions_page(
+    session: Session, *, limit: int = 100, offset: int = 0, state: str | None = None
+) -> bytes:
+    """``GET /missions``' answer as JSON bytes: :func:`missions_page_json` of
+    :func:`list_missions`' page and :func:`count_missions`, read with less: the page's row
+    versions (the five columns of :func:`_public_key`) off the index in one query, each row's
+    cached JSON by its version, and only the rows without one read whole (all in the session's
+    one read transaction: one snapshot)."""
+    if not _storable(state):
+        return missions_page_json([], count=0)
+    limit = max(0, min(int(limit), MAX_LIST_LIMIT))
+    q = sa_select(
+        col(Mission.id),
+        col(Mission.updated_at),
+        col(Mission.state),
+        col(Mission.replans),
+        col(Mission.uploads),
+    )
+    if state:
+        q = q.where(col(Mission.state) == state)
+    q = (
+        q.order_by(col(Mission.created_at).desc(), col(Mission.id).desc())
+        .offset(max(0, int(offset)))
+        .limit(limit)
+    )
+    versions: list[tuple[Any, ...]] = [tuple(r) for r in session.connection().execute(q).all()]
+    bodies: dict[str, bytes | None] = {str(v[0]): _public_json_cache.get(v) for v in versions}
+    missing = [mid for mid, body in bodies.items() if body is None]
+    if missing:
+        full = (
+            select(Mission).where(col(Mission.id).in_(missing)).options(defer(Mission.request))  # type: ignore[arg-type]  # a column
+        )
+        for m in session.exec(full).all():
+            bodies[m.id] = mission_public_json(m)
+    count = count_missions(session=session, state=state)
+    data = b",".join(body for body in bodies.values() if body is not None)
+    return b'{"data":[' + data + b'],"count":' + str(int(count)).encode() + b"}"
 
 
 def missions_page_json(rows: list[Mission], *, count: int) -> bytes:

@@ -22,6 +22,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import pydantic_core
 from sqlalchemy import event, inspect, text
 from sqlalchemy.engine import Connection, Engine, make_url
 from sqlalchemy.pool import NullPool, QueuePool
@@ -69,9 +70,24 @@ class DatabaseInUse(SwarmplanError):
         )
 
 
+def _json_dumps(value: Any) -> str:
+    """The JSON columns' encoder: pydantic-core's (Rust), several times ``json.dumps``' speed on
+    the plans and progress every mission writes; the same text for what the service stores
+    (dicts, lists, str, int, float, bool, None; ``NaN`` as ``json.dumps`` writes it)."""
+    return pydantic_core.to_json(value).decode()
+
+
+#: what every engine of the service is made with (the JSON columns' codec)
+_ENGINE_KW: dict[str, Any] = {
+    "json_serializer": _json_dumps,
+    "json_deserializer": pydantic_core.from_json,
+}
+
+
 def make_engine(url: str) -> Engine:
     """An engine for ``url``; for SQLite the parent folder is created and WAL mode switched on;
-    PostgreSQL sessions run in UTC with a bounded connect time."""
+    PostgreSQL sessions run in UTC with a bounded connect time. JSON columns go through
+    pydantic-core (:func:`_json_dumps`)."""
     u = make_url(url)
     if u.get_backend_name() == "sqlite":
         if u.database and u.database != ":memory:":
@@ -85,6 +101,7 @@ def make_engine(url: str) -> Engine:
             pool_size=8,
             max_overflow=40,
             pool_timeout=10,
+            **_ENGINE_KW,
         )
 
         @event.listens_for(engine, "connect")
@@ -105,6 +122,7 @@ def make_engine(url: str) -> Engine:
         max_overflow=40,
         pool_timeout=10,
         connect_args=_pg_connect_args(url),
+        **_ENGINE_KW,
     )
 
 

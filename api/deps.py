@@ -17,7 +17,7 @@ from collections.abc import AsyncIterator, Iterable
 from typing import Annotated
 
 from fastapi import Depends, Request, WebSocket, WebSocketException, status
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.security import HTTPBearer
 from sqlmodel import Session
 
 from api.config import Settings
@@ -43,8 +43,6 @@ __all__ = [
     "ws_key_of",
     "key_problem",
 ]
-
-_bearer = HTTPBearer(auto_error=False, description="an API key from SWARMPLAN_API_KEYS")
 
 #: a browser cannot set ``Authorization`` on a WebSocket: it offers the subprotocol
 #: ``swarmplan.key.<base64url of the key>`` instead (and ``swarmplan``, which the server picks)
@@ -128,31 +126,35 @@ def read_session(request: Request) -> Session:
     return Session(request.app.state.engine)
 
 
-def _check(request: Request, creds: HTTPAuthorizationCredentials | None) -> str:
-    given = None
-    if creds is not None and creds.scheme.lower() == "bearer" and creds.credentials:
-        given = creds.credentials
-    if not key_is_valid(given, request.app.state.settings.api_keys):
-        raise key_problem(given)
-    assert given is not None
-    return given
+class _BearerKey(HTTPBearer):
+    """The bearer scheme of the OpenAPI document that also checks the key: one dependency per
+    route (FastAPI's cost is per dependency) instead of the scheme and a checker on top.
+
+    :param read: a read's key (``None``, no key needed, with ``SWARMPLAN_PUBLIC_READS``)."""
+
+    def __init__(self, *, read: bool) -> None:
+        super().__init__(
+            auto_error=False,
+            scheme_name="HTTPBearer",
+            description="an API key from SWARMPLAN_API_KEYS",
+        )
+        self.read = read
+
+    async def __call__(self, request: Request) -> str | None:  # type: ignore[override]
+        settings = request.app.state.settings
+        if self.read and settings.public_reads:
+            return None
+        given = bearer_of(request.headers.get("authorization"))
+        if not key_is_valid(given, settings.api_keys):
+            raise key_problem(given)
+        return given
 
 
-async def require_api_key(
-    request: Request, creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
-) -> str:
-    """The caller's key, or 401 with ``WWW-Authenticate: Bearer``."""
-    return _check(request, creds)
-
-
-async def require_read_key(
-    request: Request, creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
-) -> str | None:
-    """The caller's key on a read, or 401; ``None`` (no key needed) with
-    ``SWARMPLAN_PUBLIC_READS=true``."""
-    if request.app.state.settings.public_reads:
-        return None
-    return _check(request, creds)
+#: the caller's key on a mutating route, or 401 with ``WWW-Authenticate: Bearer``
+require_api_key = _BearerKey(read=False)
+#: the caller's key on a read, or 401; ``None`` (no key needed) with
+#: ``SWARMPLAN_PUBLIC_READS=true``
+require_read_key = _BearerKey(read=True)
 
 
 async def require_ws_read_key(websocket: WebSocket) -> str | None:

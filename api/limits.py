@@ -220,6 +220,10 @@ class _TooLarge(Exception):
     pass
 
 
+#: request paths whose route access :class:`GuardMiddleware` remembers
+_ACCESS_SEEN_MAX = 4096
+
+
 class GuardMiddleware:
     """Key before body, body cap, security headers (see the module docstring).
 
@@ -235,8 +239,20 @@ class GuardMiddleware:
         self.settings = settings
         self._headers = security_headers(settings)
         self._routes = [(r, _access_of(r)) for r in routes]
+        #: (method, root_path, path) -> the answer of :meth:`_route_access` (bounded: ids vary)
+        self._access_seen: dict[tuple[str, str, str], tuple[str | None, set[str] | None]] = {}
 
     def _route_access(self, scope: Scope) -> tuple[str | None, set[str] | None]:
+        key = (scope.get("method", ""), scope.get("root_path", ""), scope.get("path", ""))
+        hit = self._access_seen.get(key)
+        if hit is None:
+            hit = self._match_access(scope)
+            if len(self._access_seen) >= _ACCESS_SEEN_MAX:
+                self._access_seen.clear()
+            self._access_seen[key] = hit
+        return hit
+
+    def _match_access(self, scope: Scope) -> tuple[str | None, set[str] | None]:
         """The access of the route this request goes to, and, when only the method is wrong,
         every method its path has (for the 405's ``Allow``). As in OpenAPI, a concrete path
         shadows a templated one: ``OPTIONS /missions/preview`` allows POST (the preview), not

@@ -8,7 +8,8 @@ to it is made by this process, and every write here goes through a SQLAlchemy ``
 row, or an event or plan of one); once the transaction commits, the engine's cache hears of it
 (:meth:`ReadCache.changed`). An ORM bulk ``UPDATE``/``DELETE``/``INSERT`` statement, whose rows
 are unknown, counts as a change of everything. A write made with Core outside a ``Session`` is
-not seen; nothing in the service makes one.
+not seen unless the writer names what it changed (:func:`note_changed`, as
+:func:`api.crud.save_new_mission` does for its Core inserts).
 
 **How a view stays fresh.** Each cache belongs to one engine (:func:`cache_of`; two services on
 two databases share nothing). It keeps a change clock: every committed change moves it and
@@ -46,6 +47,7 @@ __all__ = [
     "install",
     "MISSIONS",
     "mission_dep",
+    "note_changed",
     "DEFAULT_MAX_BYTES",
     "DEFAULT_MAX_ENTRIES",
 ]
@@ -198,6 +200,12 @@ def _deps_of(obj: Any) -> list[str]:
     if isinstance(obj, EventRecord | PlanRecord) and obj.mission_id:
         return [mission_dep(obj.mission_id)]
     return []
+
+
+def note_changed(session: Session, deps: Iterable[str]) -> None:
+    """``session``'s transaction wrote ``deps`` outside the unit of work (a Core statement on
+    its connection): the caches hear of it when it commits, as of a flush."""
+    session.info.setdefault(_PENDING, set()).update(deps)
 
 
 def _after_flush(session: Session, _context: Any) -> None:

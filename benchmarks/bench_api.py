@@ -15,10 +15,11 @@ of the benchmark do not share its interpreter; three measurements:
 * ``loss_to_upload``: 4 vehicles fly a mission; one is killed (its link goes silent); the time
   from the kill to the new missions being uploaded to the others, as the sum of the heartbeat
   timeout the service waits and its own reaction (replan + upload), for two losses.
-* ``rest_vs_bare``: the ``rest`` load once more against a bare FastAPI app with routes of the
-  same shape (:mod:`benchmarks.bare_api`: same paths, bearer check and the service's own answer
-  bodies, from memory), in the same run; the service's requests per second over the bare app's
-  (target >= 0.5).
+* ``rest_vs_bare``: the ``rest`` load against a bare FastAPI app with routes of the same shape
+  (:mod:`benchmarks.bare_api`: same paths, bearer check and the service's own answer bodies,
+  from memory), in the same run: ``--rounds`` (default 3) rounds alternating service and bare
+  app, both up throughout; the median service round's requests per second over the median bare
+  round's (target >= 0.5), with every round's figures beside it.
 * ``under_load``: ``--load-vehicles`` emulated vehicles (default 100, in their own process) on
   the link, a mission flying the first 60 of them (the scenario caps UAVs at 64, spares included), and ``--load-clients``
   (default 200) concurrent HTTP clients reading for ``--load-s`` seconds while it flies:
@@ -285,30 +286,28 @@ def _load(
     return asyncio.run(main())
 
 
-def bench_rest(base: str, *, clients: int, requests: int) -> dict[str, Any]:
-    """The REST mix against the service; also the service's answer to each route (``bodies``),
-    for the bare app of :func:`bench_bare`."""
+def capture_bodies(base: str) -> tuple[str, dict[str, Any]]:
+    """One mission posted to the service, and the service's answer to each route of the mix
+    (``"METHOD /path"`` -> JSON), for the bare app of :func:`bare_app`."""
     import httpx
 
     r = httpx.post(f"{base}/missions", content=_POST_BODY, headers=_AUTH_JSON, timeout=30)
     r.raise_for_status()
     mid = r.json()["id"]
-    routes = _routes(mid)
     bodies: dict[str, Any] = {}
-    for method, path in routes:
+    for method, path in _routes(mid):
         key = f"{method} {path.split('?')[0].replace(mid, '{id}')}"
         if key in bodies or method != "GET":
             continue
         bodies[key] = httpx.get(f"{base}{path}", headers=_AUTH, timeout=30).json()
     bodies["POST /missions"] = r.json()
-    out = _load(base, routes=routes, clients=clients, requests=requests, mid=mid)
-    out["bodies"] = bodies
-    return out
+    return mid, bodies
 
 
-def bench_bare(tmp: Path, bodies: dict[str, Any], *, clients: int, requests: int) -> dict[str, Any]:
-    """The same load against :mod:`benchmarks.bare_api` (its own uvicorn process)."""
-
+@contextmanager
+def bare_app(tmp: Path, bodies: dict[str, Any]):
+    """:mod:`benchmarks.bare_api` answering ``bodies`` (its own uvicorn process); yields its
+    base URL."""
     port = _free_port(socket.SOCK_STREAM)
     path = tmp / "bare-bodies.json"
     path.write_text(json.dumps(bodies))
@@ -319,7 +318,7 @@ def bench_bare(tmp: Path, bodies: dict[str, Any], *, clients: int, requests: int
     base = f"http://127.0.0.1:{port}"
     try:
         _wait_served(proc, base, "the bare app", 30)
-        return _load(base, routes=_routes("m0"), clients=clients, requests=requests, mid="m0")
+        yield base
     finally:
         proc.send_signal(signal.SIGINT)
         try:
@@ -327,6 +326,42 @@ def bench_bare(tmp: Path, bodies: dict[str, Any], *, clients: int, requests: int
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
+
+
+def bench_rest_vs_bare(
+    tmp: Path, base: str, *, clients: int, requests: int, rounds: int
+) -> dict[str, Any]:
+    """The REST mix against the service and against the bare app in alternating rounds
+    (service, bare, service, bare, ...), both processes up throughout, so that a drift of the
+    machine's load falls on both alike; ``rest_vs_bare`` is the median service round's
+    requests per second over the median bare round's. Every round's figure is reported."""
+    mid, bodies = capture_bodies(base)
+    svc_rounds: list[dict[str, Any]] = []
+    bare_rounds: list[dict[str, Any]] = []
+    with bare_app(tmp, bodies) as bare_base:
+        for _ in range(max(1, rounds)):
+            svc_rounds.append(
+                _load(base, routes=_routes(mid), clients=clients, requests=requests, mid=mid)
+            )
+            bare_rounds.append(
+                _load(bare_base, routes=_routes("m0"), clients=clients, requests=requests, mid="m0")
+            )
+
+    def median_round(rs: list[dict[str, Any]]) -> dict[str, Any]:
+        return sorted(rs, key=lambda r: r["requests_per_s"])[(len(rs) - 1) // 2]
+
+    rest, bare = median_round(svc_rounds), median_round(bare_rounds)
+    return {
+        "rest_vs_bare": round(rest["requests_per_s"] / bare["requests_per_s"], 3),
+        "rest_vs_bare_by_round": [
+            round(a["requests_per_s"] / b["requests_per_s"], 3)
+            for a, b in zip(svc_rounds, bare_rounds, strict=True)
+        ],
+        "rest_requests_per_s_by_round": [r["requests_per_s"] for r in svc_rounds],
+        "bare_requests_per_s_by_round": [r["requests_per_s"] for r in bare_rounds],
+        "rest": rest,
+        "bare": bare,
+    }
 
 
 def _emulator(
@@ -636,18 +671,19 @@ def run_benchmark(
     garbage_s: float = 30.0,
     end_timeout_s: float = 240.0,
     only: str = "all",
+    rounds: int = 3,
 ) -> dict[str, Any]:
     t0 = time.monotonic()
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="swarmplan-bench-api-") as tmp:
         if only in ("all", "rest"):
             with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, _p, _pid):
-                rest = bench_rest(base, clients=clients, requests=requests)
-            bare = bench_bare(Path(tmp), rest.pop("bodies"), clients=clients, requests=requests)
-            out["rest_p50_ms"] = rest["p50_ms"]
-            out["rest_p99_ms"] = rest["p99_ms"]
-            out["rest_vs_bare"] = round(rest["requests_per_s"] / bare["requests_per_s"], 3)
-            out["rest"], out["bare"] = rest, bare
+                both = bench_rest_vs_bare(
+                    Path(tmp), base, clients=clients, requests=requests, rounds=rounds
+                )
+            out["rest_p50_ms"] = both["rest"]["p50_ms"]
+            out["rest_p99_ms"] = both["rest"]["p99_ms"]
+            out.update(both)
         if only in ("all", "load"):
             big = {"SWARMPLAN_MAX_PLAN_SIZE": "10000000"}  # 100 cells x 24 slots x 64 UAVs
             with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s, env_extra=big) as (
@@ -726,6 +762,7 @@ def _bench(args: argparse.Namespace) -> int:
             garbage_s=args.garbage_s,
             end_timeout_s=args.end_timeout_s,
             only=args.only,
+            rounds=args.rounds,
         )
     except (TimeoutError, RuntimeError, OSError) as err:
         raise SwarmplanError(str(err)) from None
@@ -785,6 +822,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="all",
         choices=["all", "rest", "load", "garbage"],
         help="run one part only (rest includes rest_vs_bare)",
+    )
+    p.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="alternating service/bare rounds of the REST mix (default 3; the median counts)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)

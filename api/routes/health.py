@@ -16,7 +16,7 @@ from fastapi import APIRouter, Request
 from sqlalchemy import text
 from sqlmodel import Session
 
-from api.deps import ControlDep, bearer_of, key_is_valid
+from api.deps import bearer_of, key_is_valid
 from api.routes.metrics import link_counters
 from api.schemas import HealthPublic, LatLon
 
@@ -53,9 +53,10 @@ def _version() -> str:
 
 
 @router.get("/health", response_model=HealthPublic, operation_id="health")
-async def health(request: Request, control: ControlDep) -> HealthPublic:
+async def health(request: Request) -> HealthPublic:
     from planner.base import planner_names
 
+    control = request.app.state.control  # not a dependency: a load balancer polls this
     settings = control.settings
     full = settings.public_reads or key_is_valid(
         bearer_of(request.headers.get("authorization")), settings.api_keys

@@ -101,10 +101,8 @@ def _replay(session: Any, key: str, body: MissionCreate) -> Any:
     },
 )
 async def create_mission(
+    request: Request,
     body: MissionCreate,
-    control: ControlDep,
-    session: SessionDep,
-    settings: SettingsDep,
     _key: ApiKeyDep,
     idempotency_key: Annotated[
         str | None,
@@ -117,7 +115,11 @@ async def create_mission(
     ] = None,
 ) -> Response:
     """Plan a mission and, unless ``start`` is false, upload it and fly it. A mission larger
-    than ``SWARMPLAN_MAX_PLAN_SIZE`` cells x slots x UAVs is a 422 before any planning."""
+    than ``SWARMPLAN_MAX_PLAN_SIZE`` cells x slots x UAVs is a 422 before any planning.
+
+    The control center and settings come off ``request.app.state``, not as dependencies:
+    FastAPI's cost is per dependency, and this is the busiest write."""
+    control, settings = request.app.state.control, request.app.state.settings
     on_link = sum(1 for v in control.fleet.vehicles().values() if v.healthy)
     check_plan_size(body, uavs=planned_uavs(body, on_link=on_link), settings=settings)
     try:
@@ -127,7 +129,8 @@ async def create_mission(
         # is this request's answer (the loser's transaction was rolled back whole)
         if not idempotency_key:
             raise
-        mission, created = _replay(session, idempotency_key, body), False
+        with read_session(request) as session:
+            mission, created = _replay(session, idempotency_key, body), False
     except SwarmplanError as err:
         if not is_planning_error(err):
             raise
@@ -164,9 +167,8 @@ async def list_missions(
     if body is None:
         token = cache.token()  # before the reads: a write committed after it is never hidden
         with read_session(request) as session:
-            rows = crud.list_missions(session=session, offset=offset, limit=limit, state=st)
-            count = crud.count_missions(session=session, state=st)
-            body = crud.missions_page_json(rows, count=count)  # == MissionsPublic(...) as JSON
+            # == MissionsPublic(data=list_missions(...), count=count_missions(...)) as JSON
+            body = crud.missions_page(session, offset=offset, limit=limit, state=st)
         cache.put(key, (MISSIONS,), token, body)
     return _json(body)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, Path, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from api.deps import ApiKeyDep, ControlDep, ReadKeyDep
@@ -40,7 +40,8 @@ class VehicleCommandPublic(BaseModel):
 
 
 @router.get("", response_model=VehiclesPublic, operation_id="list_vehicles")
-async def list_vehicles(control: ControlDep, _key: ReadKeyDep) -> VehiclesPublic:
+async def list_vehicles(request: Request, _key: ReadKeyDep) -> VehiclesPublic:
+    control = request.app.state.control  # not a dependency (FastAPI's cost is per dependency)
     views = sorted(control.fleet.vehicles().values(), key=lambda v: v.sysid)
     data = [VehiclePublic(**control.vehicle_public(v)) for v in views]
     return VehiclesPublic(data=data, count=len(data))

@@ -248,3 +248,33 @@ def test_a_written_row_is_the_row_read_back(client):
         stored = crud.list_events(session=s, mission_id=created["id"])[-1]
         assert crud.event_public(stored) == crud.event_public(ev)
     assert crud._mission_public(written, events=None).model_dump_json() == want
+
+
+@pytest.mark.both_databases
+def test_the_page_read_by_row_versions_is_the_models_json(client):
+    """``crud.missions_page`` (versions off the index, cached JSON, whole rows only for the
+    uncached) gives what the page of ``list_missions`` and ``count_missions`` gives, cached or
+    not, for every state filter and page."""
+    ids = [_create(client) for _ in range(5)]
+    assert client.post(f"/missions/{ids[1]}/abort", headers=AUTH).status_code == 200
+    engine = client.app.state.engine
+    for cold in (True, False):
+        if cold:
+            crud._public_json_cache._items.clear()
+            crud._public_cache._items.clear()
+        for state, offset, limit in [
+            (None, 0, 20),
+            (None, 1, 2),
+            ("aborted", 0, 5),
+            ("planned", 3, 9),
+        ]:
+            with Session(engine) as s:
+                fast = crud.missions_page(s, offset=offset, limit=limit, state=state)
+            with Session(engine) as s:
+                rows = crud.list_missions(s, offset=offset, limit=limit, state=state)
+                want = crud.missions_page_json(
+                    rows, count=crud.count_missions(session=s, state=state)
+                )
+            assert fast == want, (state, offset, limit)
+    with Session(engine) as s:
+        assert crud.missions_page(s, state="a\x00b") == b'{"data":[],"count":0}'
