@@ -299,6 +299,7 @@ class BridgeFleet:
                 not_ready_reason=st.not_ready_reason,
                 position_estimated=est,
                 heading_deg=st.heading_deg,
+                reached_cells=st.cells_visited,
             )
         return out
 
@@ -325,13 +326,19 @@ class BridgeFleet:
             airborne=airborne,
         )
         self._check_safety(sysid, items, origin=origin, scenario=scenario)
+        from mavlink_bridge.geodesy import GeoOrigin
+        from mavlink_bridge.mission import waypoint_cells
+
+        # which cell each waypoint is: a MISSION_ITEM_REACHED is then a visit of it
+        # (VehicleView.reached_cells, api.run.MissionRun.observe)
+        cells = waypoint_cells(items, origin=GeoOrigin(*origin), scenario=scenario)
         if airborne:
             # held first: no item numbers acted on
-            await self._link.call(self.gs.upload_replan, sysid, items)
+            await self._link.call(self.gs.upload_replan, sysid, items, cells=cells)
         else:
             if self.settings.upload_fence:
                 await self._upload_fence(sysid, origin=origin, scenario=scenario)
-            await self._link.call(self.gs.upload_mission, sysid, items)
+            await self._link.call(self.gs.upload_mission, sysid, items, cells=cells)
         return len(items)
 
     def _check_safety(

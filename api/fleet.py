@@ -68,6 +68,9 @@ class VehicleView:
     not_ready_reason: str | None = None
     position_estimated: bool = True  #: lat/lon are an estimate the vehicle has (else they are None)
     heading_deg: float | None = None  #: 0..360, clockwise from true north; None: not reported
+    #: the (row, col) of every waypoint of ours it reported reached (MISSION_ITEM_REACHED), in
+    #: order, since the link first saw it; () where the link does not tell
+    reached_cells: tuple[tuple[int, int], ...] = ()
 
 
 class Fleet(Protocol):

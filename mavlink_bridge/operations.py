@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any
@@ -99,10 +99,14 @@ class VehicleOperations:
         items: Sequence[MissionItem],
         *,
         mission_type: int = MissionType.MISSION,
+        cells: Mapping[int, tuple[int, int]] | None = None,
     ) -> None:
         """Upload ``items`` (validated first) to vehicle ``sysid``; raises a
         :class:`~mavlink_bridge.errors.MissionResultError` subclass on an error ACK or
-        :class:`~mavlink_bridge.errors.MissionTimeoutError`."""
+        :class:`~mavlink_bridge.errors.MissionTimeoutError`. ``cells`` (seq -> (row, col) of
+        each waypoint, :func:`~mavlink_bridge.mission.waypoint_cells` in the mission's own
+        frame) says which cell a MISSION_ITEM_REACHED is a visit of; by default the ground
+        station's scenario and origin, where it has them."""
         v = self._vehicle(sysid)
         await upload(self, v, list(items), mission_type=mission_type)
         if mission_type == MissionType.MISSION:
@@ -110,11 +114,14 @@ class VehicleOperations:
             v.mission_finished = False
             v.reached_seqs.clear()
             v.mission_reached = None
-            v.mission_cells = (
-                waypoint_cells(items, origin=self.origin, scenario=self.scenario)
-                if self.origin is not None and self.scenario is not None
-                else {}
-            )
+            if cells is not None:
+                v.mission_cells = dict(cells)
+            else:
+                v.mission_cells = (
+                    waypoint_cells(items, origin=self.origin, scenario=self.scenario)
+                    if self.origin is not None and self.scenario is not None
+                    else {}
+                )
 
     async def download_mission(
         self, sysid: int, *, mission_type: int = MissionType.MISSION
@@ -221,14 +228,20 @@ class VehicleOperations:
             await self.arm_when_ready(sysid, timeout_s=ready_timeout_s)
         await self.start_mission(sysid)
 
-    async def upload_replan(self, sysid: int, items: Sequence[MissionItem]) -> None:
+    async def upload_replan(
+        self,
+        sysid: int,
+        items: Sequence[MissionItem],
+        *,
+        cells: Mapping[int, tuple[int, int]] | None = None,
+    ) -> None:
         """Upload a new mission to an airborne vehicle without letting it act on item numbers:
         a vehicle flying its mission is put in HOLD (PX4 AUTO.LOITER, ArduCopter LOITER) first,
         since ArduCopter in AUTO would at once re-read the command at its *current index* of the
         new mission (the new mission's RTL, if the index falls on it). Then :meth:`fly_replanned`."""
         if self._vehicle(sysid).mode is FlightMode.MISSION:
             await self.set_mode(sysid, FlightMode.HOLD)
-        await self.upload_mission(sysid, items)
+        await self.upload_mission(sysid, items, cells=cells)
 
     async def fly_replanned(self, sysid: int) -> None:
         """Fly a mission just uploaded to an airborne vehicle from its first item.

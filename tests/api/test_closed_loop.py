@@ -53,6 +53,12 @@ def test_whole_mission_on_the_emulator(flying_app, auth, wait_for):
         m["energy_strategic_j"] + m["energy_non_strategic_j"]
     )
     assert sum(map(sum, m["visits"])) == sum(u["visits"] for u in m["uavs"])
+    # the autopilots' MISSION_ITEM_REACHED reach the run as cells, and a visit both the
+    # positions and a reached item saw counts once: one visit per waypoint reached
+    views = app.state.control.fleet.vehicles()
+    for u in m["uavs"]:
+        reached = views[u["sysid"]].reached_cells
+        assert reached and u["visits"] == len(reached), (u["sysid"], u["visits"], reached)
     for s in m["strategic"]:
         assert s["remaining"] <= s["demand"]
     assert client.get("/health").json()["active_mission"] is None

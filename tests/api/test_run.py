@@ -251,3 +251,52 @@ def test_the_slot_counts_only_the_vehicles_flying_the_current_plan():
     again = MissionRun(mission_id="m", scenario=Scenario(), origin=ORIGIN, planner_name="greedy")
     again.load_progress(run.to_progress())
     assert again.slot == 12
+
+
+def _seen(view: VehicleView, *cells: tuple[int, int]) -> VehicleView:
+    """``view`` with the autopilot's reached waypoints ``cells`` (MISSION_ITEM_REACHED)."""
+    from dataclasses import replace
+
+    return replace(view, reached_cells=tuple(cells))
+
+
+def test_a_round_trip_between_two_samples_counts_from_the_reached_items():
+    run = _run()
+    t = run.uavs[1]
+    run.observe(t, _at(run, 4, 0))
+    assert run.observe(t, _at(run, 3, 0)) == [run.flat(3, 0)]  # seen by the positions
+    assert run.observe(t, _seen(_at(run, 3, 0), (3, 0))) == []  # ... then confirmed
+    # out to (2, 0) and back to (3, 0) between two samples: the positions see nothing
+    back = _seen(_at(run, 3, 0), (3, 0), (2, 0), (3, 0))
+    assert run.observe(t, back) == [run.flat(2, 0), run.flat(3, 0)]
+    assert run.observe(t, back) == []  # the same reports again are no new visits
+    assert run.observe(t, _at(run, 3, 0)) == []  # nor the position they were counted at
+    assert run.visits[run.flat(3, 0)] == 2 and run.visits[run.flat(2, 0)] == 1
+    assert run.remaining[run.flat(2, 0)] == 1  # demand 2, one unit served
+    assert t.track == [run.flat(3, 0), run.flat(2, 0), run.flat(3, 0)]
+
+
+def test_a_reached_item_first_then_the_positions_count_once():
+    run = _run()
+    t = run.uavs[1]
+    run.observe(t, _at(run, 4, 0))
+    assert run.observe(t, _seen(_at(run, 4, 0), (3, 0))) == [run.flat(3, 0)]
+    assert run.observe(t, _seen(_at(run, 3, 0), (3, 0))) == []  # the positions get there later
+    assert run.observe(t, _seen(_at(run, 2, 0), (3, 0))) == [run.flat(2, 0)]
+    assert run.observe(t, _seen(_at(run, 2, 0), (3, 0), (2, 0))) == []
+    assert run.visits.sum() == 2 and t.track == [run.flat(3, 0), run.flat(2, 0)]
+
+
+def test_items_reached_before_the_track_began_are_no_visits():
+    run = _run()
+    t = run.uavs[1]
+    earlier = ((0, 0), (0, 1), (2, 0))  # an earlier mission of this vehicle on the link
+    assert run.observe(t, _seen(_at(run, 4, 0), *earlier)) == []
+    assert run.observe(t, _seen(_at(run, 4, 0), *earlier, (3, 0))) == [run.flat(3, 0)]
+    assert run.visits.sum() == 1
+    assert run.observe(t, _seen(_at(run, 3, 0), *earlier, (3, 0))) == []
+    t.state = UavState.WAITING  # not flying: reports are taken in, never counted
+    assert run.observe(t, _seen(_at(run, 3, 0), *earlier, (3, 0), (2, 0))) == []
+    t.state = UavState.FLYING
+    assert run.observe(t, _seen(_at(run, 3, 0), *earlier, (3, 0), (2, 0))) == []
+    assert run.visits.sum() == 1
