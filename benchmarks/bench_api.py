@@ -19,7 +19,9 @@ of the benchmark do not share its interpreter; three measurements:
   (:mod:`benchmarks.bare_api`: same paths, bearer check and the service's own answer bodies,
   from memory), in the same run: ``--rounds`` (default 3) rounds alternating service and bare
   app, both up throughout; the median service round's requests per second over the median bare
-  round's (target >= 0.5), with every round's figures beside it.
+  round's (target >= 0.5), with every round's figures beside it. The mix posts one scenario
+  again and again, which the service's plan memo answers after the first plan;
+  ``--fresh-plans`` gives each POST a scenario of its own, so that every POST plans.
 * ``under_load``: ``--load-vehicles`` emulated vehicles (default 100, in their own process) on
   the link, a mission flying the first 60 of them (the scenario caps UAVs at 64, spares included), and ``--load-clients``
   (default 200) concurrent HTTP clients reading for ``--load-s`` seconds while it flies:
@@ -218,6 +220,13 @@ def _routes(mid: str) -> list[tuple[str, str]]:
 _POST_BODY = json.dumps({"start": False, "n_vehicles": 4, "planner": "greedy"}).encode()
 
 
+def _fresh_post_body(k: int) -> bytes:
+    """The POST of the mix with a ``t_max_s`` of its own (200 s + k ms): a scenario the service
+    has not planned before, so no plan comes from its memo (``--fresh-plans``)."""
+    body = {"start": False, "n_vehicles": 4, "planner": "greedy", "t_max_s": 200.0 + k / 1000}
+    return json.dumps(body).encode()
+
+
 def _load(
     base: str,
     *,
@@ -226,6 +235,7 @@ def _load(
     requests: int | None = None,
     seconds: float | None = None,
     mid: str = "",
+    post_body: Any = None,
 ) -> dict[str, Any]:
     """``clients`` concurrent keep-alive clients cycling through ``routes`` (with the key) until
     ``requests`` are done or ``seconds`` have passed; latency percentiles and throughput."""
@@ -250,7 +260,9 @@ def _load(
                     method, path = routes[k % len(routes)]
                     t0 = time.perf_counter()
                     try:
-                        body = _POST_BODY if method == "POST" else b""
+                        body = b""
+                        if method == "POST":
+                            body = post_body(k) if post_body is not None else _POST_BODY
                         status = await conn.request(method, path, body, _AUTH)
                     except (OSError, asyncio.IncompleteReadError, TimeoutError, ValueError):
                         errors += 1  # counted, not fatal; the next request reconnects
@@ -329,19 +341,28 @@ def bare_app(tmp: Path, bodies: dict[str, Any]):
 
 
 def bench_rest_vs_bare(
-    tmp: Path, base: str, *, clients: int, requests: int, rounds: int
+    tmp: Path, base: str, *, clients: int, requests: int, rounds: int, fresh_plans: bool = False
 ) -> dict[str, Any]:
     """The REST mix against the service and against the bare app in alternating rounds
     (service, bare, service, bare, ...), both processes up throughout, so that a drift of the
     machine's load falls on both alike; ``rest_vs_bare`` is the median service round's
-    requests per second over the median bare round's. Every round's figure is reported."""
+    requests per second over the median bare round's. Every round's figure is reported. With
+    ``fresh_plans`` every POST is a scenario of its own, which the service must plan."""
+    post_body = _fresh_post_body if fresh_plans else None
     mid, bodies = capture_bodies(base)
     svc_rounds: list[dict[str, Any]] = []
     bare_rounds: list[dict[str, Any]] = []
     with bare_app(tmp, bodies) as bare_base:
         for _ in range(max(1, rounds)):
             svc_rounds.append(
-                _load(base, routes=_routes(mid), clients=clients, requests=requests, mid=mid)
+                _load(
+                    base,
+                    routes=_routes(mid),
+                    clients=clients,
+                    requests=requests,
+                    mid=mid,
+                    post_body=post_body,
+                )
             )
             bare_rounds.append(
                 _load(bare_base, routes=_routes("m0"), clients=clients, requests=requests, mid="m0")
@@ -357,6 +378,7 @@ def bench_rest_vs_bare(
             round(a["requests_per_s"] / b["requests_per_s"], 3)
             for a, b in zip(svc_rounds, bare_rounds, strict=True)
         ],
+        "rest_fresh_plans": fresh_plans,
         "rest_requests_per_s_by_round": [r["requests_per_s"] for r in svc_rounds],
         "bare_requests_per_s_by_round": [r["requests_per_s"] for r in bare_rounds],
         "rest": rest,
@@ -672,6 +694,7 @@ def run_benchmark(
     end_timeout_s: float = 240.0,
     only: str = "all",
     rounds: int = 3,
+    fresh_plans: bool = False,
 ) -> dict[str, Any]:
     t0 = time.monotonic()
     out: dict[str, Any] = {}
@@ -679,7 +702,12 @@ def run_benchmark(
         if only in ("all", "rest"):
             with _service(Path(tmp), heartbeat_timeout_s=heartbeat_timeout_s) as (base, _p, _pid):
                 both = bench_rest_vs_bare(
-                    Path(tmp), base, clients=clients, requests=requests, rounds=rounds
+                    Path(tmp),
+                    base,
+                    clients=clients,
+                    requests=requests,
+                    rounds=rounds,
+                    fresh_plans=fresh_plans,
                 )
             out["rest_p50_ms"] = both["rest"]["p50_ms"]
             out["rest_p99_ms"] = both["rest"]["p99_ms"]
@@ -763,6 +791,7 @@ def _bench(args: argparse.Namespace) -> int:
             end_timeout_s=args.end_timeout_s,
             only=args.only,
             rounds=args.rounds,
+            fresh_plans=args.fresh_plans,
         )
     except (TimeoutError, RuntimeError, OSError) as err:
         raise SwarmplanError(str(err)) from None
@@ -828,6 +857,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=3,
         help="alternating service/bare rounds of the REST mix (default 3; the median counts)",
+    )
+    p.add_argument(
+        "--fresh-plans",
+        action="store_true",
+        help="every POST of the REST mix a scenario of its own (no plan from the service's memo)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)
