@@ -311,8 +311,14 @@ def list_missions_query(*, limit: int, offset: int, state: str | None = None) ->
         defer(Mission.scenario),  # type: ignore[arg-type]
         defer(Mission.progress),  # type: ignore[arg-type]
     )
+    return _newest_first(q, limit=limit, offset=offset, state=state)
+
+
+def _newest_first(q: Any, *, limit: int, offset: int, state: str | None) -> Any:
+    """``q`` (a SELECT of missions) for one page, newest first, all or those in ``state``: off
+    the index on ``(created_at, id)`` or ``(state, created_at, id)``."""
     if state:
-        q = q.where(Mission.state == state)
+        q = q.where(col(Mission.state) == state)
     return (
         q.order_by(col(Mission.created_at).desc(), col(Mission.id).desc())
         .offset(max(0, int(offset)))
@@ -517,13 +523,7 @@ def missions_page(
         col(Mission.replans),
         col(Mission.uploads),
     )
-    if state:
-        q = q.where(col(Mission.state) == state)
-    q = (
-        q.order_by(col(Mission.created_at).desc(), col(Mission.id).desc())
-        .offset(max(0, int(offset)))
-        .limit(limit)
-    )
+    q = _newest_first(q, limit=limit, offset=offset, state=state)
     versions: list[tuple[Any, ...]] = [tuple(r) for r in session.connection().execute(q).all()]
     bodies: dict[str, bytes | None] = {str(v[0]): _public_json_cache.get(v) for v in versions}
     missing = [mid for mid, body in bodies.items() if body is None]

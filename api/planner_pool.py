@@ -67,7 +67,7 @@ class PlannerPool:
         self._locks: dict[int, threading.Lock] = {}
         self._memo: OrderedDict[tuple[Any, ...], bytes] = OrderedDict()
         self._memo_lock = threading.Lock()
-        #: plans answered from the memo, and plans computed (``/metrics``-style counters)
+        #: plans answered from the memo, and plans computed (since the pool was made)
         self.memo_hits = 0
         self.plans_computed = 0
 
@@ -95,11 +95,12 @@ class PlannerPool:
             f"{', '.join(names)}"
         )
 
-    def get(self, name: str, scenario: Scenario) -> Any:
-        """The planner ``name`` for ``scenario`` (made once, then cached)."""
+    def get(self, name: str, scenario: Scenario, *, scenario_json: str | None = None) -> Any:
+        """The planner ``name`` for ``scenario`` (made once, then cached; ``scenario_json``:
+        ``scenario.model_dump_json()`` where the caller has it already)."""
         from planner.base import get_planner
 
-        key = (name, scenario.model_dump_json())
+        key = (name, scenario_json if scenario_json is not None else scenario.model_dump_json())
         p = self._planners.get(key)
         if p is None:
             kwargs: dict[str, Any] = {}
@@ -144,10 +145,11 @@ class PlannerPool:
         """``planner.plan(state)`` of the planner ``name`` for ``scenario``, in a worker thread,
         one call at a time per planner, within ``settings.plan_timeout_s`` (else
         :class:`~api.errors.PlanTimeoutError`)."""
-        planner = self.get(name, scenario)
+        sc_json = scenario.model_dump_json()
+        planner = self.get(name, scenario, scenario_json=sc_json)
         memo_key = None
         if getattr(planner, "deterministic", False):
-            memo_key = (name, scenario.model_dump_json(), state_key(state))
+            memo_key = (name, sc_json, state_key(state))
             hit = self._memo_get(memo_key)
             if hit is not None:
                 return hit

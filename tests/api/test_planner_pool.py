@@ -53,7 +53,7 @@ class _Sleeper:
 
 def _pool(settings_factory, planner: _Sleeper, **kw) -> PlannerPool:
     pool = PlannerPool(settings_factory(**kw))
-    pool.get = lambda name, scenario: planner  # type: ignore[method-assign]
+    pool.get = lambda name, scenario, **_: planner  # type: ignore[method-assign]
     return pool
 
 
@@ -128,7 +128,7 @@ def test_a_deterministic_planner_is_asked_once_per_scenario_and_state(settings_f
     sc = Scenario()
     counting = _Counting(sc)
     pool = PlannerPool(settings_factory())
-    pool.get = lambda name, scenario: counting  # type: ignore[method-assign]
+    pool.get = lambda name, scenario, **_: counting  # type: ignore[method-assign]
     moved = SwarmState(cells={0: (1, 1), 1: (0, 0)}, slot=3)
 
     async def plans() -> list[Any]:
@@ -170,7 +170,7 @@ def test_the_memo_is_bounded(settings_factory, monkeypatch):
     sc = Scenario()
     counting = _Counting(sc)
     pool = PlannerPool(settings_factory())
-    pool.get = lambda name, scenario: counting  # type: ignore[method-assign]
+    pool.get = lambda name, scenario, **_: counting  # type: ignore[method-assign]
     states = [SwarmState(cells={0: (0, k)}) for k in range(5)]
 
     async def run() -> None:
