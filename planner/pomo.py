@@ -6,7 +6,7 @@ NeurIPS 2020: many rollouts of one instance share their mean return as the basel
 inference the instance's symmetries (here the grid's 8, or 4 for a rectangular grid) give as
 many views of it; the best rollout is kept.
 
-**Decision-time search** (:meth:`PomoPlanner.search`): from the current state (the start of the
+**Decision-time search** (:func:`search`): from the current state (the start of the
 frame, or a mid-frame state after a join or a leave), one :class:`~sim.core.SwarmBatch` of
 ``G * (S + 1)`` copies is flown to the end of the frame: for each of the G symmetries one greedy
 (argmax) decode and S sampled rollouts. The plan is the rollout with the highest J
@@ -18,9 +18,16 @@ chosen plan is the same. The policy runs through :class:`planner.pomo_fused.Fuse
 rounding, about half its time on the paper's grid). S is fixed by the problem size (:func:`samples_per_view`), never by a
 clock, so the same seed, policy and state give the same plan. No heuristic plan is a candidate.
 
+**Repair rounds**: while the best rollout leaves strategic demand unmet, up to
+:data:`REPAIR_ROUNDS` more batches of as many rollouts are flown, every one sampled, half of them
+with a small logit bonus for moves towards the demand left (:func:`demand_bias`); each round
+prunes against the best J so far, and the plan is still the rollout with the highest J. A plan
+that serves all demand in the first round is the plan of the plain search.
+
 **Size bound**: grids up to :data:`MAX_SIDE` x :data:`MAX_SIDE` and :data:`MAX_UAV_SLOTS`
 agent slots; beyond, :class:`PlanSizeError` names the field. The work per plan is bounded by the
-cost model of :func:`samples_per_view` (16 to 128 rollouts of the frame's slots left).
+cost model of :func:`samples_per_view` (16 to 128 rollouts of the frame's slots left), times
+``1 + REPAIR_ROUNDS`` when demand stays unmet.
 """
 
 from __future__ import annotations
@@ -35,7 +42,7 @@ from numpy.typing import NDArray
 
 from planner.base import FramePlanner, Plan, SwarmState, register_planner
 from planner.pomo_fused import FusedForward
-from planner.pomo_net import CellTables, PomoNet, fly, transforms_for, views_of
+from planner.pomo_net import Bias, CellTables, PomoNet, fly, transforms_for, views_of
 from sim.core import SwarmBatch
 from sim.errors import SwarmplanError
 
@@ -43,6 +50,9 @@ __all__ = [
     "MAX_SIDE",
     "MAX_UAV_SLOTS",
     "BUDGET_PER_CELL_SLOT",
+    "REPAIR_ROUNDS",
+    "REPAIR_BIAS",
+    "demand_bias",
     "PlanSizeError",
     "PomoPlanner",
     "samples_per_view",
@@ -70,6 +80,13 @@ BUDGET_PER_CELL_SLOT = 0.08
 #: sampled rollouts per view at most, and rollouts per plan at least (16: with fewer, the
 #: small grids lose demand units that one sample per view recovers)
 MAX_SAMPLES, MIN_ROLLOUTS = 15, 16
+#: extra rounds of the search while its best rollout leaves strategic demand unmet, each as
+#: many rollouts as the first, all sampled (a plan costs at most 1 + REPAIR_ROUNDS times its
+#: budget; a plan that serves all demand in the first round costs what it did before)
+REPAIR_ROUNDS = 5
+#: logit bonus per move that brings a UAV one hop nearer to unmet demand, in every other rollout
+#: of a repair round (the others sample the policy as it is)
+REPAIR_BIAS = 0.5
 FORMAT = "swarmplan-pomo-1"
 
 
@@ -154,11 +171,15 @@ def search(
     samples: int | None,
     seed: int,
     forward: FusedForward | None = None,
-) -> tuple[NDArray[np.int64], float, int]:
-    """The best rollout from env ``b``'s state: its joint moves ``(T, U)``, its J and the number
-    of rollouts flown (module docstring). ``forward``: the compiled forward pass of ``net`` on
-    this grid (:class:`planner.pomo_fused.FusedForward`); ``None``: torch's (the same logits to
-    float rounding)."""
+    repair: bool = True,
+) -> tuple[NDArray[np.int64], float, int, int]:
+    """The best rollout from env ``b``'s state: its joint moves ``(T, U)``, its J, the number
+    of rollouts flown and of rounds (module docstring). ``repair``: while the best rollout leaves
+    demand unmet, fly up to :data:`REPAIR_ROUNDS` more rounds of as many sampled rollouts, half
+    of them nudged towards the demand left (:func:`demand_bias`); never with ``samples=0``.
+    ``forward``: the compiled forward pass of ``net`` on this grid
+    (:class:`planner.pomo_fused.FusedForward`); ``None``: torch's (the same logits to float
+    rounding)."""
     views = transforms_for(tables.rows, tables.cols)
     G = len(views)
     slots_left = int(tables.n_slots - core.slot[b])
@@ -166,23 +187,55 @@ def search(
     if S is None:
         S = samples_per_view(G, tables.n_cells, core.U, slots_left)
     per = S + 1
-    batch = replicate(core, b, G * per)
     groups = [(i * per, (i + 1) * per, k) for i, k in enumerate(views)]
     greedy = np.zeros(G * per, dtype=bool)
     greedy[::per] = True
-    rng = np.random.default_rng([int(seed), int(core.slot[b])])
-    r = fly(
-        net,
-        batch,
-        tables,
-        views=views_of(groups),
-        rng=rng,
-        greedy=greedy,
-        prune=True,
-        forward=forward.logits if forward is not None else None,
-    )
-    best = int(np.argmax(r.returns))
-    return r.actions[:, best].copy(), float(r.returns[best]), G * per
+    best_a: NDArray[np.int64] | None = None
+    best_j, flown, rounds, unmet = -np.inf, 0, 0, 0
+    for k in range(1 + (REPAIR_ROUNDS if repair and S > 0 else 0)):
+        batch = replicate(core, b, G * per)
+        # round 0 keeps the stream of the plain search; a repair round draws its own, and
+        # samples every rollout (the greedy decodes would repeat round 0's)
+        key = [int(seed), int(core.slot[b])] + ([k] if k else [])
+        r = fly(
+            net,
+            batch,
+            tables,
+            views=views_of(groups),
+            rng=np.random.default_rng(key),
+            greedy=greedy if k == 0 else None,
+            prune=True,
+            floor=best_j,
+            bias=None if k == 0 else demand_bias(tables, REPAIR_BIAS),
+            forward=forward.logits if forward is not None else None,
+        )
+        flown += G * per
+        rounds += 1
+        i = int(np.argmax(r.returns))
+        if r.returns[i] > best_j:
+            best_a, best_j = r.actions[:, i].copy(), float(r.returns[i])
+            unmet = int(batch.remaining_total[i])
+        if unmet == 0:
+            break
+    assert best_a is not None  # round 0 has no floor: its best rollout is finite
+    return best_a, best_j, flown, rounds
+
+
+def demand_bias(tables: CellTables, weight: float) -> Bias:
+    """The repair rounds' nudge: in the even envs, ``weight`` times the hops a move gains
+    towards the nearest cell with demand left (:attr:`CellTables.hops`); the odd envs, and an
+    env whose demand is all served, get none. The policy still decides every move."""
+    hops = tables.hops
+
+    def bias(core: SwarmBatch, targets: NDArray[np.int64]) -> NDArray[np.float32]:
+        open_ = core.remaining > 0  # (N, n_cells)
+        N, U, A = targets.shape
+        d = hops[targets.reshape(N, U * A)]  # (N, U * A, n_cells)
+        d = np.where(open_[:, None, :], d, tables.n_cells).min(-1).reshape(N, U, A)
+        w = np.where(np.arange(N) % 2 == 0, weight, 0.0) * open_.any(1)
+        return (-w[:, None, None] * (d - d[:, :, :1])).astype(np.float32)
+
+    return bias
 
 
 @register_planner("pomo")
@@ -239,13 +292,15 @@ class PomoPlanner(FramePlanner):
         self.seed = int(seed)
         self.value: list[float] = []
         self.n_rollouts = 0
+        #: search rounds of the last plan (1 + the repair rounds it needed)
+        self.n_rounds = 0
 
     def begin_frame(self, core: SwarmBatch) -> None:
         self._seq: list[NDArray[np.int64]] = []
         self._start_slot = core.slot.copy()
         self.value = []
         for b in range(core.B):
-            seq, j, n = search(
+            seq, j, n, k = search(
                 self.net,
                 core,
                 self.tables,
@@ -256,11 +311,12 @@ class PomoPlanner(FramePlanner):
             )
             self._seq.append(seq)
             self.value.append(j)
-            self.n_rollouts = n
+            self.n_rollouts, self.n_rounds = n, k
 
     def plan(self, state: SwarmState | None = None) -> Plan:
         plan = super().plan(state)
         plan.extra["solve_ms"] = self.solve_ms
         plan.extra["rollouts"] = self.n_rollouts
+        plan.extra["search_rounds"] = self.n_rounds
         plan.extra["predicted_return"] = self.value[0] if self.value else float("nan")
         return plan

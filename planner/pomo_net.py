@@ -34,6 +34,7 @@ change to a plane would have to be made in two files that must agree bit for bit
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import cast
@@ -83,6 +84,8 @@ N_PLANES = len(PLANES)
 #: an inference forward pass for :func:`fly`: ``(x, pos, tgt, uav_f, act_f, views) -> logits``,
 #: numpy arrays in and out (:meth:`planner.pomo_fused.FusedForward.logits`)
 Forward = Callable[..., NDArray[np.float32]]
+#: a logit bias for :func:`fly`: ``(core, targets (N, U, 5)) -> (N, U, 5)``
+Bias = Callable[[SwarmBatch, NDArray[np.int64]], NDArray[np.float32]]
 
 
 class PomoNet(nn.Module):
@@ -349,6 +352,28 @@ class CellTables:
         self.energy_plane = (into / model.energy_ref_j - 1.0).astype(np.float32)
         self.forbidden = (~ok).astype(np.float32)
 
+    @functools.cached_property
+    def hops(self) -> NDArray[np.int16]:
+        """``(n_cells, n_cells)`` the fewest legal moves from cell to cell (``n_cells`` where
+        none leads there): breadth-first over :attr:`legal` moves, all sources at once."""
+        n = self.n_cells
+        far = np.full((n, n), n, dtype=np.int16)
+        reached = np.eye(n, dtype=bool)
+        far[reached] = 0
+        frontier = reached.copy()
+        for d in range(1, n):
+            nxt = np.zeros_like(frontier)
+            for a in range(1, N_ACTIONS):
+                src = np.flatnonzero(self.legal[:, a])
+                nxt[:, self.target[src, a]] |= frontier[:, src]  # one move: distinct targets
+            nxt &= ~reached
+            if not nxt.any():
+                break
+            far[nxt] = d
+            reached |= nxt
+            frontier = nxt
+        return far
+
     def moves_left(self, core: SwarmBatch) -> NDArray[np.float64]:
         """Moves each UAV can still fly this frame ``(B, U)`` (slots and T_max)."""
         by_time = np.maximum(self.t_max_s - core.time_used_s, 0.0) / self.mean_move_s
@@ -527,6 +552,8 @@ def fly(
     greedy: NDArray[np.bool_] | None = None,
     record: bool = False,
     prune: bool = False,
+    floor: float = -np.inf,
+    bias: Bias | None = None,
     forward: Forward | None = None,
 ) -> Rollouts:
     """Fly every env of ``core`` to the end of its frame with the policy.
@@ -537,6 +564,11 @@ def fly(
     :param record: keep each slot's inputs, masks and actions (for the policy gradient).
     :param prune: stop an env once even :func:`return_bound` cannot lift it above the best
         finished env (its return is then ``-inf``): the best env and its return are unchanged.
+    :param floor: with ``prune``, also stop an env that cannot beat this return (the best of an
+        earlier search round): the best env is unchanged whenever it beats ``floor``.
+    :param bias: added to the logits before the noise: ``bias(core, targets)`` of the target
+        cells ``(N, U, 5)`` gives ``(N, U, 5)`` (the search's repair rounds,
+        :func:`planner.pomo.demand_bias`).
     :param forward: the logits of the live envs from numpy arrays ``(x, pos, tgt, uav_f, act_f,
         views)`` instead of :func:`logits_sym` (the search's
         :meth:`planner.pomo_fused.FusedForward.logits`, the same logits to float rounding);
@@ -576,6 +608,8 @@ def fly(
                     logits[live] = logits_sym(
                         net, xt[li], pt[li], tt[li], uf[li], af[li], views[li]
                     ).numpy()
+            if bias is not None:
+                logits = logits + bias(core, tgt)
             noise = None
             if rng is not None:
                 noise = rng.gumbel(size=logits.shape)
@@ -591,8 +625,9 @@ def fly(
             if prune:
                 finished = core.done & ~pruned
                 live = ~core.done
-                if finished.any() and live.any():
-                    cut = live & (ret + return_bound(core) < ret[finished].max() - 1e-9)
+                if (finished.any() or floor > -np.inf) and live.any():
+                    best = max(ret[finished].max() if finished.any() else -np.inf, floor)
+                    cut = live & (ret + return_bound(core) < best - 1e-9)
                     pruned |= cut
                     core.done |= cut  # the core leaves a done env untouched
     ret = np.where(pruned, -np.inf, ret)
