@@ -36,6 +36,8 @@ class MetaConfig:
     """seed of every generator of the run"""
     episodes: int = 300
     """outer iterations (Algorithm 1's episodes); each flies tasks_per_batch * envs_per_task frames per rollout"""
+    samples: int = 0
+    """sample budget in UAV decisions; when > 0 training stops after the iteration that reaches it (equal budgets across learners)"""
     tasks_per_batch: int = 16
     """tasks drawn per outer iteration"""
     envs_per_task: int = 16
@@ -102,6 +104,8 @@ class PomoConfig:
     """seed of every generator of the run (network init, instance seeds, sampling)"""
     episodes: int = 400
     """policy-gradient updates; each flies rollouts frames on each of instances instances"""
+    samples: int = 0
+    """sample budget in UAV decisions; when > 0 training stops after the update that reaches it (equal budgets across learners; the curriculum and the learning-rate decay still follow episodes)"""
     instances: int = 8
     """generated instances per update (generator seeds drawn from the training range only)"""
     rollouts: int = 16

@@ -131,6 +131,9 @@ def train_pomo(
         if cfg.time_budget_s > 0 and wall0 + time.perf_counter() - t0 > cfg.time_budget_s:
             log.info("pomo: time budget reached after %d updates", it)
             break
+        if cfg.samples > 0 and samples >= cfg.samples:
+            log.info("pomo: sample budget of %d reached after %d updates", cfg.samples, it)
+            break
         frac = it / max(cfg.episodes - 1, 1)
         for group in opt.param_groups:
             group["lr"] = cfg.lr * (1.0 - (1.0 - cfg.final_lr_frac) * frac)
