@@ -255,9 +255,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     pa.add_argument("--seeds", type=int, default=3, help="seeds per learner")
     pa.add_argument(
         "--scale",
-        choices=("smoke", "full"),
+        choices=("smoke", "full", "equal"),
         default="smoke",
-        help="smoke: < 3 min (CI); full: docs/results.md",
+        help="smoke: < 3 min (CI); full: docs/results.md; equal: every learner, pomo included, "
+        "trains on the same budget of UAV decisions (planner.experiment_jobs.EQUAL_SAMPLES)",
     )
     pa.add_argument("--out", required=True, help="output folder")
     pa.add_argument("--no-progress", action="store_true")

@@ -69,7 +69,7 @@ def run_paper(
     if scale not in SCALES:
         from sim.errors import SwarmplanError
 
-        raise SwarmplanError(f"--scale {scale!r} is unknown; choose smoke or full")
+        raise SwarmplanError(f"--scale {scale!r} is unknown; choose smoke, full or equal")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     specs = [("fixed", a, 0) for a in ("exact", "greedy", "lawnmower")]

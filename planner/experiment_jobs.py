@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.configs import MetaConfig, SB3Config
+from planner.configs import MetaConfig, PomoConfig, SB3Config
 
 __all__ = [
     "LEARNERS",
@@ -30,19 +30,27 @@ __all__ = [
     "fixed_job",
 ]
 
-LEARNERS = ("meta", "ppo", "a2c", "dqn", "shared")
-ALGOS = ("meta", "ppo", "a2c", "dqn", "shared", "greedy", "lawnmower", "exact")
+LEARNERS = ("meta", "ppo", "a2c", "dqn", "shared", "pomo")
+ALGOS = ("meta", "ppo", "a2c", "dqn", "shared", "pomo", "greedy", "lawnmower", "exact")
 SIZES = (4, 5, 6, 7)
 CHANGES = (4, 5, 3)
 #: meta re-adapts with one inner step on each of the first READAPT_STEPS frames after a change
 #: (its inner learning rate was meta-trained for K steps; many more single-frame steps diverge)
 READAPT_STEPS = 5
 
+#: the budget of every learner at ``--scale equal``, in UAV decisions: the shipped recipes
+#: (planner.training.SHIPPED) stopped there. 250,000 keeps 5 seeds of the three SB3 learners
+#: (about 850 decisions/s each) within about 40 min on 2 cores. pomo's schedule (curriculum,
+#: learning-rate decay) spans EQUAL_SAMPLES // 5,000 updates, more than the budget lets it fly
+#: (its recipe averages about 22,000 decisions per update): the budget ends every run
+EQUAL_SAMPLES = 250_000
+
 SCALES: dict[str, dict[str, Any]] = {
     "smoke": {
         "meta": MetaConfig(episodes=6, tasks_per_batch=8, envs_per_task=2),
         "shared": MetaConfig(episodes=10, tasks_per_batch=8, envs_per_task=2),
         "sb3": SB3Config(episodes=10),
+        "pomo": PomoConfig(episodes=2, instances=2, rollouts=4, max_side=6),
         "phase_episodes": 4,
         "exact_time_limit_s": 0.5,
         "meta_eval_steps": (0, 1, 2),
@@ -51,6 +59,25 @@ SCALES: dict[str, dict[str, Any]] = {
         "meta": MetaConfig(episodes=300, tasks_per_batch=16, envs_per_task=4, outer_lr=3e-3),
         "shared": MetaConfig(episodes=600, tasks_per_batch=16, envs_per_task=4),
         "sb3": SB3Config(episodes=600),
+        "pomo": PomoConfig(episodes=600),
+        "phase_episodes": 60,
+        "exact_time_limit_s": 10.0,
+        "meta_eval_steps": (0, 1, 3),
+    },
+    "equal": {
+        "meta": MetaConfig(
+            episodes=10**6,
+            samples=EQUAL_SAMPLES,
+            tasks_per_batch=16,
+            envs_per_task=4,
+            adapt_steps=1,
+            outer_lr=3e-3,
+        ),
+        "shared": MetaConfig(
+            episodes=10**6, samples=EQUAL_SAMPLES, tasks_per_batch=16, envs_per_task=4
+        ),
+        "sb3": SB3Config(episodes=10**6, samples=EQUAL_SAMPLES),
+        "pomo": PomoConfig(episodes=EQUAL_SAMPLES // 5_000, samples=EQUAL_SAMPLES),
         "phase_episodes": 60,
         "exact_time_limit_s": 10.0,
         "meta_eval_steps": (0, 1, 3),
@@ -131,6 +158,18 @@ def _sb3_adaptivity(model, phase: int, seed: int) -> list[float]:
     return [float(e["episode_return"]) for e in wrapper.episodes[: phase * len(CHANGES)]]
 
 
+def _replan_adaptivity(planner, phase: int) -> list[float]:
+    """A planner that adapts by planning again (pomo): each frame of the 4 -> 5 -> 3 phases is
+    its plan for that swarm, so every frame of a phase returns the same J."""
+    from sim.config import Scenario
+
+    sc = Scenario()
+    out: list[float] = []
+    for n_uav in CHANGES:
+        out += [_one_return(planner, sc, n_uav)] * phase
+    return out
+
+
 def _evaluate(planner, sc) -> dict[str, dict[str, float]]:
     from planner.evaluate import evaluate_planner
 
@@ -183,6 +222,20 @@ def learner_job(algo: str, seed: int, scale: str) -> dict[str, Any]:
                     for n in SIZES
                 }
                 res["visits_u4"] = _visits(planner, sc, 4)
+        elif algo == "pomo":
+            from planner.pomo import PomoPlanner
+            from planner.pomo_train import train_pomo
+
+            pcfg = dataclasses.replace(S["pomo"], seed=seed)
+            tr = train_pomo(sc, pcfg, out=tmp)
+            curve = [h["charts/return"] for h in tr.history]
+            res["episodes_to_converge"] = episodes_to_converge(curve, pcfg.instances * pcfg.rollouts)
+            res["updates_to_converge"] = episodes_to_converge(curve, 1)
+            res["train_curve"] = curve
+            res["train_samples"], res["train_wall_s"] = tr.samples, tr.wall_s
+            planner = PomoPlanner(sc, policy_path=tr.policy_file, seed=seed)
+            res["eval"] = _evaluate(planner, sc)
+            res["adapt_curve"] = _replan_adaptivity(planner, S["phase_episodes"])
         else:
             from planner.learned import SB3Planner
             from planner.sb3 import train_sb3

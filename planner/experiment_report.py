@@ -88,6 +88,7 @@ def assemble(results: Results, *, seeds: int, scale: str) -> dict[str, Any]:
                 ]
                 readapt[f"{CHANGES[i - 1]}->{CHANGES[i]}"] = summarize(vals)
             entry["readaptation_episodes"] = readapt
+            entry["train_samples"] = summarize([float(r["train_samples"]) for r in runs])
             entry["train_samples_per_s"] = summarize(
                 [r["train_samples"] / max(r["train_wall_s"], 1e-9) for r in runs]
             )
@@ -258,9 +259,9 @@ def render_markdown(doc: dict[str, Any]) -> str:
         lines.append("")
     lines += ["### Convergence (fig. 6) and re-adaptation (fig. 2)", ""]
     lines += [
-        "| algo | episodes (frames) to converge | updates to converge | re-adapt 4->5 | re-adapt 5->3 | train samples/s |"
+        "| algo | episodes (frames) to converge | updates to converge | re-adapt 4->5 | re-adapt 5->3 | train samples (UAV decisions) | train samples/s |"
     ]
-    lines += ["|---|---|---|---|---|---|"]
+    lines += ["|---|---|---|---|---|---|---|"]
     for a, e in doc["algorithms"].items():
         if "episodes_to_converge" not in e:
             continue
@@ -272,7 +273,8 @@ def render_markdown(doc: dict[str, Any]) -> str:
         )
         lines.append(
             f"| {a} | {f(e['episodes_to_converge'], '{:.0f}')} | {upd} | {f(r['4->5'], '{:.0f}')} | "
-            f"{f(r['5->3'], '{:.0f}')} | {f(e['train_samples_per_s'], '{:.0f}')} |"
+            f"{f(r['5->3'], '{:.0f}')} | {f(e['train_samples'], '{:.0f}')} | "
+            f"{f(e['train_samples_per_s'], '{:.0f}')} |"
         )
     lines += ["", "### Meta-RL return J after k adaptation steps", ""]
     steps = doc["meta_adaptation"]["steps"]

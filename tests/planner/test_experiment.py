@@ -6,7 +6,7 @@ import pytest
 
 from api.cli import main
 
-ALGOS = {"meta", "ppo", "a2c", "dqn", "shared", "greedy", "lawnmower", "exact"}
+ALGOS = {"meta", "ppo", "a2c", "dqn", "shared", "pomo", "greedy", "lawnmower", "exact"}
 FIGURES = {
     "fig1_visits_heatmap.png",
     "fig2_adaptivity.png",
@@ -18,7 +18,7 @@ FIGURES = {
 
 
 @pytest.mark.slow
-# 13 jobs (3 fixed planners, 5 learners x 2 seeds): about 150 s of the 2 cores when they are idle;
+# 15 jobs (3 fixed planners, 6 learners x 2 seeds): about 150 s of the 2 cores when they are idle;
 # the full suite runs beside other jobs on them, which triples that (issue 13: 180 s timed out)
 @pytest.mark.timeout(900)
 def test_experiment_paper_smoke(tmp_path):
@@ -53,8 +53,9 @@ def test_experiment_paper_smoke(tmp_path):
                 assert len(cell[key]["per_seed"]) == 2
                 lo, hi = cell[key]["ci95"]
                 assert lo <= cell[key]["iqm"] <= hi
-        if algo in ("meta", "ppo", "a2c", "dqn", "shared"):
+        if algo in ("meta", "ppo", "a2c", "dqn", "shared", "pomo"):
             assert len(entry["episodes_to_converge"]["per_seed"]) == 2
+            assert min(entry["train_samples"]["per_seed"]) > 0
             assert set(entry["readaptation_episodes"]) == {"4->5", "5->3"}
     assert doc["algorithms"]["exact"]["by_uavs"]["4"]["optimality_gap"]["iqm"] == 0.0
     assert doc["meta_adaptation"]["steps"] == [0, 1, 2]
