@@ -229,7 +229,9 @@ def learner_job(algo: str, seed: int, scale: str) -> dict[str, Any]:
             pcfg = dataclasses.replace(S["pomo"], seed=seed)
             tr = train_pomo(sc, pcfg, out=tmp)
             curve = [h["charts/return"] for h in tr.history]
-            res["episodes_to_converge"] = episodes_to_converge(curve, pcfg.instances * pcfg.rollouts)
+            res["episodes_to_converge"] = episodes_to_converge(
+                curve, pcfg.instances * pcfg.rollouts
+            )
             res["updates_to_converge"] = episodes_to_converge(curve, 1)
             res["train_curve"] = curve
             res["train_samples"], res["train_wall_s"] = tr.samples, tr.wall_s
