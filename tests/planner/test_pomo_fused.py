@@ -139,8 +139,8 @@ def test_the_plan_is_the_one_of_the_torch_forward(case):
     planner = get_planner("pomo", sc, samples=samples)
     assert planner.forward is not None
     got = planner.plan()
-    n_rows = planner.n_rollouts * sc.grid.rows * sc.grid.cols
-    assert n_rows <= pf.GEMM_MAX_ROWS  # the compiled path ran
+    n_rows = planner.n_rollouts // planner.n_rounds * sc.grid.rows * sc.grid.cols
+    assert n_rows <= pf.GEMM_MAX_ROWS  # the compiled path ran (each round flies one batch)
     planner.forward = None
     want = planner.plan()
     assert got.uavs == want.uavs
