@@ -50,7 +50,10 @@ over the cases both ran, ties counting 1/2, with a 95 % bootstrap interval over 
 energy ratio's IQM over the cases where both the planner and exact serve all demand;
 ``max_units_below_optimum``: the most demand units the planner left unserved beyond those exact's
 plan leaves on one case (``demand_unmet_units`` of the two replays; negative: it served more
-on every case; ``nan`` for job results without the field).
+on every case; ``nan`` for job results without the field); ``cases_with_bound``: the cases
+where exact's CP-SAT gave an upper bound B of J, ``proven_within_1pct`` those among them where
+(B - J) / |B| <= 1 % (the planner's J then provably within 1 % of the optimum), and
+``iqm_j_gap_to_bound`` the IQM of (B - J) / |B| (an upper bound of the true gap).
 """
 
 from __future__ import annotations

@@ -36,6 +36,7 @@ def summarize_cases(
         sat, ratio, gap, j_a, j_g = [], [], [], [], []
         ratio_served: list[float] = []
         below: list[float] = []
+        to_bound: list[float] = []
         failures = 0
         for i in range(n_cases):
             r, ex, gr = res[(i, a)], res[(i, "exact")], res[(i, "greedy")]
@@ -50,6 +51,9 @@ def summarize_cases(
                         ratio_served.append(r["energy_j"] / ex["energy_j"])
                 if abs(ex["objective_j"]) > 0:
                     gap.append((ex["objective_j"] - r["objective_j"]) / abs(ex["objective_j"]))
+                bound = _bound(ex)
+                if bound is not None and abs(bound) > 0:
+                    to_bound.append((bound - r["objective_j"]) / abs(bound))
                 u_a, u_ex = r.get("demand_unmet_units"), ex.get("demand_unmet_units")
                 if u_a is not None and u_ex is not None:
                     below.append(float(u_a - u_ex))
@@ -66,8 +70,18 @@ def summarize_cases(
             "failures": failures,
             "iqm_energy_ratio_both_served": iqm(ratio_served),
             "max_units_below_optimum": max(below) if below else float("nan"),
+            "cases_with_bound": len(to_bound),
+            "proven_within_1pct": sum(g <= 0.01 for g in to_bound),
+            "iqm_j_gap_to_bound": iqm(to_bound),
         }
     return out
+
+
+def _bound(ex: dict[str, Any]) -> float | None:
+    """exact's upper bound of J on a case: in a job result under ``proof``, in a results.json
+    row at the top level; ``None`` where CP-SAT gave none in its time."""
+    b = ex["proof"].get("bound_j") if "proof" in ex else ex.get("bound_j")
+    return None if b is None else float(b)
 
 
 def summarize_seeds(summary: dict[str, dict[str, Any]], variants: list[Any]) -> dict[str, Any]:
@@ -107,8 +121,8 @@ def render_markdown(doc: dict[str, Any], info: dict[str, Any]) -> str:
         "",
         "| algo | cases run | failures | IQM satisfaction | worst satisfaction | IQM E / E_exact "
         "| IQM J gap to exact | P(J > J_greedy) [95 % CI] | IQM E / E_exact, both serve all "
-        "| most demand units below exact |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| most demand units below exact | within 1 % of the optimum, proven (cases with a bound) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for a, s in doc["summary"].items():
         lo, mid, hi = s["p_improvement_over_greedy"]
@@ -120,12 +134,14 @@ def render_markdown(doc: dict[str, Any], info: dict[str, Any]) -> str:
             f"| {num(s['iqm_energy_ratio_to_optimum'], '{:.3f}')} "
             f"| {num(s['iqm_j_gap_to_optimum'], '{:+.4f}')} | {p} "
             f"| {num(s.get('iqm_energy_ratio_both_served'), '{:.3f}')} "
-            f"| {num(s.get('max_units_below_optimum'), '{:g}')} |"
+            f"| {num(s.get('max_units_below_optimum'), '{:g}')} "
+            f"| {s.get('proven_within_1pct', 'n/a')} of {s.get('cases_with_bound', 'n/a')} |"
         )
     lines += [
         "",
         "IQM over the cases each planner ran; gap = (J_exact - J) / |J_exact|; P(J > J_greedy) "
-        "counts ties as 1/2, 95 % bootstrap CI over cases.",
+        "counts ties as 1/2, 95 % bootstrap CI over cases. 'Proven': exact's upper bound B of "
+        "J shows (B - J) / |B| <= 1 %, so J is within 1 % of the true optimum.",
     ]
     for algo, entry in doc.get("training_seeds", {}).items():
         lines += [

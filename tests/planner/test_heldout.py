@@ -320,3 +320,32 @@ def test_units_below_the_optimum_and_energy_where_both_serve_all():
     assert s["iqm_energy_ratio_both_served"] == pytest.approx(0.8)
     assert s["iqm_energy_ratio_to_optimum"] == pytest.approx(1.4)
     assert s["max_units_below_optimum"] == pytest.approx(2.0)
+
+
+def test_cases_proven_within_one_percent_by_exact_s_bound():
+    from planner.heldout import summarize_cases
+
+    def ok(j, bound=None, proof=True):
+        r = {"objective_j": j, "energy_j": 1.0, "demand_satisfaction": 1.0, "error": None}
+        if bound is not None or proof:
+            r["proof"] = {"bound_j": bound}
+        return r
+
+    res = {
+        (0, "exact"): ok(100.0, bound=101.0),
+        (0, "greedy"): ok(90.0),
+        (0, "mine"): ok(100.5),  # (101 - 100.5) / 101 <= 1 %: proven
+        (1, "exact"): ok(100.0, bound=110.0),
+        (1, "greedy"): ok(90.0),
+        (1, "mine"): ok(100.0),  # 9.1 % to the bound: not proven, whatever the optimum is
+        (2, "exact"): ok(50.0),  # no bound in the time limit: not counted
+        (2, "greedy"): ok(40.0),
+        (2, "mine"): ok(50.0),
+    }
+    s = summarize_cases(res, n_cases=3, algos=["mine"])["mine"]
+    assert s["cases_with_bound"] == 2 and s["proven_within_1pct"] == 1
+    assert s["iqm_j_gap_to_bound"] == pytest.approx((0.5 / 101 + 10 / 110) / 2)
+    # results.json rows keep the bound at the top level (benchmarks.heldout_targets)
+    row = {k: v for k, v in res[(0, "exact")].items() if k != "proof"} | {"bound_j": 101.0}
+    res2 = dict(res) | {(0, "exact"): row}
+    assert summarize_cases(res2, n_cases=3, algos=["mine"])["mine"]["proven_within_1pct"] == 1
