@@ -12,7 +12,6 @@ in the program (:mod:`planner.exact_plans`) are outside the class.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,6 +20,7 @@ from numpy.typing import NDArray
 
 from sim.core import SwarmBatch
 from sim.errors import SwarmplanError
+from sim.grid import hop_distances
 
 __all__ = [
     "DEFAULT_MAX_MEMORY_MB",
@@ -136,19 +136,7 @@ def frame_schedule(core: SwarmBatch, b: int = 0) -> FrameSchedule:
 
 def _bfs(model, ok: NDArray[np.bool_], sources: list[int]) -> NDArray[np.int64]:
     """Moves from the nearest source to every cell, entering only ``ok`` cells (-1: never)."""
-    dist = np.full(model.n_cells, -1, dtype=np.int64)
-    q: deque[int] = deque()
-    for s in sources:
-        dist[s] = 0
-        q.append(s)
-    while q:
-        p = q.popleft()
-        for a in range(1, 5):
-            t = int(model.move_target[p, a])
-            if t >= 0 and ok[t] and dist[t] < 0:
-                dist[t] = dist[p] + 1
-                q.append(t)
-    return dist
+    return hop_distances(model.move_target, ok, [list(sources)])[0]
 
 
 def _harmonic(n: int) -> float:

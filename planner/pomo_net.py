@@ -46,7 +46,7 @@ from torch import nn
 
 from planner.pomo_kernels import decide_kernel, features_kernel
 from sim.core import SwarmBatch
-from sim.grid import N_ACTIONS
+from sim.grid import N_ACTIONS, hop_distances
 from sim.model import SystemModel
 
 __all__ = [
@@ -351,28 +351,16 @@ class CellTables:
         )
         self.energy_plane = (into / model.energy_ref_j - 1.0).astype(np.float32)
         self.forbidden = (~ok).astype(np.float32)
+        self._move_target, self._enter_ok = mt, ok
 
     @functools.cached_property
     def hops(self) -> NDArray[np.int16]:
         """``(n_cells, n_cells)`` the fewest legal moves from cell to cell (``n_cells`` where
-        none leads there): breadth-first over :attr:`legal` moves, all sources at once."""
+        none leads there; :func:`sim.grid.hop_distances` over the cells the mask lets a UAV
+        enter)."""
         n = self.n_cells
-        far = np.full((n, n), n, dtype=np.int16)
-        reached = np.eye(n, dtype=bool)
-        far[reached] = 0
-        frontier = reached.copy()
-        for d in range(1, n):
-            nxt = np.zeros_like(frontier)
-            for a in range(1, N_ACTIONS):
-                src = np.flatnonzero(self.legal[:, a])
-                nxt[:, self.target[src, a]] |= frontier[:, src]  # one move: distinct targets
-            nxt &= ~reached
-            if not nxt.any():
-                break
-            far[nxt] = d
-            reached |= nxt
-            frontier = nxt
-        return far
+        far = hop_distances(self._move_target, self._enter_ok, [[c] for c in range(n)])
+        return np.where(far < 0, n, far).astype(np.int16)
 
     def moves_left(self, core: SwarmBatch) -> NDArray[np.float64]:
         """Moves each UAV can still fly this frame ``(B, U)`` (slots and T_max)."""

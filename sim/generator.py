@@ -52,7 +52,6 @@ A trainer calls :func:`check_training_seed` on every generator seed it draws; it
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -60,7 +59,7 @@ import numpy as np
 
 from sim.config import ENVIRONMENT_PRESETS, Scenario, parse_scenario
 from sim.errors import SwarmplanError
-from sim.grid import cell_centers_m
+from sim.grid import cell_centers_m, hop_distances, move_table
 from sim.model import SystemModel
 
 __all__ = [
@@ -160,22 +159,7 @@ def unreachable_cells(model: SystemModel) -> list[tuple[int, int]]:
 def _hops_from(starts: Sequence[int], allowed: np.ndarray, rows: int, cols: int) -> np.ndarray:
     """Fewest grid moves from any of ``starts`` to each cell through allowed cells; -1 unreached.
     Shape ``(rows * cols,)``."""
-    dist = np.full(rows * cols, -1, dtype=np.int64)
-    queue: deque[int] = deque()
-    for s in starts:
-        if dist[s] < 0:
-            dist[s] = 0
-            queue.append(s)
-    while queue:
-        k = queue.popleft()
-        r, c = divmod(k, cols)
-        for nr, nc in ((r - 1, c), (r + 1, c), (r, c + 1), (r, c - 1)):
-            if 0 <= nr < rows and 0 <= nc < cols:
-                n = nr * cols + nc
-                if dist[n] < 0 and allowed[n]:
-                    dist[n] = dist[k] + 1
-                    queue.append(n)
-    return dist
+    return hop_distances(move_table(rows, cols), np.asarray(allowed, dtype=bool), [list(starts)])[0]
 
 
 def generate_scenario(

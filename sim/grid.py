@@ -24,6 +24,7 @@ __all__ = [
     "cell_rowcol",
     "cell_centers_m",
     "move_table",
+    "hop_distances",
     "action_distance_m",
     "device_positions_m",
     "device_cells",
@@ -66,6 +67,37 @@ def move_table(rows: int, cols: int) -> NDArray[np.int64]:
     nc = c[:, None] + ACTION_DELTAS[None, :, 1]
     inside = (nr >= 0) & (nr < rows) & (nc >= 0) & (nc < cols)
     return np.where(inside, nr * cols + nc, -1)
+
+
+def hop_distances(
+    move_target: NDArray[np.int64], enter_ok: NDArray[np.bool_], starts: list[list[int]]
+) -> NDArray[np.int64]:
+    """``(len(starts), n_cells)``: the fewest moves from any cell of ``starts[i]`` to each cell,
+    entering only ``enter_ok`` cells (a start is at 0 whatever its cell); -1 where none leads.
+    Breadth-first over ``move_target`` (:func:`move_table`), every row at once."""
+    n = move_target.shape[0]
+    far = np.full((len(starts), n), -1, dtype=np.int64)
+    frontier = np.zeros((len(starts), n), dtype=bool)
+    for i, cells in enumerate(starts):
+        frontier[i, list(cells)] = True
+    reached = frontier.copy()
+    far[reached] = 0
+    moves = []
+    for a in range(1, N_ACTIONS):
+        t = move_target[:, a]
+        src = np.flatnonzero((t >= 0) & enter_ok[np.maximum(t, 0)])
+        moves.append((src, t[src]))  # one direction: distinct sources, distinct targets
+    for d in range(1, n):
+        nxt = np.zeros_like(frontier)
+        for src, dst in moves:
+            nxt[:, dst] |= frontier[:, src]
+        nxt &= ~reached
+        if not nxt.any():
+            break
+        far[nxt] = d
+        reached |= nxt
+        frontier = nxt
+    return far
 
 
 def action_distance_m(scenario: Scenario) -> NDArray[np.float64]:
