@@ -124,6 +124,9 @@ SUMMARY_KEYS = (
     "failures",
     "iqm_energy_ratio_both_served",
     "max_units_below_optimum",
+    "cases_with_bound",
+    "proven_within_1pct",
+    "iqm_j_gap_to_bound",
 )
 
 
