@@ -45,8 +45,14 @@ def test_a_mission_far_from_the_vehicles_is_refused_naming_the_items(
             timeout_s=30,
         )
         assert m["state"] == "failed", m
-        refused = [e for e in m["events"] if e["kind"] == "upload_failed"]
+        failed = [e for e in m["events"] if e["kind"] == "upload_failed"]
+        # one per vehicle; the launch's own summary ("new missions for plan v1") may be
+        # written before or just after the mission turns failed
+        refused = [e for e in failed if e["reason"].startswith("vehicle ")]
         assert len(refused) == 2, m["events"]
+        assert all(
+            e["reason"].startswith("new missions for plan") for e in failed if e not in refused
+        )
         assert all(
             "unsafe mission: item" in e["reason"] and "km from the vehicle's home" in e["reason"]
             for e in refused
