@@ -242,11 +242,9 @@ def train_batched(
         )
         save_policy(run.policy, net, params, algo=algo, cfg=cfg, scenario=scenario)
 
-    stopped = False
     for it in range(start, cfg.episodes):
         if cfg.samples > 0 and samples >= cfg.samples:
             log.info("%s: sample budget of %d reached after %d iterations", algo, cfg.samples, it)
-            stopped = True
             break
         n_active, demand = sample_tasks(rng, model, n_tasks, cfg)
 
@@ -348,7 +346,7 @@ def train_batched(
             bar.set_postfix(ret=f"{row['charts/episode_return']:.2f}", sat=f"{sat:.2f}")
         if (it + 1) % cfg.checkpoint_every == 0:
             checkpoint(it + 1)
-    checkpoint(len(history) + start if stopped else cfg.episodes)
+    checkpoint(start + len(history))  # cfg.episodes unless the sample budget ended the run
     if bar is not None:
         bar.close()
     run.close()

@@ -190,6 +190,8 @@ def search(
     groups = [(i * per, (i + 1) * per, k) for i, k in enumerate(views)]
     greedy = np.zeros(G * per, dtype=bool)
     greedy[::per] = True
+    view_ids = views_of(groups)
+    nudge = demand_bias(tables, REPAIR_BIAS)
     best_a: NDArray[np.int64] | None = None
     best_j, flown, rounds, unmet = -np.inf, 0, 0, 0
     for k in range(1 + (REPAIR_ROUNDS if repair and S > 0 else 0)):
@@ -201,12 +203,12 @@ def search(
             net,
             batch,
             tables,
-            views=views_of(groups),
+            views=view_ids,
             rng=np.random.default_rng(key),
             greedy=greedy if k == 0 else None,
             prune=True,
             floor=best_j,
-            bias=None if k == 0 else demand_bias(tables, REPAIR_BIAS),
+            bias=None if k == 0 else nudge,
             forward=forward.logits if forward is not None else None,
         )
         flown += G * per
@@ -225,12 +227,11 @@ def demand_bias(tables: CellTables, weight: float) -> Bias:
     """The repair rounds' nudge: in the even envs, ``weight`` times the hops a move gains
     towards the nearest cell with demand left (:attr:`CellTables.hops`); the odd envs, and an
     env whose demand is all served, get none. The policy still decides every move."""
-    hops = tables.hops
 
     def bias(core: SwarmBatch, targets: NDArray[np.int64]) -> NDArray[np.float32]:
         open_ = core.remaining > 0  # (N, n_cells)
         N, U, A = targets.shape
-        d = hops[targets.reshape(N, U * A)]  # (N, U * A, n_cells)
+        d = tables.hops[targets.reshape(N, U * A)]  # (N, U * A, n_cells)
         d = np.where(open_[:, None, :], d, tables.n_cells).min(-1).reshape(N, U, A)
         w = np.where(np.arange(N) % 2 == 0, weight, 0.0) * open_.any(1)
         return (-w[:, None, None] * (d - d[:, :, :1])).astype(np.float32)

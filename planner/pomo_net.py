@@ -351,7 +351,6 @@ class CellTables:
         )
         self.energy_plane = (into / model.energy_ref_j - 1.0).astype(np.float32)
         self.forbidden = (~ok).astype(np.float32)
-        self._move_target, self._enter_ok = mt, ok
 
     @functools.cached_property
     def hops(self) -> NDArray[np.int16]:
@@ -359,7 +358,8 @@ class CellTables:
         none leads there; :func:`sim.grid.hop_distances` over the cells the mask lets a UAV
         enter)."""
         n = self.n_cells
-        far = hop_distances(self._move_target, self._enter_ok, [[c] for c in range(n)])
+        moves = np.where(self.legal, self.target, -1)  # a move the mask refuses leads nowhere
+        far = hop_distances(moves, np.ones(n, dtype=bool), [[c] for c in range(n)])
         return np.where(far < 0, n, far).astype(np.int16)
 
     def moves_left(self, core: SwarmBatch) -> NDArray[np.float64]:

@@ -63,12 +63,15 @@ def test_demand_bias_rewards_a_move_towards_the_demand_left():
     assert b[0].max() == pytest.approx(0.5) and b[0].min() == pytest.approx(-0.5)
 
 
-def test_a_floor_above_every_return_prunes_all_and_one_below_keeps_the_best():
-    sc = Scenario().with_uavs(5)
+def _start(sc: Scenario):
+    """The shipped policy, the scenario's tables and a core at the frame's start."""
     net, _ = load_pomo(shipped_policy_path("pomo"))
     model = SystemModel.from_scenario(sc)
-    tables = CellTables(model)
-    core = state_to_core(model, SwarmState.initial(sc))
+    return net, model, CellTables(model), state_to_core(model, SwarmState.initial(sc))
+
+
+def test_a_floor_above_every_return_prunes_all_and_one_below_keeps_the_best():
+    net, model, tables, core = _start(Scenario().with_uavs(5))
     views = transforms_for(model.rows, model.cols)
     groups = [(i * 2, (i + 1) * 2, k) for i, k in enumerate(views)]
     out = {}
@@ -91,10 +94,7 @@ def test_a_floor_above_every_return_prunes_all_and_one_below_keeps_the_best():
 
 
 def _search(sc: Scenario, repair: bool):
-    net, _ = load_pomo(shipped_policy_path("pomo"))
-    model = SystemModel.from_scenario(sc)
-    tables = CellTables(model)
-    core = state_to_core(model, SwarmState.initial(sc))
+    net, model, tables, core = _start(sc)
     acts, j, flown, rounds = search(
         net, core, tables, samples=None, seed=0, forward=None, repair=repair
     )
