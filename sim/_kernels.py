@@ -14,7 +14,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["move_uav_kernel", "observe_kernel", "action_mask_kernel"]
+__all__ = [
+    "move_uav_kernel",
+    "step_moves_kernel",
+    "end_slot_kernel",
+    "observe_kernel",
+    "action_mask_kernel",
+]
 
 
 @njit(cache=True)
@@ -106,6 +112,75 @@ def move_uav_kernel(
 
 
 @njit(cache=True)
+def step_moves_kernel(
+    actions,  # (B, U) int64
+    active, done, pos, move_target, occupancy, move_s, move_e, cell_ok, cell_data_s, t_max_s,
+    time_used_s, data_s, energy_j, energy_strategic_j, energy_non_strategic_j, battery_j,
+    blocked_count, visits, covered, remaining, remaining_total, strategic, weights, energy_ref_j,
+    out_rewards,  # (B, U)
+):  # fmt: skip
+    """Every UAV's move of one slot, in index order: :func:`move_uav_kernel` for u = 0..U-1
+    (one call instead of U, the same arithmetic)."""
+    for u in range(actions.shape[1]):
+        move_uav_kernel(
+            u, actions[:, u], active, done, pos, move_target, occupancy, move_s, move_e, cell_ok,
+            cell_data_s, t_max_s, time_used_s, data_s, energy_j, energy_strategic_j,
+            energy_non_strategic_j, battery_j, blocked_count, visits, covered, remaining,
+            remaining_total, strategic, weights, energy_ref_j, out_rewards[:, u],
+        )  # fmt: skip
+
+
+@njit(cache=True)
+def end_slot_kernel(
+    live,  # (B,) bool: envs that flew this slot (slot already advanced, events applied)
+    slot,  # (B,) int64
+    n_frame_slots,  # M
+    active,  # (B, U) bool
+    remaining_total,  # (B,) int64
+    covered,  # (B, n_cells) bool
+    time_used_s,  # (B, U)
+    min_move_s,
+    t_max_s,
+    w_unmet,
+    hover_r,  # reward of one legal hover (the early end's bonus per UAV and slot left)
+    done,  # (B,) bool, updated
+    terminal,  # (B, U) out: end-of-frame reward
+    term,  # (B,) bool out
+    trunc,  # (B,) bool out
+):
+    """The end-of-slot tests of :meth:`sim.core.SwarmBatch.end_slot` (module docstring of
+    sim.core, step 4), env by env: the frame truncates at M slots, terminates when the mission is
+    complete or no UAV can act; an ending env pays the unmet penalty and an early end the legal
+    hovers of the slots left."""
+    B, U = active.shape
+    C = covered.shape[1]
+    for b in range(B):
+        trunc[b] = live[b] and slot[b] >= n_frame_slots
+        n_act = 0
+        can_act = False
+        for u in range(U):
+            if active[b, u]:
+                n_act += 1
+                if time_used_s[b, u] + min_move_s <= t_max_s:
+                    can_act = True
+        complete = remaining_total[b] == 0
+        if complete:
+            for c in range(C):
+                if not covered[b, c]:
+                    complete = False
+                    break
+        term[b] = live[b] and (complete or n_act == 0 or not can_act) and not trunc[b]
+        ending = term[b] or trunc[b]
+        pen = w_unmet * remaining_total[b] / max(n_act, 1) if ending else 0.0
+        bonus = max(n_frame_slots - slot[b], 0) * hover_r if term[b] else 0.0
+        v = bonus - pen
+        for u in range(U):
+            terminal[b, u] = v if active[b, u] else 0.0
+        if ending:
+            done[b] = True
+
+
+@njit(cache=True)
 def observe_kernel(
     out,  # (B, U, 7, n_cells) float32
     active,
@@ -189,4 +264,16 @@ def warm_up() -> None:
         z(N), 1.0, z((B, U)), z((B, U)), z((B, U)), z((B, U)), z((B, U)), z((B, U)), z((B, U), np.int64),
         z((B, N), np.int64), z((B, N), np.bool_), z((B, N), np.int64), z(B, np.int64), z((B, N), np.bool_),
         z(5), 1.0, z(B),
+    )  # fmt: skip
+    step_moves_kernel(
+        z((B, U), np.int64), np.ones((B, U), np.bool_), z(B, np.bool_), z((B, U), np.int64),
+        np.full((N, 5), -1, np.int64), z((B, N), np.int64), z((N, 5)), z((N, 5)), np.ones(N, np.bool_),
+        z(N), 1.0, z((B, U)), z((B, U)), z((B, U)), z((B, U)), z((B, U)), z((B, U)), z((B, U), np.int64),
+        z((B, N), np.int64), z((B, N), np.bool_), z((B, N), np.int64), z(B, np.int64), z((B, N), np.bool_),
+        z(5), 1.0, z((B, U)),
+    )  # fmt: skip
+    end_slot_kernel(
+        np.ones(B, np.bool_), z(B, np.int64), 1, np.ones((B, U), np.bool_), z(B, np.int64),
+        z((B, N), np.bool_), z((B, U)), 1.0, 1.0, 1.0, 1.0, z(B, np.bool_), z((B, U)),
+        z(B, np.bool_), z(B, np.bool_),
     )  # fmt: skip

@@ -41,7 +41,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from sim._kernels import action_mask_kernel, move_uav_kernel, observe_kernel
+from sim._kernels import (
+    action_mask_kernel,
+    end_slot_kernel,
+    move_uav_kernel,
+    observe_kernel,
+    step_moves_kernel,
+)
 from sim.model import SystemModel
 
 __all__ = ["SwarmBatch", "N_OBS_CHANNELS", "OBS_CHANNELS", "SlotResult"]
@@ -105,6 +111,9 @@ class SwarmBatch:
         self._move_s[:, 0] = self._hover_s
         self._move_e[:, 0] = self._hover_e
         self._cell_ok = model.cell_rate_ok & model.altitude_ok
+        #: the shortest legal move (s): a UAV with less time left can only hover
+        self._min_move = float(np.min(self._move_s[:, 1:]))
+        self._random_events = sc.swarm.join_prob > 0 or sc.swarm.leave_prob > 0
         self._starts = model.start_cells
         if len(self._starts) < self.U:
             raise ValueError(
@@ -285,7 +294,8 @@ class SwarmBatch:
         return out
 
     def end_slot(self) -> SlotResult:
-        """Close the slot in every env that is not done (see the module docstring, step 4)."""
+        """Close the slot in every env that is not done (see the module docstring, step 4; the
+        tests are :func:`sim._kernels.end_slot_kernel`)."""
         live = ~self.done
         self.slot += live
         sc = self.model.scenario
@@ -300,43 +310,51 @@ class SwarmBatch:
         if low.any():
             self._deactivate(low)
         ids = np.flatnonzero(live)
-        if len(ids):
+        if len(ids) and self._events_possible(self.slot[ids]):
             j, lv = self._apply_events(ids, self.slot[ids])
             joined[ids] |= j
             left[ids] |= lv
-        trunc = live & (self.slot >= self.M)
-        n_act = self.active.sum(axis=1)
-        complete = (self.remaining_total == 0) & self.covered.all(axis=1)
-        can_act = (self.active & (self.time_used_s + self._min_move_s() <= self.t_max_s)).any(
-            axis=1
-        )
-        term = live & (complete | (n_act == 0) | ~can_act) & ~trunc
-        ending = term | trunc
-        pen = np.where(
-            ending, self.w.unmet_demand * self.remaining_total / np.maximum(n_act, 1), 0.0
-        )
+        terminal = np.empty((self.B, self.U))
+        term = np.empty(self.B, dtype=bool)
+        trunc = np.empty(self.B, dtype=bool)
         # an early end pays the legal hovers of the slots left, so that finishing early never
         # lowers the return: every frame's return is the fixed-horizon objective of M slots
         hover_r = self.w.valid - self.w.energy * self._hover_e / self.model.energy_ref_j
-        bonus = np.where(term, np.maximum(self.M - self.slot, 0) * hover_r, 0.0)
-        terminal = (bonus - pen)[:, None] * self.active
-        self.done |= ending
+        end_slot_kernel(
+            live, self.slot, self.M, self.active, self.remaining_total, self.covered,
+            self.time_used_s, self._min_move, self.t_max_s, float(self.w.unmet_demand), hover_r,
+            self.done, terminal, term, trunc,
+        )  # fmt: skip
         return SlotResult(
             terminal_reward=terminal, terminated=term, truncated=trunc, joined=joined, left=left
         )
 
     def step(self, actions: NDArray[np.int64]) -> tuple[NDArray[np.float64], SlotResult]:
-        """One whole slot: every UAV's action ``(B, U)``; returns rewards ``(B, U)``."""
-        actions = np.asarray(actions, dtype=np.int64)
-        rewards = np.zeros((self.B, self.U))
-        for u in range(self.U):
-            rewards[:, u] = self.move_uav(u, actions[:, u])
+        """One whole slot: every UAV's action ``(B, U)``; returns rewards ``(B, U)`` (the moves
+        are :meth:`move_uav` for u = 0..U-1, in one call: :func:`sim._kernels.step_moves_kernel`)."""
+        a = np.ascontiguousarray(actions, dtype=np.int64).reshape(self.B, self.U)
+        rewards = np.empty((self.B, self.U))
+        step_moves_kernel(
+            a, self.active, self.done, self.pos, self.model.move_target, self.occupancy,
+            self._move_s, self._move_e, self._cell_ok, self.model.cell_data_s, self.t_max_s,
+            self.time_used_s, self.data_s, self.energy_j, self.energy_strategic_j,
+            self.energy_non_strategic_j, self.battery_j, self.blocked_count, self.visits,
+            self.covered, self.remaining, self.remaining_total, self.strategic, self._weights,
+            self.model.energy_ref_j, rewards,
+        )  # fmt: skip
         res = self.end_slot()
         rewards += res.terminal_reward
         return rewards, res
 
+    def _events_possible(self, slots: NDArray[np.int64]) -> bool:
+        """Whether a join or leave can happen at the end of one of these slots (random events,
+        or a scheduled one at one of them): :meth:`_apply_events` has nothing to do otherwise."""
+        if self._random_events:
+            return True
+        return bool(self._schedule) and any(int(s) in self._schedule for s in np.unique(slots))
+
     def _min_move_s(self) -> float:
-        return float(np.min(self._move_s[:, 1:]))
+        return self._min_move
 
     # ------------------------------------------------------------------ joins and leaves
     def _deactivate(self, mask: NDArray[np.bool_]) -> None:
