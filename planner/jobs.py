@@ -33,6 +33,8 @@ import json
 import logging
 import multiprocessing as mp
 import re
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -265,6 +267,10 @@ def _run_pool(
 ) -> None:
     ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
     failed = True
+    # `kill PID` (SIGTERM) would end this process without its `finally` and leave the spawned
+    # workers running their jobs: while the pool runs, SIGTERM stops the run as Ctrl-C does
+    on_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _stop_on_sigterm) if on_main else None
     try:
         pending = {ex.submit(job.fn, **job.kwargs): job for job in todo}
         while pending:
@@ -281,6 +287,12 @@ def _run_pool(
         if failed:  # an error, a stall or an interrupt: drop the queued jobs, stop the running
             _terminate(ex)
         ex.shutdown(wait=True, cancel_futures=True)
+        if on_main:
+            signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+
+
+def _stop_on_sigterm(signum: int, frame: Any) -> None:
+    raise SystemExit(128 + signum)  # the exit status a shell reports for a SIGTERM'd process
 
 
 def _terminate(ex: cf.ProcessPoolExecutor) -> None:

@@ -92,3 +92,70 @@ def test_ray_addresses(text):
 def test_bad_ray_address_names_the_option(text):
     with pytest.raises(SwarmplanError, match="--ray-address"):
         parse_ray_address(text)
+
+
+def pid_then_sleep(marks: str, seconds: float) -> dict:
+    """A job that says which process runs it, then takes long."""
+    import os
+    from pathlib import Path
+
+    (Path(marks) / f"worker-{os.getpid()}").write_text("started")
+    time.sleep(seconds)
+    return {}
+
+
+_RUNNER = """
+import sys
+from planner.jobs import Job, JobCache, run_jobs
+from tests.planner.test_jobs import pid_then_sleep
+run_jobs([Job("long", pid_then_sleep, {"marks": sys.argv[1], "seconds": 120.0})],
+         cache=JobCache(sys.argv[2]), workers=1)
+"""
+
+
+def _alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie (exited, not yet reaped by its parent) counts as gone
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_stops_the_run_and_its_workers(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _RUNNER, str(marks), str(tmp_path / "c")], cwd=root
+    )
+    try:
+        deadline = time.monotonic() + 60.0
+        while not list(marks.iterdir()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        started = list(marks.iterdir())
+        assert started, "the worker did not start its job within 60 s"
+        worker = int(started[0].name.split("-")[1])
+        assert _alive(worker)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 128 + signal.SIGTERM
+        deadline = time.monotonic() + 20.0
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _alive(worker), "the pool's worker outlived the run"
+        assert not (tmp_path / "c" / "long.json").exists()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
