@@ -59,7 +59,10 @@ def test_a_mission_far_from_the_vehicles_is_refused_naming_the_items(
         ), refused
         emu = client.app.state.control.emulator
         # nothing was sent: no mission stored, nobody armed
-        assert all(not s.mission_items and not s.armed for s in emu.states().values())
+        states = emu.states()
+        assert all(not s.mission_items and not s.armed for s in states.values()), {
+            k: (len(s.mission_items), s.armed, getattr(s, "mode", None)) for k, s in states.items()
+        }
 
 
 def test_the_area_is_uploaded_as_a_fence_with_the_mission(settings_factory, auth, wait_for):
