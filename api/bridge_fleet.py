@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import time
 from pathlib import Path
 from typing import Any
 
@@ -164,6 +165,9 @@ class BridgeFleet:
         self._loop: asyncio.AbstractEventLoop | None = None
         #: events of the link that are not fleet events (an address refused), newest last
         self.link_events: list[dict[str, Any]] = []
+        #: sysid -> (items, origin, scenario) of a ground upload whose distance from the
+        #: vehicle could not be checked yet (no position estimate): checked again in :meth:`fly`
+        self._unchecked: dict[int, tuple[list[Any], tuple[float, float], Scenario]] = {}
 
     @property
     def port(self) -> int:
@@ -325,7 +329,10 @@ class BridgeFleet:
             firmware=self._firmware(sysid),
             airborne=airborne,
         )
-        self._check_safety(sysid, items, origin=origin, scenario=scenario)
+        checked = self._check_safety(sysid, items, origin=origin, scenario=scenario)
+        self._unchecked.pop(sysid, None)
+        if not checked and not airborne:
+            self._unchecked[sysid] = (items, origin, scenario)
         from mavlink_bridge.geodesy import GeoOrigin
         from mavlink_bridge.mission import waypoint_cells
 
@@ -343,11 +350,13 @@ class BridgeFleet:
 
     def _check_safety(
         self, sysid: int, items: list[Any], *, origin: tuple[float, float], scenario: Scenario
-    ) -> None:
+    ) -> bool:
         """Every flown item inside the area's fence plus ``fence_margin_m`` and within
         ``max_distance_from_home_m`` of the vehicle (its position where it has an estimate: the
         home on the ground), else :class:`~mavlink_bridge.errors.UnsafeMissionError` naming the
-        items -- before anything is sent."""
+        items -- before anything is sent. Returns whether the distance could be checked (a
+        vehicle without a position estimate yet: the fence only, and :meth:`fly` checks the
+        distance again before it arms)."""
         from mavlink_bridge.geodesy import GeoOrigin
         from mavlink_bridge.safety import check_mission_safety
 
@@ -364,6 +373,7 @@ class BridgeFleet:
             max_distance_from_home_m=self.settings.max_distance_from_home_m,
             sysid=sysid,
         )
+        return here is not None
 
     async def _upload_fence(
         self, sysid: int, *, origin: tuple[float, float], scenario: Scenario
@@ -389,7 +399,39 @@ class BridgeFleet:
             # MISSION_START alone: ArduCopter goes on from its old item
             await self._link.call(self.gs.fly_replanned, sysid)
         else:
+            await self._check_before_arming(sysid)
             await self._link.call(self.gs.fly_mission, sysid, ready_timeout_s=ARM_READY_TIMEOUT_S)
+
+    async def _check_before_arming(self, sysid: int) -> None:
+        """A mission uploaded before the vehicle had a position estimate was checked against the
+        fence only: wait for the estimate (at most ``ARM_READY_TIMEOUT_S``; no autopilot arms for
+        a mission without one), then check its distance from the vehicle. An unsafe mission is
+        cleared from the vehicle and :class:`~mavlink_bridge.errors.UnsafeMissionError` raised;
+        no estimate in time raises :class:`~mavlink_bridge.errors.NotReadyError`. Nothing is
+        armed in either case."""
+        pending = self._unchecked.pop(sysid, None)
+        if pending is None:
+            return
+        items, origin, scenario = pending
+        t0 = time.monotonic()
+        while not self.gs.vehicle_state(sysid).position_estimated:
+            if time.monotonic() - t0 > ARM_READY_TIMEOUT_S:
+                from mavlink_bridge.errors import NotReadyError
+
+                raise NotReadyError(
+                    f"vehicle {sysid}: no position estimate after {ARM_READY_TIMEOUT_S:g} s, so "
+                    "its mission cannot be checked against where it is; not armed",
+                    sysid=sysid,
+                    reason="no position estimate",
+                    elapsed_s=time.monotonic() - t0,
+                )
+            await asyncio.sleep(0.1)
+        try:
+            self._check_safety(sysid, items, origin=origin, scenario=scenario)
+        except Exception:
+            # never leave an unsafe mission on the autopilot (a switch to AUTO would fly it)
+            await self._link.call(self.gs.clear_mission, sysid)
+            raise
 
     async def return_to_launch(self, sysid: int) -> None:
         await self._link.call(self.gs.return_to_launch, sysid)

@@ -100,3 +100,57 @@ def test_firmware_kinematics_plans_with_the_copter_timing(settings_factory, auth
     # the climb (100 m at the firmware's climb rate) counts, and T_max still bounds the whole
     done_s = plan["predicted"]["completion_time_s"]
     assert 100.0 / fw.climb_m_s < done_s <= 200.0 + 1e-6, plan["predicted"]
+
+
+def test_a_mission_uploaded_before_the_position_fix_is_checked_again_before_arming(
+    settings_factory, auth, wait_for
+):
+    """A vehicle without a position estimate can be checked against the fence only; the same
+    far mission must not fly once the fix comes: it is refused before arming and cleared."""
+    from sim.config import Scenario
+    from sim.emulator import EmulatorSwarm
+
+    settings = settings_factory(emulate=0, mission_timeout_s=60.0)
+    with TestClient(create_app(settings), headers=AUTH) as client:
+        port = client.app.state.control.fleet.port
+        with EmulatorSwarm(
+            1,
+            base_port=0,
+            gcs_port=port,
+            home_lat_lon=(settings.home_lat, settings.home_lon),
+            speedup=10.0,
+            scenario=Scenario(),
+            recharge_s=None,
+            estimator_ready_s=40.0,  # simulated: about 4 s of wall time without a fix
+        ) as emu:
+            wait_for(
+                "1 vehicle", lambda: client.get("/vehicles").json()["count"] >= 1, timeout_s=15
+            )
+            assert not emu.vehicle_state(1).armed
+            body = {
+                "planner": "greedy",
+                "n_vehicles": 1,
+                "area": {
+                    "origin": {"lat": 47.397742, "lon": 8.545594},
+                    "width_m": 440,
+                    "height_m": 440,
+                },
+            }
+            r = client.post("/missions", json=body, headers=auth)
+            assert r.status_code == 201, r.text
+            mid = r.json()["id"]
+            m = wait_for(
+                "failed",
+                lambda: (x := _mission(client, mid))["state"] in ("failed", "flying") and x,
+                timeout_s=45,
+            )
+            assert m["state"] == "failed", m
+            refused = [
+                e
+                for e in m["events"]
+                if e["kind"] == "upload_failed" and e["reason"].startswith("vehicle 1")
+            ]
+            assert len(refused) == 1, m["events"]
+            assert "km from the vehicle's home" in refused[0]["reason"], refused
+            s = emu.vehicle_state(1)
+            assert not s.armed and not s.mission_items, (s.armed, len(s.mission_items))
