@@ -36,7 +36,9 @@ e_ref`` each, so the return of every frame is the fixed-horizon objective of doc
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,6 +53,11 @@ from sim._kernels import (
 from sim.model import SystemModel
 
 __all__ = ["SwarmBatch", "N_OBS_CHANNELS", "OBS_CHANNELS", "SlotResult"]
+
+# the move kernels take SwarmBatch._move_arrays() spread out, which numba's typed dispatcher
+# signature does not admit to mypy
+_MOVE_UAV: Callable[..., None] = move_uav_kernel
+_STEP_MOVES: Callable[..., None] = step_moves_kernel
 
 OBS_CHANNELS = (
     "own_position",
@@ -283,15 +290,20 @@ class SwarmBatch:
         """
         a = np.ascontiguousarray(action, dtype=np.int64).reshape(self.B)
         out = np.empty(self.B)
-        move_uav_kernel(
-            u, a, self.active, self.done, self.pos, self.model.move_target, self.occupancy,
+        _MOVE_UAV(u, a, *self._move_arrays(), out)
+        return out
+
+    def _move_arrays(self) -> tuple[Any, ...]:
+        """What the move kernels read and write after the actions: the state arrays, the
+        model's tables and the reward weights, in their argument order."""
+        return (
+            self.active, self.done, self.pos, self.model.move_target, self.occupancy,
             self._move_s, self._move_e, self._cell_ok, self.model.cell_data_s, self.t_max_s,
             self.time_used_s, self.data_s, self.energy_j, self.energy_strategic_j,
             self.energy_non_strategic_j, self.battery_j, self.blocked_count, self.visits,
             self.covered, self.remaining, self.remaining_total, self.strategic, self._weights,
-            self.model.energy_ref_j, out,
+            self.model.energy_ref_j,
         )  # fmt: skip
-        return out
 
     def end_slot(self) -> SlotResult:
         """Close the slot in every env that is not done (see the module docstring, step 4; the
@@ -334,14 +346,7 @@ class SwarmBatch:
         are :meth:`move_uav` for u = 0..U-1, in one call: :func:`sim._kernels.step_moves_kernel`)."""
         a = np.ascontiguousarray(actions, dtype=np.int64).reshape(self.B, self.U)
         rewards = np.empty((self.B, self.U))
-        step_moves_kernel(
-            a, self.active, self.done, self.pos, self.model.move_target, self.occupancy,
-            self._move_s, self._move_e, self._cell_ok, self.model.cell_data_s, self.t_max_s,
-            self.time_used_s, self.data_s, self.energy_j, self.energy_strategic_j,
-            self.energy_non_strategic_j, self.battery_j, self.blocked_count, self.visits,
-            self.covered, self.remaining, self.remaining_total, self.strategic, self._weights,
-            self.model.energy_ref_j, rewards,
-        )  # fmt: skip
+        _STEP_MOVES(a, *self._move_arrays(), rewards)
         res = self.end_slot()
         rewards += res.terminal_reward
         return rewards, res
@@ -401,7 +406,7 @@ class SwarmBatch:
         sw = self.model.scenario.swarm
         joined = np.zeros((len(ids), self.U), dtype=bool)
         left = np.zeros((len(ids), self.U), dtype=bool)
-        random_events = sw.join_prob > 0 or sw.leave_prob > 0
+        random_events = self._random_events
         for k, (b, s) in enumerate(zip(ids, slots, strict=True)):
             nj, nl = self._schedule.get(int(s), (0, 0))
             for _ in range(nl):

@@ -12,6 +12,8 @@ from api.main import create_app
 from mavlink_bridge.mission import MissionType
 
 AUTH = {"Authorization": "Bearer test-key-0123456789"}  # conftest.API_KEY: reads need it too
+#: an area 4,000 km from the emulated vehicles' home (a mission without the right origin)
+FAR_AREA = {"origin": {"lat": 47.397742, "lon": 8.545594}, "width_m": 440, "height_m": 440}
 
 
 def _mission(client, mid):
@@ -26,15 +28,10 @@ def test_a_mission_far_from_the_vehicles_is_refused_naming_the_items(
     )
     with TestClient(create_app(settings), headers=AUTH) as client:
         wait_for("2 vehicles", lambda: client.get("/vehicles").json()["count"] >= 2, timeout_s=15)
-        # the area 4,000 km from the vehicles' home (a mission without the right origin)
         body = {
             "planner": "greedy",
             "n_vehicles": 2,
-            "area": {
-                "origin": {"lat": 47.397742, "lon": 8.545594},
-                "width_m": 440,
-                "height_m": 440,
-            },
+            "area": FAR_AREA,
         }
         r = client.post("/missions", json=body, headers=auth)
         assert r.status_code == 201, r.text
@@ -130,11 +127,7 @@ def test_a_mission_uploaded_before_the_position_fix_is_checked_again_before_armi
             body = {
                 "planner": "greedy",
                 "n_vehicles": 1,
-                "area": {
-                    "origin": {"lat": 47.397742, "lon": 8.545594},
-                    "width_m": 440,
-                    "height_m": 440,
-                },
+                "area": FAR_AREA,
             }
             r = client.post("/missions", json=body, headers=auth)
             assert r.status_code == 201, r.text
