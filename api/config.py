@@ -164,7 +164,7 @@ class Settings(BaseSettings):
         ge=0,
         le=1_073_741_824,
         description="bytes of public views (mission lists and details) the read cache keeps at most "
-        "(api.read_cache: never stale, least recently used out); 0 turns it off",
+        "(api.store.read_cache: never stale, least recently used out); 0 turns it off",
     )
     max_plan_size: int = Field(
         50_000,

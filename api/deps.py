@@ -21,9 +21,9 @@ from fastapi.security import HTTPBearer
 from sqlmodel import Session
 
 from api.config import Settings
-from api.control import ControlCenter
+from api.mission.control import ControlCenter
 from api.problems import Problem
-from api.read_cache import ReadCache
+from api.store.read_cache import ReadCache
 
 __all__ = [
     "SessionDep",
@@ -116,7 +116,7 @@ async def get_control(request: Request) -> ControlCenter:
 
 
 def read_cache_of(request: Request) -> ReadCache:
-    """The engine's read cache of public views (:mod:`api.read_cache`)."""
+    """The engine's read cache of public views (:mod:`api.store.read_cache`)."""
     return request.app.state.read_cache
 
 

@@ -1,6 +1,6 @@
 """The control center's domain errors, and the one table that maps them to problem details.
 
-The closed loop (:mod:`api.control` and its parts, :mod:`api.run`) knows nothing of HTTP: it
+The closed loop (:mod:`api.mission.control` and its parts, :mod:`api.mission.run`) knows nothing of HTTP: it
 raises these. :data:`PROBLEMS` says which status and problem slug each one is, and
 :func:`to_problem` / :func:`install_domain_error_handlers` turn one into the
 ``application/problem+json`` answer the routes give (:mod:`api.problems`).
@@ -129,7 +129,7 @@ class UnknownVehicleError(ControlError, LookupError):
 
 
 class CommandsUnsupportedError(ControlError):
-    """The link sends no commands to vehicles (a :class:`~api.fleet.NullFleet`)."""
+    """The link sends no commands to vehicles (a :class:`~api.fleet.interface.NullFleet`)."""
 
     def __init__(self, link: str) -> None:
         self.link = link

@@ -19,14 +19,14 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 
 from api.config import Settings
-from api.control import ControlCenter
-from api.db import init_db, make_engine
 from api.errors import install_domain_error_handlers
-from api.fleet import Fleet
+from api.fleet.interface import Fleet
 from api.limits import GuardMiddleware, document_guard
+from api.mission.control import ControlCenter
 from api.problems import install_problem_handlers
-from api.read_cache import cache_of
 from api.routes import dashboard, health, metrics, missions, preview, vehicles, ws
+from api.store.db import init_db, make_engine
+from api.store.read_cache import cache_of
 from sim.errors import SwarmplanError
 
 __all__ = ["create_app", "quiet_startup_errors"]
@@ -95,7 +95,7 @@ def create_app(
         if fleet_factory is not None:
             fleet = fleet_factory(settings)
         else:
-            from api.bridge_fleet import BridgeFleet
+            from api.fleet.bridge import BridgeFleet
 
             fleet = BridgeFleet(settings)
         control = ControlCenter(settings=settings, engine=engine, fleet=fleet)
@@ -116,7 +116,7 @@ def create_app(
                 _startup_error.append(str(err))
                 raise
             if settings.emulate > 0:
-                from api.bridge_fleet import start_emulator
+                from api.fleet.bridge import start_emulator
 
                 try:
                     emulator = await start_emulator(settings, gcs_port=fleet.port)  # type: ignore[attr-defined]

@@ -135,7 +135,7 @@ class Planner(ABC):
     name: str = "base"
     solve_ms: float = 0.0
     #: the same scenario and state always give the same plan (no clock, no unseeded draw): the
-    #: service may answer a repeated request from its memo (:mod:`api.planner_pool`)
+    #: service may answer a repeated request from its memo (:mod:`api.mission.planner_pool`)
     deterministic: bool = False
 
     def __init__(self, scenario: Scenario, **kwargs: Any) -> None:

@@ -65,7 +65,13 @@ PURE_PARTS = {
     "sim/emulator/firmware.py": {"sim.emulator.vehicle", "sim.emulator.swarm", "socket"},
     "sim/emulator/telemetry.py": {"sim.emulator.swarm", "socket"},
     "sim/emulator/commands.py": {"sim.emulator.swarm", "socket"},
-    "api/homing.py": {"mavlink_bridge", "api.control", "api.bridge_fleet", "sqlmodel", "fastapi"},
+    "api/mission/homing.py": {
+        "mavlink_bridge",
+        "api.mission.control",
+        "api.fleet.bridge",
+        "sqlmodel",
+        "fastapi",
+    },
     # the parts of the emulated vehicle never reach for the front that wires them
     "sim/emulator/fleet_arrays.py": {"sim.emulator.vehicle", "sim.emulator.swarm", "socket"},
     "sim/emulator/vehicle_io.py": {"sim.emulator.vehicle", "sim.emulator.swarm", "socket"},
@@ -80,25 +86,27 @@ PURE_PARTS = {
 }
 
 #: the parts of the control center (issue 14): none reaches for the front that wires them
-#: (api/control.py), and none knows HTTP -- they raise the domain errors of api/errors.py, which
+#: (api/mission/control.py), and none knows HTTP -- they raise the domain errors of api/errors.py, which
 #: is the one place that maps them to problems
 API_PARTS = [
-    "api/mission_store.py",
-    "api/planner_pool.py",
-    "api/launcher.py",
-    "api/flights.py",
-    "api/decisions.py",
-    "api/operator_actions.py",
-    "api/reconciler.py",
-    "api/vehicle_frames.py",
+    "api/store/mission_store.py",
+    "api/mission/planner_pool.py",
+    "api/mission/launcher.py",
+    "api/mission/flights.py",
+    "api/mission/decisions.py",
+    "api/mission/operator_actions.py",
+    "api/mission/reconciler.py",
+    "api/fleet/frames.py",
     "api/tasks.py",
-    "api/run.py",
-    "api/homing.py",
+    "api/mission/run.py",
+    "api/mission/tracks.py",
+    "api/mission/visits.py",
+    "api/mission/homing.py",
     "api/hub.py",
-    "api/fleet.py",
+    "api/fleet/interface.py",
 ]
 PURE_PARTS.update(
-    {rel: {"api.control", "api.problems", "api.routes", "fastapi"} for rel in API_PARTS}
+    {rel: {"api.mission.control", "api.problems", "api.routes", "fastapi"} for rel in API_PARTS}
 )
 
 
@@ -152,7 +160,7 @@ SPLIT_FILES = [
     "planner/exact_bounds.py",
     "planner/exact_ladder.py",
     "planner/exact_plans.py",
-    "api/control.py",
+    "api/mission/control.py",
     *API_PARTS,
 ]
 
@@ -181,7 +189,7 @@ def test_no_split_file_grows_back_past_500_lines():
 def test_the_api_core_raises_no_http_errors():
     """The parts raise domain errors (api/errors.py); only the routes speak HTTP (issue 14 §5)."""
     bad = []
-    for rel in ["api/control.py", *API_PARTS]:
+    for rel in ["api/mission/control.py", *API_PARTS]:
         tree = ast.parse((ROOT / rel).read_text(encoding="utf-8"))
         for node in ast.walk(tree):
             if isinstance(node, ast.Raise) and node.exc is not None:

@@ -57,7 +57,7 @@ _VEHICLE = (
 def link_counters(fleet: Any) -> dict[str, Any]:
     """The link's counters, for ``/metrics`` and ``/health``:
     ``{"link": {...}, "vehicles": {sysid: {...}}, "signing": bool, "events": [...]}``
-    (empty parts for a fleet without a MAVLink link, such as :class:`api.fleet.NullFleet`)."""
+    (empty parts for a fleet without a MAVLink link, such as :class:`api.fleet.interface.NullFleet`)."""
     fn = getattr(fleet, "link_counters", None)
     if fn is None:
         return {"link": {}, "vehicles": {}, "signing": False, "events": []}

@@ -11,7 +11,6 @@ from fastapi import APIRouter, Header, Path, Query, Request, Response, status
 from fastapi.responses import JSONResponse, PlainTextResponse
 from sqlalchemy.exc import IntegrityError
 
-from api import crud
 from api.deps import (
     ApiKeyDep,
     ControlDep,
@@ -23,10 +22,11 @@ from api.deps import (
 )
 from api.export import MEDIA_TYPES, ExportFormat, mission_bundle, plan_geojson, plan_kml
 from api.limits import check_plan_size, is_planning_error, planned_uavs, planning_problem
-from api.models import MissionState
 from api.problems import PROBLEM_RESPONSES, Problem, problem_doc
-from api.read_cache import MISSIONS, mission_dep
 from api.schemas import AbortOutcome, AbortPublic, MissionCreate, MissionPublic, MissionsPublic
+from api.store import crud
+from api.store.models import MissionState
+from api.store.read_cache import MISSIONS, mission_dep
 from sim.errors import SwarmplanError
 
 router = APIRouter(prefix="/missions", tags=["missions"], responses=PROBLEM_RESPONSES)
@@ -147,7 +147,7 @@ async def create_mission(
 
 
 def _json(body: bytes) -> Response:
-    """A view of :mod:`api.read_cache` (the JSON its response model gives) as the answer."""
+    """A view of :mod:`api.store.read_cache` (the JSON its response model gives) as the answer."""
     return Response(body, media_type="application/json")
 
 
@@ -245,7 +245,7 @@ async def mission_plan(
 ) -> Response:
     """The current plan: the planner's JSON, or one UAV's mission as a file QGroundControl or
     Mission Planner opens."""
-    from api.bridge_fleet import export_mission
+    from api.fleet.bridge import export_mission
     from sim.config import parse_scenario
 
     m = _get(session, mission_id)

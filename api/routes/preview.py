@@ -2,7 +2,7 @@
 routes as GeoJSON with the planner's predicted energy, demand satisfaction and coverage.
 
 The body is the one of ``POST /missions`` (``start`` is ignored), validated and bounded by the
-same schema; the planning goes through :meth:`api.control.ControlCenter.preview` (the same
+same schema; the planning goes through :meth:`api.mission.control.ControlCenter.preview` (the same
 planner cache as the missions), one preview at a time.
 """
 
@@ -13,9 +13,9 @@ from typing import Any
 from fastapi import APIRouter
 from pydantic import BaseModel, Field
 
-from api.control import Preview
 from api.deps import ApiKeyDep, ControlDep, SettingsDep
 from api.limits import check_plan_size, is_planning_error, planned_uavs, planning_problem
+from api.mission.control import Preview
 from api.problems import PROBLEM_RESPONSES, problem_doc
 from api.schemas import MissionCreate
 from sim.errors import SwarmplanError

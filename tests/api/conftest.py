@@ -1,5 +1,5 @@
 """Fixtures for the service tests: an app on a temporary database, with no vehicles
-(:class:`api.fleet.NullFleet`) or with the built-in emulator over loopback MAVLink.
+(:class:`api.fleet.interface.NullFleet`) or with the built-in emulator over loopback MAVLink.
 
 **Both databases.** The tests of the modules in :data:`BOTH_DATABASES`, those named in
 :data:`BOTH_DATABASES_TESTS`, and any test marked ``@pytest.mark.both_databases``, run twice: on SQLite (``[sqlite]``) and on PostgreSQL
@@ -21,7 +21,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from api.config import Settings
-from api.fleet import NullFleet
+from api.fleet.interface import NullFleet
 from api.main import create_app
 from planner.base import Planner, register_planner
 from tests.pg import PostgresUnavailable, ThrowawayPostgres, create_database, drop_database

@@ -1,0 +1,5 @@
+"""``python -m api.cli``: the ``swarmplan`` command."""
+
+from api.cli.main import main
+
+raise SystemExit(main())
