@@ -117,7 +117,9 @@ class AreaIn(_In):
     the polygon is kept in the scenario: cells whose centre lies outside it are no-fly for every
     planner."""
 
-    origin: LatLon | None = Field(None, description="south-west corner of the area")
+    origin: LatLon | None = Field(
+        None, description="south-west corner of the area (default: the service's home position)"
+    )
     width_m: Num | None = Field(None, ge=1, le=100_000, description="east-west size (m)")
     height_m: Num | None = Field(None, ge=1, le=100_000, description="north-south size (m)")
     polygon: GeoJSONPolygon | None = Field(
@@ -147,15 +149,14 @@ class AreaIn(_In):
                     f"each side must be 1 m..{_MAX_SIDE_M / 1000:g} km"
                 )
             return self
-        if self.origin is None:
-            raise ValueError(
-                "the area is empty: give origin with width_m and height_m, or a polygon"
-            )
         return self
 
-    def resolved(self) -> tuple[float, float, float, float]:
+    def resolved(
+        self, home: tuple[float, float] | None = None
+    ) -> tuple[float, float, float, float]:
         """(origin_lat, origin_lon, width_m, height_m); a polygon's is its bounding box's south-west
-        corner and size in the local frame (:func:`sim.geo.area_from_polygon`)."""
+        corner and size in the local frame (:func:`sim.geo.area_from_polygon`); without an
+        origin, the area's south-west corner is ``home`` (the service's home position)."""
         if self.polygon is not None:
             from sim.geo import area_from_polygon
 
@@ -163,8 +164,13 @@ class AreaIn(_In):
                 self.polygon.coordinates[0], heading_deg=self.heading_deg
             )
             return o.lat_deg, o.lon_deg, width, height
-        assert self.origin is not None
-        return self.origin.lat, self.origin.lon, self.width_m or 440.0, self.height_m or 440.0
+        if self.origin is not None:
+            lat, lon = self.origin.lat, self.origin.lon
+        elif home is not None:
+            lat, lon = home
+        else:
+            raise ValueError("the area has no origin: give area.origin {lat, lon}")
+        return lat, lon, self.width_m or 440.0, self.height_m or 440.0
 
     def ring(self) -> list[list[float]] | None:
         """The polygon's outer ring ``[[lon, lat], ...]`` (closed), ``None`` without a polygon."""

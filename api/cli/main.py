@@ -29,6 +29,7 @@ BENCH_MODULES = (
     "benchmarks.bench_emulator",
     "benchmarks.bench_bridge",
     "benchmarks.bench_api",
+    "benchmarks.bench_flown",
     "benchmarks.exact",
 )
 

@@ -63,7 +63,7 @@ def scenario_from_request(
         lat, lon, w, h = settings.home_lat, settings.home_lon, 440.0, 440.0
     else:
         try:
-            lat, lon, w, h = body.area.resolved()
+            lat, lon, w, h = body.area.resolved((settings.home_lat, settings.home_lon))
         except GeoError as err:
             raise _invalid([str(err)]) from None
         ring = body.area.ring()
