@@ -26,6 +26,7 @@ __all__ = [
     "MissionStateError",
     "VehiclesUnavailableError",
     "SwarmFullError",
+    "BatteryShortError",
     "IdempotencyKeyReusedError",
     "PreviewBusyError",
     "PlanTimeoutError",
@@ -81,6 +82,18 @@ class VehiclesUnavailableError(ControlError):
 
 class SwarmFullError(ControlError):
     """No slot or no free cell is left for one more UAV."""
+
+
+class BatteryShortError(ControlError):
+    """No vehicle of the mission has the battery its route needs above the reserve."""
+
+    def __init__(self, reasons: list[str]) -> None:
+        self.reasons = reasons
+        super().__init__(
+            "no vehicle can fly its route on its battery: "
+            + "; ".join(reasons)
+            + " (recharge or swap the batteries, then post the mission again)"
+        )
 
 
 class IdempotencyKeyReusedError(ControlError):
@@ -153,6 +166,7 @@ PROBLEMS: dict[type[ControlError], tuple[int, str]] = {
     MissionStateError: (409, "bad-state"),
     VehiclesUnavailableError: (409, "vehicles-unavailable"),
     SwarmFullError: (409, "swarm-full"),
+    BatteryShortError: (409, "battery-short"),
     IdempotencyKeyReusedError: (422, "idempotency-key-reused"),
     RequestFieldError: (422, "validation-error"),
     PreviewBusyError: (429, "preview-busy"),

@@ -573,7 +573,7 @@ def _fly_and_wait(
     mid = r.json()["id"]
     _wait(lambda: _mission(base, mid)["state"] != "planned", 60, "the mission to start")
     extra = during()
-    done = ("completed", "failed", "aborted", "interrupted")
+    done = ("completed", "incomplete", "failed", "aborted", "interrupted")
     try:
         m = _wait(
             lambda: (x := _mission(base, mid))["state"] in done and x,

@@ -31,6 +31,13 @@ __all__ = ["run_demo", "check_demo_args", "DemoError"]
 log = logging.getLogger(__name__)
 
 
+#: the states a mission ends in
+ENDED = ("completed", "incomplete", "failed", "aborted", "interrupted")
+#: bound of one HTTP request of the demo (s): the first plan of a fresh machine compiles the
+#: model's kernels (about 15 s on 2 cores) before it answers
+HTTP_TIMEOUT_S = 120.0
+
+
 class DemoError(SwarmplanError):
     """The demo could not finish; the message says at which step and why."""
 
@@ -91,7 +98,9 @@ async def _demo(
         auth = {"Authorization": f"Bearer {key}"}
         try:
             # reads need the key too (issue 12 §6: private by default)
-            async with httpx.AsyncClient(base_url=base, timeout=10.0, headers=auth) as http:
+            async with httpx.AsyncClient(
+                base_url=base, timeout=HTTP_TIMEOUT_S, headers=auth
+            ) as http:
 
                 async def up() -> bool:
                     if serve.done():
@@ -131,7 +140,7 @@ async def _demo(
 
                 async def check() -> dict[str, Any]:
                     m = await mission()
-                    if m["state"] in ("completed", "failed", "aborted", "interrupted"):
+                    if m["state"] in ENDED:
                         raise DemoError(
                             f"demo: the mission ended before the swarm changes ({m['state']}: {m['reason']})"
                         )
@@ -214,11 +223,7 @@ async def _demo(
 
                 async def ended() -> dict[str, Any] | None:
                     m = await mission()
-                    return (
-                        m
-                        if m["state"] in ("completed", "failed", "aborted", "interrupted")
-                        else None
-                    )
+                    return m if m["state"] in ENDED else None
 
                 m = await _wait("the mission to complete", ended, deadline=deadline, period_s=0.1)
                 plan_events = [e for e in m["events"] if e["kind"] == "replanned"]
@@ -228,6 +233,7 @@ async def _demo(
                 return {
                     "mission_id": mid,
                     "state": m["state"],
+                    "reason": m["reason"],
                     "planner": m["planner"],
                     "demand_satisfaction": round(m["demand_satisfaction"], 4),
                     "coverage": round(m["coverage"], 4),
@@ -312,6 +318,7 @@ def run_demo(
         keys = (
             "mission_id",
             "state",
+            "reason",
             "planner",
             "demand_satisfaction",
             "coverage",
@@ -336,4 +343,10 @@ def run_demo(
         print(f"  replans {out['replans']}, uploads {out['uploads']}, events {out['events']}")
         for reason, lat in zip(out["replan_reasons"], out["replan_upload_latency_s"], strict=False):
             print(f"    replan: {reason} (new missions uploaded in {lat} s)")
-    return 0 if out["state"] == "completed" else 1
+    if out["state"] != "completed":
+        print(
+            f"swarmplan: demo: the mission ended {out['state']}, not completed: {out['reason']}",
+            file=sys.stderr,
+        )
+        return 1
+    return 0

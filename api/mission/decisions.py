@@ -151,6 +151,7 @@ class Decisions:
             self.store.event("left", ev.reason, mission_id=mid, sysid=ev.sysid)
             return
         t.state = UavState.LEFT
+        run.setbacks.append(f"vehicle {ev.sysid} left the swarm ({ev.reason or 'lost'})")
         self.store.save(run)
         self.store.event(
             "left",
@@ -182,10 +183,12 @@ class Decisions:
         if t is None or t.state != UavState.FLYING:
             return
         t.state = UavState.FINISHED
+        as_planned = t.plan_version == run.plan_version and t.plan_done()
         self.store.save(run)
         self.store.event(
             "finished",
-            f"vehicle {ev.sysid} finished its mission",
+            f"vehicle {ev.sysid} finished its mission"
+            + (" as planned" if as_planned else " with cells of its route not seen"),
             mission_id=mid,
             sysid=ev.sysid,
             visits=len(t.track),
@@ -193,7 +196,15 @@ class Decisions:
         unmet = int(run.remaining.sum())
         uncovered = int((run.in_area & ~run.covered).sum())  # the no-fly cells cannot be
         flying = [u.sysid for u in run.uavs.values() if u.state == UavState.FLYING]
-        if (unmet or uncovered) and flying and run.finish_replans < 2 * len(run.uavs):
+        if as_planned:
+            # the plan being flown holds the rest: the others fly on (issue 22 §2)
+            self.store.event(
+                "no_replan",
+                f"vehicle {ev.sysid} flew its route as planned; the others fly on",
+                mission_id=mid,
+                sysid=ev.sysid,
+            )
+        elif (unmet or uncovered) and flying and run.finish_replans < 2 * len(run.uavs):
             run.finish_replans += 1
             await self.flights.replan(
                 run,
@@ -258,11 +269,20 @@ class Decisions:
                 run.mission_id in flights.runs
                 and time.monotonic() - run.started_wall > self.settings.mission_timeout_s
             ):
-                flights.finish(
-                    run,
-                    MissionState.FAILED,
-                    f"mission ran past {self.settings.mission_timeout_s} s",
-                )
+                bound = f"the mission ran past its time bound ({self.settings.mission_timeout_s} s)"
+                if run.unmet_demand():
+                    run.setbacks.append(bound)
+                    flights.finish(
+                        run,
+                        MissionState.INCOMPLETE,
+                        run.shortfall(),
+                        unmet_cells=[[r, c, k] for (r, c), k in run.unmet_cells()],
+                        unmet_units=run.unmet_demand(),
+                    )
+                else:
+                    flights.finish(
+                        run, MissionState.COMPLETED, f"every strategic demand met; {bound}"
+                    )
 
     def _spawner(self, name: str) -> Callable[[Coroutine[Any, Any, Any]], Any]:
         """``spawn(coro)`` for the home keeper: a background task named ``name``."""
@@ -327,6 +347,7 @@ class Decisions:
             self.flights.spawn_replan(run, f"vehicle {sysid} stayed on the ground: fly it again")
         else:
             t.state = UavState.LEFT
+            run.setbacks.append(f"vehicle {sysid} stayed on the ground")
             self.store.event(
                 "left",
                 f"vehicle {sysid} stays on the ground with its plan unfinished after "

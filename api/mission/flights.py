@@ -19,6 +19,7 @@ from api.errors import PlanTimeoutError
 from api.fleet.interface import ARM_READY_TIMEOUT_S, Fleet
 from api.hub import Hub
 from api.mission.homing import HomeKeeper
+from api.mission.plan_value import routes_of_plan, routes_outcome
 from api.mission.planner_pool import PlannerPool
 from api.mission.run import MissionRun, UavState
 from api.store import crud
@@ -159,6 +160,7 @@ class Flights:
                     continue
                 was_flying = run.uavs[sysid].state == UavState.FLYING
                 run.uavs[sysid].state = UavState.LEFT
+                run.setbacks.append(f"vehicle {sysid}'s upload failed")
                 dropped.append(sysid)
                 self.store.event(
                     "upload_failed",
@@ -202,11 +204,18 @@ class Flights:
                 for t in retasked:
                     t.state = UavState.FINISHED
                 self.store.event("replan_failed", f"{reason}: {err}", mission_id=run.mission_id)
+                run.setbacks.append(f"a replan failed ({err})")
                 return
             if run.mission_id not in self.runs:
                 return  # aborted while planning: send nothing (the abort's RTL stands)
             plan_json = plan.to_json()
             base = state.slot
+            judged = self._judge(run, state, roster, plan_json)
+            if judged is None:
+                for t in retasked:
+                    t.state = UavState.FINISHED
+                self._idle_waiting(run, roster)
+                return
             run.apply_plan(plan_json, roster, base)
             self.store.later(
                 crud.add_plan,
@@ -238,6 +247,9 @@ class Flights:
                 slot=base,
                 decision_ms=round(plan.decision_ms, 3),
                 predicted=plan_json.get("predicted", {}),
+                predicted_j=round(judged[0], 4),
+                flown_plan_j=None if judged[1] is None else round(judged[1], 4),
+                predicted_unmet_units=run.predicted_unmet_units,
                 upload_to=send,
             )
             if not send:
@@ -257,6 +269,53 @@ class Flights:
                 latency_s=round(latency, 3),
             )
         self.check_done(run)
+
+    def _judge(
+        self,
+        run: MissionRun,
+        state: Any,
+        roster: dict[int, int],
+        plan_json: dict[str, Any],
+    ) -> tuple[float, float | None] | None:
+        """The new plan's J and the J of the plan being flown, both from ``state`` (issue 22
+        §2); None (and a ``replan_declined`` event) when the new plan's is lower: the current
+        plan flies on. Only the vehicles flying the current plan continue it; a joiner, or a
+        vehicle on the ground waiting to fly again, hovers in the plan being flown."""
+        new = routes_outcome(run.model, state, routes_of_plan(run, plan_json))
+        if run.plan_version == 0:
+            run.predicted_unmet_units = new.unmet_units
+            return new.j, None
+        flying = {s: slot for s, slot in roster.items() if run.uavs[s].state == UavState.FLYING}
+        cur = routes_outcome(run.model, state, run.routes_left(flying))
+        if new.j + 1e-9 < cur.j:
+            self.store.event(
+                "replan_declined",
+                f"the new plan's J {new.j:.3f} from the swarm's state is below the J of the plan "
+                f"being flown ({cur.j:.3f}): it flies on",
+                mission_id=run.mission_id,
+                predicted_j=round(new.j, 4),
+                flown_plan_j=round(cur.j, 4),
+                slot=state.slot,
+            )
+            run.predicted_unmet_units = cur.unmet_units
+            return None
+        run.predicted_unmet_units = new.unmet_units
+        return new.j, cur.j
+
+    def _idle_waiting(self, run: MissionRun, roster: dict[int, int]) -> None:
+        """After a declined replan: a vehicle waiting on the ground with no route of the plan
+        being flown has no work (the plan serves as much without it)."""
+        for sysid in roster:
+            t = run.uavs[sysid]
+            if t.state == UavState.WAITING:
+                t.state = UavState.FINISHED
+                self.store.event(
+                    "finished",
+                    f"vehicle {sysid} has no work: the plan being flown serves as much without it",
+                    mission_id=run.mission_id,
+                    sysid=sysid,
+                )
+        self.store.save(run)
 
     # -- the end
     def finish(self, run: MissionRun, state: str, reason: str, **data: Any) -> None:
@@ -288,11 +347,19 @@ class Flights:
                 f"a restart of the service cut into the mission and {run.unmet_demand()} demand "
                 "units are unmet with every vehicle done; the figures are the ones observed",
             )
+        elif UavState.FINISHED in states and run.unmet_demand():
+            self.finish(
+                run,
+                MissionState.INCOMPLETE,
+                run.shortfall(),
+                unmet_cells=[[r, c, k] for (r, c), k in run.unmet_cells()],
+                unmet_units=run.unmet_demand(),
+            )
         elif UavState.FINISHED in states:
             self.finish(
                 run,
                 MissionState.COMPLETED,
-                "every vehicle finished its mission and is on the ground "
+                "every strategic demand met; every vehicle finished and is on the ground "
                 "(or was handed to the operator)",
             )
         else:

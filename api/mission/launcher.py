@@ -15,6 +15,7 @@ from typing import Any
 
 from api.config import Settings
 from api.errors import (
+    BatteryShortError,
     IdempotencyKeyReusedError,
     MissionBusyError,
     MissionNotFoundError,
@@ -25,6 +26,7 @@ from api.errors import (
 from api.fleet.interface import Fleet, VehicleView
 from api.hub import Hub
 from api.mission.flights import Flights, run_from_row
+from api.mission.plan_value import battery_short, routes_of_plan, routes_outcome
 from api.mission.planner_pool import PlannerPool
 from api.mission.run import MissionRun, UavTrack, scenario_from_request
 from api.schemas import MissionCreate
@@ -152,6 +154,19 @@ class Launcher:
         state, roster = run.swarm_state(views)
         plan = await self.planners.plan(planner_name, scenario, state)
         plan_json = plan.to_json()
+        short = battery_short(run, state, roster, plan_json, views)
+        if short and body.start:
+            if len(short) == len(roster):
+                raise BatteryShortError(list(short.values()))
+            for sysid in short:  # plan again without them: their routes go to the others
+                del run.uavs[sysid]
+            for k, t in enumerate(sorted(run.uavs.values(), key=lambda t: t.slot)):
+                t.slot = k
+            state, roster = run.swarm_state(views)
+            plan = await self.planners.plan(planner_name, scenario, state)
+            plan_json = plan.to_json()
+        outcome = routes_outcome(run.model, state, routes_of_plan(run, plan_json))
+        run.predicted_unmet_units = outcome.unmet_units
         run.apply_plan(plan_json, roster, 0)
         mission.progress = run.to_progress()
         planned: list[Any] = []
@@ -165,6 +180,8 @@ class Launcher:
             events_out=planned,
         )
         self.hub.publish({"type": "mission", "id": mission.id, "state": mission.state})
+        for why in short.values() if body.start else ():
+            self.store.event("battery_short", why, mission_id=mission.id)
         for ev in planned:
             self.hub.publish(  # the "planned" event
                 {"type": "event", "event": crud.event_public(ev).model_dump(mode="json")}

@@ -28,7 +28,13 @@ from api.store.models import Mission, MissionState
 
 __all__ = ["OperatorActions"]
 
-_FINAL_STATES = (MissionState.COMPLETED, MissionState.ABORTED, MissionState.FAILED, INTERRUPTED)
+_FINAL_STATES = (
+    MissionState.COMPLETED,
+    MissionState.INCOMPLETE,
+    MissionState.ABORTED,
+    MissionState.FAILED,
+    INTERRUPTED,
+)
 
 
 class OperatorActions:

@@ -148,6 +148,12 @@ class MissionRun:
         self.plan_version = 0
         self.base_slot = 0
         self.finish_replans = 0
+        #: demand units the plan being flown leaves unmet, as the model predicts from the state
+        #: it was taken in (None: not known, e.g. a mission stored before it was recorded)
+        self.predicted_unmet_units: int | None = None
+        #: what cost the mission demand on the way, in order (a vehicle lost, a battery, a
+        #: declined or failed replan, the time bound): the reason of an ``incomplete`` end
+        self.setbacks: list[str] = []
         #: how many restarts of the service this mission went through (issue 12 §5: a mission
         #: a restart cut into never ends 'completed' with demand unmet)
         self.restarts = 0
@@ -193,20 +199,63 @@ class MissionRun:
         """Demand units of the strategic cells not served yet."""
         return int(self.remaining.sum())
 
+    def unmet_cells(self) -> list[tuple[tuple[int, int], int]]:
+        """((row, col), units) of every strategic cell with demand unmet."""
+        return [(self.rc(int(k)), int(self.remaining[k])) for k in np.flatnonzero(self.remaining)]
+
+    def shortfall(self) -> str:
+        """One line for an ``incomplete`` end: the unmet cells, the units left, and why."""
+        cells = ", ".join(f"({r}, {c}) x{k}" for (r, c), k in self.unmet_cells())
+        why = list(dict.fromkeys(self.setbacks))
+        if self.predicted_unmet_units:
+            why.append(
+                f"the plan being flown predicted {self.predicted_unmet_units} units unmet "
+                "(the frame's slots and T_max do not reach them)"
+            )
+        if not why:
+            why.append("visits the plan predicted were not seen in the vehicles' telemetry")
+        return f"{self.unmet_demand()} demand units unmet in {cells}: " + "; ".join(why[-6:])
+
     def work_left(self) -> bool:
         """Whether demand is unmet or a cell of the area is unvisited."""
         return self.unmet_demand() > 0 or bool((self.in_area & ~self.covered).any())
 
     @property
     def slot(self) -> int:
-        """The frame's slot now: the base slot of the current plan plus the furthest index
-        reached in it (only the vehicles flying the current plan count)."""
-        idx = [
-            t.plan_index
-            for t in self.uavs.values()
-            if t.plan_cells and t.plan_version == self.plan_version
+        """The swarm's plan time: the base slot of the current plan plus the least progress
+        (index reached in its route) of the vehicles still flying a route of the current plan.
+
+        Each vehicle keeps its own plan clock (its index, from the cells it visited); vehicles
+        fly their routes at their own pace (a hover takes the model's ``uav.hover_s``), so one
+        that finished its route early is not where the others are. The least progress is the
+        time every vehicle still has in the frame: a replan from the furthest index (as before)
+        took the slots of the later visits away from the vehicles that had them to fly. With no
+        route left to fly, the furthest index of the current plan counts."""
+        cur = [
+            t for t in self.uavs.values() if t.plan_cells and t.plan_version == self.plan_version
         ]
-        return int(min(self.scenario.mission.slots - 1, self.base_slot + (max(idx) if idx else 0)))
+        left = [t.plan_index for t in cur if t.state == UavState.FLYING and not t.plan_done()]
+        idx = left or [t.plan_index for t in cur]
+        step = min(idx) if left else (max(idx) if idx else 0)
+        return int(min(self.scenario.mission.slots - 1, self.base_slot + step))
+
+    def routes_left(self, roster: dict[int, int]) -> dict[int, list[int]]:
+        """UAV slot -> the cells of the current plan each vehicle of ``roster`` (sysid -> slot)
+        still has to fly from the cell it is in now (``t.cell``, set by :meth:`swarm_state`);
+        a vehicle with no route of the current plan gets none (it hovers)."""
+        out: dict[int, list[int]] = {}
+        for sysid, slot in roster.items():
+            t = self.uavs[sysid]
+            if t.plan_version != self.plan_version or not t.plan_cells:
+                continue
+            cells = t.plan_cells
+            j = t.plan_index
+            for k in range(t.plan_index, len(cells)):
+                if cells[k] == t.cell:
+                    j = k
+                    break
+            out[slot] = list(cells[j + 1 :])
+        return out
 
     # -- telemetry -> state
     def observe(self, t: UavTrack, v: VehicleView) -> list[int]:
@@ -348,6 +397,8 @@ class MissionRun:
             "slot": self.slot,
             "adopt_joiners": self.adopt_joiners,
             "restarts": self.restarts,
+            "predicted_unmet_units": self.predicted_unmet_units,
+            "setbacks": self.setbacks[-20:],
             "visits": self.visits.tolist(),
             "covered": self.covered.astype(int).tolist(),
             "remaining": self.remaining.tolist(),
@@ -378,6 +429,9 @@ class MissionRun:
         self.base_slot = int(p.get("base_slot", 0))
         self.adopt_joiners = bool(p.get("adopt_joiners", True))
         self.restarts = int(p.get("restarts", 0))
+        pu = p.get("predicted_unmet_units")
+        self.predicted_unmet_units = None if pu is None else int(pu)
+        self.setbacks = [str(s) for s in p.get("setbacks", [])]
         if p.get("visits"):
             self.visits = np.asarray(p["visits"], dtype=np.int64)
             self.covered = np.asarray(p["covered"], dtype=bool)

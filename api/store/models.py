@@ -32,13 +32,15 @@ def utcnow() -> datetime:
 
 
 class MissionState(StrEnum):
-    """planned -> uploading -> flying -> completed | aborted | failed | interrupted (a restart cut
-    into it with demand left: its figures are what was observed)."""
+    """planned -> uploading -> flying -> completed | incomplete | aborted | failed | interrupted
+    (``completed`` only with every strategic demand met; ``incomplete`` ended with demand unmet;
+    ``interrupted``: a restart cut into it with demand left, its figures are what was observed)."""
 
     PLANNED = "planned"
     UPLOADING = "uploading"
     FLYING = "flying"
-    COMPLETED = "completed"
+    COMPLETED = "completed"  #: every strategic demand met, every vehicle down
+    INCOMPLETE = "incomplete"  #: ended with demand unmet: the reason names the cells and why
     ABORTED = "aborted"
     FAILED = "failed"
     INTERRUPTED = "interrupted"

@@ -1,0 +1,118 @@
+"""The value of flying routes from the swarm's true state: the J a replan is judged by.
+
+A replan is taken only when the new plan's J from the state the swarm is in is at least the J of
+the plan being flown, continued from that same state (issue 22 §2). Both are the frame's return
+of :class:`sim.core.SwarmBatch` (docs/objective.md) from the state, with each UAV flying its
+route's cells in order and hovering once the route is done; a UAV with no route hovers (a joiner
+the plan being flown knows nothing of). No I/O: the run hands in the state and the routes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from planner.base import SwarmState, state_to_core
+from sim.model import SystemModel
+
+if TYPE_CHECKING:
+    from api.fleet.interface import VehicleView
+    from api.mission.run import MissionRun
+
+__all__ = ["RoutesOutcome", "routes_outcome", "route_moves", "routes_of_plan", "battery_short"]
+
+
+def route_moves(model: SystemModel, start: int, cells: Sequence[int]) -> list[int]:
+    """The actions that fly ``cells`` (flat indices, in order) from ``start``: 0 for a hover or
+    a repeated cell, the action whose target is the next cell otherwise. Cells that no single
+    move reaches end the list (the rest of the route cannot be flown from here)."""
+    out: list[int] = []
+    cur = int(start)
+    targets = model.move_target
+    for c in cells:
+        c = int(c)
+        if c == cur:
+            out.append(0)
+            continue
+        hit = np.flatnonzero(targets[cur, 1:] == c)
+        if len(hit) == 0:
+            break
+        out.append(int(hit[0]) + 1)
+        cur = c
+    return out
+
+
+@dataclass(frozen=True)
+class RoutesOutcome:
+    """What the model predicts for routes flown from a state to the end of the frame."""
+
+    j: float  #: the frame's return from the state (docs/objective.md)
+    unmet_units: int  #: strategic demand units still unmet at the end
+    energy_j: dict[int, float]  #: UAV slot -> eq. (12) energy of its route from the state
+
+
+def routes_outcome(
+    model: SystemModel, state: SwarmState, routes: Mapping[int, Sequence[int]]
+) -> RoutesOutcome:
+    """J of flying ``routes`` (UAV slot -> flat cells still to fly, the current cell excluded)
+    from ``state`` to the end of the frame, and the demand left; UAVs of the state without a
+    route hover."""
+    core = state_to_core(model, state)
+    cols = model.cols
+    seqs = {
+        u: route_moves(model, r * cols + c, routes.get(u, ())) for u, (r, c) in state.cells.items()
+    }
+    start_energy = {u: float(core.energy_j[0, u]) for u in state.cells if u < core.U}
+    total = 0.0
+    k = 0
+    while not core.done[0]:
+        a = np.zeros((1, core.U), dtype=np.int64)
+        for u, seq in seqs.items():
+            if k < len(seq) and u < core.U:
+                a[0, u] = seq[k]
+        r, _ = core.step(a)
+        total += float(r.sum())
+        k += 1
+    e0 = {u: float(core_e) for u, core_e in start_energy.items()}
+    return RoutesOutcome(
+        j=total,
+        unmet_units=int(core.remaining_total[0]),
+        energy_j={u: float(core.energy_j[0, u]) - e0[u] for u in e0},
+    )
+
+
+def routes_of_plan(run: MissionRun, plan_json: Mapping[str, Any]) -> dict[int, list[int]]:
+    """UAV slot -> the flat cells of its route in a plan's JSON, its start cell excluded."""
+    cols = run.model.cols
+    return {int(u["id"]): [r * cols + c for r, c in u["cells"][1:]] for u in plan_json["uavs"]}
+
+
+def battery_short(
+    run: MissionRun,
+    state: SwarmState,
+    roster: Mapping[int, int],
+    plan_json: Mapping[str, Any],
+    views: Mapping[int, VehicleView],
+) -> dict[int, str]:
+    """sysid -> why, for each vehicle whose route needs more energy (eq. 12, the model's) than
+    its battery holds above the reserve (``uav.low_battery_fraction`` of ``uav.battery_j``):
+    such a vehicle would leave on a low battery before its route is done (issue 22 §4). A
+    vehicle that reports no battery is taken as full."""
+    uav = run.scenario.uav
+    need = routes_outcome(run.model, state, routes_of_plan(run, plan_json)).energy_j
+    out: dict[int, str] = {}
+    for sysid, slot in roster.items():
+        v = views.get(sysid)
+        frac = 1.0 if v is None or v.battery_fraction is None else float(v.battery_fraction)
+        have_j = (frac - uav.low_battery_fraction) * uav.battery_j
+        need_j = need.get(slot, 0.0)
+        if need_j > have_j:
+            out[sysid] = (
+                f"vehicle {sysid}: its route needs {need_j / 1000:.1f} kJ, its battery at "
+                f"{100 * frac:.0f} % holds {max(have_j, 0.0) / 1000:.1f} kJ above the "
+                f"{100 * uav.low_battery_fraction:.0f} % reserve"
+            )
+    return out
