@@ -82,6 +82,11 @@ class Settings(BaseSettings):
         ge=0,
         description="simulated seconds a low-battery emulated vehicle recharges before rejoining (unset: never)",
     )
+    emulator_recharge_on_land: bool = Field(
+        False,
+        description="the built-in emulator swaps a vehicle's battery for a full one whenever it is "
+        "on the ground and disarmed (demos); otherwise POST /vehicles/{sysid}/recharge does",
+    )
     home_lat: float = Field(
         DEFAULT_ORIGIN.lat_deg,
         ge=-90,

@@ -33,6 +33,7 @@ __all__ = [
     "RequestFieldError",
     "UnknownVehicleError",
     "CommandsUnsupportedError",
+    "BatterySwapError",
     "VehicleCommandTimeoutError",
     "PROBLEMS",
     "to_problem",
@@ -141,6 +142,16 @@ class UnknownVehicleError(ControlError, LookupError):
         super().__init__(detail)
 
 
+class BatterySwapError(ControlError):
+    """A battery swap the service cannot do: a real vehicle (its crew swaps it), or a vehicle
+    that is not on the ground and disarmed."""
+
+    def __init__(self, detail: str, *, sysid: int, status: int = 409) -> None:
+        self.sysid = sysid
+        self.status = status
+        super().__init__(detail)
+
+
 class CommandsUnsupportedError(ControlError):
     """The link sends no commands to vehicles (a :class:`~api.fleet.interface.NullFleet`)."""
 
@@ -171,6 +182,7 @@ PROBLEMS: dict[type[ControlError], tuple[int, str]] = {
     RequestFieldError: (422, "validation-error"),
     PreviewBusyError: (429, "preview-busy"),
     CommandsUnsupportedError: (501, "unsupported"),
+    BatterySwapError: (409, "battery-swap-refused"),
     PlanTimeoutError: (422, "plan-timeout"),
     VehicleCommandTimeoutError: (504, "command-timeout"),
 }

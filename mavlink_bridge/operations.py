@@ -218,13 +218,18 @@ class VehicleOperations:
 
     async def fly_mission(self, sysid: int, *, ready_timeout_s: float = 30.0) -> None:
         """Arm (once ready), take off and start the uploaded mission, the way the firmware
-        wants it: ArduPilot GUIDED -> arm -> AUTO -> MISSION_START; PX4 arm -> MISSION_START."""
+        wants it: ArduPilot GUIDED -> arm -> AUTO -> MISSION_START; PX4 (HOLD if it is still in
+        RTL or LAND) -> arm -> MISSION_START."""
         v = self._vehicle(sysid)
         if v.firmware is Firmware.ARDUPILOT:
             await self.set_mode(sysid, FlightMode.GUIDED)
             await self.arm_when_ready(sysid, timeout_s=ready_timeout_s)
             await self.set_mode(sysid, FlightMode.MISSION)
         else:
+            if v.mode in (FlightMode.RTL, FlightMode.LAND):
+                # still in the last flight's RTL/LAND on the ground: armed in it, PX4 lands at
+                # once and disarms (the second mission's "stalled" round); hold first
+                await self.set_mode(sysid, FlightMode.HOLD)
             await self.arm_when_ready(sysid, timeout_s=ready_timeout_s)
         await self.start_mission(sysid)
 

@@ -92,6 +92,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="N",
         help="also run the built-in emulator with N vehicles",
     )
+    p.add_argument(
+        "--recharge-on-land",
+        action="store_true",
+        default=None,
+        help="the built-in emulator swaps a vehicle's battery whenever it is on the ground and "
+        "disarmed (demos; otherwise POST /vehicles/{sysid}/recharge)",
+    )
     p.add_argument("--host", default=None, help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="HTTP port (default 8000)")
     p.add_argument(

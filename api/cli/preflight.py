@@ -39,8 +39,9 @@ SERVE_FLAGS = {
     "kinematics": "--kinematics",
     "vehicles": "--vehicles",
     "mavlink_signing": "--mavlink-signing",
+    "emulator_recharge_on_land": "--recharge-on-land",
 }
-_ARG_OF_FIELD = {"emulator_speedup": "speedup"}
+_ARG_OF_FIELD = {"emulator_speedup": "speedup", "emulator_recharge_on_land": "recharge_on_land"}
 
 _DB_FIX = "give sqlite:///PATH or postgresql+psycopg://USER:PW@HOST/DB"
 

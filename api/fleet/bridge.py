@@ -498,6 +498,7 @@ async def start_emulator(settings: Settings, *, gcs_port: int) -> Any:
         signing_key=key,
         telemetry_hz=settings.emulator_telemetry_hz,
         recharge_s=settings.emulator_recharge_s,
+        recharge_on_land=settings.emulator_recharge_on_land,
         firmware=settings.firmware.value,
         kinematics=settings.kinematics,
         estimator_ready_s=EMULATOR_ESTIMATOR_READY_S,

@@ -180,6 +180,33 @@ class ControlCenter:
         with _answered():
             return await self.operator.command_vehicle(sysid, action)
 
+    async def recharge_vehicle(self, sysid: int) -> dict[str, Any]:
+        """The operator swaps an emulated vehicle's battery on the ground (a real vehicle's is
+        swapped by its crew; the service reads its level from BATTERY_STATUS)."""
+        import asyncio
+
+        from api.errors import BatterySwapError, UnknownVehicleError
+        from sim.emulator.types import EmulatorError
+
+        if self.emulator is None:
+            raise BatterySwapError(
+                f"vehicle {sysid}: only the built-in emulator's batteries are swapped through the "
+                "service; swap a real vehicle's pack by hand (its level is read from its telemetry)",
+                sysid=sysid,
+            )
+        if sysid not in await asyncio.to_thread(lambda: self.emulator.sysids):
+            raise UnknownVehicleError(f"no emulated vehicle {sysid}", sysid=sysid)
+        try:
+            before = await asyncio.to_thread(self.emulator.recharge, sysid)
+        except EmulatorError as err:
+            raise BatterySwapError(str(err), sysid=sysid) from None
+        self.store.event(
+            "recharged",
+            f"vehicle {sysid}: battery swapped by the operator ({100 * before:.0f} % -> 100 %)",
+            sysid=sysid,
+        )
+        return {"sysid": sysid, "battery_before": round(before, 4), "battery_now": 1.0}
+
     async def abort(self, mission_id: str, *, reason: str = "aborted by the operator") -> Mission:
         """Bring every vehicle home and end the mission (see :meth:`OperatorActions.abort`)."""
         mission, _ = await self.abort_reporting(mission_id, reason=reason)

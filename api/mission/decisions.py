@@ -182,6 +182,9 @@ class Decisions:
         t = run.uavs.get(ev.sysid)
         if t is None or t.state != UavState.FLYING:
             return
+        v = self.fleet.vehicles().get(ev.sysid)
+        if v is not None:
+            run.observe(t, v)  # the last reached items first: the event can beat the tick
         t.state = UavState.FINISHED
         as_planned = t.plan_version == run.plan_version and t.plan_done()
         self.store.save(run)

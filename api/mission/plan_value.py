@@ -97,18 +97,29 @@ def battery_short(
     plan_json: Mapping[str, Any],
     views: Mapping[int, VehicleView],
 ) -> dict[int, str]:
-    """sysid -> why, for each vehicle whose route needs more energy (eq. 12, the model's) than
-    its battery holds above the reserve (``uav.low_battery_fraction`` of ``uav.battery_j``):
-    such a vehicle would leave on a low battery before its route is done (issue 22 §4). A
-    vehicle that reports no battery is taken as full."""
+    """sysid -> why, for each vehicle whose route needs more energy than its battery holds above
+    the reserve (``uav.low_battery_fraction`` of ``uav.battery_j``): such a vehicle would leave
+    on a low battery before its route is done (issue 22 §4). The need is the route's eq. (12)
+    energy plus ``P_oper`` times what the model does not count: the climb and the descent at
+    ``uav.kinematics.climb_m_s`` and the straight way back to its launch cell. A vehicle that
+    reports no battery is taken as full."""
     uav = run.scenario.uav
-    need = routes_outcome(run.model, state, routes_of_plan(run, plan_json)).energy_j
+    routes = routes_of_plan(run, plan_json)
+    need = routes_outcome(run.model, state, routes).energy_j
+    centres = run.centres
     out: dict[int, str] = {}
     for sysid, slot in roster.items():
         v = views.get(sysid)
         frac = 1.0 if v is None or v.battery_fraction is None else float(v.battery_fraction)
         have_j = (frac - uav.low_battery_fraction) * uav.battery_j
-        need_j = need.get(slot, 0.0)
+        r0, c0 = state.cells[slot]
+        start = r0 * run.model.cols + c0
+        end = (routes.get(slot) or [start])[-1]
+        # what eq. (12) leaves out of a route and the vehicle still flies: the climb to the
+        # altitude and the descent (at the copter's climb rate), and the way back to launch
+        home_s = float(np.linalg.norm(centres[end] - centres[start])) / uav.speed_m_s
+        overhead_s = 2.0 * uav.altitude_m / uav.kinematics.climb_m_s + home_s
+        need_j = need.get(slot, 0.0) + uav.p_oper_w * overhead_s
         if need_j > have_j:
             out[sysid] = (
                 f"vehicle {sysid}: its route needs {need_j / 1000:.1f} kJ, its battery at "

@@ -1,5 +1,6 @@
 """``/vehicles``: every vehicle on the link with position, cell, battery, mode, link health; and
-``POST /vehicles/{sysid}/command``: an operator's RTL, land or hold for one vehicle."""
+``POST /vehicles/{sysid}/command``: an operator's RTL, land or hold for one vehicle;
+``POST /vehicles/{sysid}/recharge``: a battery swap on the ground (the built-in emulator)."""
 
 from __future__ import annotations
 
@@ -69,3 +70,30 @@ async def command_vehicle(
     after hold; aborting the mission still brings a held vehicle home)."""
     out = await control.command_vehicle(sysid, body.action)
     return VehicleCommandPublic(**out)
+
+
+class RechargePublic(BaseModel):
+    """A battery swap done."""
+
+    sysid: int
+    battery_before: float = Field(description="the share of the battery left before the swap")
+    battery_now: float = Field(description="the share after it (1: a full pack)")
+
+
+@router.post(
+    "/{sysid}/recharge",
+    response_model=RechargePublic,
+    operation_id="recharge_vehicle",
+    responses={
+        409: problem_doc(409, "not the built-in emulator, or the vehicle is armed or airborne"),
+    },
+)
+async def recharge_vehicle(
+    control: ControlDep,
+    sysid: Annotated[int, Path(ge=1, le=255, description="the vehicle's MAVLink sysid")],
+    _key: ApiKeyDep,
+) -> RechargePublic:
+    """Swap an emulated vehicle's battery for a full one, on the ground and disarmed: the
+    operator's action between missions (``serve --recharge-on-land`` does it on every landing).
+    A real vehicle's pack is swapped by its crew; the service reads its level."""
+    return RechargePublic(**(await control.recharge_vehicle(sysid)))

@@ -105,6 +105,8 @@ class EmulatorSwarm(LoopHost):
         ``firmware`` (the personality's default speed, acceleration, climb and acceptance radius,
         stopping at every waypoint).
     :param vehicle_options: any other :class:`VehicleConfig` field by name.
+    :param recharge_on_land: a vehicle on the ground and disarmed gets a full battery at once
+        (a crew swapping packs between missions; :meth:`recharge` does it for one vehicle).
     """
 
     def __init__(
@@ -131,6 +133,7 @@ class EmulatorSwarm(LoopHost):
         estimator_ready_s: float = 0.0,
         kinematics: Kinematics | str = Kinematics.POINT,
         vehicle_options: Mapping[str, Any] | None = None,
+        recharge_on_land: bool = False,
     ) -> None:
         rates = check_swarm_arguments(
             n_vehicles=n_vehicles,
@@ -168,6 +171,7 @@ class EmulatorSwarm(LoopHost):
         self.bind_host = bind_host
         self.origin_lat_lon = (float(lat), float(lon))
         self.speedup = float(speedup)
+        self.recharge_on_land = bool(recharge_on_land)
         self.signing_key = signing_key
         self.signing_state_file = Path(signing_state_file) if signing_state_file else None
         self._signing_saved: dict[str, Any] = load_signing_state(
@@ -300,6 +304,11 @@ class EmulatorSwarm(LoopHost):
     def inject(self, sysid: int | None, fault: Fault) -> None:
         """Apply a :class:`Fault` to one vehicle, or to every vehicle with ``sysid=None``."""
         self._call(self._inject_now, sysid, fault)
+
+    def recharge(self, sysid: int) -> float:
+        """The operator swaps vehicle ``sysid``'s battery for a full one: only on the ground and
+        disarmed (:class:`EmulatorError` otherwise). Returns the share it had before."""
+        return float(self._call(self._recharge_now, sysid))
 
     def vehicle_state(self, sysid: int) -> VehicleSnapshot:
         """A consistent snapshot of one vehicle."""
@@ -483,6 +492,32 @@ class EmulatorSwarm(LoopHost):
                 self.fleet.used_j[v.slot] = self.config.battery_j * (1.0 - fault.battery_fraction)
             log.info("vehicle %d: fault %s", v.sysid, fault)
 
+    def _recharge_now(self, sysid: int) -> float:
+        v = self._vehicle(sysid)
+        if v.phase is not VehiclePhase.ACTIVE:
+            raise EmulatorError(f"vehicle {sysid} is {v.phase.value}: it cannot be recharged")
+        if v.armed or self.fleet.airborne[v.slot]:
+            raise EmulatorError(
+                f"vehicle {sysid} is armed or in the air: land and disarm it before a battery swap"
+            )
+        before = v.battery_fraction
+        self.fleet.used_j[v.slot] = 0.0
+        log.info("vehicle %d: battery swapped (%.0f %% -> 100 %%)", sysid, 100 * before)
+        return before
+
+    def _recharge_landed(self) -> None:
+        """``recharge_on_land``: every active vehicle on the ground and disarmed gets a full
+        battery (a demo's crew swapping packs between missions)."""
+        f = self.fleet
+        for v in self._vehicles.values():
+            if (
+                v.phase is VehiclePhase.ACTIVE
+                and not v.armed
+                and not f.airborne[v.slot]
+                and f.used_j[v.slot] > 0.0
+            ):
+                f.used_j[v.slot] = 0.0
+
     def _snapshot_now(self, sysid: int) -> VehicleSnapshot:
         return self._vehicle(sysid).snapshot(self.sim_time_s)
 
@@ -532,6 +567,8 @@ class EmulatorSwarm(LoopHost):
         else:
             for v in live:
                 v.sim_s = self.sim_time_s
+        if self.recharge_on_land:
+            self._recharge_landed()
         for v in live:
             v.link.flush(wall_s, v.receive, v.sendto)
             v.timers(wall_s)

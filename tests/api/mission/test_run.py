@@ -241,7 +241,7 @@ def test_the_slot_counts_only_the_vehicles_flying_the_current_plan():
     }
     run.apply_plan(plan, {1: 0, 2: 1}, base_slot=0)
     run.uavs[1].plan_index, run.uavs[2].plan_index = 10, 3
-    assert run.slot == 10
+    assert run.slot == 3  # the least progress of the routes still flown (issue 22: one clock)
     run.uavs[1].state = UavState.LEFT  # vehicle 1 leaves at slot 10: replan vehicle 2 alone
     run.apply_plan({"uavs": [{"id": 1, "cells": [[2, 1], [1, 1], [0, 1]]}]}, {2: 1}, base_slot=10)
     assert run.slot == 10  # not 10 + vehicle 1's stale index 10
