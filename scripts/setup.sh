@@ -7,3 +7,6 @@ PY=${PYTHON:-python3}
 . .venv/bin/activate
 python -m pip install -q --upgrade pip
 python -m pip install -q -c constraints.txt -e ".[dev]"
+# compile the model's and pomo's numba kernels once, into their on-disk cache, so that the
+# first plan of the demo or the service does not spend ~15 s compiling
+python -m api.cli plan --uavs 4 --json > /dev/null

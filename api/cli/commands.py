@@ -160,6 +160,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="planner (default: the service's, pomo, falling back to greedy)",
     )
     d.add_argument(
-        "--timeout-s", type=float, default=60.0, help="wall-time bound of the demo (default 60)"
+        "--timeout-s",
+        type=float,
+        default=180.0,
+        help="wall-time bound of the demo (default 180; a fresh machine compiles first)",
     )
     d.set_defaults(func=_demo)

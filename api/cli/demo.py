@@ -26,7 +26,7 @@ from typing import Any
 
 from sim.errors import SwarmplanError
 
-__all__ = ["run_demo", "check_demo_args", "DemoError"]
+__all__ = ["run_demo", "report", "check_demo_args", "DemoError"]
 
 log = logging.getLogger(__name__)
 
@@ -154,7 +154,8 @@ async def _demo(
                     async def pred() -> bool:
                         m = await mission()
                         return any(
-                            e["kind"] == "replanned" and text in e["reason"] for e in m["events"]
+                            e["kind"] in ("replanned", "replan_declined") and text in e["reason"]
+                            for e in m["events"]
                         )
 
                     return pred
@@ -242,6 +243,9 @@ async def _demo(
                     "energy_non_strategic_j": round(m["energy_non_strategic_j"], 1),
                     "replans": m["replans"],
                     "replan_reasons": [e["reason"] for e in plan_events],
+                    "declined_replans": [
+                        e["reason"] for e in m["events"] if e["kind"] == "replan_declined"
+                    ],
                     "replan_upload_latency_s": uploads_lat,
                     "uploads": m["uploads"],
                     "events": len(m["events"]),
@@ -287,7 +291,7 @@ def run_demo(
     *,
     as_json: bool,
     speedup: float = 10.0,
-    timeout_s: float = 60.0,
+    timeout_s: float = 180.0,
     planner: str | None = None,
     verbose: bool = False,
 ) -> int:
@@ -314,6 +318,12 @@ def run_demo(
     finally:
         for name, level in quieted.items():
             logging.getLogger(name).setLevel(level)
+    return report(out, as_json=as_json)
+
+
+def report(out: dict[str, Any], *, as_json: bool) -> int:
+    """Print the demo's summary; the exit code: 0 when the mission completed, else 1 with one
+    line on stderr that says how it ended and why."""
     if as_json:
         keys = (
             "mission_id",
@@ -324,6 +334,7 @@ def run_demo(
             "coverage",
             "energy_j",
             "replans",
+            "declined_replans",
             "uploads",
             "events",
             "wall_s",
@@ -343,6 +354,8 @@ def run_demo(
         print(f"  replans {out['replans']}, uploads {out['uploads']}, events {out['events']}")
         for reason, lat in zip(out["replan_reasons"], out["replan_upload_latency_s"], strict=False):
             print(f"    replan: {reason} (new missions uploaded in {lat} s)")
+        for reason in out.get("declined_replans", []):
+            print(f"    kept the plan being flown: {reason}")
     if out["state"] != "completed":
         print(
             f"swarmplan: demo: the mission ended {out['state']}, not completed: {out['reason']}",

@@ -210,7 +210,7 @@ class Flights:
                 return  # aborted while planning: send nothing (the abort's RTL stands)
             plan_json = plan.to_json()
             base = state.slot
-            judged = self._judge(run, state, roster, plan_json)
+            judged = self._judge(run, state, roster, plan_json, reason=reason)
             if judged is None:
                 for t in retasked:
                     t.state = UavState.FINISHED
@@ -276,6 +276,8 @@ class Flights:
         state: Any,
         roster: dict[int, int],
         plan_json: dict[str, Any],
+        *,
+        reason: str,
     ) -> tuple[float, float | None] | None:
         """The new plan's J and the J of the plan being flown, both from ``state`` (issue 22
         §2); None (and a ``replan_declined`` event) when the new plan's is lower: the current
@@ -290,7 +292,7 @@ class Flights:
         if new.j + 1e-9 < cur.j:
             self.store.event(
                 "replan_declined",
-                f"the new plan's J {new.j:.3f} from the swarm's state is below the J of the plan "
+                f"{reason}: the new plan's J {new.j:.3f} from the swarm's state is below the J of the plan "
                 f"being flown ({cur.j:.3f}): it flies on",
                 mission_id=run.mission_id,
                 predicted_j=round(new.j, 4),

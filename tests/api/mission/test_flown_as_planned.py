@@ -159,6 +159,7 @@ def test_battery_truth_and_the_second_mission(emulated, wait_for):
         wait_for("4 vehicles", lambda: client.get("/vehicles").json()["count"] >= 4, timeout_s=20)
         emu = app.state.control.emulator
         emu.inject(2, Fault(battery_fraction=0.22))  # above the 20 % reserve, not enough to fly
+
         def battery(sysid):
             v = next(v for v in client.get("/vehicles").json()["data"] if v["sysid"] == sysid)
             return v["battery_fraction"]
@@ -169,7 +170,9 @@ def test_battery_truth_and_the_second_mission(emulated, wait_for):
         mid = r.json()["id"]
         m = wait_for("the end", lambda: _ended(client, mid), timeout_s=120)
         short = [e for e in m["events"] if e["kind"] == "battery_short"]
-        assert len(short) == 1 and "vehicle 2:" in short[0]["reason"], [(e["kind"], e["reason"]) for e in m["events"]]
+        assert len(short) == 1 and "vehicle 2:" in short[0]["reason"], [
+            (e["kind"], e["reason"]) for e in m["events"]
+        ]
         assert sorted(u["sysid"] for u in m["uavs"]) == [1, 3, 4]
         assert m["state"] in ("completed", "incomplete")
         # the swap: refused while flying is covered by the emulator's tests; on the ground it works
