@@ -8,6 +8,8 @@ from fastapi.testclient import TestClient
 
 from api.errors import (
     PROBLEMS,
+    BatteryShortError,
+    BatterySwapError,
     CommandsUnsupportedError,
     ControlError,
     IdempotencyKeyReusedError,
@@ -40,6 +42,8 @@ CASES: list[tuple[ControlError, int, str]] = [
     (PreviewBusyError("a preview is being planned"), 429, "preview-busy"),
     (CommandsUnsupportedError("fake://mute"), 501, "unsupported"),
     (VehicleCommandTimeoutError("no ack", sysid=7, action="hold"), 504, "command-timeout"),
+    (BatteryShortError(["vehicle 2: its route needs 9 kJ"]), 409, "battery-short"),
+    (BatterySwapError("vehicle 2 is in the air", sysid=2), 409, "battery-swap-refused"),
 ]
 
 

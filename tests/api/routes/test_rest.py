@@ -45,6 +45,7 @@ MUTATING = [
     ("post", "/missions/abc/start"),
     ("post", "/missions/preview"),
     ("post", "/vehicles/1/command"),
+    ("post", "/vehicles/1/recharge"),
 ]
 
 
@@ -80,7 +81,7 @@ BAD_BODIES = [
         {"area": {"origin": {"lat": 45.0, "lon": 10.0}, "width_m": 0, "height_m": 400}},
         "area.width_m",
     ),
-    ({"area": {}}, "area"),
+    ({"area": {"width_m": 400, "height_m": 400, "heading_deg": 400}}, "area.heading_deg"),
     (
         {
             "area": {
