@@ -104,7 +104,7 @@ def is_planning_error(err: Exception) -> bool:
     trained on another grid). Checked without importing the planners (torch) when none ran."""
     if isinstance(err, ScenarioError):
         return True
-    learned = sys.modules.get("planner.learned")
+    learned = sys.modules.get("planner.baselines.learned")
     return learned is not None and isinstance(err, learned.PolicyError)
 
 

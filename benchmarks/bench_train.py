@@ -30,8 +30,8 @@ __all__ = ["register", "run"]
 def _batched(algo: str, seconds: float) -> float:
     import tempfile
 
+    from planner.baselines.meta import train_batched
     from planner.configs import MetaConfig
-    from planner.meta import train_batched
     from sim.config import Scenario
 
     # one short run to time one iteration, then a run sized to ``seconds``
@@ -47,8 +47,8 @@ def _batched(algo: str, seconds: float) -> float:
 
 
 def _sb3(algo: str, seconds: float) -> float:
+    from planner.baselines.sb3 import train_sb3
     from planner.configs import SB3Config
-    from planner.sb3 import train_sb3
     from sim.config import Scenario
 
     r = train_sb3(Scenario(), SB3Config(episodes=3), algo=algo, out=None)

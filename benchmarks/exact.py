@@ -35,7 +35,7 @@ def run(
 ) -> dict[str, Any]:
     """Solve each case; ``time_scale`` multiplies every time limit (0.1 for a smoke run)."""
     from planner.base import SwarmState, state_to_core
-    from planner.exact import solve_cpsat
+    from planner.exact.planner import solve_cpsat
     from sim.config import load_scenario
     from sim.model import SystemModel
 

@@ -1,7 +1,7 @@
 """Issue 10's target figures from a ``swarmplan experiment heldout`` results.json.
 
 ``python -m benchmarks.heldout_targets OUT/results.json`` prints, as JSON, the summary of
-:func:`planner.heldout_report.summarize_cases` (``max_units_below_optimum`` and
+:func:`planner.experiments.heldout.report.summarize_cases` (``max_units_below_optimum`` and
 ``iqm_energy_ratio_both_served`` included) and, where the run flew policy variants, the
 training-seed summary, computed from the file's per-case rows alone: a run made by an older
 commit (whose job cache keys differ) is scored by today's definitions without flying it again.
@@ -21,7 +21,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
-from planner.heldout_report import summarize_cases, summarize_seeds
+from planner.experiments.heldout.report import summarize_cases, summarize_seeds
 from sim.config import Scenario
 from sim.generator import generate_scenario
 
@@ -40,7 +40,7 @@ def _fill_unmet(row: dict[str, Any], policies: dict[str, str], time_limit_s: flo
     if row["algo"] == "exact":
         return
     from planner.base import get_planner
-    from planner.heldout import fly_plan
+    from planner.experiments.heldout.run import fly_plan
 
     algo, _, _seed = row["algo"].partition("#")
     kwargs: dict[str, Any] = {"time_limit_s": time_limit_s}

@@ -282,7 +282,12 @@ def get_planner(name: str, scenario: Scenario, **kwargs: Any) -> Planner:
 def _load_builtin() -> None:
     import importlib
 
-    for mod in ("planner.classical", "planner.exact", "planner.learned", "planner.pomo"):
+    for mod in (
+        "planner.baselines.classical",
+        "planner.exact.planner",
+        "planner.baselines.learned",
+        "planner.pomo.planner",
+    ):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as err:

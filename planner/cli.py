@@ -102,12 +102,12 @@ def _experiment(args: argparse.Namespace) -> int:
     if args.experiment == "paper" and not 1 <= args.seeds <= 1000:
         problems.append(f"--seeds: {args.seeds} is outside 1..1000 (seeds per learner)")
     _refuse(problems)
-    from planner.jobs import parse_ray_address
+    from planner.experiments.jobs import parse_ray_address
 
     ray_address = parse_ray_address(args.ray_address)
     if args.experiment == "heldout":
         return _heldout(args, ray_address)
-    from planner.experiment import run_paper
+    from planner.experiments.paper.run import run_paper
 
     res = run_paper(
         seeds=args.seeds,
@@ -128,7 +128,7 @@ def _heldout(args: argparse.Namespace, ray_address: str | None) -> int:
     import sys
     import time
 
-    from planner.heldout import (
+    from planner.experiments.heldout.run import (
         SCALES,
         default_algos,
         file_cases,
@@ -258,7 +258,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=("smoke", "full", "equal"),
         default="smoke",
         help="smoke: < 3 min (CI); full: docs/results.md; equal: every learner, pomo included, "
-        "trains on the same budget of UAV decisions (planner.experiment_jobs.EQUAL_SAMPLES)",
+        "trains on the same budget of UAV decisions (planner.experiments.paper.jobs.EQUAL_SAMPLES)",
     )
     pa.add_argument("--out", required=True, help="output folder")
     pa.add_argument("--no-progress", action="store_true")

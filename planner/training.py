@@ -71,18 +71,18 @@ def train_any(
     """
     ns = args or argparse.Namespace()
     if algo == "pomo":
-        from planner.pomo_train import train_pomo
+        from planner.pomo.train import train_pomo
 
         pomo_cfg = _config(algo, cfg, PomoConfig, ns, episodes, seed)
         return train_pomo(scenario, pomo_cfg, out=out, resume=resume, progress=progress)
     if algo in ("meta", "shared"):
-        from planner.meta import train_batched
+        from planner.baselines.meta import train_batched
 
         meta_cfg = _config(algo, cfg, MetaConfig, ns, episodes, seed)
         return train_batched(
             scenario, meta_cfg, algo=algo, out=out, resume=resume, progress=progress
         )
-    from planner.sb3 import train_sb3
+    from planner.baselines.sb3 import train_sb3
 
     sb3_cfg = _config(algo, cfg, SB3Config, ns, episodes, seed)
     r = train_sb3(scenario, sb3_cfg, algo=algo, out=out, resume=resume, progress=progress)
@@ -122,7 +122,7 @@ def train_shipped(
     """Train the shipped policies (``workers`` processes side by side; 1: one after the
     other in this process); returns algo -> written file. A policy file is replaced only once
     its run has finished."""
-    from planner.learned import shipped_policy_path
+    from planner.baselines.learned import shipped_policy_path
 
     if workers < 1:
         raise ValueError(f"workers: {workers} must be >= 1")

@@ -79,7 +79,7 @@ __all__ = [
 
 #: The paper's cell size: 440 m / 5 cells.
 CELL_SIZE_M = 88.0
-#: The exact planner's default cap on cells x slots x UAVs (``planner.exact.DEFAULT_MAX_SIZE``;
+#: The exact planner's default cap on cells x slots x UAVs (``planner.exact.planner.DEFAULT_MAX_SIZE``;
 #: sim cannot import planner, a test checks that the two agree).
 EXACT_MAX_SIZE = 30_000
 #: First seed reserved for evaluation; evaluation case k uses seed EVAL_SEED_BASE + k.

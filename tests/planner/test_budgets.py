@@ -8,7 +8,7 @@ import dataclasses
 import pytest
 
 from planner.configs import MetaConfig, PomoConfig
-from planner.experiment_jobs import EQUAL_SAMPLES, LEARNERS, SCALES
+from planner.experiments.paper.jobs import EQUAL_SAMPLES, LEARNERS, SCALES
 from planner.training import train_any
 from sim.config import Scenario
 
