@@ -5,15 +5,44 @@ scenario's validator calls :func:`cross_problems`."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
+
+from sim.geo import GriddedArea, cells_in_area, polygon_problems
 
 if TYPE_CHECKING:
-    from sim.config import Scenario
+    from sim.config_sections import (
+        DeviceConfig,
+        MissionConfig,
+        StrategicCell,
+        SwarmDynamics,
+        UavConfig,
+    )
 
-__all__ = ["AllTrue", "area_problems", "cross_problems"]
+__all__ = ["AllTrue", "CheckedScenario", "area_problems", "cross_problems"]
 
 
-def cross_problems(s: Scenario) -> list[str]:
+class CheckedScenario(GriddedArea, Protocol):
+    """What the rules read of a scenario (:class:`sim.config.Scenario` is one): its sections
+    and the geometry's view of it. A protocol, so that this module never imports the scenario
+    whose validator calls it."""
+
+    @property
+    def strategic(self) -> list[StrategicCell]: ...
+
+    @property
+    def devices(self) -> DeviceConfig: ...
+
+    @property
+    def uav(self) -> UavConfig: ...
+
+    @property
+    def mission(self) -> MissionConfig: ...
+
+    @property
+    def swarm(self) -> SwarmDynamics: ...
+
+
+def cross_problems(s: CheckedScenario) -> list[str]:
     """Every rule between fields (grid, strategic and start cells, devices, schedule, area); one
     line per problem naming the field, empty when the scenario is consistent."""
     rows, cols = s.grid.rows, s.grid.cols
@@ -75,7 +104,7 @@ class AllTrue:
         return True
 
 
-def area_problems(s: Scenario) -> list[str]:
+def area_problems(s: CheckedScenario) -> list[str]:
     """Origin and polygon; with a polygon, strategic and start cells must lie in it."""
     a = s.area
     out: list[str] = []
@@ -87,8 +116,6 @@ def area_problems(s: Scenario) -> list[str]:
             "is placed against"
         )
         return out
-    from sim.geo import cells_in_area, polygon_problems
-
     problems = polygon_problems(s)
     if problems:
         return out + problems

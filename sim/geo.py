@@ -52,7 +52,7 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -64,9 +64,10 @@ if TYPE_CHECKING:  # pyproj and shapely load on first use: sim.grid (every env) 
     from pyproj import Geod, Transformer
     from pyproj.enums import TransformDirection
 
-    from sim.config import Scenario
+    from sim.config_sections import AreaConfig, GridConfig
 
 __all__ = [
+    "GriddedArea",
     "GeoError",
     "GeoOrigin",
     "DEFAULT_ORIGIN",
@@ -91,6 +92,27 @@ __all__ = [
     "cells_in_area",
     "area_from_polygon",
 ]
+
+
+class GriddedArea(Protocol):
+    """What the geometry reads of a scenario: its area, its grid and the sizes derived from
+    them (:class:`sim.config.Scenario` is one). A protocol, so that this module never imports
+    the scenario whose validator calls it (:func:`cells_in_area`, :func:`polygon_problems`)."""
+
+    @property
+    def area(self) -> AreaConfig: ...
+
+    @property
+    def grid(self) -> GridConfig: ...
+
+    @property
+    def n_cells(self) -> int: ...
+
+    @property
+    def cell_size_m(self) -> tuple[float, float]:
+        """(height_m, width_m) of one cell."""
+        ...
+
 
 WGS84_A_M = 6_378_137.0  #: semi-major axis (m)
 WGS84_F = 1.0 / 298.257223563  #: flattening
@@ -193,7 +215,7 @@ class GeoOrigin:
 
     @classmethod
     def from_center(
-        cls, lat_deg: float, lon_deg: float, *, scenario: Scenario, alt_amsl_m: float = 0.0
+        cls, lat_deg: float, lon_deg: float, *, scenario: GriddedArea, alt_amsl_m: float = 0.0
     ) -> GeoOrigin:
         """The SW-corner origin of an area whose centre is at ``(lat_deg, lon_deg)`` (turned
         by the scenario's ``area.heading_deg``)."""
@@ -327,7 +349,7 @@ def geodesic_distance_m(
 
 
 def cell_center_local_m(
-    row: ArrayLike, col: ArrayLike, *, scenario: Scenario
+    row: ArrayLike, col: ArrayLike, *, scenario: GriddedArea
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Centre of cell ``(row, col)`` in the local frame, ``(x_m, y_m)``; row 0 is the north
     edge; shapes broadcast."""
@@ -337,7 +359,7 @@ def cell_center_local_m(
     return (c + 0.5) * cw, (scenario.grid.rows - r - 0.5) * ch
 
 
-def cell_centers_local_m(scenario: Scenario) -> NDArray[np.float64]:
+def cell_centers_local_m(scenario: GriddedArea) -> NDArray[np.float64]:
     """Centre of every cell, shape ``(n_cells, 2)`` as ``[x_m, y_m]`` in row-major order."""
     r, c = np.divmod(np.arange(scenario.n_cells), scenario.grid.cols)
     x, y = cell_center_local_m(r, c, scenario=scenario)
@@ -345,7 +367,7 @@ def cell_centers_local_m(scenario: Scenario) -> NDArray[np.float64]:
 
 
 def local_to_cell(
-    x_m: ArrayLike, y_m: ArrayLike, *, scenario: Scenario, clip: bool = False
+    x_m: ArrayLike, y_m: ArrayLike, *, scenario: GriddedArea, clip: bool = False
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """(row, col) of the cell holding each local position; int64 arrays, shapes broadcast.
 
@@ -369,7 +391,7 @@ def local_to_cell(
 
 
 def cell_center_wgs84(
-    row: ArrayLike, col: ArrayLike, *, origin: GeoOrigin, scenario: Scenario
+    row: ArrayLike, col: ArrayLike, *, origin: GeoOrigin, scenario: GriddedArea
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """WGS84 ``(lat_deg, lon_deg)`` of the centre of cell ``(row, col)``; shapes broadcast.
     The grid is turned by the scenario's ``area.heading_deg`` (:func:`oriented_origin`)."""
@@ -377,7 +399,9 @@ def cell_center_wgs84(
     return local_to_wgs84(x, y, origin=oriented_origin(origin, scenario))
 
 
-def cell_centers_wgs84(scenario: Scenario, origin: GeoOrigin | None = None) -> NDArray[np.float64]:
+def cell_centers_wgs84(
+    scenario: GriddedArea, origin: GeoOrigin | None = None
+) -> NDArray[np.float64]:
     """``[lon, lat]`` of every cell centre, shape ``(n_cells, 2)`` (GeoJSON order), row-major;
     ``origin`` defaults to :func:`scenario_origin`."""
     o = oriented_origin(origin, scenario)
@@ -386,7 +410,9 @@ def cell_centers_wgs84(scenario: Scenario, origin: GeoOrigin | None = None) -> N
     return np.stack([lon, lat], axis=1)
 
 
-def cell_corners_wgs84(scenario: Scenario, origin: GeoOrigin | None = None) -> NDArray[np.float64]:
+def cell_corners_wgs84(
+    scenario: GriddedArea, origin: GeoOrigin | None = None
+) -> NDArray[np.float64]:
     """Each cell's outline as a closed ring ``[lon, lat]``, shape ``(n_cells, 5, 2)``: SW, SE,
     NE, NW, SW (counter-clockwise, as GeoJSON's right-hand rule wants)."""
     o = oriented_origin(origin, scenario)
@@ -399,7 +425,7 @@ def cell_corners_wgs84(scenario: Scenario, origin: GeoOrigin | None = None) -> N
 
 
 def wgs84_to_cell(
-    lat_deg: ArrayLike, lon_deg: ArrayLike, *, origin: GeoOrigin, scenario: Scenario
+    lat_deg: ArrayLike, lon_deg: ArrayLike, *, origin: GeoOrigin, scenario: GriddedArea
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """(row, col) of the cell holding each position, ``-1`` for both outside the grid's
     rectangle (see :func:`local_to_cell`); int64 arrays."""
@@ -410,7 +436,7 @@ def wgs84_to_cell(
 # ---- the scenario's place on Earth and its polygon ----------------------------------------------
 
 
-def scenario_origin(scenario: Scenario) -> GeoOrigin:
+def scenario_origin(scenario: GriddedArea) -> GeoOrigin:
     """The scenario's ``area.origin`` (or :data:`DEFAULT_ORIGIN` when it has none), turned by
     its ``area.heading_deg``."""
     o = scenario.area.origin
@@ -420,7 +446,7 @@ def scenario_origin(scenario: Scenario) -> GeoOrigin:
     return GeoOrigin(o.lat, o.lon, o.alt_amsl_m, hd)
 
 
-def oriented_origin(origin: GeoOrigin | None, scenario: Scenario) -> GeoOrigin:
+def oriented_origin(origin: GeoOrigin | None, scenario: GriddedArea) -> GeoOrigin:
     """``origin`` (default :func:`scenario_origin`) with the scenario's grid heading: the frame
     every cell <-> WGS84 step of that scenario uses, whoever built the origin."""
     if origin is None:
@@ -428,7 +454,7 @@ def oriented_origin(origin: GeoOrigin | None, scenario: Scenario) -> GeoOrigin:
     return origin.turned(scenario.area.heading_deg)
 
 
-def area_ring_lonlat(scenario: Scenario, origin: GeoOrigin | None = None) -> list[list[float]]:
+def area_ring_lonlat(scenario: GriddedArea, origin: GeoOrigin | None = None) -> list[list[float]]:
     """The area's outline as a closed GeoJSON ring ``[[lon, lat], ...]``: ``area.polygon``
     (closed if it was not), or the grid's rectangle SW, SE, NE, NW, SW."""
     poly = scenario.area.polygon
@@ -451,14 +477,14 @@ def _polygon_local(ring_lonlat: Sequence[Sequence[float]], origin: GeoOrigin) ->
     return shapely.Polygon(np.stack([x, y], axis=1))
 
 
-def area_polygon_local_m(scenario: Scenario) -> shapely.Polygon | None:
+def area_polygon_local_m(scenario: GriddedArea) -> shapely.Polygon | None:
     """``area.polygon`` in local metres (shapely), ``None`` when the scenario has none."""
     if scenario.area.polygon is None:
         return None
     return _polygon_local(scenario.area.polygon, scenario_origin(scenario))
 
 
-def polygon_problems(scenario: Scenario) -> list[str]:
+def polygon_problems(scenario: GriddedArea) -> list[str]:
     """What is wrong with ``area.polygon`` once placed (empty when it is fine or absent): a
     ring that crosses itself, or one that holds no cell centre. Used by :mod:`sim.config`."""
     poly = area_polygon_local_m(scenario)
@@ -479,7 +505,7 @@ def polygon_problems(scenario: Scenario) -> list[str]:
     return []
 
 
-def cells_in_area(scenario: Scenario) -> NDArray[np.bool_]:
+def cells_in_area(scenario: GriddedArea) -> NDArray[np.bool_]:
     """Which cells fly, shape ``(n_cells,)``: True where the cell's centre lies strictly inside
     ``area.polygon``; all True without a polygon. Cells outside are no-fly for every planner
     (the model ANDs this into ``SystemModel.cell_rate_ok``)."""
