@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.emulator.kinematics import battery_drain_j, step_with_accel
-from sim.emulator.telemetry import DEFAULT_STREAM_RATES_HZ
+from sim.emulator.streams import DEFAULT_STREAM_RATES_HZ
 from sim.emulator.types import Kinematics, MissionEndAction
 from sim.mavlink_enums import Firmware
 

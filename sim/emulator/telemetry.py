@@ -16,6 +16,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim.emulator.kinematics import local_to_geodetic
+from sim.emulator.streams import DEFAULT_STREAM_RATES_HZ, STREAM_NAMES
 from sim.emulator.types import FlightMode, LandedState, VehiclePhase
 from sim.emulator.vehicle_core import VehicleCore
 from sim.mavlink_enums import BaseModeFlag
@@ -30,32 +31,6 @@ __all__ = [
 ]
 
 M = mavlink
-
-#: default telemetry rates by message id (Hz, wall clock); GLOBAL_POSITION_INT follows
-#: ``telemetry_hz``
-DEFAULT_STREAM_RATES_HZ: dict[int, float] = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
-    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
-    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-}
-STREAM_NAMES: dict[str, int] = {
-    "HEARTBEAT": M.MAVLINK_MSG_ID_HEARTBEAT,
-    "SYS_STATUS": M.MAVLINK_MSG_ID_SYS_STATUS,
-    "GPS_RAW_INT": M.MAVLINK_MSG_ID_GPS_RAW_INT,
-    "ATTITUDE": M.MAVLINK_MSG_ID_ATTITUDE,
-    "GLOBAL_POSITION_INT": M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    "MISSION_CURRENT": M.MAVLINK_MSG_ID_MISSION_CURRENT,
-    "VFR_HUD": M.MAVLINK_MSG_ID_VFR_HUD,
-    "BATTERY_STATUS": M.MAVLINK_MSG_ID_BATTERY_STATUS,
-    "HOME_POSITION": M.MAVLINK_MSG_ID_HOME_POSITION,
-    "EXTENDED_SYS_STATE": M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-    "AUTOPILOT_VERSION": M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-}
 
 _SENSORS = (
     M.MAV_SYS_STATUS_SENSOR_3D_GYRO
