@@ -204,44 +204,41 @@ def _module_name(root: Path, path: Path) -> str:
     return ".".join(parts)
 
 
-def _top_level_imports(tree: ast.Module) -> list[ast.Import | ast.ImportFrom]:
-    """The imports a module runs when it is imported: its top level, including ``if``/``try``
-    blocks, but not ``if TYPE_CHECKING:`` and not the bodies of functions or classes."""
+def _is_type_checking(test: ast.expr) -> bool:
+    return (getattr(test, "id", None) or getattr(test, "attr", None)) == "TYPE_CHECKING"
+
+
+def _runtime_imports(tree: ast.Module) -> list[ast.Import | ast.ImportFrom]:
+    """Every import a module can run: its top level and the bodies of its functions and
+    classes (an import inside a function is a dependency too, taken later), but not the body
+    of ``if TYPE_CHECKING:`` (its ``else`` runs)."""
     out: list[ast.Import | ast.ImportFrom] = []
 
-    def visit(stmts: list[ast.stmt]) -> None:
-        for node in stmts:
-            if isinstance(node, (ast.Import, ast.ImportFrom)):
-                out.append(node)
-            elif isinstance(node, ast.If):
-                test = node.test
-                if (getattr(test, "id", None) or getattr(test, "attr", None)) == "TYPE_CHECKING":
-                    visit(node.orelse)
-                else:
-                    visit(node.body)
-                    visit(node.orelse)
-            elif isinstance(node, ast.Try):
-                visit(node.body)
-                for handler in node.handlers:
-                    visit(handler.body)
-                visit(node.orelse)
-                visit(node.finalbody)
-            elif isinstance(node, ast.With):
-                visit(node.body)
+    def visit(node: ast.AST) -> None:
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            out.append(node)
+            return
+        if isinstance(node, ast.If) and _is_type_checking(node.test):
+            for sub in node.orelse:
+                visit(sub)
+            return
+        for child in ast.iter_child_nodes(node):
+            visit(child)
 
-    visit(tree.body)
+    visit(tree)
     return out
 
 
 def import_graph(root: Path, packages: tuple[str, ...]) -> dict[str, set[str]]:
-    """module -> the modules of ``packages`` it imports at import time. ``from a import b``
-    names the module ``a.b`` when there is one, else ``a``."""
+    """module -> the modules of ``packages`` it imports (:func:`_runtime_imports`; relative
+    imports resolved). ``from a import b`` names the module ``a.b`` when there is one, else
+    ``a``."""
     files = {_module_name(root, f): f for pkg in packages for f in (root / pkg).rglob("*.py")}
     graph: dict[str, set[str]] = {}
     for name, f in files.items():
         here = name.split(".") if f.name == "__init__.py" else name.split(".")[:-1]
         deps: set[str] = set()
-        for node in _top_level_imports(ast.parse(f.read_text(encoding="utf-8"))):
+        for node in _runtime_imports(ast.parse(f.read_text(encoding="utf-8"))):
             if isinstance(node, ast.Import):
                 deps |= {a.name for a in node.names if a.name in files}
                 continue
@@ -304,23 +301,37 @@ def import_circles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_the_circle_finder_finds_a_circle(tmp_path):
     pkg = tmp_path / "pkg"
-    pkg.mkdir()
+    (pkg / "sub").mkdir(parents=True)
     (pkg / "__init__.py").write_text("")
     (pkg / "a.py").write_text("from pkg.b import x\n")
     (pkg / "b.py").write_text("from . import c\nx = 1\n")
     (pkg / "c.py").write_text("import pkg.a\n")
     (pkg / "d.py").write_text(
-        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from pkg import a\n"
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from pkg import e\n"
         "def f():\n    from pkg import a\n"
     )
     (pkg / "e.py").write_text("from pkg import d\n")
+    # a circle through a function-level import and a relative import from a sub-package
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "sub" / "f.py").write_text("class F:\n    def g(self):\n        from ..g import y\n")
+    (pkg / "g.py").write_text("from pkg.sub import f\ny = 1\n")
     graph = import_graph(tmp_path, ("pkg",))
-    assert graph["pkg.d"] == set() and graph["pkg.e"] == {"pkg.d"}
-    assert import_circles(graph) == [["pkg.a", "pkg.b", "pkg.c"]]
+    assert graph["pkg.d"] == {"pkg.a"} and graph["pkg.e"] == {"pkg.d"}
+    assert graph["pkg.sub.f"] == {"pkg.g"} and graph["pkg.g"] == {"pkg.sub.f"}
+    assert import_circles(graph) == [["pkg.a", "pkg.b", "pkg.c"], ["pkg.g", "pkg.sub.f"]]
+
+
+#: circles known and owned elsewhere, each exactly as :func:`import_circles` reports it
+ALLOWED_CIRCLES = [
+    ["api.run", "api.visits"],  # removed by the api move
+]
 
 
 def test_no_import_circles():
-    """No two modules import each other, directly or round a longer circle (issue 14 §4:
-    farm-studio found formats<->mission, link<->transfer, emulator/control<->emulator/swarm)."""
+    """No two modules import each other, directly or round a longer circle, at module level or
+    inside a function (issue 14 §4: farm-studio found formats<->mission, link<->transfer,
+    emulator/control<->emulator/swarm; issue 26: sim/config<->config_checks<->geo and
+    emulator/fleet_arrays->telemetry->vehicle_core)."""
     circles = import_circles(import_graph(ROOT, PACKAGES))
+    circles = [c for c in circles if c not in ALLOWED_CIRCLES]
     assert not circles, circles
