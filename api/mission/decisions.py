@@ -19,10 +19,10 @@ from api.config import Settings
 from api.errors import ControlError
 from api.fleet.interface import Fleet, FleetEvent, FleetEventKind, VehicleView
 from api.hub import Hub
+from api.mission.endings import end_at_time_bound
 from api.mission.flights import Flights
 from api.mission.run import MissionRun, UavState, UavTrack
 from api.store.mission_store import MissionStore
-from api.store.models import MissionState
 
 __all__ = ["Decisions", "TICK_S", "GROUNDED_GRACE_S", "MAX_REFLIGHTS"]
 
@@ -250,7 +250,7 @@ class Decisions:
                     continue
                 if run.observe(t, v):
                     changed = True
-                verdict = self._on_the_ground(run, t, v, now_s)
+                verdict = on_the_ground(run, t, v, now_s)
                 if verdict is not None:
                     changed = True
                     self._grounded(run, t, verdict)
@@ -272,20 +272,7 @@ class Decisions:
                 run.mission_id in flights.runs
                 and time.monotonic() - run.started_wall > self.settings.mission_timeout_s
             ):
-                bound = f"the mission ran past its time bound ({self.settings.mission_timeout_s} s)"
-                if run.unmet_demand():
-                    run.setbacks.append(bound)
-                    flights.finish(
-                        run,
-                        MissionState.INCOMPLETE,
-                        run.shortfall(),
-                        unmet_cells=[[r, c, k] for (r, c), k in run.unmet_cells()],
-                        unmet_units=run.unmet_demand(),
-                    )
-                else:
-                    flights.finish(
-                        run, MissionState.COMPLETED, f"every strategic demand met; {bound}"
-                    )
+                end_at_time_bound(flights, run, self.settings.mission_timeout_s)
 
     def _spawner(self, name: str) -> Callable[[Coroutine[Any, Any, Any]], Any]:
         """``spawn(coro)`` for the home keeper: a background task named ``name``."""
@@ -295,23 +282,6 @@ class Decisions:
             return spawn(coro, name=name)
 
         return start
-
-    @staticmethod
-    def _on_the_ground(run: MissionRun, t: UavTrack, v: VehicleView, now_s: float) -> str | None:
-        """What a 'flying' UAV that is on the ground and disarmed has done: ``finished`` when it
-        was seen in the air and no cell of its plan is left; ``stalled`` when it stayed there
-        :data:`GROUNDED_GRACE_S` with its plan unfinished (it was landing when a restarted
-        service sent it a mission, or it never took off); None while neither holds."""
-        if t.state != UavState.FLYING or run.lock.locked() or v.in_air or v.armed:
-            t.grounded_since_s = None
-            return None
-        if t.airborne_seen and t.plan_done():
-            return "finished"
-        if t.grounded_since_s is None:
-            t.grounded_since_s = now_s
-        if now_s - t.grounded_since_s >= GROUNDED_GRACE_S:
-            return "stalled"
-        return None
 
     def _grounded(self, run: MissionRun, t: UavTrack, verdict: str) -> None:
         """Act on :meth:`_on_the_ground`'s verdict: the UAV is done, flies again (bounded by
@@ -360,3 +330,20 @@ class Decisions:
             )
             if run.active():
                 self.flights.spawn_replan(run, f"vehicle {sysid} left (stays on the ground)")
+
+
+def on_the_ground(run: MissionRun, t: UavTrack, v: VehicleView, now_s: float) -> str | None:
+    """What a 'flying' UAV that is on the ground and disarmed has done: ``finished`` when it
+    was seen in the air and no cell of its plan is left; ``stalled`` when it stayed there
+    :data:`GROUNDED_GRACE_S` with its plan unfinished (it was landing when a restarted
+    service sent it a mission, or it never took off); None while neither holds."""
+    if t.state != UavState.FLYING or run.lock.locked() or v.in_air or v.armed:
+        t.grounded_since_s = None
+        return None
+    if t.airborne_seen and t.plan_done():
+        return "finished"
+    if t.grounded_since_s is None:
+        t.grounded_since_s = now_s
+    if now_s - t.grounded_since_s >= GROUNDED_GRACE_S:
+        return "stalled"
+    return None

@@ -18,8 +18,9 @@ from api.config import Settings
 from api.errors import PlanTimeoutError
 from api.fleet.interface import ARM_READY_TIMEOUT_S, Fleet
 from api.hub import Hub
+from api.mission.endings import check_done
 from api.mission.homing import HomeKeeper
-from api.mission.plan_value import routes_of_plan, routes_outcome
+from api.mission.plan_value import idle_waiting, judge_replan
 from api.mission.planner_pool import PlannerPool
 from api.mission.run import MissionRun, UavState
 from api.store import crud
@@ -210,11 +211,14 @@ class Flights:
                 return  # aborted while planning: send nothing (the abort's RTL stands)
             plan_json = plan.to_json()
             base = state.slot
-            judged = self._judge(run, state, roster, plan_json, reason=reason)
+            judged = judge_replan(
+                run, state, roster, plan_json, reason=reason, event=self.store.event
+            )
             if judged is None:
                 for t in retasked:
                     t.state = UavState.FINISHED
-                self._idle_waiting(run, roster)
+                idle_waiting(run, roster, event=self.store.event)
+                self.store.save(run)
                 return
             run.apply_plan(plan_json, roster, base)
             self.store.later(
@@ -270,55 +274,6 @@ class Flights:
             )
         self.check_done(run)
 
-    def _judge(
-        self,
-        run: MissionRun,
-        state: Any,
-        roster: dict[int, int],
-        plan_json: dict[str, Any],
-        *,
-        reason: str,
-    ) -> tuple[float, float | None] | None:
-        """The new plan's J and the J of the plan being flown, both from ``state`` (issue 22
-        §2); None (and a ``replan_declined`` event) when the new plan's is lower: the current
-        plan flies on. Only the vehicles flying the current plan continue it; a joiner, or a
-        vehicle on the ground waiting to fly again, hovers in the plan being flown."""
-        new = routes_outcome(run.model, state, routes_of_plan(run, plan_json))
-        if run.plan_version == 0:
-            run.predicted_unmet_units = new.unmet_units
-            return new.j, None
-        flying = {s: slot for s, slot in roster.items() if run.uavs[s].state == UavState.FLYING}
-        cur = routes_outcome(run.model, state, run.routes_left(flying))
-        if new.j + 1e-9 < cur.j:
-            self.store.event(
-                "replan_declined",
-                f"{reason}: the new plan's J {new.j:.3f} from the swarm's state is below the J of the plan "
-                f"being flown ({cur.j:.3f}): it flies on",
-                mission_id=run.mission_id,
-                predicted_j=round(new.j, 4),
-                flown_plan_j=round(cur.j, 4),
-                slot=state.slot,
-            )
-            run.predicted_unmet_units = cur.unmet_units
-            return None
-        run.predicted_unmet_units = new.unmet_units
-        return new.j, cur.j
-
-    def _idle_waiting(self, run: MissionRun, roster: dict[int, int]) -> None:
-        """After a declined replan: a vehicle waiting on the ground with no route of the plan
-        being flown has no work (the plan serves as much without it)."""
-        for sysid in roster:
-            t = run.uavs[sysid]
-            if t.state == UavState.WAITING:
-                t.state = UavState.FINISHED
-                self.store.event(
-                    "finished",
-                    f"vehicle {sysid} has no work: the plan being flown serves as much without it",
-                    mission_id=run.mission_id,
-                    sysid=sysid,
-                )
-        self.store.save(run)
-
     # -- the end
     def finish(self, run: MissionRun, state: str, reason: str, **data: Any) -> None:
         """End the mission in ``state`` (a :class:`~api.store.models.MissionState` or
@@ -334,35 +289,6 @@ class Flights:
         self.hub.publish({"type": "mission", "id": run.mission_id, "state": state})
 
     def check_done(self, run: MissionRun) -> None:
-        """End the mission once no vehicle is flying or waiting and none is on its way home."""
-        if run.mission_id not in self.runs or run.lock.locked():
-            return
-        states = [t.state for t in run.uavs.values()]
-        if any(s in (UavState.FLYING, UavState.WAITING) for s in states):
-            return
-        if self.homes(run).pending(set(run.uavs)):
-            return  # a vehicle is still on its way home
-        if UavState.FINISHED in states and run.restarts and run.unmet_demand():
-            self.finish(
-                run,
-                INTERRUPTED,
-                f"a restart of the service cut into the mission and {run.unmet_demand()} demand "
-                "units are unmet with every vehicle done; the figures are the ones observed",
-            )
-        elif UavState.FINISHED in states and run.unmet_demand():
-            self.finish(
-                run,
-                MissionState.INCOMPLETE,
-                run.shortfall(),
-                unmet_cells=[[r, c, k] for (r, c), k in run.unmet_cells()],
-                unmet_units=run.unmet_demand(),
-            )
-        elif UavState.FINISHED in states:
-            self.finish(
-                run,
-                MissionState.COMPLETED,
-                "every strategic demand met; every vehicle finished and is on the ground "
-                "(or was handed to the operator)",
-            )
-        else:
-            self.finish(run, MissionState.FAILED, "every vehicle left the swarm before finishing")
+        """End the mission once no vehicle is flying or waiting and none is on its way home
+        (:func:`api.mission.endings.check_done`: ``completed`` only with every demand met)."""
+        check_done(self, run)

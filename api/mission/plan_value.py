@@ -9,12 +9,13 @@ the plan being flown knows nothing of). No I/O: the run hands in the state and t
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from api.mission.tracks import UavState
 from planner.base import SwarmState, state_to_core
 from sim.model import SystemModel
 
@@ -22,7 +23,19 @@ if TYPE_CHECKING:
     from api.fleet.interface import VehicleView
     from api.mission.run import MissionRun
 
-__all__ = ["RoutesOutcome", "routes_outcome", "route_moves", "routes_of_plan", "battery_short"]
+#: ``event(kind, reason, mission_id=..., **data)``: the mission's event log
+Event = Callable[..., Any]
+
+__all__ = [
+    "RoutesOutcome",
+    "routes_outcome",
+    "route_moves",
+    "routes_of_plan",
+    "routes_left",
+    "judge_replan",
+    "idle_waiting",
+    "battery_short",
+]
 
 
 def route_moves(model: SystemModel, start: int, cells: Sequence[int]) -> list[int]:
@@ -127,3 +140,72 @@ def battery_short(
                 f"{100 * uav.low_battery_fraction:.0f} % reserve"
             )
     return out
+
+
+def routes_left(run: MissionRun, roster: Mapping[int, int]) -> dict[int, list[int]]:
+    """UAV slot -> the cells of the current plan each vehicle of ``roster`` (sysid -> slot)
+    still has to fly from the cell it is in now (``t.cell``, set by :meth:`MissionRun.swarm_state`);
+    a vehicle with no route of the current plan gets none (it hovers)."""
+    out: dict[int, list[int]] = {}
+    for sysid, slot in roster.items():
+        t = run.uavs[sysid]
+        if t.plan_version != run.plan_version or not t.plan_cells:
+            continue
+        cells = t.plan_cells
+        j = t.plan_index
+        for k in range(t.plan_index, len(cells)):
+            if cells[k] == t.cell:
+                j = k
+                break
+        out[slot] = list(cells[j + 1 :])
+    return out
+
+
+def judge_replan(
+    run: MissionRun,
+    state: Any,
+    roster: dict[int, int],
+    plan_json: dict[str, Any],
+    *,
+    reason: str,
+    event: Event,
+) -> tuple[float, float | None] | None:
+    """The new plan's J and the J of the plan being flown, both from ``state`` (issue 22
+    §2); None (and a ``replan_declined`` event) when the new plan's is lower: the current
+    plan flies on. Only the vehicles flying the current plan continue it; a joiner, or a
+    vehicle on the ground waiting to fly again, hovers in the plan being flown."""
+    new = routes_outcome(run.model, state, routes_of_plan(run, plan_json))
+    if run.plan_version == 0:
+        run.predicted_unmet_units = new.unmet_units
+        return new.j, None
+    flying = {s: slot for s, slot in roster.items() if run.uavs[s].state == UavState.FLYING}
+    cur = routes_outcome(run.model, state, routes_left(run, flying))
+    if new.j + 1e-9 < cur.j:
+        event(
+            "replan_declined",
+            f"{reason}: the new plan's J {new.j:.3f} from the swarm's state is below the J of the plan "
+            f"being flown ({cur.j:.3f}): it flies on",
+            mission_id=run.mission_id,
+            predicted_j=round(new.j, 4),
+            flown_plan_j=round(cur.j, 4),
+            slot=state.slot,
+        )
+        run.predicted_unmet_units = cur.unmet_units
+        return None
+    run.predicted_unmet_units = new.unmet_units
+    return new.j, cur.j
+
+
+def idle_waiting(run: MissionRun, roster: Mapping[int, int], *, event: Event) -> None:
+    """After a declined replan: a vehicle waiting on the ground with no route of the plan
+    being flown has no work (the plan serves as much without it)."""
+    for sysid in roster:
+        t = run.uavs[sysid]
+        if t.state == UavState.WAITING:
+            t.state = UavState.FINISHED
+            event(
+                "finished",
+                f"vehicle {sysid} has no work: the plan being flown serves as much without it",
+                mission_id=run.mission_id,
+                sysid=sysid,
+            )

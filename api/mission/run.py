@@ -199,23 +199,6 @@ class MissionRun:
         """Demand units of the strategic cells not served yet."""
         return int(self.remaining.sum())
 
-    def unmet_cells(self) -> list[tuple[tuple[int, int], int]]:
-        """((row, col), units) of every strategic cell with demand unmet."""
-        return [(self.rc(int(k)), int(self.remaining[k])) for k in np.flatnonzero(self.remaining)]
-
-    def shortfall(self) -> str:
-        """One line for an ``incomplete`` end: the unmet cells, the units left, and why."""
-        cells = ", ".join(f"({r}, {c}) x{k}" for (r, c), k in self.unmet_cells())
-        why = list(dict.fromkeys(self.setbacks))
-        if self.predicted_unmet_units:
-            why.append(
-                f"the plan being flown predicted {self.predicted_unmet_units} units unmet "
-                "(the frame's slots and T_max do not reach them)"
-            )
-        if not why:
-            why.append("visits the plan predicted were not seen in the vehicles' telemetry")
-        return f"{self.unmet_demand()} demand units unmet in {cells}: " + "; ".join(why[-6:])
-
     def work_left(self) -> bool:
         """Whether demand is unmet or a cell of the area is unvisited."""
         return self.unmet_demand() > 0 or bool((self.in_area & ~self.covered).any())
@@ -238,24 +221,6 @@ class MissionRun:
         idx = left or [t.plan_index for t in cur]
         step = min(idx) if left else (max(idx) if idx else 0)
         return int(min(self.scenario.mission.slots - 1, self.base_slot + step))
-
-    def routes_left(self, roster: dict[int, int]) -> dict[int, list[int]]:
-        """UAV slot -> the cells of the current plan each vehicle of ``roster`` (sysid -> slot)
-        still has to fly from the cell it is in now (``t.cell``, set by :meth:`swarm_state`);
-        a vehicle with no route of the current plan gets none (it hovers)."""
-        out: dict[int, list[int]] = {}
-        for sysid, slot in roster.items():
-            t = self.uavs[sysid]
-            if t.plan_version != self.plan_version or not t.plan_cells:
-                continue
-            cells = t.plan_cells
-            j = t.plan_index
-            for k in range(t.plan_index, len(cells)):
-                if cells[k] == t.cell:
-                    j = k
-                    break
-            out[slot] = list(cells[j + 1 :])
-        return out
 
     # -- telemetry -> state
     def observe(self, t: UavTrack, v: VehicleView) -> list[int]:

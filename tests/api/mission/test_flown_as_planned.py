@@ -7,6 +7,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from api.main import create_app
+from api.mission.plan_value import routes_left
 from api.mission.run import MissionRun
 from api.mission.tracks import UavState, UavTrack
 from sim.config import Scenario
@@ -76,7 +77,7 @@ def test_swarm_clock_is_the_least_progress_of_the_routes_left():
     run.visit(b, run.flat(4, 2))
     assert run.slot == 5 + 2
     # the routes still to fly from where each vehicle is
-    assert run.routes_left({1: 0, 2: 1}) == {0: [run.flat(0, 1)] * 2, 1: [run.flat(4, 1)]}
+    assert routes_left(run, {1: 0, 2: 1}) == {0: [run.flat(0, 1)] * 2, 1: [run.flat(4, 1)]}
 
 
 @pytest.mark.slow
