@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.bench_api import _AUTH, _mission, _service, _wait
+from benchmarks.bench_api import _AUTH, _service, _wait
 
 __all__ = ["register", "run_benchmark", "flown_cases", "mission_body"]
 
@@ -83,6 +83,51 @@ def mission_body(case: dict[str, Any], *, planner: str | None) -> dict[str, Any]
     return body
 
 
+def _fly_on(
+    base: str,
+    case: dict[str, Any],
+    *,
+    planner: str | None,
+    end_timeout_s: float,
+    auth: dict[str, str] | None,
+    row: dict[str, Any],
+) -> tuple[dict[str, Any], dict[str, Any]] | None:
+    """POST the case's mission to the service at ``base`` and wait for its end: (first plan,
+    mission), or None with ``row["error"]`` set."""
+    import httpx
+
+    def n_on_link() -> int:
+        return int(httpx.get(f"{base}/health", headers=auth, timeout=10).json()["vehicles"])
+
+    _wait(lambda: n_on_link() >= case["n_uav"], 60, "the vehicles on the link", 0.2)
+    r = httpx.post(
+        f"{base}/missions", json=mission_body(case, planner=planner), headers=auth, timeout=120
+    )
+    if r.status_code != 201:
+        row.update(error=f"POST /missions answered {r.status_code}: {r.text[:300]}")
+        return None
+    mid = r.json()["id"]
+    row["mission_id"] = mid
+    plan = httpx.get(
+        f"{base}/missions/{mid}/plan", params={"version": 1}, headers=auth, timeout=30
+    ).json()["plan"]
+
+    def mission() -> dict[str, Any]:
+        return dict(httpx.get(f"{base}/missions/{mid}", headers=auth, timeout=30).json())
+
+    try:
+        m = _wait(
+            lambda: (x := mission())["state"] in ENDED and x,
+            end_timeout_s + 30,
+            "the mission to end",
+            0.5,
+        )
+    except TimeoutError:
+        m = mission()
+        row["stuck"] = True
+    return plan, m
+
+
 def _units(m: dict[str, Any]) -> tuple[int, int]:
     """(demand units met, units in all) of a mission's public view."""
     total = sum(int(s["demand"]) for s in m["strategic"])
@@ -99,9 +144,11 @@ def fly_case(
     planner: str | None,
     end_timeout_s: float,
     tmp: Path,
+    url: str | None = None,
+    auth: dict[str, str] | None = None,
 ) -> dict[str, Any]:
-    """Fly one case through a fresh ``serve --emulate U``; its row of the report."""
-    import httpx
+    """Fly one case through a fresh ``serve --emulate U`` (or, with ``url``, through a running
+    service and the vehicles on its link); its row of the report."""
 
     env = {
         "SWARMPLAN_EMULATE": str(case["n_uav"]),
@@ -120,36 +167,16 @@ def fly_case(
         "kinematics": kinematics,
     }
     t0 = time.monotonic()
-    with _service(tmp, env_extra=env) as (base, _mav_port, _pid):
-        _wait(
-            lambda: (
-                int(httpx.get(f"{base}/health", headers=_AUTH, timeout=10).json()["vehicles"])
-                >= case["n_uav"]
-            ),
-            60,
-            "the emulated vehicles on the link",
-            0.2,
-        )
-        r = httpx.post(
-            f"{base}/missions", json=mission_body(case, planner=planner), headers=_AUTH, timeout=120
-        )
-        if r.status_code != 201:
-            row.update(error=f"POST /missions answered {r.status_code}: {r.text[:300]}")
-            return row
-        mid = r.json()["id"]
-        plan = httpx.get(
-            f"{base}/missions/{mid}/plan", params={"version": 1}, headers=_AUTH, timeout=30
-        ).json()["plan"]
-        try:
-            m = _wait(
-                lambda: (x := _mission(base, mid))["state"] in ENDED and x,
-                end_timeout_s + 30,
-                "the mission to end",
-                0.5,
+    if url is not None:
+        out = _fly_on(url, case, planner=planner, end_timeout_s=end_timeout_s, auth=auth, row=row)
+    else:
+        with _service(tmp, env_extra=env) as (base, _mav_port, _pid):
+            out = _fly_on(
+                base, case, planner=planner, end_timeout_s=end_timeout_s, auth=_AUTH, row=row
             )
-        except TimeoutError:
-            m = _mission(base, mid)
-            row["stuck"] = True
+    if out is None:
+        return row
+    plan, m = out
     pred = plan.get("predicted", {})
     met, total = _units(m)
     row.update(
@@ -212,11 +239,17 @@ def run_benchmark(
     end_timeout_s: float = 300.0,
     max_side: int = 12,
     progress: Any = None,
+    url: str | None = None,
+    key: str | None = None,
+    n_uav: int | None = None,
 ) -> dict[str, Any]:
     """Fly ``cases`` held-out layouts, each under every (firmware, kinematics) pair, in turn:
     the configurations alternate case by case so that a short run covers all of them."""
     combos = [(f, k) for f in firmwares for k in kinematics]
     layouts = flown_cases(cases, start=start, max_side=max_side)
+    if n_uav is not None:  # the vehicles a running service has (real autopilots)
+        layouts = [{**c, "n_uav": n_uav} for c in layouts]
+    auth = {"Authorization": f"Bearer {key}"} if key else None
     rows = []
     with tempfile.TemporaryDirectory(prefix="swarmplan-bench-flown-") as tmp:
         for i, case in enumerate(layouts):
@@ -229,6 +262,8 @@ def run_benchmark(
                 planner=planner,
                 end_timeout_s=end_timeout_s,
                 tmp=Path(tmp),
+                url=url,
+                auth=auth,
             )
             rows.append(row)
             if progress is not None:
@@ -259,6 +294,9 @@ def _bench(args: argparse.Namespace) -> int:
             end_timeout_s=args.end_timeout_s,
             max_side=args.max_side,
             progress=progress,
+            url=args.url,
+            key=args.key,
+            n_uav=args.uavs,
         )
     except (TimeoutError, RuntimeError, OSError) as err:
         raise SwarmplanError(f"bench flown: {err}") from None
@@ -325,6 +363,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=300.0,
         help="the service's mission time bound, wall seconds (default 300)",
+    )
+    p.add_argument(
+        "--url",
+        default=None,
+        help="fly through this running service (e.g. one linked to SITL autopilots) instead of a "
+        "fresh serve --emulate per case; --firmware/--kinematics then only label the rows",
+    )
+    p.add_argument("--key", default=None, help="the running service's API key (with --url)")
+    p.add_argument(
+        "--uavs",
+        type=_positive_int("--uavs", 64),
+        default=None,
+        help="fly every case with this many vehicles (with --url: the vehicles on its link)",
     )
     p.add_argument("--json", action="store_true", help="print the whole report as one JSON object")
     p.set_defaults(func=_bench)
