@@ -12,7 +12,7 @@ from typing import Any
 
 from api.config import Settings
 from api.fleet.interface import ARM_READY_TIMEOUT_S, FleetEvent, FleetEventKind, VehicleView
-from sim.config import Scenario
+from sim.config import Scenario, parse_scenario
 
 __all__ = [
     "export_mission",
@@ -494,7 +494,7 @@ async def start_emulator(settings: Settings, *, gcs_port: int) -> Any:
         gcs_port=gcs_port,
         home_lat_lon=(settings.home_lat, settings.home_lon),
         speedup=settings.emulator_speedup,
-        scenario=Scenario(),
+        scenario=_launch_layout(settings.emulate),
         signing_key=key,
         telemetry_hz=settings.emulator_telemetry_hz,
         recharge_s=settings.emulator_recharge_s,
@@ -511,3 +511,24 @@ async def start_emulator(settings: Settings, *, gcs_port: int) -> Any:
         list(getattr(emu, "ports", [])),
     )
     return emu
+
+
+def _launch_layout(n: int) -> Scenario:
+    """Where the built-in emulator's vehicles stand: the launch cells (south row first, west to
+    east) of a square grid of the paper's 88 m cells anchored at the service's home, with a
+    distinct cell for each of the ``n`` vehicles (the paper's 5 x 5 area up to 8 vehicles).
+    Before, vehicles past the paper's 8 launch cells shared the first ones' spots, and a mission
+    then planned them from a cell they were not in (flown energy above the plan's)."""
+    import math
+
+    if n <= 8:
+        return Scenario()
+    side = max(5, math.ceil(math.sqrt(min(n, 64))))
+    return parse_scenario(
+        {
+            "area": {"width_m": side * 88.0, "height_m": side * 88.0},
+            "grid": {"rows": side, "cols": side},
+            "strategic": [],
+            "uav": {"count": min(n, 64), "max_count": min(n, 64)},
+        }
+    )
