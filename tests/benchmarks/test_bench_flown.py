@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks.bench_flown import fly_case, flown_cases, mission_body, run_benchmark
+from benchmarks.bench_flown import flown_cases, fly_case, mission_body, run_benchmark
 from sim.generator import generate_scenario
 
 
