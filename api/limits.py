@@ -100,12 +100,16 @@ def check_plan_size(body: Any, *, uavs: int, settings: Settings) -> None:
 
 def is_planning_error(err: Exception) -> bool:
     """``err`` says the planner cannot plan this scenario: the model refused it
-    (:class:`~sim.errors.ScenarioError`) or a learned policy does not fit it (``PolicyError``:
-    trained on another grid). Checked without importing the planners (torch) when none ran."""
+    (:class:`~sim.errors.ScenarioError`), a learned policy does not fit it (``PolicyError``:
+    trained on another grid) or the scenario is past pomo's size bound (``PlanSizeError``: the
+    500s schemathesis found). Checked without importing the planners (torch) when none ran."""
     if isinstance(err, ScenarioError):
         return True
     learned = sys.modules.get("planner.baselines.learned")
-    return learned is not None and isinstance(err, learned.PolicyError)
+    if learned is not None and isinstance(err, learned.PolicyError):
+        return True
+    pomo = sys.modules.get("planner.pomo.planner")  # a grid or swarm past pomo's size bound
+    return pomo is not None and isinstance(err, pomo.PlanSizeError)
 
 
 def planning_problem(err: Exception, *, planner: str | None) -> Problem:

@@ -76,3 +76,13 @@ def test_the_handlers_answer_a_domain_error_as_its_problem():
     assert CommandsUnsupportedError("fake://mute").args[0] == (
         "the link fake://mute takes no vehicle commands"
     )
+
+
+def test_a_plan_past_pomos_size_bound_is_a_422_naming_the_planner(client, auth):
+    """Schemathesis found 500s: pomo's size refusal (``PlanSizeError``) was no problem type."""
+    body = {"grid": {"rows": 17, "cols": 17}, "planner": "pomo", "start": False}
+    r = client.post("/missions", json=body, headers=auth)
+    assert r.status_code == 422, r.text
+    assert r.json()["errors"][0]["field"] == "planner" and "17x17" in r.json()["detail"]
+    r = client.post("/missions/preview", json=body, headers=auth)
+    assert r.status_code == 422, r.text
