@@ -190,9 +190,20 @@ def _check_database(settings: Settings, overrides: dict[str, Any]) -> list[str]:
     except Exception:
         return [f"{name}: {url!r} is not a database URL; {_DB_FIX}"]
     try:
-        from api.store.db import make_engine
+        from api.store.db import DatabaseInUse, acquire_service_lock, make_engine
 
-        make_engine(url).dispose()
+        engine = make_engine(url)
+        try:
+            # another service on this database: refused here, before a URL or a key is printed
+            # (the lock is given back at once; the service takes it again at startup)
+            acquire_service_lock(engine)
+        except DatabaseInUse as busy:
+            return [
+                f"{name}: {busy.url} is in use by another swarmplan service ({busy.owner}); "
+                "stop that service, or give this one its own database"
+            ]
+        finally:
+            engine.dispose()  # releases the lock
     except Exception as err:
         from sqlalchemy.exc import NoSuchModuleError
 

@@ -84,6 +84,20 @@ def test_serve_out_of_range_flags_one_line_each(tmp_path, argv, flags):
         assert "outside" in line and "pydantic" not in line and "validation error" not in line
 
 
+def test_a_second_serve_on_a_held_database_is_refused_before_printing(tmp_path):
+    # issue 25 §2: a second serve printed its URL and a new API key, then "startup failed"
+    from api.store.db import acquire_service_lock, make_engine
+
+    db = tmp_path / "held.db"
+    engine = make_engine(f"sqlite:///{db}")
+    try:
+        acquire_service_lock(engine)  # the first service
+        (line,) = _errors(_serve(tmp_path, "--database-url", f"sqlite:///{db}"))
+    finally:
+        engine.dispose()
+    assert "--database-url" in line and "in use by another swarmplan service" in line
+
+
 def test_serve_port_in_use_is_checked_before_printing(tmp_path):
     # issue 13: the URL and the key were printed, then uvicorn's [Errno 98]
     with socket.socket() as busy:
