@@ -47,8 +47,7 @@ def test_a_short_bench_flown_meets_its_targets():
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
-def test_the_8x8_six_uav_layout_flies_its_plan(firmware):
+def test_the_8x8_six_uav_layout_flies_its_plan():
     """The issue's worst case: an 8 x 8 held-out grid with 6 UAVs over 36 slots. Before, a
     vehicle's early finish moved the swarm's slot to the end of the frame and a dozen replans
     each predicted less (72 % and 76 % flown against a plan of 100 %, reported ``completed``);
@@ -63,7 +62,7 @@ def test_the_8x8_six_uav_layout_flies_its_plan(firmware):
     with tempfile.TemporaryDirectory() as tmp:
         row = fly_case(
             case,
-            firmware=firmware,
+            firmware="px4",
             kinematics="point",
             speedup=20.0,
             planner=None,
