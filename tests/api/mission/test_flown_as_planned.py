@@ -47,37 +47,39 @@ def emulated(settings_factory, wait_for):
 
 
 def test_swarm_clock_is_the_least_progress_of_the_routes_left():
-    """A vehicle that finished its route early (a route ending in hovers) does not move the
-    swarm's plan time past the vehicles still flying theirs: today's replans started from the
-    furthest index and took the later visits' slots away (the 5 x 5, 4-UAV case of issue 22)."""
+    """A vehicle that finished its route early (its route ends in hovers) does not move the
+    swarm's plan time past the vehicles still flying theirs: the slot a replan starts from is
+    the least progress of the routes left, not the furthest index (before: vehicle a's 3 made
+    it slot 5 + 3, and the later visits of b lost their slots -- issue 22's 5 x 5, 4-UAV case)."""
     sc = Scenario().with_uavs(2)
     run = MissionRun(
         mission_id="m", scenario=sc, origin=GeoOrigin(30.0, 31.0), planner_name="greedy"
     )
     a, b = UavTrack(sysid=1, slot=0), UavTrack(sysid=2, slot=1)
     run.uavs = {1: a, 2: b}
+    route_a = [[0, 0], [0, 1], [0, 2], [0, 3]] + [[0, 3]] * 4  # three moves, then hovers
+    route_b = [[4, 4], [4, 3], [4, 2], [4, 1], [4, 0], [3, 0], [2, 0], [1, 0]]
     run.apply_plan(
-        {
-            "uavs": [
-                {"id": 0, "cells": [[0, 0], [0, 1], [0, 1], [0, 1]]},
-                {"id": 1, "cells": [[4, 4], [4, 3], [4, 2], [4, 1]]},
-            ]
-        },
-        {1: 0, 2: 1},
-        5,
+        {"uavs": [{"id": 0, "cells": route_a}, {"id": 1, "cells": route_b}]}, {1: 0, 2: 1}, 5
     )
     for t in (a, b):
         t.state = UavState.FLYING
     a.cell, b.cell = run.flat(0, 0), run.flat(4, 4)
-    run.visit(a, run.flat(0, 1))  # a is done: the rest of its route hovers
-    run.visit(b, run.flat(4, 3))
-    assert a.plan_done() and a.plan_index == 1 and b.plan_index == 1
+    for c in ((0, 1), (0, 2), (0, 3)):
+        run.visit(a, run.flat(*c))  # a flew its three moves: the rest of its route hovers
+    run.visit(b, run.flat(4, 3))  # b is one move in
+    assert a.plan_done() and a.plan_index == 3 and b.plan_index == 1
     assert run.slot == 5 + 1
-    # b flies on; a's route stays done: the swarm's clock follows b, not a's index
     run.visit(b, run.flat(4, 2))
     assert run.slot == 5 + 2
-    # the routes still to fly from where each vehicle is
-    assert routes_left(run, {1: 0, 2: 1}) == {0: [run.flat(0, 1)] * 2, 1: [run.flat(4, 1)]}
+    # the cells each vehicle still has to fly, from where it is
+    assert routes_left(run, {1: 0, 2: 1}) == {
+        0: [run.flat(0, 3)] * 4,
+        1: [run.flat(*c) for c in route_b[3:]],
+    }
+    b.state = UavState.FINISHED  # no route left to fly anywhere: the furthest index counts
+    a.state = UavState.FINISHED
+    assert run.slot == 5 + 3
 
 
 @pytest.mark.slow
