@@ -16,7 +16,9 @@ altitude, devices and joins/leaves are not part of the body, so the service's de
 (the paper's urban channel at 100 m, a fixed swarm).
 
 Per case: the first plan's predicted satisfaction and energy, the flown satisfaction, coverage,
-energy, replans, the end state and its reason, and whether the end was truthful (``completed``
+energy (eq. 12 over the cells each vehicle flew, as the service books it), the energy the
+batteries lost by the vehicles' own reports (``battery_used_j``: climb, way home and landing
+included, which eq. 12 does not count), replans, the end state and its reason, and whether the end was truthful (``completed``
 exactly when every strategic demand was met). The summary gives the share of cases that flew at
 least the predicted satisfaction (0 units of tolerance), the untruthful ends, and the flown over
 predicted energy (IQM and worst, over the cases that flew at least the predicted satisfaction).
@@ -39,6 +41,8 @@ __all__ = ["register", "run_benchmark", "flown_cases", "mission_body"]
 
 #: every end state of a mission
 ENDED = ("completed", "incomplete", "failed", "aborted", "interrupted")
+#: the usable battery of the scenario's UAV (J, ``uav.battery_j``), what a battery share is of
+BATTERY_J = 360_000.0
 #: the paper's cell side (m): a generated grid of rows x cols covers rows*88 m x cols*88 m
 CELL_M = 88.0
 
@@ -100,6 +104,12 @@ def _fly_on(
         return int(httpx.get(f"{base}/health", headers=auth, timeout=10).json()["vehicles"])
 
     _wait(lambda: n_on_link() >= case["n_uav"], 60, "the vehicles on the link", 0.2)
+
+    def batteries() -> dict[int, float]:
+        vs = httpx.get(f"{base}/vehicles", headers=auth, timeout=10).json()["data"]
+        return {v["sysid"]: v["battery_fraction"] for v in vs if v["battery_fraction"] is not None}
+
+    before = batteries()
     r = httpx.post(
         f"{base}/missions", json=mission_body(case, planner=planner), headers=auth, timeout=120
     )
@@ -125,6 +135,13 @@ def _fly_on(
     except TimeoutError:
         m = mission()
         row["stuck"] = True
+    after = batteries()
+    flown = {u["sysid"] for u in m["uavs"]}
+    # what the batteries lost, as the vehicles report it: the whole flight, the climb, the
+    # way home and the landing included (eq. 12 counts the moves between cells only)
+    row["battery_drop"] = round(
+        sum(max(0.0, before[s] - after[s]) for s in flown if s in before and s in after), 4
+    )
     return plan, m
 
 
@@ -188,6 +205,7 @@ def fly_case(
         demand_units=total,
         coverage=round(float(m["coverage"]), 4),
         energy_j=round(float(m["energy_j"]), 1),
+        battery_used_j=round(row.pop("battery_drop", 0.0) * BATTERY_J, 1),
         replans=int(m["replans"]),
         state=m["state"],
         reason=m["reason"],
@@ -210,6 +228,12 @@ def _iqm(xs: list[float]) -> float | None:
     return float(a[k : len(a) - k].mean()) if len(a) - 2 * k > 0 else float(a.mean())
 
 
+def _ratio_iqm(rows: list[dict[str, Any]], key: str) -> float | None:
+    xs = [r[key] / r["predicted_energy_j"] for r in rows if r.get("predicted_energy_j", 0) > 0]
+    v = _iqm(xs)
+    return None if v is None else round(v, 4)
+
+
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     ok = [r for r in rows if "error" not in r]
     flew = [r for r in ok if r["flew_predicted"]]
@@ -224,6 +248,7 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "stuck": sum(1 for r in ok if r.get("stuck")),
         "iqm_flown_over_predicted_energy": None if not ratios else round(_iqm(ratios) or 0, 4),
         "worst_flown_over_predicted_energy": None if not ratios else round(max(ratios), 4),
+        "iqm_battery_over_predicted_energy": _ratio_iqm(flew, "battery_used_j"),
         "min_flown_satisfaction": min((r["flown_satisfaction"] for r in ok), default=None),
     }
 
