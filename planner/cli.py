@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import time
 from pathlib import Path
 
 __all__ = ["register"]
@@ -80,13 +81,17 @@ def _plan(args: argparse.Namespace) -> int:
     if args.algo == "exact":  # the only planner with a search to bound
         kwargs["time_limit_s"] = args.time_limit_s
     planner = get_planner(args.algo, sc, **kwargs)
+    t0 = time.perf_counter()
     plan = planner.plan(SwarmState.initial(sc))
+    plan_ms = 1000.0 * (time.perf_counter() - t0)
     if args.json:
         print(dumps(plan.to_json()))
     else:
         p = plan.predicted
         print(
-            f"{plan.algo}: {plan.n_uav} UAVs on {plan.grid[0]}x{plan.grid[1]}, decision {plan.decision_ms:.2f} ms"
+            f"{plan.algo}: {plan.n_uav} UAVs on {plan.grid[0]}x{plan.grid[1]}, planned in "
+            f"{plan_ms:.0f} ms (search {planner.solve_ms:.0f} ms, "
+            f"{plan.decision_ms:.2f} ms a decision)"
         )
         for k, v in p.items():
             print(f"  {k:24s} {v:.4g}")

@@ -132,3 +132,12 @@ def test_demo_unknown_planner_is_refused(tmp_path):
 def test_demo_out_of_range_flags(tmp_path):
     lines = _errors(_run(tmp_path, "demo", "--speedup", "0", "--timeout-s", "-1"), n=2)
     assert "--speedup" in lines[0] and "--timeout-s" in lines[1]
+
+
+def test_a_flag_is_named_in_full_and_a_bad_one_gets_its_commands_usage(tmp_path):
+    # issue 24: `--uav 3` was taken as `--uavs 3`; `plan --grid 8x8` printed the root's usage
+    for argv in (["plan", "--uav", "3"], ["plan", "--grid", "8x8"]):
+        p = _run(tmp_path, *argv)
+        assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+        assert "usage: swarmplan plan " in p.stderr, p.stderr
+        assert f"swarmplan plan: error: unrecognized arguments: {' '.join(argv[1:])}" in p.stderr
