@@ -49,8 +49,9 @@ def _serve(args: argparse.Namespace) -> int:
     if key:
         # printed once, here, and never logged; the page takes it in its URL: /#key=KEY
         print(
-            f"no SWARMPLAN_API_KEYS set; this run's API key (open the dashboard at /#key=KEY, "
-            f"send 'Authorization: Bearer KEY'): {key}",
+            f"no SWARMPLAN_API_KEYS set; this run's API key: {key}\n"
+            f"  dashboard: http://{host}:{settings.port}/#key={key}\n"
+            f"  REST: send 'Authorization: Bearer {key}'",
             file=sys.stderr,
         )
     quiet_startup_errors()
