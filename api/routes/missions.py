@@ -7,7 +7,7 @@ import json
 from enum import StrEnum
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Header, Path, Query, Request, Response, status
+from fastapi import APIRouter, Body, Header, Path, Query, Request, Response, status
 from fastapi.responses import JSONResponse, PlainTextResponse
 from sqlalchemy.exc import IntegrityError
 
@@ -102,8 +102,11 @@ def _replay(session: Any, key: str, body: MissionCreate) -> Any:
 )
 async def create_mission(
     request: Request,
-    body: MissionCreate,
     _key: ApiKeyDep,
+    body: Annotated[
+        MissionCreate | None,
+        Body(description="the mission; none (or `{}`): the paper's mission at the service's home"),
+    ] = None,
     idempotency_key: Annotated[
         str | None,
         Header(
@@ -120,6 +123,7 @@ async def create_mission(
     The control center and settings come off ``request.app.state``, not as dependencies:
     FastAPI's cost is per dependency, and this is the busiest write."""
     control, settings = request.app.state.control, request.app.state.settings
+    body = body if body is not None else MissionCreate()
     on_link = sum(1 for v in control.fleet.vehicles().values() if v.healthy)
     check_plan_size(body, uavs=planned_uavs(body, on_link=on_link), settings=settings)
     try:

@@ -239,3 +239,16 @@ def test_the_default_planner_plans_every_grid(settings_factory, rows, cols, n):
         assert r.status_code == 201, r.text
         m = r.json()
         assert m["planner"] == "pomo" and m["grid"] == [rows, cols] and len(m["uavs"]) == n
+
+
+def test_a_post_with_no_body_is_the_papers_mission(client, auth):
+    # issue 24: no body was a 422 "body: Field required" although `{}` worked; here no vehicle
+    # is on the link, so both answer the same 409 -- and with start false both plan it
+    empty, none = (
+        client.post("/missions", json={}, headers=auth),
+        client.post("/missions", headers=auth),
+    )
+    assert empty.status_code == none.status_code == 409, none.text
+    assert none.json()["type"].endswith("/vehicles-unavailable")
+    r = client.post("/missions", json={"start": False}, headers=auth)
+    assert r.status_code == 201 and r.json()["grid"] == [5, 5] and len(r.json()["strategic"]) == 3
