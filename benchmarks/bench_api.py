@@ -93,7 +93,11 @@ def _wait_served(proc: subprocess.Popen[bytes], base: str, what: str, timeout_s:
 
 @contextmanager
 def _service(
-    tmp: Path, *, heartbeat_timeout_s: float = 2.0, env_extra: dict[str, str] | None = None
+    tmp: Path,
+    *,
+    heartbeat_timeout_s: float = 2.0,
+    env_extra: dict[str, str] | None = None,
+    start_timeout_s: float = 60.0,
 ):
     """``swarmplan serve`` in a subprocess; yields (base_url, mavlink_udp_port, pid)."""
 
@@ -121,7 +125,7 @@ def _service(
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{http_port}"
     try:
-        _wait_served(proc, base, "the service", 60)
+        _wait_served(proc, base, "the service", start_timeout_s)
         yield base, mav_port, proc.pid
     finally:
         proc.send_signal(signal.SIGINT)

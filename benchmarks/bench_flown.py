@@ -187,7 +187,7 @@ def fly_case(
     if url is not None:
         out = _fly_on(url, case, planner=planner, end_timeout_s=end_timeout_s, auth=auth, row=row)
     else:
-        with _service(tmp, env_extra=env) as (base, _mav_port, _pid):
+        with _service(tmp, env_extra=env, start_timeout_s=180.0) as (base, _mav_port, _pid):
             out = _fly_on(
                 base, case, planner=planner, end_timeout_s=end_timeout_s, auth=_AUTH, row=row
             )
@@ -279,17 +279,28 @@ def run_benchmark(
     with tempfile.TemporaryDirectory(prefix="swarmplan-bench-flown-") as tmp:
         for i, case in enumerate(layouts):
             fw, kin = combos[i % len(combos)]
-            row = fly_case(
-                case,
-                firmware=fw,
-                kinematics=kin,
-                speedup=speedup,
-                planner=planner,
-                end_timeout_s=end_timeout_s,
-                tmp=Path(tmp),
-                url=url,
-                auth=auth,
-            )
+            try:
+                row = fly_case(
+                    case,
+                    firmware=fw,
+                    kinematics=kin,
+                    speedup=speedup,
+                    planner=planner,
+                    end_timeout_s=end_timeout_s,
+                    tmp=Path(tmp),
+                    url=url,
+                    auth=auth,
+                )
+            except (TimeoutError, RuntimeError, OSError) as err:  # one case, not the run
+                sc = case["scenario"]
+                row = {
+                    "case": f"gen-{case['seed']}",
+                    "grid": [sc.grid.rows, sc.grid.cols],
+                    "n_uav": case["n_uav"],
+                    "firmware": fw,
+                    "kinematics": kin,
+                    "error": str(err),
+                }
             rows.append(row)
             if progress is not None:
                 progress(row)
