@@ -304,7 +304,7 @@ function vehicleHtml(v, heading) {
   const alt = v.relative_altitude_m !== null && v.relative_altitude_m !== undefined ? `${v.relative_altitude_m.toFixed(0)} m` : "– m";
   const bat = v.battery_fraction !== null && v.battery_fraction !== undefined ? `${(100 * v.battery_fraction).toFixed(0)} %` : "– %";
   return `<div class="uav${v.sysid % 2 ? "" : " below"}" data-sysid="${v.sysid}" data-lat="${v.lat}" data-lon="${v.lon}" data-heading="${heading === null ? "" : heading.toFixed(0)}">`
-    + `<svg viewBox="-12 -12 24 24" width="26" height="26" style="transform: rotate(${rot}deg)"><path d="M0,-10 L7,8 L0,4 L-7,8 Z" fill="${color}" stroke="#000" stroke-width="1"/></svg>`
+    + `<svg viewBox="-12 -12 24 24" width="26" height="26"><g transform="rotate(${rot.toFixed(1)})"><path d="M0,-10 L7,8 L0,4 L-7,8 Z" fill="${color}" stroke="#000" stroke-width="1"/></g></svg>`
     + `<span class="tag">#${v.sysid} ${alt} ${bat} ${v.mode}</span></div>`;
 }
 
@@ -652,7 +652,7 @@ async function startMission() {
   if (!(state.mission && ACTIVE.includes(state.mission.state))) adoptMission();
   const b = missionBody(true);
   const n = b.n_vehicles ? `${b.n_vehicles}` : "every";
-  const ok = await confirmAction(`Start the mission? ${n} vehicle(s) on the link will take off and fly it `
+  const ok = await confirmAction(`Start the mission? ${n} ${n === 1 ? "vehicle" : "vehicles"} on the link will take off and fly it `
     + `(planner ${b.planner}, ${b.grid.rows}×${b.grid.cols} cells, ${b.strategic.length} strategic).`);
   if (!ok) return;
   try {
@@ -771,7 +771,7 @@ async function init() {
   fitArea();
   try {
     const h = await api("GET", "/health");
-    $("link").textContent = `link ${h.link}, ${h.vehicles} vehicle(s)`;
+    $("link").textContent = `link ${h.link}, ${h.vehicles} ${h.vehicles === 1 ? "vehicle" : "vehicles"}`;
   } catch (err) { showError(String(err.message || err)); }
   await refreshMission();
   if (state.view === "mission") fitArea();

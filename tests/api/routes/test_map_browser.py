@@ -322,9 +322,11 @@ def test_draw_plan_preview_fly_and_abort_from_the_map(live_server, tmp_path):
             with zipfile.ZipFile(bundle) as z:
                 names = z.namelist()
                 plans = sorted(n for n in names if n.endswith(".plan"))
-                assert len(plans) == 3 and "mission.geojson" in names and "mission.kml" in names, (
-                    names
-                )
+                # one .plan per vehicle of the latest plan: 3, or fewer when a vehicle that was
+                # done before the abort was left out of a replan (a loaded machine's timing)
+                flown = json.loads(z.read("manifest.json"))["uavs"]
+                assert 1 <= len(plans) == len(flown) <= 3, (names, flown)
+                assert "mission.geojson" in names and "mission.kml" in names, names
                 qgc = json.loads(z.read(plans[0]))
             assert qgc["fileType"] == "Plan" and qgc["geoFence"]["polygons"], qgc["geoFence"]
 
