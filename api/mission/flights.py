@@ -201,11 +201,19 @@ class Flights:
             state, roster = run.swarm_state(views)
             try:
                 plan = await self.planners.plan(run.planner_name, run.scenario, state)
-            except PlanTimeoutError as err:
+            except Exception as err:  # a planner that times out or crashes: contained
+                if not isinstance(err, PlanTimeoutError):
+                    log.exception("replan of mission %s failed", run.mission_id)
+                why = str(err) or type(err).__name__
                 for t in retasked:
                     t.state = UavState.FINISHED
-                self.store.event("replan_failed", f"{reason}: {err}", mission_id=run.mission_id)
-                run.setbacks.append(f"a replan failed ({err})")
+                self.store.event(
+                    "replan_failed",
+                    f"{reason}: {why}; the plan being flown flies on",
+                    mission_id=run.mission_id,
+                )
+                run.setbacks.append(f"a replan failed ({why})")
+                self._idle_waiting_after_failure(run)
                 return
             if run.mission_id not in self.runs:
                 return  # aborted while planning: send nothing (the abort's RTL stands)
@@ -273,6 +281,17 @@ class Flights:
                 latency_s=round(latency, 3),
             )
         self.check_done(run)
+
+    def _idle_waiting_after_failure(self, run: MissionRun) -> None:
+        """No new plan: a vehicle waiting on the ground with no route of the plan being flown
+        has no work (it would hold the mission open)."""
+        idle_waiting(
+            run,
+            {t.sysid: t.slot for t in run.active()},
+            event=self.store.event,
+            why="no new plan was made for it",
+        )
+        self.store.save(run)
 
     # -- the end
     def finish(self, run: MissionRun, state: str, reason: str, **data: Any) -> None:

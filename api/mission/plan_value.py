@@ -196,16 +196,22 @@ def judge_replan(
     return new.j, cur.j
 
 
-def idle_waiting(run: MissionRun, roster: Mapping[int, int], *, event: Event) -> None:
-    """After a declined replan: a vehicle waiting on the ground with no route of the plan
-    being flown has no work (the plan serves as much without it)."""
+def idle_waiting(
+    run: MissionRun,
+    roster: Mapping[int, int],
+    *,
+    event: Event,
+    why: str = "the plan being flown serves as much without it",
+) -> None:
+    """After a declined or failed replan: a vehicle waiting on the ground with no route of the
+    plan being flown has no work (it would hold the mission open)."""
     for sysid in roster:
         t = run.uavs[sysid]
         if t.state == UavState.WAITING:
             t.state = UavState.FINISHED
             event(
                 "finished",
-                f"vehicle {sysid} has no work: the plan being flown serves as much without it",
+                f"vehicle {sysid} has no work: {why}",
                 mission_id=run.mission_id,
                 sysid=sysid,
             )

@@ -10,11 +10,20 @@ from api.main import create_app
 from api.mission.plan_value import routes_left
 from api.mission.run import MissionRun
 from api.mission.tracks import UavState, UavTrack
+from planner.base import Planner, register_planner
 from sim.config import Scenario
 from sim.geo import GeoOrigin
 from tests.api.conftest import AUTH
 
 ENDED = ("completed", "incomplete", "failed", "aborted", "interrupted")
+
+
+@register_planner("test-crash")
+class CrashingPlanner(Planner):
+    """A planner whose every plan raises (an injected fault; tests only)."""
+
+    def actions(self, core):  # noqa: D102
+        raise RuntimeError("injected planner fault")
 
 
 def _mission(client, mid):
@@ -199,3 +208,24 @@ def test_recharge_is_refused_without_the_emulator(client, auth):
     r = client.post("/vehicles/1/recharge", headers=auth)
     assert r.status_code == 409
     assert "by hand" in r.json()["detail"]
+
+
+@pytest.mark.slow
+def test_a_planner_that_crashes_mid_mission_is_contained(emulated, wait_for):
+    """Issue 25 §5: a replan whose planner raises is a ``replan_failed`` event; the mission
+    flies on its current plan and ends truthfully."""
+    app = emulated()
+    with TestClient(app, headers=AUTH) as client:
+        wait_for("4 vehicles", lambda: client.get("/vehicles").json()["count"] >= 4, timeout_s=20)
+        mid = client.post("/missions", json={"n_vehicles": 4}).json()["id"]
+        wait_for(
+            "visits",
+            lambda: sum(u["visits"] for u in _mission(client, mid)["uavs"]) >= 3,
+            timeout_s=30,
+        )
+        app.state.control.flights.runs[mid].planner_name = "test-crash"
+        app.state.control.emulator.add_vehicle()  # a join: the replan's planner raises
+        m = wait_for("the end", lambda: _ended(client, mid), timeout_s=120)
+    failed = [e for e in m["events"] if e["kind"] == "replan_failed"]
+    assert failed and "injected planner fault" in failed[0]["reason"], m["events"]
+    assert m["plan_version"] == 1 and m["state"] == "completed", m["reason"]
