@@ -10,7 +10,7 @@ the plan being flown knows nothing of). No I/O: the run hands in the state and t
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -29,33 +29,12 @@ Event = Callable[..., Any]
 __all__ = [
     "RoutesOutcome",
     "routes_outcome",
-    "route_moves",
     "routes_of_plan",
     "routes_left",
     "judge_replan",
     "idle_waiting",
     "battery_short",
 ]
-
-
-def route_moves(model: SystemModel, start: int, cells: Sequence[int]) -> list[int]:
-    """The actions that fly ``cells`` (flat indices, in order) from ``start``: 0 for a hover or
-    a repeated cell, the action whose target is the next cell otherwise. Cells that no single
-    move reaches end the list (the rest of the route cannot be flown from here)."""
-    out: list[int] = []
-    cur = int(start)
-    targets = model.move_target
-    for c in cells:
-        c = int(c)
-        if c == cur:
-            out.append(0)
-            continue
-        hit = np.flatnonzero(targets[cur, 1:] == c)
-        if len(hit) == 0:
-            break
-        out.append(int(hit[0]) + 1)
-        cur = c
-    return out
 
 
 @dataclass(frozen=True)
@@ -74,26 +53,39 @@ def routes_outcome(
     from ``state`` to the end of the frame, and the demand left; UAVs of the state without a
     route hover."""
     core = state_to_core(model, state)
-    cols = model.cols
-    seqs = {
-        u: route_moves(model, r * cols + c, routes.get(u, ())) for u, (r, c) in state.cells.items()
-    }
-    start_energy = {u: float(core.energy_j[0, u]) for u in state.cells if u < core.U}
+    todo = {u: list(routes.get(u, ())) for u in state.cells if u < core.U}
+    ptr = dict.fromkeys(todo, 0)
+    targets = model.move_target
+    start_energy = {u: float(core.energy_j[0, u]) for u in todo}
     total = 0.0
-    k = 0
     while not core.done[0]:
+        # each UAV heads for the next cell of its route from where it is: a move the model
+        # blocks (another UAV's cell, as vehicles flying at their own pace meet) is tried again
+        # the next slot instead of shifting the rest of the route by one cell
         a = np.zeros((1, core.U), dtype=np.int64)
-        for u, seq in seqs.items():
-            if k < len(seq) and u < core.U:
-                a[0, u] = seq[k]
+        aim: dict[int, int] = {}
+        for u, route in todo.items():
+            cur = int(core.pos[0, u])
+            while ptr[u] < len(route):
+                tgt = int(route[ptr[u]])
+                if tgt == cur:  # a hover of the route
+                    aim[u] = tgt
+                    break
+                hit = np.flatnonzero(targets[cur, 1:] == tgt)
+                if len(hit):
+                    a[0, u] = int(hit[0]) + 1
+                    aim[u] = tgt
+                    break
+                ptr[u] += 1  # not one move away: the route cannot be flown from here
         r, _ = core.step(a)
         total += float(r.sum())
-        k += 1
-    e0 = {u: float(core_e) for u, core_e in start_energy.items()}
+        for u, tgt in aim.items():
+            if int(core.pos[0, u]) == tgt:
+                ptr[u] += 1
     return RoutesOutcome(
         j=total,
         unmet_units=int(core.remaining_total[0]),
-        energy_j={u: float(core.energy_j[0, u]) - e0[u] for u in e0},
+        energy_j={u: float(core.energy_j[0, u]) - e for u, e in start_energy.items()},
     )
 
 
@@ -142,19 +134,22 @@ def battery_short(
     return out
 
 
-def routes_left(run: MissionRun, roster: Mapping[int, int]) -> dict[int, list[int]]:
+def routes_left(
+    run: MissionRun, roster: Mapping[int, int], *, here: Mapping[int, int] | None = None
+) -> dict[int, list[int]]:
     """UAV slot -> the cells of the current plan each vehicle of ``roster`` (sysid -> slot)
-    still has to fly from the cell it is in now (``t.cell``, set by :meth:`MissionRun.swarm_state`);
-    a vehicle with no route of the current plan gets none (it hovers)."""
+    still has to fly from the cell it last visited (``t.cell``; or ``here[slot]``, a flat
+    cell); a vehicle with no route of the current plan gets none (it hovers)."""
     out: dict[int, list[int]] = {}
     for sysid, slot in roster.items():
         t = run.uavs[sysid]
         if t.plan_version != run.plan_version or not t.plan_cells:
             continue
         cells = t.plan_cells
+        at = t.cell if here is None else here.get(slot, t.cell)
         j = t.plan_index
         for k in range(t.plan_index, len(cells)):
-            if cells[k] == t.cell:
+            if cells[k] == at:
                 j = k
                 break
         out[slot] = list(cells[j + 1 :])
@@ -179,7 +174,13 @@ def judge_replan(
         run.predicted_unmet_units = new.unmet_units
         return new.j, None
     flying = {s: slot for s, slot in roster.items() if run.uavs[s].state == UavState.FLYING}
-    cur = routes_outcome(run.model, state, routes_left(run, flying))
+    cur_state, cur_routes = _flown_on(run, state, flying)
+    cur = routes_outcome(run.model, cur_state, cur_routes)
+    # the frame's return pays every UAV-slot a legal move (docs/objective.md): a vehicle left
+    # on the ground in the plan being flown earns the hovers of the slots left, as in the model
+    idle = len(state.cells) - len(cur_state.cells)
+    slots_left = max(0, run.scenario.mission.slots - state.slot)
+    cur = replace(cur, j=cur.j + idle * slots_left * run.scenario.reward.valid)
     if new.j + 1e-9 < cur.j:
         event(
             "replan_declined",
@@ -215,3 +216,26 @@ def idle_waiting(
                 mission_id=run.mission_id,
                 sysid=sysid,
             )
+
+
+def _flown_on(
+    run: MissionRun, state: SwarmState, flying: Mapping[int, int]
+) -> tuple[SwarmState, dict[int, list[int]]]:
+    """The state and routes of the plan being flown, continued: each vehicle flying a route of
+    it from the cell it last visited (where its route goes on; the cell it is entering is
+    still to be served). The vehicles not flying (a joiner, one waiting on the ground) are
+    left out: on the ground they stand in no one's way, which the model, one UAV a cell, would
+    not know (:func:`judge_replan` adds the hovers they would be paid). Where two vehicles
+    would share a cell, every one starts from ``state``'s cell instead."""
+    on = set(flying.values())
+    cells = {slot: rc for slot, rc in state.cells.items() if slot in on}
+    for sysid, slot in flying.items():
+        t = run.uavs[sysid]
+        if t.cell >= 0 and t.plan_version == run.plan_version and t.plan_cells:
+            cells[slot] = run.rc(t.cell)
+    if len(set(cells.values())) == len(cells):
+        return replace(state, cells=cells), routes_left(run, flying)
+    here = {slot: run.flat(*state.cells[slot]) for slot in flying.values()}
+    return replace(state, cells={s: state.cells[s] for s in on}), routes_left(
+        run, flying, here=here
+    )

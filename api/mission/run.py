@@ -304,7 +304,9 @@ class MissionRun:
                 c = int(self.model.start_cells[t.slot % len(self.model.start_cells)])
             c = self._free_near(c, taken)
             taken.add(c)
-            t.cell = c
+            # not written to the track: a replan that is declined leaves the vehicle's last
+            # visited cell as it was (else the visit into the cell it is entering would be
+            # taken for the cell it is in, and never counted); apply_plan moves it there
             cells[t.slot] = self.rc(c)
             roster[t.sysid] = t.slot
         remaining = {
@@ -349,6 +351,8 @@ class MissionRun:
         for sysid, slot in roster.items():
             t = self.uavs[sysid]
             t.plan_cells = [self.flat(r, c) for r, c in by_slot.get(slot, [])]
+            if t.plan_cells:
+                t.cell = t.plan_cells[0]  # the cell the plan starts it from
             t.plan_index = 0
             t.plan_version = self.plan_version + 1
         self.base_slot = base_slot

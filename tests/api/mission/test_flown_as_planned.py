@@ -137,7 +137,9 @@ def test_a_replan_that_would_serve_less_is_declined(emulated, wait_for):
     assert m["plan_version"] == 1
     joiner = next(u for u in m["uavs"] if u["sysid"] == new)
     assert joiner["state"] == "finished" and joiner["visits"] == 0
-    assert m["demand_satisfaction"] == 1.0 and m["state"] == "completed"
+    assert m["demand_satisfaction"] == 1.0 and m["state"] == "completed", [
+        (e["kind"], e["reason"]) for e in m["events"]
+    ]
 
 
 @pytest.mark.slow
