@@ -37,6 +37,12 @@ M = mavlink
 
 #: COMPONENT_ARM_DISARM p2 that forces arming or disarming past the checks
 FORCE_MAGIC = 21196.0
+#: longest a PX4 vehicle is given to check a mission just uploaded before MISSION_START (s)
+MISSION_CHECK_S = 5.0
+#: wait between MISSION_STARTs refused while PX4 checks the mission (s)
+MISSION_CHECK_RETRY_S = 0.25
+#: PX4's answers to a MISSION_START before its mission check is done
+_NOT_CHECKED_YET = (CommandResult.DENIED, CommandResult.TEMPORARILY_REJECTED)
 
 
 class Commander:
@@ -157,9 +163,37 @@ class Commander:
             sysid, MavCmd.NAV_TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, float(altitude_m))
         )
 
-    async def start_mission(self, sysid: int, *, first_seq: int = 0, last_seq: int = 0) -> None:
-        """MISSION_START: fly the uploaded mission (last_seq 0: to its end)."""
-        await self.command_long(sysid, MavCmd.MISSION_START, (float(first_seq), float(last_seq)))
+    async def start_mission(
+        self,
+        sysid: int,
+        *,
+        first_seq: int = 0,
+        last_seq: int = 0,
+        check_s: float = MISSION_CHECK_S,
+        retry_s: float = MISSION_CHECK_RETRY_S,
+    ) -> None:
+        """MISSION_START: fly the uploaded mission (last_seq 0: to its end).
+
+        PX4 takes a mission as valid only once its navigator has checked it, some time after
+        the upload's MISSION_ACK; until then it answers ``DENIED`` ("Mission start denied! No
+        valid mission"). On PX4 a ``DENIED`` or ``TEMPORARILY_REJECTED`` is therefore retried
+        every ``retry_s`` for at most ``check_s`` in all; then the last refusal is raised
+        (:class:`CommandDeniedError`). ArduPilot answers at once, and its refusal is final.
+        """
+        params = (float(first_seq), float(last_seq))
+        v = self._vehicle(sysid)
+        if v.firmware is Firmware.ARDUPILOT:
+            await self.command_long(sysid, MavCmd.MISSION_START, params)
+            return
+        deadline = time.monotonic() + check_s
+        while True:
+            try:
+                await self.command_long(sysid, MavCmd.MISSION_START, params)
+                return
+            except CommandDeniedError as err:
+                if err.result not in _NOT_CHECKED_YET or time.monotonic() + retry_s > deadline:
+                    raise
+            await asyncio.sleep(retry_s)
 
     async def return_to_launch(self, sysid: int) -> None:
         self._vehicle(sysid).commanded[FlightMode.RTL] = time.monotonic()

@@ -261,13 +261,13 @@ class Membership:
         asked = v.commanded.get(new)
         if asked is not None and now_s - asked < COMMANDED_GRACE_S:
             return
-        if (
-            v.mission
-            and v.mission_current is not None
-            and v.mission_current >= len(v.mission) - 1
-            and v.mission_ends_home
-        ):
-            return  # the mission's own end
+        if self._own_end(v):
+            # the mission's own end: PX4 flies a NAV_RETURN_TO_LAUNCH item by switching to
+            # AUTO.RTL, and reports neither MISSION_ITEM_REACHED of that item nor a complete
+            # mission_state; its route is done, so the mission is finished here
+            if v.armed and not v.mission_finished:
+                self.finish(v, now_s)
+            return
         if not v.armed:
             return  # on the ground: nothing to leave
         reason = (
@@ -282,6 +282,19 @@ class Membership:
         if v.left_reason is not None:
             return
         self.leave(v, reason, now_s, mode=new.value)
+
+    @staticmethod
+    def _own_end(v: VehicleRecord) -> bool:
+        """Whether the vehicle's RTL or LAND is the last item of ``v``'s own mission: its current item
+        is that last item, or -- its MISSION_CURRENT can come after the heartbeat that shows the
+        new mode -- the vehicle has reached the waypoint just before it, the last one."""
+        m = v.mission
+        if not m or not v.mission_ends_home:
+            return False
+        last = len(m) - 1
+        if v.mission_current is not None and v.mission_current >= last:
+            return True
+        return last >= 1 and v.mission_reached == last - 1 and v.mission_current == last - 1
 
     #: foreign addresses remembered per vehicle (each reported once); beyond, only counted
     FOREIGN_PEERS_KEPT = 16
