@@ -354,7 +354,21 @@ class Membership:
     def mission_current(self, v: VehicleRecord, seq: int, mission_state: int, now_s: float) -> None:
         v.mission_current = seq
         v.mission_current_s = now_s
-        if mission_state == M.MISSION_STATE_COMPLETE and v.mission and not v.mission_finished:
+        if not v.mission or v.mission_finished:
+            return
+        if mission_state == M.MISSION_STATE_COMPLETE:
+            self.finish(v, now_s)
+            return
+        last = len(v.mission) - 1
+        if (
+            v.armed
+            and seq == last
+            and int(v.mission[last].command) == MavCmd.NAV_RETURN_TO_LAUNCH
+            and last - 1 in v.reached_seqs
+        ):
+            # the route is flown and the vehicle flies the mission's own RTL: neither PX4 (in
+            # AUTO.RTL) nor ArduCopter (in AUTO) reports that item reached before it has
+            # landed, and neither fills mission_state
             self.finish(v, now_s)
 
     def item_reached(self, v: VehicleRecord, seq: int, now_s: float) -> None:
