@@ -4,7 +4,14 @@ Per the MAVLink mission protocol (``MISSION_COUNT`` -> ``MISSION_REQUEST_INT`` .
 ``MISSION_ACK``; download its mirror image): the first answer is awaited ``handshake_s`` (1.5 s),
 each later one ``item_s`` (0.25 s); on a timeout the last message is resent, at most
 ``max_retries`` (5) times in a row, and the retry count starts again whenever the transfer moves
-on. Duplicate and out-of-order requests are answered with the item requested. Legacy
+on. Duplicate requests are answered with the item requested; a request for an item before
+the highest one asked for is stale (a vehicle asks in order and holds every earlier item) and
+is not answered: PX4 answers an item that reaches it after its transfer ended with "IGN
+MISSION_ITEM: No transfer" and MISSION_ACK ERROR. Such a generic ERROR after the last item was
+sent is checked by resending the last item (PX4 ACKs a duplicate of it again), at most
+``max_retries`` times; one that answers a resent item (the vehicle gave up on the transfer
+while we retried) restarts the transfer like a stall; one that answers an item sent once is
+the vehicle's refusal, a typed error. Legacy
 ``MISSION_REQUEST`` (ArduPilot) is answered with ``MISSION_ITEM_INT`` (ArduPilot accepts it,
 and the int form keeps coordinates exact); a legacy ``MISSION_ITEM`` in a download is
 converted. An error ``MISSION_ACK`` raises its typed error naming the vehicle and the item.
@@ -28,7 +35,12 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavlink_bridge.errors import ConfigError, MissionTimeoutError, mission_result_error
+from mavlink_bridge.errors import (
+    ConfigError,
+    MissionResultError,
+    MissionTimeoutError,
+    mission_result_error,
+)
 from mavlink_bridge.membership import VehicleRecord
 from mavlink_bridge.mission import GLOBAL_FRAMES, MissionItem, validate_mission
 from sim.mavlink_enums import MissionResult, MissionType
@@ -91,9 +103,10 @@ _COUNT = M.MAVLINK_MSG_ID_MISSION_COUNT
 
 
 class _Stalled(Exception):
-    """A transfer ran out of retries after the vehicle had answered (internal)."""
+    """A transfer ran out of retries after the vehicle had answered, or the vehicle said it
+    has no transfer (internal)."""
 
-    def __init__(self, err: MissionTimeoutError) -> None:
+    def __init__(self, err: MissionTimeoutError | MissionResultError) -> None:
         self.err = err
 
 
@@ -178,6 +191,8 @@ async def upload(
         highest = -1
         retries = 0
         answered = False
+        probes = 0  # last items resent to ask a vehicle that said "no transfer"
+        resent = False  # whether the item sent last had been sent before
         timeout = to.handshake_s
         while True:
             m = await _next(q, timeout)
@@ -200,6 +215,7 @@ async def upload(
                     gs.send(count_msg, v.sysid)
                 else:
                     gs.send(msgs[last], v.sysid)
+                    resent = True
                 continue
             mid = m._header.msgId
             if getattr(m, "mission_type", 0) != mission_type:
@@ -217,17 +233,36 @@ async def upload(
                     continue  # a stale ACCEPTED (a duplicate of an earlier transfer's)
                 if not answered and m.type == MissionResult.OPERATION_CANCELLED:
                     continue  # the cancel of an earlier transfer, before ours was answered
-                raise mission_result_error(
+                refused = mission_result_error(
                     sysid=v.sysid, item=last, result=int(m.type), operation="upload"
                 )
+                if answered and m.type == MissionResult.ERROR:
+                    # PX4 answers an item that reaches it outside a transfer with a generic
+                    # ERROR ("IGN MISSION_ITEM: No transfer"): it may hold every item already
+                    # (its ACCEPTED lost; a duplicate of the last item is ACKed again), or it
+                    # gave up on our transfer while we were resending (its own timeout). An
+                    # ERROR for an item sent once, mid-transfer, is the vehicle's refusal.
+                    if highest == count - 1 and probes < to.max_retries:
+                        probes += 1
+                        gs.send(msgs[count - 1], v.sysid)
+                        continue
+                    if resent:
+                        raise _Stalled(refused)
+                raise refused
             if mid in _REQ:
                 seq = m.seq
                 answered = True
                 if not 0 <= seq < count:
                     log.debug("vehicle %d requested seq %d of %d; ignored", v.sysid, seq, count)
                     continue
+                if seq < highest:
+                    # stale (duplicated or reordered): the vehicle asks in order and holds
+                    # every item before the highest it asked for; answered after the vehicle
+                    # has finished, PX4 would warn "IGN MISSION_ITEM: No transfer"
+                    continue
                 gs.send(msgs[seq], v.sysid)
                 last = seq
+                resent = seq <= highest
                 if seq > highest:
                     highest = seq
                     retries = 0
