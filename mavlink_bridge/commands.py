@@ -40,7 +40,7 @@ FORCE_MAGIC = 21196.0
 #: longest a PX4 vehicle is given to check a mission just uploaded before MISSION_START (s)
 MISSION_CHECK_S = 5.0
 #: wait between MISSION_STARTs refused while PX4 checks the mission (s)
-MISSION_CHECK_RETRY_S = 0.25
+MISSION_CHECK_RETRY_S = 0.1
 #: PX4's answers to a MISSION_START before its mission check is done
 _NOT_CHECKED_YET = (CommandResult.DENIED, CommandResult.TEMPORARILY_REJECTED)
 

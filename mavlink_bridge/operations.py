@@ -226,9 +226,15 @@ class VehicleOperations:
             await self.arm_when_ready(sysid, timeout_s=ready_timeout_s)
             await self.set_mode(sysid, FlightMode.MISSION)
         else:
-            if v.mode in (FlightMode.RTL, FlightMode.LAND):
+            if v.mode in (FlightMode.RTL, FlightMode.LAND) or (
+                v.mode is FlightMode.MISSION and not v.armed
+            ):
                 # still in the last flight's RTL/LAND on the ground: armed in it, PX4 lands at
-                # once and disarms (the second mission's "stalled" round); hold first
+                # once and disarms (the second mission's "stalled" round); and PX4 shows
+                # AUTO.MISSION again after its mission's RTL: armed in it, it acts on the new
+                # mission before its check is done (SITL: "Geofence violation for waypoint 7",
+                # "No valid mission available, refusing takeoff", failsafe RTL). Hold first, so
+                # that only MISSION_START starts it, retried until PX4 has checked the mission
                 await self.set_mode(sysid, FlightMode.HOLD)
             await self.arm_when_ready(sysid, timeout_s=ready_timeout_s)
         await self.start_mission(sysid)
