@@ -69,6 +69,10 @@ def cmd_mission_start(v: VehicleCore, p: tuple, frame: int | None) -> int:
     n = len(v.mission.mission)
     if n == 0:
         return CommandResult.DENIED
+    if v.sim_s < v.mission_checked_sim_s:
+        # PX4: the mission just uploaded is not checked yet
+        v.statustext("Mission start denied! No valid mission", M.MAV_SEVERITY_CRITICAL)
+        return CommandResult.DENIED
     first = int(p[0]) if math.isfinite(p[0]) else 0
     running = v.mode is FlightMode.MISSION and v.armed and not v.mission_finished
     if running and v.fw.mission_start_ignored_while_running:

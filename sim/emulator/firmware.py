@@ -23,7 +23,24 @@ estimator is ready                                            Position Estimate"
 position before the       no GLOBAL_POSITION_INT              GLOBAL_POSITION_INT at 0, 0
 estimator is ready
 mission item requests     MISSION_REQUEST_INT                 legacy MISSION_REQUEST
+MISSION_START just after  ``DENIED``, "Mission start denied!  accepted
+an upload                 No valid mission", until its
+                          mission check is done
+(``mission_check_s``)
+the mission's RTL item    AUTO.RTL; after landing and         flown in AUTO ("Mission: N RTL"),
+                          disarming the mode is AUTO.MISSION  which it keeps on the ground
+                          again; no MISSION_ITEM_REACHED of   after landing; no
+                          the item                            MISSION_ITEM_REACHED of the item
+MISSION_CURRENT's         0 (unknown)                         filled; COMPLETE once the final
+mission_state                                                 RTL has landed
+an item outside a         "IGN MISSION_ITEM: No transfer"     ignored
+transfer (not the last    and MISSION_ACK ``ERROR``
+item of the one just
+done)
 ========================  ==================================  ====================================
+
+The PX4 rows below the item requests are what PX4 v1.16 SITL (SIH) did with the service's
+missions (docs/autopilots.md).
 """
 
 from __future__ import annotations
@@ -104,6 +121,20 @@ class Personality:
     :param not_ready_text: its STATUSTEXT.
     :param position_before_ready: GLOBAL_POSITION_INT is sent (at lat 0, lon 0) before the
         estimator is ready; else it is not sent at all.
+    :param mission_check_s: simulated seconds after an upload's MISSION_ACK during which
+        MISSION_START is refused (PX4 checks a new mission before it takes it as valid; SITL at
+        speed factor 3 refused it for about 0.3 s of wall time).
+    :param rtl_item_in_auto: a NAV_RETURN_TO_LAUNCH item is flown in AUTO (ArduCopter); else
+        the vehicle switches to its RTL mode (PX4's AUTO.RTL). Neither reports the item with
+        MISSION_ITEM_REACHED.
+    :param mission_mode_after_rtl_landing: after the mission's own RTL item ends on the ground
+        and disarmed, the mode shown is MISSION again (PX4's AUTO.MISSION; SITL did so after
+        RTLs the ground station commanded at the mission's end too, which the emulator leaves
+        in RTL).
+    :param warns_item_outside_transfer: an item that arrives outside a transfer is answered
+        with STATUSTEXT "IGN MISSION_ITEM: No transfer" and MISSION_ACK ``ERROR`` (PX4).
+    :param reports_mission_state: MISSION_CURRENT carries mission_state and mission_mode (PX4
+        v1.16 SITL sent 0, unknown, for both throughout its missions).
     :param cruise_m_s: :param accel_m_s2: :param climb_m_s: :param acceptance_radius_m: the
         firmware's default waypoint speed, horizontal acceleration, climb rate and waypoint
         acceptance radius (``kinematics="firmware"``). ArduCopter: WPNAV_SPEED 1000 cm/s,
@@ -124,6 +155,11 @@ class Personality:
     not_ready_result: CommandResult
     not_ready_text: str
     position_before_ready: bool
+    mission_check_s: float
+    rtl_item_in_auto: bool
+    mission_mode_after_rtl_landing: bool
+    warns_item_outside_transfer: bool
+    reports_mission_state: bool
     cruise_m_s: float
     accel_m_s2: float
     climb_m_s: float
@@ -189,6 +225,11 @@ PX4 = Personality(
     not_ready_result=CommandResult.DENIED,
     not_ready_text="Preflight Fail: no global position estimate",
     position_before_ready=False,
+    mission_check_s=0.5,
+    rtl_item_in_auto=False,
+    mission_mode_after_rtl_landing=True,
+    warns_item_outside_transfer=True,
+    reports_mission_state=False,
     cruise_m_s=5.0,
     accel_m_s2=3.0,
     climb_m_s=3.0,
@@ -206,6 +247,11 @@ ARDUPILOT = Personality(
     not_ready_result=CommandResult.FAILED,
     not_ready_text="PreArm: Need Position Estimate",
     position_before_ready=True,
+    mission_check_s=0.0,
+    rtl_item_in_auto=True,
+    mission_mode_after_rtl_landing=False,
+    warns_item_outside_transfer=False,
+    reports_mission_state=True,
     cruise_m_s=10.0,
     accel_m_s2=2.5,
     climb_m_s=2.5,

@@ -167,6 +167,7 @@ class NavState(Enum):
     GOTO = "goto"  # flying to the active item
     HOLD = "hold"  # at the item, waiting out its hold time
     DESCEND = "descend"  # landing part of a NAV_LAND item
+    RETURN = "return"  # a NAV_RETURN_TO_LAUNCH item flown in AUTO (ArduCopter)
 
 
 class RtlStage(Enum):

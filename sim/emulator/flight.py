@@ -91,15 +91,20 @@ class FlightModes(VehicleCore):
             if self.landed_state is LandedState.ON_GROUND:
                 self.touchdown()  # RTL on the ground: already home, disarm (and leave if low)
                 return
-            self._rtl_stage = RtlStage.CLIMB
-            f.target_m[s] = (pos[0], pos[1], max(pos[2], self.params["RTL_RETURN_ALT"]))
-            f.h_speed_m_s[s] = self.params["MPC_XY_CRUISE"]
+            self._start_rtl()
         elif mode is FlightMode.MISSION:
             self._nav = NavState.IDLE
             self._item = None
             self._begin_item(self.current_seq)
         if changed:
             log.debug("vehicle %d: mode %s", self.sysid, mode.name)
+
+    def _start_rtl(self) -> None:
+        f, s = self.fleet, self.slot
+        pos = f.pos_m[s]
+        self._rtl_stage = RtlStage.CLIMB
+        f.target_m[s] = (pos[0], pos[1], max(pos[2], self.params["RTL_RETURN_ALT"]))
+        f.h_speed_m_s[s] = self.params["MPC_XY_CRUISE"]
 
     def update(self, *, dist_h_m: float, dz_m: float, sim_s: float) -> None:
         """Discrete logic after one kinematic step. ``dist_h_m``/``dz_m``: distance left to the
@@ -148,6 +153,8 @@ class FlightModes(VehicleCore):
                 self.touchdown()
         elif mode is FlightMode.RTL:
             self._rtl_step(dist_h_m, dz_m, z)
+        elif mode is FlightMode.MISSION and self._nav is NavState.RETURN:
+            self._rtl_step(dist_h_m, dz_m, z)
         elif mode is FlightMode.MISSION:
             self._mission_step(dist_h_m, dz_m, z, sim_s)
 
@@ -174,6 +181,13 @@ class FlightModes(VehicleCore):
         self.landed_state = LandedState.ON_GROUND
         self.armed = False
         self._nav = NavState.IDLE
+        if (
+            self.mode is FlightMode.RTL
+            and self.mission_finished
+            and self.fw.mission_mode_after_rtl_landing
+        ):
+            # PX4, home from its mission's own RTL item: AUTO.MISSION again once disarmed
+            self.mode = FlightMode.MISSION
         self.statustext("Landing detected; disarmed")
         if self.low_battery_rtl:
             self._leave()

@@ -204,6 +204,8 @@ class MissionProtocol:
     :param max_items: larger uploads are refused with NO_SPACE.
     :param legacy_requests: ask for items with MISSION_REQUEST (ArduPilot) instead of
         MISSION_REQUEST_INT (PX4).
+    :param warn_outside_transfer: answer an item outside a transfer as PX4 does: STATUSTEXT
+        "IGN MISSION_ITEM: No transfer" (through ``statustext``) and MISSION_ACK ``ERROR``.
     """
 
     def __init__(
@@ -217,6 +219,8 @@ class MissionProtocol:
         max_retries: int = 5,
         max_items: int = 1000,
         legacy_requests: bool = False,
+        warn_outside_transfer: bool = False,
+        statustext: Callable[[str], None] | None = None,
     ) -> None:
         self._send = send
         self._enc = encoder
@@ -226,6 +230,11 @@ class MissionProtocol:
         self.max_retries = max_retries
         self.max_items = max_items
         self.legacy_requests = legacy_requests
+        self.warn_outside_transfer = warn_outside_transfer
+        self._statustext = statustext
+        #: items that arrived outside a transfer and were not a re-sent last item (PX4 warns
+        #: "IGN MISSION_ITEM: No transfer" for each)
+        self.items_outside_transfer = 0
         self.plans: dict[int, tuple[MissionItem, ...]] = {t: () for t in MISSION_TYPES}
         self._upload: _Upload | None = None
         self._done: _Done | None = None
@@ -282,6 +291,12 @@ class MissionProtocol:
                 and now_s - done.at_s < _REACK_WINDOW_S
             ):
                 self._ack(peer, MissionResult.ACCEPTED, mtype)  # our ACK was lost
+                return
+            self.items_outside_transfer += 1
+            if self.warn_outside_transfer:
+                if self._statustext is not None:
+                    self._statustext("IGN MISSION_ITEM: No transfer")
+                self._ack(peer, MissionResult.ERROR, mtype)
             return
         if up.peer != peer or up.mission_type != mtype:
             return

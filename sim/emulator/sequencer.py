@@ -53,6 +53,8 @@ class MissionSequencer(VehicleCore):
         return True
 
     def _mission_changed(self) -> None:
+        # PX4 takes a new mission as valid only after its navigator has checked it
+        self.mission_checked_sim_s = self.sim_s + self.fw.mission_check_s
         if (
             self.fw.keeps_index_on_mission_change
             and self.mode is FlightMode.MISSION
@@ -127,9 +129,15 @@ class MissionSequencer(VehicleCore):
         self._item = it
         self.send_mission_current()
         if it.command == MavCmd.NAV_RETURN_TO_LAUNCH:
-            self._reach(seq)
+            # neither firmware reports this item with MISSION_ITEM_REACHED
+            self.reached.append(seq)
             self.mission_finished = seq == len(items) - 1
-            self.enter_mode(FlightMode.RTL)
+            if self.fw.rtl_item_in_auto:
+                self._start_rtl()  # ArduCopter: flown in AUTO, "Mission: N RTL"
+                self._nav = NavState.RETURN
+                self.statustext(f"Mission: {seq} RTL")
+            else:
+                self.enter_mode(FlightMode.RTL)  # PX4: AUTO.RTL
             return
         target = self._item_target(it)
         if it.command == MavCmd.NAV_TAKEOFF:

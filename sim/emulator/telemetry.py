@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from sim.emulator.fleet_arrays import NavState
 from sim.emulator.kinematics import local_to_geodetic
 from sim.emulator.streams import DEFAULT_STREAM_RATES_HZ, STREAM_NAMES
 from sim.emulator.types import FlightMode, LandedState, VehiclePhase
@@ -230,9 +231,11 @@ def _extended_sys_state(v: VehicleCore) -> mavlink.MAVLink_message:
 
 def mission_current(v: VehicleCore) -> mavlink.MAVLink_message:
     n = len(v.mission.mission)
+    if not v.fw.reports_mission_state:
+        return v.enc.mission_current_encode(v.current_seq, n, 0, 0)  # PX4 v1.16: unknown
     if n == 0:
         state = M.MISSION_STATE_NO_MISSION
-    elif v.mission_finished:
+    elif v.mission_finished and v._nav is not NavState.RETURN:  # ArduCopter: after landing
         state = M.MISSION_STATE_COMPLETE
     elif v.mode is FlightMode.MISSION and v.armed:
         state = M.MISSION_STATE_ACTIVE

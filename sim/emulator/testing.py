@@ -134,12 +134,24 @@ class RawGcs:
     def command(
         self, sysid: int, command: int, *params: float, timeout_s: float = 3.0
     ) -> int | None:
+        """COMMAND_LONG and its result (None: no COMMAND_ACK). A MISSION_START that PX4 refuses
+        while it checks a mission just uploaded is retried for ``MISSION_CHECK_WAIT_S``, as the
+        ground station does (:meth:`mavlink_bridge.commands.Commander.start_mission`)."""
         p = list(params) + [0.0] * (7 - len(params))
-        self.send(sysid, self.mav.command_long_encode(sysid, 1, command, 0, *p))
-        ack = self.recv(
-            "COMMAND_ACK", sysid=sysid, timeout_s=timeout_s, cond=lambda m: m.command == command
+        retry_until = time.monotonic() + (
+            self.MISSION_CHECK_WAIT_S if command == M.MAV_CMD_MISSION_START else 0.0
         )
-        return None if ack is None else ack.result
+        while True:
+            self.send(sysid, self.mav.command_long_encode(sysid, 1, command, 0, *p))
+            ack = self.recv(
+                "COMMAND_ACK", sysid=sysid, timeout_s=timeout_s, cond=lambda m: m.command == command
+            )
+            if ack is None or ack.result != M.MAV_RESULT_DENIED or time.monotonic() > retry_until:
+                return None if ack is None else ack.result
+            time.sleep(0.1)
+
+    #: how long :meth:`command` retries a refused MISSION_START (s)
+    MISSION_CHECK_WAIT_S = 1.0
 
     # -- mission helpers (with bounded retries, like a real ground station) --------------
     def upload(

@@ -143,7 +143,11 @@ class Vehicle(VehicleIO, ParamServer, FlightModes, MissionSequencer):
             item_timeout_s=config.mission_item_timeout_s,
             max_retries=config.mission_max_retries,
             legacy_requests=config.legacy_mission_requests or self.fw.legacy_mission_requests,
+            warn_outside_transfer=self.fw.warns_item_outside_transfer,
+            statustext=lambda text: self.statustext(text, mavlink.MAV_SEVERITY_CRITICAL),
         )
+        #: simulated time until which MISSION_START is refused (the firmware's mission check)
+        self.mission_checked_sim_s = -math.inf
         self.peers: dict[Addr, float] = {}
         self.phase = VehiclePhase.ACTIVE
         self.params = default_params(config, sysid, self.accel_m_s2)

@@ -87,6 +87,8 @@ class VehicleCore:
     _used_at_leave_j: float = 0.0
 
     # -- mission in flight (MissionSequencer) ----------------------------------------------
+    #: simulated time until which MISSION_START is refused (the firmware's mission check)
+    mission_checked_sim_s: float
     current_seq: int
     reached: list[int]
     mission_finished: bool
@@ -115,6 +117,10 @@ class VehicleCore:
     # -- what one part asks of another (each implemented once, named in the docstring) ------
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """Encode and send a message (VehicleIO)."""
+        raise NotImplementedError
+
+    def _start_rtl(self) -> None:
+        """Begin a return to launch: climb, return, descend (FlightModes)."""
         raise NotImplementedError
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:

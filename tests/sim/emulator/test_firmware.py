@@ -106,7 +106,11 @@ def test_mission_end_hovers_in_auto_or_loiters(gcs, make_swarm, firmware) -> Non
         assert gcs.upload(1, waypoints(3)) == M.MAV_MISSION_ACCEPTED
         assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
         assert gcs.command(1, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_ACCEPTED
-    done = _current(gcs, 1, lambda m: m.mission_state == M.MISSION_STATE_COMPLETE, timeout_s=30)
+    if firmware == "ardupilot":
+        done = _current(gcs, 1, lambda m: m.mission_state == M.MISSION_STATE_COMPLETE, timeout_s=30)
+    else:  # PX4 v1.16 leaves mission_state unknown (0): its AUTO.LOITER tells the end
+        loiter = PX4.custom_mode(FlightMode.HOLD)
+        done = gcs.recv("HEARTBEAT", sysid=1, timeout_s=30, cond=lambda m: m.custom_mode == loiter)
     assert done is not None
     gcs.drain(0.3)
     s = swarm.vehicle_state(1)
@@ -169,3 +173,95 @@ def test_px4_kinematics_parameters(gcs, make_swarm) -> None:
     assert _param(gcs, "MPC_ACC_HOR") == pytest.approx(3.0)
     assert _param(gcs, "NAV_ACC_RAD") == pytest.approx(10.0)
     assert _param(gcs, "WPNAV_SPEED") is None
+
+
+# ---- what PX4 v1.16 and ArduCopter 4.7 SITL did with the service's missions ------------------
+
+
+def _item_msg(gcs, sysid: int, seq: int, it: dict) -> object:
+    return gcs.mav.mission_item_int_encode(
+        sysid, 1, seq, it["frame"], it["command"], 0, 1, it["param1"], it["param2"],
+        it["param3"], it["param4"], it["x"], it["y"], it["z"], 0,
+    )  # fmt: skip
+
+
+def _text(gcs, sysid: int, words: str, timeout_s: float = 2.0):
+    return gcs.recv("STATUSTEXT", sysid=sysid, timeout_s=timeout_s, cond=lambda m: words in m.text)
+
+
+def test_px4_denies_mission_start_until_its_mission_check_is_done(gcs, make_swarm) -> None:
+    make_swarm(1, firmware="px4", gcs_timeout_s=None)
+    assert gcs.upload(1, waypoints(3)) == M.MAV_MISSION_ACCEPTED
+    assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    gcs.drain()
+    assert gcs.upload(1, waypoints(3)) == M.MAV_MISSION_ACCEPTED
+    gcs.send(1, gcs.mav.command_long_encode(1, 1, M.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0))
+    ack = gcs.recv("COMMAND_ACK", sysid=1, cond=lambda m: m.command == M.MAV_CMD_MISSION_START)
+    assert ack is not None and ack.result == M.MAV_RESULT_DENIED
+    assert _text(gcs, 1, "Mission start denied! No valid mission") is not None
+    # once checked (PX4.mission_check_s), the same command flies it
+    assert gcs.command(1, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_ACCEPTED
+
+
+def test_ardupilot_takes_mission_start_at_once(gcs, make_swarm) -> None:
+    make_swarm(1, firmware="ardupilot", gcs_timeout_s=None)
+    assert ARDUPILOT.mission_check_s == 0.0 and PX4.mission_check_s > 0.0
+    assert gcs.upload(1, _ap_mission(2)) == M.MAV_MISSION_ACCEPTED
+    assert gcs.command(1, M.MAV_CMD_DO_SET_MODE, *_AP_GUIDED) == M.MAV_RESULT_ACCEPTED
+    assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    gcs.send(1, gcs.mav.command_long_encode(1, 1, M.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0))
+    ack = gcs.recv("COMMAND_ACK", sysid=1, cond=lambda m: m.command == M.MAV_CMD_MISSION_START)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+
+
+def test_px4_answers_an_item_outside_a_transfer_as_px4_does(gcs, make_swarm) -> None:
+    make_swarm(1, firmware="px4", gcs_timeout_s=None)
+    items = waypoints(3)
+    assert gcs.upload(1, items) == M.MAV_MISSION_ACCEPTED
+    gcs.drain()
+    # the last item again (our ACK was lost): ACCEPTED again, no warning
+    gcs.send(1, _item_msg(gcs, 1, 2, items[2]))
+    ack = gcs.recv("MISSION_ACK", sysid=1)
+    assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED
+    # an earlier item after the transfer ended: PX4's warning and an error ACK
+    gcs.send(1, _item_msg(gcs, 1, 0, items[0]))
+    ack = gcs.recv("MISSION_ACK", sysid=1)
+    assert ack is not None and ack.type == M.MAV_MISSION_ERROR
+    assert _text(gcs, 1, "IGN MISSION_ITEM: No transfer") is not None
+
+
+@pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
+def test_the_missions_final_rtl_as_each_firmware_flies_it(gcs, make_swarm, firmware) -> None:
+    make_swarm(1, firmware=firmware, gcs_timeout_s=None, speedup=10.0)
+    rtl = dict(waypoints(1)[0], command=M.MAV_CMD_NAV_RETURN_TO_LAUNCH, frame=M.MAV_FRAME_MISSION)
+    rtl.update(current=0, x=0, y=0, z=0.0, param2=0.0)
+    if firmware == "px4":
+        items = waypoints(2) + [rtl]
+        assert gcs.upload(1, items) == M.MAV_MISSION_ACCEPTED
+        assert gcs.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+        assert gcs.command(1, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_ACCEPTED
+        flying_home = personality("px4").custom_mode(FlightMode.RTL)  # AUTO.RTL
+        after_landing = personality("px4").custom_mode(FlightMode.MISSION)  # AUTO.MISSION
+    else:
+        items = _ap_mission(2) + [rtl]
+        assert gcs.upload(1, items) == M.MAV_MISSION_ACCEPTED
+        _fly_ap(gcs, 1)
+        flying_home = after_landing = CopterMode.AUTO  # "Mission: 3 RTL", in AUTO throughout
+    last = len(items) - 1
+    assert _current(gcs, 1, lambda m: m.seq == last, timeout_s=30) is not None
+    hb = gcs.recv(
+        "HEARTBEAT", sysid=1, timeout_s=5, cond=lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    )
+    assert hb is not None and hb.custom_mode == flying_home
+    landed = gcs.recv(
+        "HEARTBEAT",
+        sysid=1,
+        timeout_s=40,
+        cond=lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+    )
+    assert landed is not None and landed.custom_mode == after_landing
+    # neither reports the RTL item with MISSION_ITEM_REACHED
+    assert (
+        gcs.recv("MISSION_ITEM_REACHED", sysid=1, timeout_s=0.5, cond=lambda m: m.seq == last)
+        is None
+    )
