@@ -166,3 +166,14 @@ def auth() -> dict[str, str]:
 @pytest.fixture
 def settings_factory(database_url):
     return lambda **kw: make_settings(database_url, **kw)
+
+
+def take_every_replan(monkeypatch) -> None:
+    """Every replan is taken, whatever its J: for the tests of the replan's mechanics (latency,
+    uploads, a refused upload); whether a replan is worth taking is tested in
+    tests/api/mission/test_flown_as_planned.py (a weak replanner's plan may be declined)."""
+
+    def take(run, state, roster, plan_json, *, reason, event):
+        return 0.0, None
+
+    monkeypatch.setattr("api.mission.flights.judge_replan", take)

@@ -9,7 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from api.main import create_app
-from tests.api.conftest import AUTH
+from tests.api.conftest import AUTH, take_every_replan
 
 
 @pytest.fixture
@@ -66,7 +66,8 @@ def test_whole_mission_on_the_emulator(flying_app, auth, wait_for):
     assert qgc.status_code == 200 and '"fileType": "Plan"' in qgc.text
 
 
-def test_join_and_leave_each_replan_within_a_second(flying_app, auth, wait_for):
+def test_join_and_leave_each_replan_within_a_second(flying_app, auth, wait_for, monkeypatch):
+    take_every_replan(monkeypatch)  # the latency of a replan taken, whatever greedy's J
     app, client = flying_app
     emu = app.state.control.emulator
     mid = client.post("/missions", json={"planner": "greedy"}, headers=auth).json()["id"]

@@ -7,11 +7,15 @@ from fastapi.testclient import TestClient
 
 from api.main import create_app
 from sim.emulator.types import Fault, LinkDirection
+from tests.api.conftest import take_every_replan
 
 AUTH = {"Authorization": "Bearer test-key-0123456789"}  # conftest.API_KEY
 
 
-def test_a_vehicle_that_refuses_its_upload_is_replanned_around(settings_factory, wait_for):
+def test_a_vehicle_that_refuses_its_upload_is_replanned_around(
+    settings_factory, wait_for, monkeypatch
+):
+    take_every_replan(monkeypatch)  # the join's replan uploads to every vehicle, 2 included
     settings = settings_factory(
         emulate=3, emulator_speedup=10.0, emulator_recharge_s=None, mission_timeout_s=120.0
     )
