@@ -33,9 +33,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from benchmarks.bench_api import _AUTH, _service, _wait
+from planner.experiments.stats import iqm
 
 __all__ = ["register", "run_benchmark", "flown_cases", "mission_body"]
 
@@ -220,18 +219,9 @@ def fly_case(
     return row
 
 
-def _iqm(xs: list[float]) -> float | None:
-    if not xs:
-        return None
-    a = np.sort(np.asarray(xs, dtype=float))
-    k = len(a) // 4
-    return float(a[k : len(a) - k].mean()) if len(a) - 2 * k > 0 else float(a.mean())
-
-
 def _ratio_iqm(rows: list[dict[str, Any]], key: str) -> float | None:
     xs = [r[key] / r["predicted_energy_j"] for r in rows if r.get("predicted_energy_j", 0) > 0]
-    v = _iqm(xs)
-    return None if v is None else round(v, 4)
+    return round(iqm(xs), 4) if xs else None
 
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -246,7 +236,7 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "share_flew_predicted": round(len(flew) / len(rows), 4) if rows else None,
         "untruthful_ends": sum(1 for r in ok if not r["truthful_end"]),
         "stuck": sum(1 for r in ok if r.get("stuck")),
-        "iqm_flown_over_predicted_energy": None if not ratios else round(_iqm(ratios) or 0, 4),
+        "iqm_flown_over_predicted_energy": _ratio_iqm(flew, "energy_j"),
         "worst_flown_over_predicted_energy": None if not ratios else round(max(ratios), 4),
         "iqm_battery_over_predicted_energy": _ratio_iqm(flew, "battery_used_j"),
         "min_flown_satisfaction": min((r["flown_satisfaction"] for r in ok), default=None),

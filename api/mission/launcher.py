@@ -154,7 +154,8 @@ class Launcher:
         state, roster = run.swarm_state(views)
         plan = await self.planners.plan(planner_name, scenario, state)
         plan_json = plan.to_json()
-        short = battery_short(run, state, roster, plan_json, views)
+        outcome = routes_outcome(run.model, state, routes_of_plan(run, plan_json))
+        short = battery_short(run, state, roster, plan_json, views, need=outcome.energy_j)
         if short and body.start:
             if len(short) == len(roster):
                 raise BatteryShortError(list(short.values()))
@@ -165,7 +166,7 @@ class Launcher:
             state, roster = run.swarm_state(views)
             plan = await self.planners.plan(planner_name, scenario, state)
             plan_json = plan.to_json()
-        outcome = routes_outcome(run.model, state, routes_of_plan(run, plan_json))
+            outcome = routes_outcome(run.model, state, routes_of_plan(run, plan_json))
         run.predicted_unmet_units = outcome.unmet_units
         run.apply_plan(plan_json, roster, 0)
         mission.progress = run.to_progress()

@@ -101,16 +101,18 @@ def battery_short(
     roster: Mapping[int, int],
     plan_json: Mapping[str, Any],
     views: Mapping[int, VehicleView],
+    *,
+    need: Mapping[int, float],
 ) -> dict[int, str]:
     """sysid -> why, for each vehicle whose route needs more energy than its battery holds above
     the reserve (``uav.low_battery_fraction`` of ``uav.battery_j``): such a vehicle would leave
     on a low battery before its route is done (issue 22 §4). The need is the route's eq. (12)
     energy plus ``P_oper`` times what the model does not count: the climb and the descent at
     ``uav.kinematics.climb_m_s`` and the straight way back to its launch cell. A vehicle that
-    reports no battery is taken as full."""
+    reports no battery is taken as full. ``need``: UAV slot -> the route's eq. (12) energy
+    (:attr:`RoutesOutcome.energy_j` of the plan, computed once by the caller)."""
     uav = run.scenario.uav
     routes = routes_of_plan(run, plan_json)
-    need = routes_outcome(run.model, state, routes).energy_j
     centres = run.centres
     out: dict[int, str] = {}
     for sysid, slot in roster.items():
